@@ -1,0 +1,116 @@
+//! Criterion benchmarks of the hot kernels: the detection chain and its steps at
+//! 720p and 1080p for D_I = 15, 30, 40; JV for n = 10, 50, 200; the Kalman step;
+//! rendering of one synthetic frame.
+//!
+//! `cargo bench -p skywatch-benches`
+
+use criterion::{black_box, criterion_group, criterion_main, BenchmarkId, Criterion};
+use skywatch_benches::frame_pair;
+use skywatch_sim::{CameraRenderer, Scene, SceneConfig};
+use skywatch_vision::jv::Assignment;
+use skywatch_vision::kalman::Kalman;
+use skywatch_vision::{Detector, DetectorParams, GrayRef};
+
+fn detection(c: &mut Criterion) {
+    let mut g = c.benchmark_group("detect");
+    for (w, h) in [(1280usize, 720usize), (1920, 1080)] {
+        let (a, b) = frame_pair(w as u32, h as u32);
+        for di in [15u32, 30, 40] {
+            let params = DetectorParams {
+                dilate_iterations: di,
+                ..Default::default()
+            };
+            let mut det = Detector::new(params, w, h).unwrap();
+            let mut out = Vec::new();
+            g.bench_with_input(BenchmarkId::new(format!("{w}x{h}"), di), &di, |bch, _| {
+                bch.iter(|| {
+                    det.detect(
+                        GrayRef::new(&a, w, h, w),
+                        GrayRef::new(&b, w, h, w),
+                        &mut out,
+                    )
+                    .unwrap();
+                    black_box(out.len())
+                })
+            });
+            // Per-step split of the same chain, printed once.
+            det.measure_steps = true;
+            let mut sums = [0u64; 3];
+            let n = 200;
+            for _ in 0..n {
+                det.detect(
+                    GrayRef::new(&a, w, h, w),
+                    GrayRef::new(&b, w, h, w),
+                    &mut out,
+                )
+                .unwrap();
+                for (s, v) in sums.iter_mut().zip(det.last_step_ns) {
+                    *s += v;
+                }
+            }
+            println!(
+                "detect {w}x{h} D_I={di}: threshold {:.1} us, row dilation {:.1} us, column dilation + labelling {:.1} us, {} detections",
+                sums[0] as f64 / n as f64 / 1e3,
+                sums[1] as f64 / n as f64 / 1e3,
+                sums[2] as f64 / n as f64 / 1e3,
+                out.len()
+            );
+            det.measure_steps = false;
+        }
+    }
+    g.finish();
+}
+
+fn assignment(c: &mut Criterion) {
+    let mut g = c.benchmark_group("jv");
+    for n in [10usize, 50, 200] {
+        let mut s = 1u64;
+        let cost: Vec<f64> = (0..n * n)
+            .map(|_| {
+                s = s
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                ((s >> 33) % 10_000) as f64
+            })
+            .collect();
+        let mut lap = Assignment::default();
+        g.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, &n| {
+            b.iter(|| black_box(lap.solve(&cost, n, n).unwrap()))
+        });
+    }
+    g.finish();
+}
+
+fn kalman(c: &mut Criterion) {
+    let mut k = Kalman::new(100.0, 100.0, 10.0, 0.001, 1.0, 100.0);
+    let mut t = 0.0;
+    c.bench_function("kalman predict+update", |b| {
+        b.iter(|| {
+            t += 1.0;
+            k.predict();
+            k.update(100.0 + 2.0 * t, 100.0 - t);
+            black_box(k.position())
+        })
+    });
+}
+
+fn render(c: &mut Criterion) {
+    let scene = Scene::new(&SceneConfig {
+        cameras: 1,
+        ..Default::default()
+    })
+    .unwrap();
+    let r = CameraRenderer::new(&scene, 0).unwrap();
+    let mut buf = vec![0u8; 1280 * 720];
+    let mut f = 0;
+    c.bench_function("sim render 1280x720", |b| {
+        b.iter(|| {
+            f += 1;
+            r.render(f, &mut buf, 1280);
+            black_box(buf[0])
+        })
+    });
+}
+
+criterion_group!(benches, detection, assignment, kalman, render);
+criterion_main!(benches);

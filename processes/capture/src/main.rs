@@ -1,0 +1,292 @@
+//! `capture`: one per camera. Reads the camera's source and writes each frame
+//! straight into a loaned iceoryx2 sample of `skywatch/<ns>/cam/<id>/frames`, then
+//! notifies the paired event service.
+//!
+//! Live pipelines never wait for a slow consumer (the newest frame wins); evaluation
+//! runs (`pipeline.lossless`) wait instead of dropping. Clock-driven sources (the
+//! synthetic scene) derive the frame number from the run's start time, so a
+//! restarted capture continues the same time line. A stream that ends is reopened
+//! with capped exponential back-off when `reopen` is set; a file ends the stage
+//! cleanly (exit code 0).
+
+mod sources;
+
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use iceoryx2::prelude::*;
+use skywatch_contract::{open_event, open_frames, Delivery, FrameHeader, Names};
+use skywatch_runtime::{
+    create_node, die_with_parent, init_logging, mono_ns, wall_ns, LatencyHistogram, RunDir,
+    SourceKind, StageArgs, StatsFile,
+};
+use sources::{FrameSource, ImagesSource, Pull, SimSource, VideoSource};
+use tracing::{error, info, warn};
+
+#[derive(Debug, Parser)]
+#[command(about = "skywatch capture stage: one camera's frames into shared memory")]
+struct Cli {
+    /// Camera id (from the pipeline configuration).
+    #[arg(long)]
+    camera: u32,
+    #[command(flatten)]
+    stage: StageArgs,
+}
+
+/// Exit code of a capture whose source cannot be opened (not restarted).
+const EXIT_SOURCE_FAILED: i32 = 3;
+
+fn main() {
+    init_logging();
+    let cli = Cli::parse();
+    die_with_parent(cli.stage.parent_pid);
+    match run(&cli) {
+        Ok(()) => {}
+        Err(e) => {
+            error!("capture-{}: {e:#}", cli.camera);
+            std::process::exit(2);
+        }
+    }
+}
+
+fn open_source(
+    cfg: &skywatch_runtime::PipelineConfig,
+    cam: &skywatch_runtime::CameraConfig,
+) -> Result<Box<dyn FrameSource>> {
+    Ok(match cam.source {
+        SourceKind::Sim => Box::new(SimSource::new(cfg, cam.id)?),
+        SourceKind::Video => Box::new(VideoSource::open(cfg, cam)?),
+        SourceKind::Images => Box::new(ImagesSource::open(cam)?),
+    })
+}
+
+fn run(cli: &Cli) -> Result<()> {
+    let cfg = cli.stage.load_config()?;
+    let cam = cfg
+        .cameras()
+        .into_iter()
+        .find(|c| c.id == cli.camera)
+        .with_context(|| {
+            format!(
+                "camera {} is not in {}",
+                cli.camera,
+                cli.stage.config.display()
+            )
+        })?;
+    let run_dir = RunDir::new(&cli.stage.run_dir);
+    let stage = format!("capture-{}", cam.id);
+    let mut stats = StatsFile::new(&stage, cli.stage.generation);
+    let names = Names::new(&cli.stage.namespace)?;
+    let delivery = if cfg.pipeline.lossless {
+        Delivery::Lossless
+    } else {
+        Delivery::Live
+    };
+
+    let mut source = match open_source(&cfg, &cam) {
+        Ok(s) => s,
+        Err(e) => {
+            // A source that cannot be opened at all will not open on a restart
+            // either: tell the launcher not to retry.
+            error!("{stage}: {e:#}");
+            stats.note("failed", format!("{e:#}"));
+            let _ = stats.save(&run_dir.stats_dir());
+            std::process::exit(EXIT_SOURCE_FAILED);
+        }
+    };
+    let (w, h) = (source.width(), source.height());
+    let fps = source.fps();
+    info!("{stage}: {}", source.describe());
+    stats.note("source", source.describe());
+
+    let node = create_node(&format!("skywatch-{}-{stage}", names.namespace()))?;
+    let service = open_frames(&node, &names, cam.id, delivery)?;
+    let publisher = service
+        .publisher_builder()
+        .initial_max_slice_len(w * h)
+        .allocation_strategy(AllocationStrategy::PowerOfTwo)
+        .backpressure_strategy(match delivery {
+            Delivery::Live => BackpressureStrategy::DiscardData,
+            Delivery::Lossless => BackpressureStrategy::RetryUntilDelivered,
+        })
+        .create()
+        .map_err(|e| anyhow::anyhow!("{stage}: frame publisher: {e:?}"))?;
+    let event = open_event(&node, &names.frames(cam.id))?;
+    let notifier = event
+        .notifier_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("{stage}: notifier: {e:?}"))?;
+
+    if delivery == Delivery::Lossless {
+        // Nothing may be lost: wait until the consumer is connected.
+        let t0 = mono_ns();
+        while service.dynamic_config().number_of_subscribers() == 0 {
+            if node.wait(Duration::from_millis(5)).is_err() {
+                return Ok(());
+            }
+            if mono_ns() - t0 > 30_000_000_000 {
+                anyhow::bail!("{stage}: no subscriber connected within 30 s");
+            }
+        }
+        // Give the subscriber time to connect to this new publisher.
+        if node.wait(Duration::from_millis(200)).is_err() {
+            return Ok(());
+        }
+    }
+    let period_ns = (1e9 / fps) as u64;
+    let start = cli.stage.start_ns();
+    let max_frames = cfg.pipeline.max_frames;
+    let mut render_hist = LatencyHistogram::new("capture_write");
+    let mut published = 0u64;
+    let mut dropped = 0u64;
+    let mut skipped = 0u64;
+    let mut copied = 0u64;
+    let mut reopens = 0u64;
+    let mut backoff_ms = cfg.capture.reopen_backoff_ms;
+    let mut discontinuity = cli.stage.generation > 0;
+    // Clock-driven sources start at the frame the run clock is at now.
+    let mut next_seq = if source.self_paced() && cam.source == SourceKind::Sim {
+        mono_ns().saturating_sub(start) / period_ns
+    } else {
+        0
+    };
+    let mut last_flush = mono_ns();
+    let mut ended = None;
+
+    'outer: loop {
+        if source.self_paced() {
+            let deadline = start + next_seq * period_ns;
+            let now = mono_ns();
+            if deadline > now {
+                if node.wait(Duration::from_nanos(deadline - now)).is_err() {
+                    break;
+                }
+            } else if now - deadline > period_ns && cam.source == SourceKind::Sim {
+                // Fell behind by more than a frame: skip to the current one.
+                let cur = (now - start) / period_ns;
+                dropped += cur - next_seq;
+                next_seq = cur;
+            }
+        } else if node.wait(Duration::ZERO).is_err() {
+            break;
+        }
+        if max_frames > 0 && published >= max_frames {
+            ended = Some("max_frames reached".to_string());
+            break;
+        }
+        let t0 = mono_ns();
+        let sample = match publisher.loan_slice_uninit(w * h) {
+            Ok(s) => s,
+            Err(e) => {
+                dropped += 1;
+                next_seq += 1;
+                warn!("{stage}: no sample to loan ({e:?}); frame dropped");
+                continue;
+            }
+        };
+        // SAFETY: the sample lives in shared memory that iceoryx2 mapped and
+        // initialised; every byte is a valid u8 whatever it holds. The source
+        // overwrites the whole frame before it is sent.
+        let mut sample = unsafe { sample.assume_init() };
+        let pulled = source.pull(next_seq, sample.payload_mut());
+        match pulled {
+            Pull::Frame {
+                sequence,
+                copied: c,
+            } => {
+                let header = sample.user_header_mut();
+                *header = FrameHeader::gray8(cam.id, w as u32, h as u32, sequence, t0, wall_ns());
+                if discontinuity {
+                    header.flags |= FrameHeader::FLAG_DISCONTINUITY;
+                    discontinuity = false;
+                }
+                if let Err(e) = sample.send() {
+                    dropped += 1;
+                    warn!("{stage}: send failed: {e:?}");
+                } else {
+                    published += 1;
+                    copied += c;
+                    let _ = notifier.notify();
+                }
+                render_hist.record_ns(mono_ns() - t0);
+                next_seq = sequence + 1;
+                backoff_ms = cfg.capture.reopen_backoff_ms;
+            }
+            Pull::Skip { reason } => {
+                skipped += 1;
+                warn!("{stage}: frame skipped: {reason}");
+                next_seq += 1;
+            }
+            Pull::End { reason } => {
+                drop(sample);
+                if !cam.reopen {
+                    info!("{stage}: source ended: {reason}");
+                    ended = Some(reason);
+                    break;
+                }
+                warn!("{stage}: source ended: {reason}; reopening in {backoff_ms} ms");
+                loop {
+                    if node.wait(Duration::from_millis(backoff_ms)).is_err() {
+                        break 'outer;
+                    }
+                    backoff_ms = (backoff_ms * 2).min(cfg.capture.reopen_backoff_max_ms);
+                    match source.reopen() {
+                        Ok(()) => {
+                            reopens += 1;
+                            discontinuity = true;
+                            info!("{stage}: reopened {}", source.describe());
+                            break;
+                        }
+                        Err(e) => {
+                            warn!("{stage}: reopen failed: {e:#}; next try in {backoff_ms} ms")
+                        }
+                    }
+                }
+            }
+        }
+        if mono_ns() - last_flush > 1_000_000_000 {
+            last_flush = mono_ns();
+            flush(
+                &mut stats,
+                &run_dir,
+                &stage,
+                &render_hist,
+                [published, dropped, skipped, copied, reopens],
+            );
+        }
+    }
+    flush(
+        &mut stats,
+        &run_dir,
+        &stage,
+        &render_hist,
+        [published, dropped, skipped, copied, reopens],
+    );
+    if let Some(reason) = ended {
+        stats.note("ended", reason);
+        let _ = stats.save(&run_dir.stats_dir());
+    }
+    info!("{stage}: published {published}, dropped {dropped}, skipped {skipped}");
+    Ok(())
+}
+
+fn flush(
+    stats: &mut StatsFile,
+    run_dir: &RunDir,
+    stage: &str,
+    hist: &LatencyHistogram,
+    [published, dropped, skipped, copied, reopens]: [u64; 5],
+) {
+    stats.set("frames_published", published);
+    stats.set("frames_dropped", dropped);
+    stats.set("frames_skipped", skipped);
+    stats.set("frame_bytes_copied", copied);
+    stats.set("reopens", reopens);
+    if let Err(e) = stats.save(&run_dir.stats_dir()) {
+        warn!("{stage}: cannot write stats: {e}");
+    }
+    if let Err(e) = hist.save(&run_dir.hist_dir(), stage) {
+        warn!("{stage}: cannot write histogram: {e}");
+    }
+}

@@ -1,0 +1,502 @@
+//! Frame sources of the capture stage. Each writes one frame straight into the
+//! caller's buffer (the loaned shared-memory sample).
+
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdout, Command, Stdio};
+
+use anyhow::{bail, Context, Result};
+use skywatch_runtime::{CameraConfig, Pace, PipelineConfig};
+use skywatch_sim::{CameraRenderer, Scene};
+
+/// What a source produced.
+#[derive(Debug, PartialEq, Eq)]
+pub enum Pull {
+    /// A frame was written; `copied` bytes went through an intermediate buffer.
+    Frame { sequence: u64, copied: u64 },
+    /// The frame could not be produced (corrupt file, wrong size); skip it.
+    Skip { reason: String },
+    /// The source ended.
+    End { reason: String },
+}
+
+/// A camera's frame source.
+pub trait FrameSource {
+    fn width(&self) -> usize;
+    fn height(&self) -> usize;
+    fn fps(&self) -> f64;
+    /// Whether the stage should pace frames itself (sim, images, paced files).
+    fn self_paced(&self) -> bool;
+    /// Writes the next frame (`sequence` is the frame number the stage wants for
+    /// clock-driven sources) into `out` (`width * height` bytes).
+    fn pull(&mut self, sequence: u64, out: &mut [u8]) -> Pull;
+    /// Reopens after an end (streams); false when impossible.
+    fn reopen(&mut self) -> Result<()>;
+    fn describe(&self) -> String;
+}
+
+/// The synthetic scene: renders frame `sequence` of the camera.
+pub struct SimSource {
+    renderer: CameraRenderer,
+    fps: f64,
+    camera: u32,
+}
+
+impl SimSource {
+    pub fn new(cfg: &PipelineConfig, camera: u32) -> Result<Self> {
+        let scene = Scene::new(&cfg.scene).context("scene")?;
+        let renderer = CameraRenderer::new(&scene, camera as usize).with_context(|| {
+            format!(
+                "camera {camera} is not in the scene (scene.cameras = {})",
+                cfg.scene.cameras
+            )
+        })?;
+        Ok(Self {
+            renderer,
+            fps: cfg.scene.fps,
+            camera,
+        })
+    }
+}
+
+impl FrameSource for SimSource {
+    fn width(&self) -> usize {
+        self.renderer.width()
+    }
+    fn height(&self) -> usize {
+        self.renderer.height()
+    }
+    fn fps(&self) -> f64 {
+        self.fps
+    }
+    fn self_paced(&self) -> bool {
+        true
+    }
+    fn pull(&mut self, sequence: u64, out: &mut [u8]) -> Pull {
+        let w = self.renderer.width();
+        if self.renderer.render(sequence, out, w) {
+            Pull::Frame {
+                sequence,
+                copied: 0,
+            }
+        } else {
+            Pull::Skip {
+                reason: "buffer too small".into(),
+            }
+        }
+    }
+    fn reopen(&mut self) -> Result<()> {
+        Ok(())
+    }
+    fn describe(&self) -> String {
+        format!("sim camera {}", self.camera)
+    }
+}
+
+/// Size and rate of a video as ffprobe reports it.
+pub fn probe_video(ffprobe: &str, path: &str) -> Result<(usize, usize, f64)> {
+    let out = Command::new(ffprobe)
+        .args([
+            "-v",
+            "error",
+            "-select_streams",
+            "v:0",
+            "-show_entries",
+            "stream=width,height,avg_frame_rate,r_frame_rate",
+            "-of",
+            "default=noprint_wrappers=1",
+        ])
+        .arg(path)
+        .stdin(Stdio::null())
+        .output()
+        .with_context(|| {
+            format!("running {ffprobe} (is ffmpeg installed? ./launch/skywatch setup installs it)")
+        })?;
+    if !out.status.success() {
+        bail!(
+            "{path}: ffprobe failed: {}",
+            String::from_utf8_lossy(&out.stderr).trim()
+        );
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    let mut w = 0;
+    let mut h = 0;
+    let mut fps = 0.0;
+    for line in text.lines() {
+        let Some((k, v)) = line.split_once('=') else {
+            continue;
+        };
+        match k {
+            "width" => w = v.trim().parse().unwrap_or(0),
+            "height" => h = v.trim().parse().unwrap_or(0),
+            "avg_frame_rate" | "r_frame_rate" if fps == 0.0 => {
+                if let Some((a, b)) = v.trim().split_once('/') {
+                    let (a, b): (f64, f64) = (a.parse().unwrap_or(0.0), b.parse().unwrap_or(0.0));
+                    if a > 0.0 && b > 0.0 {
+                        fps = a / b;
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+    if w == 0 || h == 0 || w > 8192 || h > 8192 {
+        bail!("{path}: no usable video stream (size {w}x{h})");
+    }
+    if !(fps > 0.0 && fps <= 240.0) {
+        fps = 30.0;
+    }
+    Ok((w, h, fps))
+}
+
+/// A video file, stream URL or V4L2 device through an `ffmpeg` child writing raw
+/// gray frames to its stdout; frames are read straight into the sample.
+pub struct VideoSource {
+    path: String,
+    ffmpeg: String,
+    width: usize,
+    height: usize,
+    fps: f64,
+    pace: Pace,
+    child: Option<Child>,
+    stdout: Option<ChildStdout>,
+    next_sequence: u64,
+    is_file: bool,
+}
+
+impl VideoSource {
+    pub fn open(cfg: &PipelineConfig, cam: &CameraConfig) -> Result<Self> {
+        let path = cam.path.clone().context("video source needs a path")?;
+        let is_file = !path.contains("://") && !path.starts_with("/dev/");
+        if is_file && !Path::new(&path).is_file() {
+            bail!("{path}: no such video file");
+        }
+        let (width, height, fps) = probe_video(&cfg.capture.ffprobe, &path)?;
+        let mut s = Self {
+            path,
+            ffmpeg: cfg.capture.ffmpeg.clone(),
+            width,
+            height,
+            fps,
+            pace: cam.pace,
+            child: None,
+            stdout: None,
+            next_sequence: 0,
+            is_file,
+        };
+        s.spawn()?;
+        Ok(s)
+    }
+
+    fn spawn(&mut self) -> Result<()> {
+        self.kill();
+        let mut cmd = Command::new(&self.ffmpeg);
+        cmd.args(["-nostdin", "-hide_banner", "-loglevel", "error"]);
+        if self.is_file && self.pace == Pace::Source {
+            cmd.arg("-re");
+        }
+        if self.path.starts_with("rtsp://") {
+            cmd.args(["-rtsp_transport", "tcp"]);
+        }
+        if self.path.starts_with("/dev/video") {
+            cmd.args(["-f", "v4l2"]);
+        }
+        // The path is one argument; no shell ever sees it.
+        cmd.arg("-i").arg(&self.path);
+        cmd.args([
+            "-an",
+            "-vf",
+            &format!("scale={}:{},format=gray", self.width, self.height),
+            "-f",
+            "rawvideo",
+            "-pix_fmt",
+            "gray",
+            "pipe:1",
+        ]);
+        cmd.stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit());
+        let mut child = cmd
+            .spawn()
+            .with_context(|| format!("starting {} for {}", self.ffmpeg, self.path))?;
+        self.stdout = child.stdout.take();
+        self.child = Some(child);
+        Ok(())
+    }
+
+    fn kill(&mut self) {
+        self.stdout = None;
+        if let Some(mut c) = self.child.take() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+
+    fn finish_reason(&mut self, what: &str) -> String {
+        let status = self.child.as_mut().and_then(|c| c.wait().ok());
+        self.stdout = None;
+        self.child = None;
+        match status {
+            Some(s) if s.success() => format!("{}: {what}", self.path),
+            Some(s) => format!("{}: {what} (ffmpeg exited with {s})", self.path),
+            None => format!("{}: {what}", self.path),
+        }
+    }
+}
+
+impl Drop for VideoSource {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+impl FrameSource for VideoSource {
+    fn width(&self) -> usize {
+        self.width
+    }
+    fn height(&self) -> usize {
+        self.height
+    }
+    fn fps(&self) -> f64 {
+        self.fps
+    }
+    fn self_paced(&self) -> bool {
+        false
+    }
+    fn pull(&mut self, _sequence: u64, out: &mut [u8]) -> Pull {
+        let Some(stdout) = self.stdout.as_mut() else {
+            return Pull::End {
+                reason: format!("{}: not open", self.path),
+            };
+        };
+        let n = self.width * self.height;
+        let mut filled = 0;
+        while filled < n {
+            match stdout.read(&mut out[filled..n]) {
+                Ok(0) => break,
+                Ok(k) => filled += k,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                Err(e) => {
+                    return Pull::End {
+                        reason: self.finish_reason(&format!("read error {e}")),
+                    }
+                }
+            }
+        }
+        if filled == 0 {
+            return Pull::End {
+                reason: self.finish_reason("end of stream"),
+            };
+        }
+        if filled < n {
+            return Pull::End {
+                reason: self.finish_reason(&format!("truncated frame ({filled} of {n} bytes)")),
+            };
+        }
+        let sequence = self.next_sequence;
+        self.next_sequence += 1;
+        Pull::Frame {
+            sequence,
+            copied: 0,
+        }
+    }
+    fn reopen(&mut self) -> Result<()> {
+        self.spawn()
+    }
+    fn describe(&self) -> String {
+        format!(
+            "video {} ({}x{} @ {:.2} fps)",
+            self.path, self.width, self.height, self.fps
+        )
+    }
+}
+
+/// A folder of PNG/JPEG frames in name order. The decoder writes into its own
+/// buffer; the frame is then copied once into the sample (counted).
+pub struct ImagesSource {
+    dir: String,
+    files: Vec<PathBuf>,
+    index: usize,
+    width: usize,
+    height: usize,
+    fps: f64,
+    pace: Pace,
+}
+
+impl ImagesSource {
+    pub fn open(cam: &CameraConfig) -> Result<Self> {
+        let dir = cam.path.clone().context("images source needs a path")?;
+        let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+            .with_context(|| format!("{dir}: cannot read image folder"))?
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| {
+                matches!(
+                    p.extension()
+                        .and_then(|e| e.to_str())
+                        .map(|e| e.to_ascii_lowercase())
+                        .as_deref(),
+                    Some("png" | "jpg" | "jpeg")
+                )
+            })
+            .collect();
+        files.sort();
+        // The first decodable image fixes the frame size.
+        let mut size = None;
+        for f in &files {
+            if let Ok(img) = image::open(f) {
+                size = Some((img.width() as usize, img.height() as usize));
+                break;
+            }
+        }
+        let Some((width, height)) = size else {
+            bail!("{dir}: no decodable PNG/JPEG image");
+        };
+        if width > 8192 || height > 8192 {
+            bail!("{dir}: images of {width}x{height} are too large");
+        }
+        Ok(Self {
+            dir,
+            files,
+            index: 0,
+            width,
+            height,
+            fps: cam.fps,
+            pace: cam.pace,
+        })
+    }
+}
+
+impl FrameSource for ImagesSource {
+    fn width(&self) -> usize {
+        self.width
+    }
+    fn height(&self) -> usize {
+        self.height
+    }
+    fn fps(&self) -> f64 {
+        self.fps
+    }
+    fn self_paced(&self) -> bool {
+        self.pace == Pace::Source
+    }
+    fn pull(&mut self, _sequence: u64, out: &mut [u8]) -> Pull {
+        let Some(path) = self.files.get(self.index).cloned() else {
+            return Pull::End {
+                reason: format!("{}: last image", self.dir),
+            };
+        };
+        let sequence = self.index as u64;
+        self.index += 1;
+        let img = match image::open(&path) {
+            Ok(i) => i.into_luma8(),
+            Err(e) => {
+                return Pull::Skip {
+                    reason: format!("{}: {e}", path.display()),
+                }
+            }
+        };
+        if img.width() as usize != self.width || img.height() as usize != self.height {
+            return Pull::Skip {
+                reason: format!(
+                    "{}: {}x{} differs from the folder's {}x{}",
+                    path.display(),
+                    img.width(),
+                    img.height(),
+                    self.width,
+                    self.height
+                ),
+            };
+        }
+        let n = self.width * self.height;
+        out[..n].copy_from_slice(img.as_raw());
+        Pull::Frame {
+            sequence,
+            copied: n as u64,
+        }
+    }
+    fn reopen(&mut self) -> Result<()> {
+        self.index = 0;
+        Ok(())
+    }
+    fn describe(&self) -> String {
+        format!(
+            "images {} ({} files, {}x{})",
+            self.dir,
+            self.files.len(),
+            self.width,
+            self.height
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cam(path: &str) -> CameraConfig {
+        CameraConfig {
+            id: 0,
+            source: skywatch_runtime::SourceKind::Images,
+            path: Some(path.into()),
+            pace: Pace::Fast,
+            fps: 30.0,
+            reopen: false,
+            gt: None,
+        }
+    }
+
+    #[test]
+    fn image_folder_with_a_broken_and_a_wrong_sized_image_skips_them_with_their_names() {
+        let dir = std::env::temp_dir().join(format!("skyw-img-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        image::GrayImage::from_pixel(8, 6, image::Luma([9]))
+            .save(dir.join("a.png"))
+            .unwrap();
+        std::fs::write(dir.join("b.png"), b"not a png").unwrap();
+        image::GrayImage::from_pixel(4, 4, image::Luma([9]))
+            .save(dir.join("c.png"))
+            .unwrap();
+        image::GrayImage::from_pixel(8, 6, image::Luma([200]))
+            .save(dir.join("d.png"))
+            .unwrap();
+        let mut s = ImagesSource::open(&cam(dir.to_str().unwrap())).unwrap();
+        assert_eq!((s.width(), s.height()), (8, 6));
+        let mut buf = vec![0u8; 48];
+        assert_eq!(
+            s.pull(0, &mut buf),
+            Pull::Frame {
+                sequence: 0,
+                copied: 48
+            }
+        );
+        assert!(matches!(s.pull(0, &mut buf), Pull::Skip { reason } if reason.contains("b.png")));
+        assert!(
+            matches!(s.pull(0, &mut buf), Pull::Skip { reason } if reason.contains("c.png") && reason.contains("4x4"))
+        );
+        assert_eq!(
+            s.pull(0, &mut buf),
+            Pull::Frame {
+                sequence: 3,
+                copied: 48
+            }
+        );
+        assert_eq!(buf[0], 200);
+        assert!(matches!(s.pull(0, &mut buf), Pull::End { .. }));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn missing_image_folder_or_video_file_is_a_clear_error() {
+        let e = ImagesSource::open(&cam("/nonexistent/frames"))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(e.contains("/nonexistent/frames"), "{e}");
+        let cfg = PipelineConfig::default();
+        let mut c = cam("/nonexistent/video.mp4");
+        c.source = skywatch_runtime::SourceKind::Video;
+        let e = VideoSource::open(&cfg, &c).err().unwrap().to_string();
+        assert!(e.contains("/nonexistent/video.mp4"), "{e}");
+    }
+}

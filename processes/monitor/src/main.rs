@@ -1,0 +1,258 @@
+//! `monitor`: one. Subscribes to the track batches of every camera (one WaitSet),
+//! validates them and writes the run's outputs: per-camera MOTChallenge result
+//! files (`mot/cam<N>.txt`, confirmed tracks matched in the frame) and the
+//! JSON-lines event log (`events.jsonl`). It records the age of each batch at
+//! arrival (capture → monitor).
+//!
+//! Files are opened in append mode and flushed every second and at exit, so a
+//! restarted monitor continues them and a crash loses at most one second.
+
+use std::collections::{HashMap, HashSet};
+use std::fs::{File, OpenOptions};
+use std::io::{BufWriter, Write};
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use iceoryx2::prelude::*;
+use skywatch_contract::{
+    open_event, open_tracks, validate_tracks, Delivery, Ipc, Names, TrackLifecycle,
+};
+use skywatch_runtime::{
+    create_node, die_with_parent, init_logging, mono_ns, wall_ns, LatencyHistogram, RunDir,
+    StageArgs, StatsFile,
+};
+use tracing::{error, info, warn};
+
+#[derive(Debug, Parser)]
+#[command(about = "skywatch monitor stage: writes MOT results and the event log")]
+struct Cli {
+    #[command(flatten)]
+    stage: StageArgs,
+}
+
+fn main() {
+    init_logging();
+    let cli = Cli::parse();
+    die_with_parent(cli.stage.parent_pid);
+    if let Err(e) = run(&cli) {
+        error!("monitor: {e:#}");
+        std::process::exit(2);
+    }
+}
+
+fn open_append(path: &std::path::Path) -> Result<BufWriter<File>> {
+    let f = OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+        .with_context(|| format!("opening {}", path.display()))?;
+    Ok(BufWriter::with_capacity(64 * 1024, f))
+}
+
+fn run(cli: &Cli) -> Result<()> {
+    let cfg = cli.stage.load_config()?;
+    let run_dir = RunDir::new(&cli.stage.run_dir);
+    let names = Names::new(&cli.stage.namespace)?;
+    let delivery = if cfg.pipeline.lossless {
+        Delivery::Lossless
+    } else {
+        Delivery::Live
+    };
+    let cameras: Vec<u32> = cfg.cameras().iter().map(|c| c.id).collect();
+    let node = create_node(&format!("skywatch-{}-monitor", names.namespace()))?;
+    let mut subs = Vec::new();
+    let mut listeners = Vec::new();
+    for &c in &cameras {
+        let svc = open_tracks(&node, &names, c, delivery)?;
+        subs.push(
+            svc.subscriber_builder()
+                .create()
+                .map_err(|e| anyhow::anyhow!("monitor: subscriber cam {c}: {e:?}"))?,
+        );
+        let ev = open_event(&node, &names.tracks(c))?;
+        listeners.push(
+            ev.listener_builder()
+                .create()
+                .map_err(|e| anyhow::anyhow!("monitor: listener cam {c}: {e:?}"))?,
+        );
+    }
+    let mut out = Outputs {
+        mot: cameras
+            .iter()
+            .map(|&c| open_append(&run_dir.mot(c)))
+            .collect::<Result<_>>()?,
+        events: open_append(&run_dir.events())?,
+        age: LatencyHistogram::new("capture_to_monitor"),
+        seen: HashSet::new(),
+        batches: HashMap::new(),
+        lines: 0,
+        bad: 0,
+        period_ns: (1e9 / cfg.scene.fps) as u64,
+    };
+    writeln!(
+        out.events,
+        "{{\"wall_ns\":{},\"event\":\"monitor_started\",\"generation\":{}}}",
+        wall_ns(),
+        cli.stage.generation
+    )?;
+    let mut stats = StatsFile::new("monitor", cli.stage.generation);
+    // The first stats file tells the launcher this stage is connected.
+    out.checkpoint(&mut stats, &run_dir);
+
+    let waitset = WaitSetBuilder::new()
+        .create::<Ipc>()
+        .map_err(|e| anyhow::anyhow!("monitor: waitset: {e:?}"))?;
+    let guards = listeners
+        .iter()
+        .map(|l| waitset.attach_notification(l))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| anyhow::anyhow!("monitor: attach: {e:?}"))?;
+    let tick = waitset
+        .attach_interval(Duration::from_secs(1))
+        .map_err(|e| anyhow::anyhow!("monitor: interval: {e:?}"))?;
+    let mut io_error: Option<std::io::Error> = None;
+
+    let on_event = |id: WaitSetAttachmentId<Ipc>| {
+        for (k, g) in guards.iter().enumerate() {
+            if id.has_event_from(g) {
+                let _ = listeners[k].try_wait(|_| {});
+                if let Err(e) = out.drain(k, cameras[k], &subs[k]) {
+                    io_error = Some(e);
+                    return CallbackProgression::Stop;
+                }
+            }
+        }
+        if id.has_event_from(&tick) {
+            out.checkpoint(&mut stats, &run_dir);
+        }
+        CallbackProgression::Continue
+    };
+    let result = waitset.wait_and_process(on_event);
+    // Drain what arrived before the stop, then flush everything.
+    for k in 0..cameras.len() {
+        if let Err(e) = out.drain(k, cameras[k], &subs[k]) {
+            io_error.get_or_insert(e);
+        }
+    }
+    writeln!(
+        out.events,
+        "{{\"wall_ns\":{},\"event\":\"monitor_stopped\"}}",
+        wall_ns()
+    )?;
+    out.checkpoint(&mut stats, &run_dir);
+    if let Some(e) = io_error {
+        return Err(e).context("monitor: writing outputs");
+    }
+    if let Err(e) = result {
+        warn!("monitor: waitset ended: {e:?}");
+    }
+    let (lines, bad) = (out.lines, out.bad);
+    info!("monitor: {lines} result lines, {bad} rejected batches");
+    Ok(())
+}
+
+type TrackSubscriber =
+    iceoryx2::port::subscriber::Subscriber<Ipc, skywatch_contract::TrackBatch, ()>;
+
+struct Outputs {
+    mot: Vec<BufWriter<File>>,
+    events: BufWriter<File>,
+    age: LatencyHistogram,
+    seen: HashSet<(u32, u64)>,
+    batches: HashMap<u32, u64>,
+    lines: u64,
+    bad: u64,
+    period_ns: u64,
+}
+
+impl Outputs {
+    /// Writes every pending batch of camera slot `k`.
+    fn drain(&mut self, k: usize, camera: u32, sub: &TrackSubscriber) -> std::io::Result<()> {
+        loop {
+            let sample = match sub.receive() {
+                Ok(Some(s)) => s,
+                Ok(None) => break,
+                Err(e) => {
+                    warn!("monitor: receive cam {camera}: {e:?}");
+                    break;
+                }
+            };
+            let batch = sample.payload();
+            let tracks = match validate_tracks(batch) {
+                Ok(t) => t,
+                Err(e) => {
+                    self.bad += 1;
+                    warn!("monitor: track batch of camera {camera} rejected: {e}");
+                    continue;
+                }
+            };
+            if batch.camera != camera {
+                self.bad += 1;
+                warn!(
+                    "monitor: batch on camera {camera}'s service claims camera {}",
+                    batch.camera
+                );
+                continue;
+            }
+            *self.batches.entry(camera).or_default() += 1;
+            self.age.record_ns_corrected(
+                mono_ns().saturating_sub(batch.capture_mono_ns),
+                self.period_ns,
+            );
+            for t in tracks {
+                if t.state != TrackLifecycle::Confirmed as u32 || t.missed != 0 {
+                    continue;
+                }
+                writeln!(
+                    self.mot[k],
+                    "{},{},{:.2},{:.2},{:.2},{:.2},{:.3},-1,-1,-1",
+                    batch.sequence + 1,
+                    t.local_id,
+                    t.x,
+                    t.y,
+                    t.w,
+                    t.h,
+                    t.score
+                )?;
+                self.lines += 1;
+                if self.seen.insert((camera, t.local_id)) {
+                    writeln!(
+                        self.events,
+                        "{{\"wall_ns\":{},\"event\":\"track_confirmed\",\"camera\":{},\"local_id\":{},\"frame\":{},\"x\":{:.1},\"y\":{:.1}}}",
+                        batch.wall_ns,
+                        camera,
+                        t.local_id,
+                        batch.sequence + 1,
+                        t.x + t.w / 2.0,
+                        t.y + t.h / 2.0
+                    )?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Flushes the files and writes counters and the histogram.
+    fn checkpoint(&mut self, stats: &mut StatsFile, run_dir: &RunDir) {
+        for m in self.mot.iter_mut() {
+            if let Err(e) = m.flush() {
+                warn!("monitor: flushing results: {e}");
+            }
+        }
+        if let Err(e) = self.events.flush() {
+            warn!("monitor: flushing events: {e}");
+        }
+        stats.set("result_lines", self.lines);
+        stats.set("bad_batches", self.bad);
+        for (c, n) in &self.batches {
+            stats.set(&format!("batches_cam{c}"), *n);
+        }
+        if let Err(e) = stats.save(&run_dir.stats_dir()) {
+            warn!("monitor: stats: {e}");
+        }
+        if let Err(e) = self.age.save(&run_dir.hist_dir(), "monitor") {
+            warn!("monitor: histogram: {e}");
+        }
+    }
+}

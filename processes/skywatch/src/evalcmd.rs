@@ -1,0 +1,351 @@
+//! `skywatch eval ...`: metrics of result files, and the Halmstad evaluation that
+//! runs the real capture (video source) and tracker processes over each video.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use clap::Subcommand;
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::Serialize;
+use skywatch_eval::{
+    mot_metrics, pack_frame, pack_id, read_mot, track_metrics, MotMetrics, MotRow, TrackMetrics,
+    TrackThresholds,
+};
+use skywatch_runtime::{CameraConfig, Pace, PipelineConfig, RunDir, SourceKind};
+
+use crate::supervisor;
+
+#[derive(Debug, Subcommand)]
+pub enum EvalCmd {
+    /// MOTChallenge metrics of one result file against ground truth.
+    Mot {
+        /// Ground truth (frame,id,x,y,w,h,conf,class,vis).
+        #[arg(long)]
+        gt: PathBuf,
+        /// Results (frame,id,x,y,w,h,conf,...).
+        #[arg(long)]
+        res: PathBuf,
+        /// IoU threshold of CLEAR and ID metrics.
+        #[arg(long, default_value_t = 0.5)]
+        iou: f64,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Run capture + tracker over every video of a Halmstad-style folder
+    /// (videos/*.mp4 + gt/*.txt) and report per class and overall.
+    Halmstad {
+        /// Folder with videos/ and gt/.
+        #[arg(long)]
+        data: PathBuf,
+        /// Pipeline configuration for detector and tracker settings (the camera
+        /// list is replaced by each video).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Only videos whose name contains this (e.g. DRONE).
+        #[arg(long)]
+        filter: Option<String>,
+        /// Split of the videos by number: all, dev (numbers not divisible by 4) or
+        /// val (divisible by 4).
+        #[arg(long, default_value = "all")]
+        split: String,
+        /// At most this many videos (after filter and split).
+        #[arg(long)]
+        limit: Option<usize>,
+        /// Folder of the run folders.
+        #[arg(long, default_value = "runs")]
+        runs_dir: PathBuf,
+        /// Print one row per video.
+        #[arg(long)]
+        per_video: bool,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Debug, Serialize)]
+struct Figures {
+    #[serde(flatten)]
+    mot: MotMetrics,
+    #[serde(flatten)]
+    tracks: TrackMetrics,
+}
+
+fn figures(gt: &[MotRow], res: &[MotRow], iou: f64) -> Figures {
+    Figures {
+        mot: mot_metrics(gt, res, iou),
+        tracks: track_metrics(gt, res, TrackThresholds::default()),
+    }
+}
+
+pub fn eval(cmd: EvalCmd) -> Result<i32> {
+    match cmd {
+        EvalCmd::Mot { gt, res, iou, json } => {
+            let g = read_mot(&gt, true)?;
+            let r = read_mot(&res, false)?;
+            let f = figures(&g, &r, iou);
+            if json {
+                println!("{}", serde_json::to_string_pretty(&f)?);
+            } else {
+                print_figures_header();
+                print_figures_row(&gt.display().to_string(), &f);
+            }
+            Ok(0)
+        }
+        EvalCmd::Halmstad {
+            data,
+            config,
+            filter,
+            split,
+            limit,
+            runs_dir,
+            per_video,
+            json,
+        } => halmstad(
+            &data,
+            config.as_deref(),
+            filter.as_deref(),
+            &split,
+            limit,
+            &runs_dir,
+            per_video,
+            json,
+        ),
+    }
+}
+
+fn print_figures_header() {
+    println!(
+        "{:<22} {:>6} {:>6} {:>6} {:>6} {:>6} {:>5} {:>6} {:>6} | {:>4} {:>6} {:>5} {:>5} {:>6} {:>5} {:>5} {:>6}",
+        "", "IDF1", "IDP", "IDR", "MOTA", "MOTP", "IDSW", "FP", "FN", "GT", "TP%", "TF", "CT", "TME", "TC", "TCM", "false"
+    );
+}
+
+fn print_figures_row(name: &str, f: &Figures) {
+    let m = &f.mot;
+    let t = &f.tracks;
+    println!(
+        "{:<22} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>5} {:>6} {:>6} | {:>4} {:>6.1} {:>5.2} {:>5.2} {:>6.1} {:>5.2} {:>5.2} {:>6}",
+        name, m.idf1, m.idp, m.idr, m.mota, m.motp, m.idsw, m.fp, m.fn_, t.gt_tracks,
+        t.tp_tracks_pct, t.tf, t.ct, t.tme, t.tc, t.tcm, t.false_tracks
+    );
+}
+
+/// Video number of `V_<CLASS>_<NNN>`.
+fn video_number(stem: &str) -> Option<u32> {
+    stem.rsplit('_').next()?.parse().ok()
+}
+
+/// Split membership by video number.
+pub fn in_split(stem: &str, split: &str) -> Result<bool> {
+    let n = video_number(stem).unwrap_or(0);
+    Ok(match split {
+        "all" => true,
+        "dev" => !n.is_multiple_of(4),
+        "val" => n.is_multiple_of(4),
+        other => bail!("--split {other}: expected all, dev or val"),
+    })
+}
+
+fn class_of(stem: &str) -> String {
+    stem.split('_')
+        .nth(1)
+        .unwrap_or("UNKNOWN")
+        .to_ascii_lowercase()
+}
+
+#[derive(Debug, Serialize)]
+struct VideoResult {
+    video: String,
+    class: String,
+    frames: u64,
+    frames_dropped: u64,
+    #[serde(flatten)]
+    figures: Figures,
+}
+
+#[allow(clippy::too_many_arguments)]
+fn halmstad(
+    data: &Path,
+    config: Option<&Path>,
+    filter: Option<&str>,
+    split: &str,
+    limit: Option<usize>,
+    runs_dir: &Path,
+    per_video: bool,
+    json: bool,
+) -> Result<i32> {
+    let videos_dir = data.join("videos");
+    let gt_dir = data.join("gt");
+    let mut videos: Vec<PathBuf> = std::fs::read_dir(&videos_dir)
+        .with_context(|| format!("{}: cannot read videos folder", videos_dir.display()))?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().and_then(|e| e.to_str()) == Some("mp4"))
+        .collect();
+    videos.sort();
+    let mut selected = Vec::new();
+    for v in videos {
+        let stem = v
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .unwrap_or("")
+            .to_string();
+        if filter.is_some_and(|f| !stem.contains(f)) || !in_split(&stem, split)? {
+            continue;
+        }
+        let gt = gt_dir.join(format!("{stem}.txt"));
+        if !gt.is_file() {
+            eprintln!(
+                "skywatch: {}: no ground truth {}, skipped",
+                v.display(),
+                gt.display()
+            );
+            continue;
+        }
+        selected.push((stem, v, gt));
+    }
+    if let Some(l) = limit {
+        selected.truncate(l);
+    }
+    if selected.is_empty() {
+        bail!("{}: no video with ground truth selected", data.display());
+    }
+    let base = match config {
+        Some(p) => PipelineConfig::load(p)?,
+        None => PipelineConfig::default(),
+    };
+    let eval_dir = runs_dir.join(crate::run_id("eval-halmstad"));
+    std::fs::create_dir_all(&eval_dir)
+        .with_context(|| format!("creating {}", eval_dir.display()))?;
+    let bin_dir = crate::bin_dir()?;
+    let bar = ProgressBar::new(selected.len() as u64);
+    bar.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} videos  {elapsed} (eta {eta})  {msg}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let mut results = Vec::new();
+    let mut pooled_gt: BTreeMap<String, Vec<MotRow>> = BTreeMap::new();
+    let mut pooled_res: BTreeMap<String, Vec<MotRow>> = BTreeMap::new();
+    for (i, (stem, video, gt_path)) in selected.iter().enumerate() {
+        if supervisor::stop_requested() {
+            break;
+        }
+        bar.set_message(stem.clone());
+        let mut cfg = base.clone();
+        cfg.pipeline.name = "halmstad".into();
+        cfg.pipeline.seconds = 0.0;
+        cfg.pipeline.lossless = true;
+        cfg.pipeline.max_frames = 0;
+        cfg.camera = vec![CameraConfig {
+            id: 0,
+            source: SourceKind::Video,
+            path: Some(video.display().to_string()),
+            pace: Pace::Fast,
+            fps: 30.0,
+            reopen: false,
+            gt: Some(gt_path.display().to_string()),
+        }];
+        cfg.validate("halmstad evaluation")?;
+        let run_dir = eval_dir.join(stem);
+        let opts = supervisor::RunOptions {
+            run_dir: run_dir.clone(),
+            namespace: supervisor::namespace_for("eval"),
+            bin_dir: bin_dir.clone(),
+            quiet: true,
+        };
+        let outcome = supervisor::run_pipeline(&cfg, &opts)?;
+        let s = crate::summary::summarise(&cfg, &RunDir::new(&run_dir), &outcome)?;
+        let gt = read_mot(gt_path, true)?;
+        let res = read_mot(&RunDir::new(&run_dir).mot(0), false).unwrap_or_default();
+        let class = class_of(stem);
+        for key in [class.clone(), "all".to_string()] {
+            pooled_gt
+                .entry(key.clone())
+                .or_default()
+                .extend(gt.iter().map(|r| MotRow {
+                    frame: pack_frame(i as u32, r.frame),
+                    id: pack_id(i as u32, r.id),
+                    ..*r
+                }));
+            pooled_res
+                .entry(key)
+                .or_default()
+                .extend(res.iter().map(|r| MotRow {
+                    frame: pack_frame(i as u32, r.frame),
+                    id: pack_id(i as u32, r.id),
+                    ..*r
+                }));
+        }
+        let cam = &s.cameras[0];
+        results.push(VideoResult {
+            video: stem.clone(),
+            class,
+            frames: cam.frames_processed,
+            frames_dropped: cam.frames_dropped,
+            figures: figures(&gt, &res, 0.5),
+        });
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let mut pooled = BTreeMap::new();
+    for (k, gt) in &pooled_gt {
+        let res = pooled_res.get(k).map(Vec::as_slice).unwrap_or(&[]);
+        let videos = results
+            .iter()
+            .filter(|r| k == "all" || &r.class == k)
+            .count();
+        let f = figures(gt, res, 0.5);
+        let false_per_video = f.tracks.false_tracks as f64 / videos.max(1) as f64;
+        pooled.insert(k.clone(), (videos, f, false_per_video));
+    }
+    #[derive(Serialize)]
+    struct Report<'a> {
+        data: String,
+        split: &'a str,
+        videos: &'a [VideoResult],
+        pooled: BTreeMap<String, serde_json::Value>,
+        run_folder: String,
+    }
+    let report = Report {
+        data: data.display().to_string(),
+        split,
+        videos: &results,
+        pooled: pooled
+            .iter()
+            .map(|(k, (n, f, fpv))| {
+                let mut v = serde_json::to_value(f).unwrap_or_default();
+                if let Some(o) = v.as_object_mut() {
+                    o.insert("videos".into(), (*n).into());
+                    o.insert("false_tracks_per_video".into(), (*fpv).into());
+                }
+                (k.clone(), v)
+            })
+            .collect(),
+        run_folder: eval_dir.display().to_string(),
+    };
+    let text = serde_json::to_string_pretty(&report)?;
+    std::fs::write(eval_dir.join("report.json"), &text)?;
+    if json {
+        println!("{text}");
+        return Ok(0);
+    }
+    print_figures_header();
+    if per_video {
+        for r in &results {
+            print_figures_row(&r.video, &r.figures);
+        }
+        println!();
+    }
+    for (k, (n, f, fpv)) in &pooled {
+        print_figures_row(&format!("{k} ({n} videos)"), f);
+        let _ = fpv;
+    }
+    if let Some((n, _, fpv)) = pooled.get("all") {
+        println!("false tracks per video: {fpv:.2} over {n} videos (split {split})");
+    }
+    let dropped: u64 = results.iter().map(|r| r.frames_dropped).sum();
+    println!("frames dropped: {dropped} (lossless runs)");
+    println!("report: {}", eval_dir.join("report.json").display());
+    Ok(0)
+}

@@ -1,0 +1,163 @@
+//! `skywatch`: the launcher's supervisor and the evaluation commands.
+//!
+//! - `skywatch run CONFIG.toml [--seconds N] [--cameras N]`: starts every stage as
+//!   its own process, supervises them, stops them cleanly and writes the run
+//!   summary into `runs/<run-id>/` (with `runs/latest` pointing at it).
+//! - `skywatch eval mot --gt GT.txt --res RES.txt [--json]`
+//! - `skywatch eval halmstad --data DIR [--json]`
+//!
+//! `launch/skywatch` is the script users call; it builds what is missing and runs
+//! this binary.
+
+mod evalcmd;
+mod summary;
+mod supervisor;
+
+use std::path::PathBuf;
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+use skywatch_runtime::{init_logging, PipelineConfig, RunDir};
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "skywatch",
+    about = "skywatch: multi-camera sky surveillance pipeline",
+    version
+)]
+struct Cli {
+    #[command(subcommand)]
+    cmd: Cmd,
+}
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// Run a pipeline configuration.
+    Run(RunArgs),
+    /// Evaluate tracking results.
+    #[command(subcommand)]
+    Eval(evalcmd::EvalCmd),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct RunArgs {
+    /// Pipeline configuration (TOML).
+    config: PathBuf,
+    /// Run for this many seconds (overrides pipeline.seconds; 0 = until stopped).
+    #[arg(long)]
+    seconds: Option<f64>,
+    /// Number of synthetic cameras (overrides scene.cameras).
+    #[arg(long)]
+    cameras: Option<usize>,
+    /// Folder of the run folders (overrides pipeline.runs_dir).
+    #[arg(long)]
+    runs_dir: Option<PathBuf>,
+    /// Print the summary as JSON instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+fn main() {
+    init_logging();
+    supervisor::install_signal_handlers();
+    let cli = Cli::parse();
+    let result = match cli.cmd {
+        Cmd::Run(a) => run(a),
+        Cmd::Eval(e) => evalcmd::eval(e),
+    };
+    match result {
+        Ok(code) => std::process::exit(code),
+        Err(e) => {
+            eprintln!("skywatch: {e:#}");
+            std::process::exit(2);
+        }
+    }
+}
+
+/// Folder holding the stage binaries (next to this executable).
+pub fn bin_dir() -> Result<PathBuf> {
+    let exe = std::env::current_exe().context("locating the skywatch executable")?;
+    let dir = exe
+        .parent()
+        .context("executable has no folder")?
+        .to_path_buf();
+    for b in ["capture", "tracker", "monitor"] {
+        if !dir.join(b).exists() {
+            bail!(
+                "stage binary {} is missing (build with `cargo build --release` or run ./launch/skywatch)",
+                dir.join(b).display()
+            );
+        }
+    }
+    Ok(dir)
+}
+
+/// A run id: `<name>-<UTC date>-<time>-<pid>`.
+pub fn run_id(name: &str) -> String {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_secs())
+        .unwrap_or(0) as i64;
+    let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
+    // Civil date from days since 1970-01-01 (proleptic Gregorian).
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + if m <= 2 { 1 } else { 0 };
+    format!(
+        "{name}-{y:04}{m:02}{d:02}-{:02}{:02}{:02}-{}",
+        rem / 3600,
+        (rem / 60) % 60,
+        rem % 60,
+        std::process::id()
+    )
+}
+
+fn run(a: RunArgs) -> Result<i32> {
+    let mut cfg = PipelineConfig::load(&a.config)?;
+    if let Some(s) = a.seconds {
+        cfg.pipeline.seconds = s;
+    }
+    if let Some(c) = a.cameras {
+        cfg.scene.cameras = c;
+        if !cfg.camera.is_empty() {
+            bail!("--cameras only applies to synthetic configurations without [[camera]] entries");
+        }
+    }
+    if let Some(r) = a.runs_dir {
+        cfg.pipeline.runs_dir = r.display().to_string();
+    }
+    cfg.validate(&a.config.display().to_string())?;
+    let runs_dir = cfg.runs_dir();
+    let id = run_id(&cfg.pipeline.name);
+    let run_dir = runs_dir.join(&id);
+    let opts = supervisor::RunOptions {
+        run_dir: run_dir.clone(),
+        namespace: supervisor::namespace_for(&cfg.pipeline.name),
+        bin_dir: bin_dir()?,
+        quiet: a.json,
+    };
+    if !a.json {
+        eprintln!(
+            "skywatch: {} camera(s), {} s, run folder {}",
+            cfg.cameras().len(),
+            cfg.pipeline.seconds,
+            run_dir.display()
+        );
+    }
+    let outcome = supervisor::run_pipeline(&cfg, &opts)?;
+    supervisor::link_latest(&runs_dir, &run_dir);
+    let s = summary::summarise(&cfg, &RunDir::new(&run_dir), &outcome)?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&s)?);
+    } else {
+        print!("{}", summary::render_table(&s));
+        println!("summary: {}", run_dir.join("summary.json").display());
+    }
+    Ok(0)
+}

@@ -1,0 +1,374 @@
+//! The run summary: counters, merged latency histograms, accuracy against ground
+//! truth, written to `summary.json` and printed as a table.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+use skywatch_eval::{
+    mot::{read_mot, write_gt_line},
+    mot_metrics, track_metrics, MotRow, TrackThresholds,
+};
+use skywatch_runtime::stats::{merge_histograms, read_stats, Percentiles};
+use skywatch_runtime::{PipelineConfig, RunDir, SourceKind};
+use skywatch_sim::Scene;
+
+use crate::supervisor::RunOutcome;
+
+#[derive(Debug, Clone, Serialize, Default)]
+pub struct CameraSummary {
+    pub id: u32,
+    pub source: String,
+    pub frames_published: u64,
+    /// Frames lost anywhere between the source and the tracker (capture drops plus
+    /// sequence gaps the tracker saw).
+    pub frames_dropped: u64,
+    pub frames_processed: u64,
+    pub bad_frames: u64,
+    pub frame_bytes_copied_capture: u64,
+    pub frame_bytes_copied_tracker: u64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub idf1: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub idp: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub idr: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mota: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub motp: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub idsw: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fp: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    #[serde(rename = "fn")]
+    pub fn_: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tp_tracks_pct: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tf: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ct: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tme: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tc: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tcm: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gt_tracks: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub system_tracks: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub false_tracks: Option<u64>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ProcessSummary {
+    pub name: String,
+    pub pid: u32,
+    pub pids: Vec<u32>,
+    pub restarts: u32,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub failed: Option<String>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    pub run_id: String,
+    pub run_dir: String,
+    pub elapsed_s: f64,
+    pub budget_ms: f64,
+    /// capture → tracks p99 within the budget.
+    pub budget_ok: bool,
+    pub cameras: Vec<CameraSummary>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mean_idf1: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mean_mota: Option<f64>,
+    pub latency_ms: BTreeMap<String, Percentiles>,
+    /// Latency figures recorded with coordinated-omission correction (a stall
+    /// counts for every frame interval it covered).
+    pub latency_corrected: Vec<String>,
+    pub processes: Vec<ProcessSummary>,
+    pub stale_nodes_after: usize,
+}
+
+fn sum_key(stats: &[serde_json::Value], key: &str) -> u64 {
+    stats
+        .iter()
+        .filter_map(|v| v.get("counters")?.get(key)?.as_u64())
+        .sum()
+}
+
+/// Frame range [first, last] (0-based sequences) the trackers of a camera saw.
+fn tracker_range(stats: &[serde_json::Value]) -> Option<(u64, u64)> {
+    let mut range: Option<(u64, u64)> = None;
+    for v in stats {
+        let c = v.get("counters")?;
+        if c.get("has_frames").and_then(|x| x.as_u64()) != Some(1) {
+            continue;
+        }
+        let f = c.get("first_sequence")?.as_u64()?;
+        let l = c.get("last_sequence")?.as_u64()?;
+        range = Some(match range {
+            None => (f, l),
+            Some((a, b)) => (a.min(f), b.max(l)),
+        });
+    }
+    range
+}
+
+/// Writes the ground truth of synthetic camera `cam` for frames `range` (1-based
+/// frame numbers in the file) and returns it.
+fn write_sim_gt(scene: &Scene, cam: u32, range: (u64, u64), path: &Path) -> Result<Vec<MotRow>> {
+    let mut rows = Vec::new();
+    let mut f = std::io::BufWriter::new(
+        std::fs::File::create(path).with_context(|| format!("writing {}", path.display()))?,
+    );
+    for frame in range.0..=range.1 {
+        for b in scene.truth(cam as usize, frame) {
+            let row = MotRow {
+                frame: frame + 1,
+                id: b.id as u64,
+                x: b.x,
+                y: b.y,
+                w: b.w,
+                h: b.h,
+                conf: 1.0,
+                class: b.kind.mot_class() as i64,
+            };
+            write_gt_line(&mut f, &row)?;
+            rows.push(row);
+        }
+    }
+    f.flush()?;
+    Ok(rows)
+}
+
+/// Writes the 3D truth of the synthetic scene (camera-0 time line).
+fn write_truth3d(scene: &Scene, range: (u64, u64), path: &Path) -> Result<()> {
+    let mut f = std::io::BufWriter::new(std::fs::File::create(path)?);
+    writeln!(f, "time_s,id,class,x_m,y_m,z_m")?;
+    for frame in range.0..=range.1 {
+        let t = scene.time_of(0, frame);
+        for tg in &scene.targets {
+            if let Some((p, id)) = tg.state(t) {
+                writeln!(
+                    f,
+                    "{t:.4},{id},{},{:.3},{:.3},{:.3}",
+                    tg.kind.name(),
+                    p.x,
+                    p.y,
+                    p.z
+                )?;
+            }
+        }
+    }
+    f.flush()?;
+    Ok(())
+}
+
+/// Builds the summary of a finished run and writes `summary.json`.
+pub fn summarise(cfg: &PipelineConfig, run_dir: &RunDir, outcome: &RunOutcome) -> Result<Summary> {
+    let stats_dir = run_dir.stats_dir();
+    let scene = Scene::new(&cfg.scene).ok();
+    let mut cameras = Vec::new();
+    let mut sim_range_all: Option<(u64, u64)> = None;
+    for cam in cfg.cameras() {
+        let cap = read_stats(&stats_dir, &format!("capture-{}", cam.id));
+        let trk = read_stats(&stats_dir, &format!("tracker-{}", cam.id));
+        let mut cs = CameraSummary {
+            id: cam.id,
+            source: match cam.source {
+                SourceKind::Sim => "sim".to_string(),
+                SourceKind::Video => format!("video:{}", cam.path.clone().unwrap_or_default()),
+                SourceKind::Images => format!("images:{}", cam.path.clone().unwrap_or_default()),
+            },
+            frames_published: sum_key(&cap, "frames_published"),
+            frames_dropped: sum_key(&cap, "frames_dropped") + sum_key(&trk, "frames_missed"),
+            frames_processed: sum_key(&trk, "frames"),
+            bad_frames: sum_key(&trk, "bad_frames"),
+            frame_bytes_copied_capture: sum_key(&cap, "frame_bytes_copied"),
+            frame_bytes_copied_tracker: sum_key(&trk, "frame_bytes_copied"),
+            ..Default::default()
+        };
+        let range = tracker_range(&trk);
+        let gt: Option<Vec<MotRow>> = match (&cam.source, &cam.gt, &scene, range) {
+            (SourceKind::Sim, _, Some(scene), Some(range)) => {
+                sim_range_all = Some(match sim_range_all {
+                    None => range,
+                    Some((a, b)) => (a.min(range.0), b.max(range.1)),
+                });
+                Some(write_sim_gt(scene, cam.id, range, &run_dir.gt(cam.id))?)
+            }
+            (_, Some(path), _, _) => Some(read_mot(Path::new(path), true)?),
+            _ => None,
+        };
+        if let Some(gt) = gt {
+            let res = read_mot(&run_dir.mot(cam.id), false).unwrap_or_default();
+            let m = mot_metrics(&gt, &res, 0.5);
+            let t = track_metrics(&gt, &res, TrackThresholds::default());
+            cs.idf1 = Some(m.idf1);
+            cs.idp = Some(m.idp);
+            cs.idr = Some(m.idr);
+            cs.mota = Some(m.mota);
+            cs.motp = Some(m.motp);
+            cs.idsw = Some(m.idsw);
+            cs.fp = Some(m.fp);
+            cs.fn_ = Some(m.fn_);
+            cs.tp_tracks_pct = Some(t.tp_tracks_pct);
+            cs.tf = Some(t.tf);
+            cs.ct = Some(t.ct);
+            cs.tme = Some(t.tme);
+            cs.tc = Some(t.tc);
+            cs.tcm = Some(t.tcm);
+            cs.gt_tracks = Some(t.gt_tracks);
+            cs.system_tracks = Some(t.system_tracks);
+            cs.false_tracks = Some(t.false_tracks);
+        }
+        cameras.push(cs);
+    }
+    if let (Some(scene), Some(range)) = (&scene, sim_range_all) {
+        write_truth3d(scene, range, &run_dir.root.join("gt").join("truth3d.csv"))?;
+    }
+    let hist_dir = run_dir.hist_dir();
+    let mut latency_ms = BTreeMap::new();
+    for (key, prefix, metric) in [
+        ("capture_to_tracks", "tracker-", "capture_to_tracks"),
+        ("tracker_processing", "tracker-", "tracker_processing"),
+        ("detect", "tracker-", "detect"),
+        ("capture_to_monitor", "monitor", "capture_to_monitor"),
+        ("capture_write", "capture-", "capture_write"),
+    ] {
+        if let (Some(h), _) = merge_histograms(&hist_dir, prefix, metric) {
+            latency_ms.insert(key.to_string(), Percentiles::of(&h));
+        }
+    }
+    let budget_ms = cfg.pipeline.budget_ms;
+    let budget_ok = latency_ms
+        .get("capture_to_tracks")
+        .is_some_and(|p| p.count > 0 && p.p99 <= budget_ms);
+    let with_gt: Vec<&CameraSummary> = cameras.iter().filter(|c| c.idf1.is_some()).collect();
+    let mean = |f: fn(&CameraSummary) -> Option<f64>| {
+        (!with_gt.is_empty())
+            .then(|| with_gt.iter().filter_map(|c| f(c)).sum::<f64>() / with_gt.len() as f64)
+    };
+    let summary = Summary {
+        run_id: run_dir
+            .root
+            .file_name()
+            .map(|n| n.to_string_lossy().to_string())
+            .unwrap_or_default(),
+        run_dir: run_dir.root.display().to_string(),
+        elapsed_s: outcome.elapsed_s,
+        budget_ms,
+        budget_ok,
+        mean_idf1: mean(|c| c.idf1),
+        mean_mota: mean(|c| c.mota),
+        cameras,
+        latency_ms,
+        latency_corrected: vec!["capture_to_tracks".into(), "capture_to_monitor".into()],
+        processes: outcome
+            .stages
+            .iter()
+            .map(|s| ProcessSummary {
+                name: s.name.clone(),
+                pid: s.pids.last().copied().unwrap_or(0),
+                pids: s.pids.clone(),
+                restarts: s.restarts,
+                failed: s.failed.clone(),
+            })
+            .collect(),
+        stale_nodes_after: outcome.stale_nodes_after,
+    };
+    let text = serde_json::to_string_pretty(&summary)?;
+    skywatch_runtime::write_atomic(&run_dir.summary(), text.as_bytes())?;
+    Ok(summary)
+}
+
+fn opt(v: Option<f64>, digits: usize) -> String {
+    v.map(|x| format!("{x:.digits$}"))
+        .unwrap_or_else(|| "-".into())
+}
+
+/// The summary as a readable table.
+pub fn render_table(s: &Summary) -> String {
+    let mut out = String::new();
+    out.push_str(&format!("run {}  ({:.1} s)\n", s.run_dir, s.elapsed_s));
+    out.push_str(
+        "cam  published  dropped  processed   IDF1   MOTA  IDSW  GT-tracks TP%    TF    CT    TME    TC   TCM  false\n",
+    );
+    for c in &s.cameras {
+        out.push_str(&format!(
+            "{:>3}  {:>9}  {:>7}  {:>9}  {:>5}  {:>5}  {:>4}  {:>9}  {:>5}  {:>4}  {:>4}  {:>5}  {:>4}  {:>4}  {:>5}\n",
+            c.id,
+            c.frames_published,
+            c.frames_dropped,
+            c.frames_processed,
+            opt(c.idf1, 3),
+            opt(c.mota, 3),
+            c.idsw.map(|v| v.to_string()).unwrap_or("-".into()),
+            c.gt_tracks.map(|v| v.to_string()).unwrap_or("-".into()),
+            opt(c.tp_tracks_pct, 0),
+            opt(c.tf, 2),
+            opt(c.ct, 2),
+            opt(c.tme, 1),
+            opt(c.tc, 2),
+            opt(c.tcm, 2),
+            c.false_tracks.map(|v| v.to_string()).unwrap_or("-".into()),
+        ));
+    }
+    if let Some(m) = s.mean_idf1 {
+        out.push_str(&format!(
+            "mean IDF1 {m:.3}   mean MOTA {}\n",
+            opt(s.mean_mota, 3)
+        ));
+    }
+    out.push_str("latency (ms)            p50      p90      p99    p99.9      max    count\n");
+    for (k, p) in &s.latency_ms {
+        out.push_str(&format!(
+            "{:<20} {:>7.3}  {:>7.3}  {:>7.3}  {:>7.3}  {:>7.3}  {:>7}{}\n",
+            k,
+            p.p50,
+            p.p90,
+            p.p99,
+            p.p999,
+            p.max,
+            p.count,
+            if s.latency_corrected.contains(k) {
+                "  (CO-corrected)"
+            } else {
+                ""
+            }
+        ));
+    }
+    out.push_str(&format!(
+        "budget {:.1} ms (capture->tracks p99): {}\n",
+        s.budget_ms,
+        if s.budget_ok { "held" } else { "MISSED" }
+    ));
+    let restarts: Vec<String> = s
+        .processes
+        .iter()
+        .filter(|p| p.restarts > 0 || p.failed.is_some())
+        .map(|p| match &p.failed {
+            Some(f) => format!("{}: failed ({f})", p.name),
+            None => format!("{}: {} restarts", p.name, p.restarts),
+        })
+        .collect();
+    out.push_str(&format!(
+        "processes {}; {}; stale iceoryx2 nodes after stop: {}\n",
+        s.processes.len(),
+        if restarts.is_empty() {
+            "no restarts".to_string()
+        } else {
+            restarts.join(", ")
+        },
+        s.stale_nodes_after
+    ));
+    out
+}

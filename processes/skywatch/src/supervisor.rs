@@ -1,0 +1,446 @@
+//! Starts the stages of a pipeline as separate processes, supervises them and
+//! stops them in order.
+//!
+//! Start: monitor, then one tracker per camera, then one capture per camera; each
+//! stage is awaited until it has written its first counters (its ports exist), so
+//! no frame is published before its consumer is connected. A stage that dies is
+//! restarted after a back-off (doubling while it keeps dying young), logged to
+//! `events.jsonl` and counted. Stop (time is up, SIGINT/SIGTERM, or every file
+//! source ended): captures first, then trackers (which drain what they received),
+//! then the monitor; SIGKILL after a grace period. Stale iceoryx2 resources of dead
+//! processes are removed before the start and after the stop.
+
+use std::fs::OpenOptions;
+use std::io::Write;
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use skywatch_runtime::{cleanup_dead_nodes, live_nodes, mono_ns, wall_ns, PipelineConfig, RunDir};
+use tracing::{error, info, warn};
+
+static STOP: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn on_signal(_: libc::c_int) {
+    STOP.store(true, Ordering::SeqCst);
+}
+
+/// Routes SIGINT and SIGTERM to a stop request.
+pub fn install_signal_handlers() {
+    // SAFETY: the handler only stores into an atomic, which is async-signal-safe.
+    unsafe {
+        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
+        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
+    }
+}
+
+/// Has a stop been requested by a signal?
+pub fn stop_requested() -> bool {
+    STOP.load(Ordering::SeqCst)
+}
+
+/// Exit code of a capture whose source cannot be opened.
+const EXIT_SOURCE_FAILED: i32 = 3;
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kind {
+    Capture,
+    Tracker,
+    Monitor,
+}
+
+/// One supervised stage.
+#[derive(Debug)]
+pub struct Stage {
+    pub name: String,
+    pub kind: Kind,
+    pub camera: Option<u32>,
+    child: Option<Child>,
+    pub pids: Vec<u32>,
+    pub restarts: u32,
+    generation: u32,
+    started: Instant,
+    backoff: Duration,
+    restart_at: Option<Instant>,
+    /// Ended by itself with success (a file source ran out) or failed for good.
+    pub done: bool,
+    pub failed: Option<String>,
+}
+
+/// Options of one pipeline run.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    pub run_dir: PathBuf,
+    pub namespace: String,
+    /// Folder of the stage binaries.
+    pub bin_dir: PathBuf,
+    /// Print progress to stderr.
+    pub quiet: bool,
+}
+
+/// What a run left behind.
+#[derive(Debug)]
+pub struct RunOutcome {
+    pub stages: Vec<Stage>,
+    pub elapsed_s: f64,
+    pub stale_nodes_after: usize,
+}
+
+fn event_line(run_dir: &RunDir, json: &str) {
+    if let Ok(mut f) = OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(run_dir.events())
+    {
+        let _ = writeln!(f, "{json}");
+    }
+}
+
+struct Supervisor<'a> {
+    opts: &'a RunOptions,
+    run_dir: RunDir,
+    config_path: PathBuf,
+    start_mono_ns: u64,
+}
+
+impl Supervisor<'_> {
+    fn spawn(&self, stage: &mut Stage) -> Result<()> {
+        let bin = self.opts.bin_dir.join(match stage.kind {
+            Kind::Capture => "capture",
+            Kind::Tracker => "tracker",
+            Kind::Monitor => "monitor",
+        });
+        let log_path = self.run_dir.logs_dir().join(format!("{}.log", stage.name));
+        let log = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&log_path)
+            .with_context(|| format!("opening {}", log_path.display()))?;
+        let mut cmd = Command::new(&bin);
+        if let Some(c) = stage.camera {
+            cmd.arg("--camera").arg(c.to_string());
+        }
+        cmd.arg("--config")
+            .arg(&self.config_path)
+            .arg("--run-dir")
+            .arg(&self.run_dir.root)
+            .arg("--namespace")
+            .arg(&self.opts.namespace)
+            .arg("--start-mono-ns")
+            .arg(self.start_mono_ns.to_string())
+            .arg("--generation")
+            .arg(stage.generation.to_string())
+            .arg("--parent-pid")
+            .arg(std::process::id().to_string())
+            .stdin(Stdio::null())
+            .stdout(log.try_clone()?)
+            .stderr(log)
+            // Own process group: a terminal's Ctrl-C reaches the launcher only,
+            // which then stops the stages in order.
+            .process_group(0);
+        let child = cmd
+            .spawn()
+            .with_context(|| format!("starting {} ({})", stage.name, bin.display()))?;
+        stage.pids.push(child.id());
+        stage.child = Some(child);
+        stage.started = Instant::now();
+        Ok(())
+    }
+
+    /// Waits until the stage has written its first counters (ports are up).
+    fn await_ready(&self, stage: &mut Stage, timeout: Duration) -> bool {
+        let Some(pid) = stage.pids.last().copied() else {
+            return false;
+        };
+        let path = self
+            .run_dir
+            .stats_dir()
+            .join(format!("{}.{}.json", stage.name, pid));
+        let t0 = Instant::now();
+        while t0.elapsed() < timeout {
+            if path.exists() {
+                return true;
+            }
+            if let Some(c) = stage.child.as_mut() {
+                if let Ok(Some(_)) = c.try_wait() {
+                    return false;
+                }
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        false
+    }
+}
+
+fn new_stage(name: String, kind: Kind, camera: Option<u32>, backoff: Duration) -> Stage {
+    Stage {
+        name,
+        kind,
+        camera,
+        child: None,
+        pids: Vec::new(),
+        restarts: 0,
+        generation: 0,
+        started: Instant::now(),
+        backoff,
+        restart_at: None,
+        done: false,
+        failed: None,
+    }
+}
+
+fn signal_stage(stage: &mut Stage, sig: libc::c_int) {
+    if let Some(c) = stage.child.as_ref() {
+        // SAFETY: kill with a pid we spawned and have not reaped yet.
+        unsafe {
+            libc::kill(c.id() as libc::pid_t, sig);
+        }
+    }
+}
+
+/// Sends SIGTERM to every stage of `kind`, waits up to `grace`, then SIGKILL.
+fn stop_kind(stages: &mut [Stage], kind: Kind, grace: Duration) {
+    for s in stages.iter_mut().filter(|s| s.kind == kind) {
+        s.restart_at = None;
+        signal_stage(s, libc::SIGTERM);
+    }
+    let t0 = Instant::now();
+    loop {
+        let mut alive = false;
+        for s in stages.iter_mut().filter(|s| s.kind == kind) {
+            if let Some(c) = s.child.as_mut() {
+                match c.try_wait() {
+                    Ok(Some(_)) | Err(_) => s.child = None,
+                    Ok(None) => alive = true,
+                }
+            }
+        }
+        if !alive {
+            return;
+        }
+        if t0.elapsed() > grace {
+            for s in stages.iter_mut().filter(|s| s.kind == kind) {
+                if let Some(mut c) = s.child.take() {
+                    warn!("{} did not stop in {grace:?}; killing it", s.name);
+                    let _ = c.kill();
+                    let _ = c.wait();
+                }
+            }
+            return;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// Runs the pipeline of `cfg` to its end; the effective configuration is written
+/// into the run folder first.
+pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcome> {
+    let run_dir = RunDir::new(&opts.run_dir);
+    run_dir
+        .create()
+        .with_context(|| format!("creating run folder {}", run_dir.root.display()))?;
+    std::fs::write(run_dir.config(), cfg.to_toml())
+        .with_context(|| format!("writing {}", run_dir.config().display()))?;
+    let cleaned = cleanup_dead_nodes();
+    if cleaned > 0 {
+        info!("removed resources of {cleaned} dead iceoryx2 nodes");
+    }
+    let start_mono_ns = mono_ns();
+    let sup = Supervisor {
+        opts,
+        run_dir: run_dir.clone(),
+        config_path: std::fs::canonicalize(run_dir.config())?,
+        start_mono_ns,
+    };
+    let base = Duration::from_millis(cfg.supervisor.restart_backoff_ms);
+    let cameras = cfg.cameras();
+    let mut stages = vec![new_stage("monitor".into(), Kind::Monitor, None, base)];
+    for c in &cameras {
+        stages.push(new_stage(
+            format!("tracker-{}", c.id),
+            Kind::Tracker,
+            Some(c.id),
+            base,
+        ));
+    }
+    for c in &cameras {
+        stages.push(new_stage(
+            format!("capture-{}", c.id),
+            Kind::Capture,
+            Some(c.id),
+            base,
+        ));
+    }
+    event_line(
+        &run_dir,
+        &format!(
+            "{{\"wall_ns\":{},\"event\":\"run_started\",\"cameras\":{},\"namespace\":\"{}\"}}",
+            wall_ns(),
+            cameras.len(),
+            opts.namespace
+        ),
+    );
+    // Start in dependency order, each kind awaited before the next.
+    for kind in [Kind::Monitor, Kind::Tracker, Kind::Capture] {
+        for s in stages.iter_mut().filter(|s| s.kind == kind) {
+            sup.spawn(s)?;
+        }
+        if kind != Kind::Capture {
+            for s in stages.iter_mut().filter(|s| s.kind == kind) {
+                if !sup.await_ready(s, Duration::from_secs(15)) {
+                    warn!("{} did not report ready", s.name);
+                }
+            }
+        }
+    }
+    let t_start = Instant::now();
+    let seconds = cfg.pipeline.seconds;
+    let healthy_after = Duration::from_secs_f64(cfg.supervisor.healthy_after_s);
+    let backoff_max = Duration::from_millis(cfg.supervisor.restart_backoff_max_ms);
+    let mut last_report = Instant::now();
+    loop {
+        if stop_requested() {
+            info!("stop requested");
+            break;
+        }
+        if seconds > 0.0 && t_start.elapsed().as_secs_f64() >= seconds {
+            break;
+        }
+        let captures_done = stages
+            .iter()
+            .filter(|s| s.kind == Kind::Capture)
+            .all(|s| s.done);
+        if captures_done {
+            info!("every source ended");
+            break;
+        }
+        for s in stages.iter_mut() {
+            if let Some(c) = s.child.as_mut() {
+                match c.try_wait() {
+                    Ok(Some(status)) => {
+                        s.child = None;
+                        let lived = s.started.elapsed();
+                        if s.kind == Kind::Capture && status.code() == Some(0) {
+                            s.done = true;
+                            continue;
+                        }
+                        if s.kind == Kind::Capture && status.code() == Some(EXIT_SOURCE_FAILED) {
+                            s.done = true;
+                            s.failed = Some(format!(
+                                "source of camera {} cannot be opened (see logs/{}.log)",
+                                s.camera.unwrap_or(0),
+                                s.name
+                            ));
+                            error!("{}: {}", s.name, s.failed.as_deref().unwrap_or(""));
+                            continue;
+                        }
+                        if lived > healthy_after {
+                            s.backoff = base;
+                        }
+                        warn!(
+                            "{} exited ({status}); restarting in {:?}",
+                            s.name, s.backoff
+                        );
+                        event_line(
+                            &run_dir,
+                            &format!(
+                                "{{\"wall_ns\":{},\"event\":\"stage_died\",\"stage\":\"{}\",\"status\":\"{}\",\"restart_in_ms\":{}}}",
+                                wall_ns(),
+                                s.name,
+                                status,
+                                s.backoff.as_millis()
+                            ),
+                        );
+                        s.restart_at = Some(Instant::now() + s.backoff);
+                        s.backoff = (s.backoff * 2).min(backoff_max);
+                    }
+                    Ok(None) => {}
+                    Err(e) => warn!("{}: wait failed: {e}", s.name),
+                }
+            } else if let Some(at) = s.restart_at {
+                if Instant::now() >= at {
+                    s.restart_at = None;
+                    s.generation += 1;
+                    s.restarts += 1;
+                    let _ = cleanup_dead_nodes();
+                    match sup.spawn(s) {
+                        Ok(()) => {
+                            info!("{} restarted (restart {})", s.name, s.restarts);
+                            event_line(
+                                &run_dir,
+                                &format!(
+                                    "{{\"wall_ns\":{},\"event\":\"stage_restarted\",\"stage\":\"{}\",\"restarts\":{},\"pid\":{}}}",
+                                    wall_ns(),
+                                    s.name,
+                                    s.restarts,
+                                    s.pids.last().copied().unwrap_or(0)
+                                ),
+                            );
+                        }
+                        Err(e) => {
+                            error!("{}: restart failed: {e:#}", s.name);
+                            s.restart_at = Some(Instant::now() + s.backoff);
+                        }
+                    }
+                }
+            }
+        }
+        if !opts.quiet && last_report.elapsed() > Duration::from_secs(5) {
+            last_report = Instant::now();
+            eprintln!(
+                "  running {:.0} s{}",
+                t_start.elapsed().as_secs_f64(),
+                if seconds > 0.0 {
+                    format!(" of {seconds:.0} s")
+                } else {
+                    String::new()
+                }
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let elapsed_s = t_start.elapsed().as_secs_f64();
+    let grace = Duration::from_secs(5);
+    stop_kind(&mut stages, Kind::Capture, grace);
+    stop_kind(&mut stages, Kind::Tracker, grace);
+    stop_kind(&mut stages, Kind::Monitor, grace);
+    let _ = cleanup_dead_nodes();
+    let stale = live_nodes(&format!("skywatch-{}-", opts.namespace)).len();
+    if stale > 0 {
+        warn!("{stale} iceoryx2 nodes of this run are still alive after the stop");
+    }
+    event_line(
+        &run_dir,
+        &format!(
+            "{{\"wall_ns\":{},\"event\":\"run_stopped\",\"elapsed_s\":{elapsed_s:.3}}}",
+            wall_ns()
+        ),
+    );
+    Ok(RunOutcome {
+        stages,
+        elapsed_s,
+        stale_nodes_after: stale,
+    })
+}
+
+/// A service namespace unique to this launcher process and run.
+pub fn namespace_for(name: &str) -> String {
+    let short: String = name.chars().take(10).collect();
+    format!(
+        "{short}-{}-{:x}",
+        std::process::id(),
+        (wall_ns() / 1_000_000) & 0xFFFFF
+    )
+}
+
+/// Points `runs/latest` at the run folder (replacing an older link).
+pub fn link_latest(runs_dir: &Path, run_dir: &Path) {
+    let latest = runs_dir.join("latest");
+    let _ = std::fs::remove_file(&latest);
+    if let Some(name) = run_dir.file_name() {
+        let _ = std::os::unix::fs::symlink(name, &latest);
+    }
+}

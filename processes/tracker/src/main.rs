@@ -1,0 +1,390 @@
+//! `tracker`: one per camera. Blocks in a WaitSet on the camera's frame event,
+//! drains the frame subscriber, validates each header against its payload, runs the
+//! seed-001 detector between the previous and the current frame, updates the
+//! multi-object tracker and publishes one track batch per frame (with the frame's
+//! capture time) on `skywatch/<ns>/cam/<id>/tracks`.
+//!
+//! The previous frame is kept as a held iceoryx2 sample (the subscriber may borrow
+//! two), never copied. A gap in the sequence longer than
+//! `tracker_stage.reset_gap_frames`, a discontinuity flag or a change of frame size
+//! resets the tracks, so no track jumps across it.
+
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
+use skywatch_contract::{
+    open_event, open_frames, open_tracks, validate_frame, Delivery, FrameHeader, Ipc, Names,
+    TrackBatch, TrackLifecycle, TrackState, MAX_TRACKS,
+};
+use skywatch_runtime::{
+    create_node, die_with_parent, init_logging, mono_ns, LatencyHistogram, PipelineConfig, RunDir,
+    StageArgs, StatsFile,
+};
+use skywatch_vision::appearance::describe;
+use skywatch_vision::tracker::TrackEvent;
+use skywatch_vision::{Detection, Detector, GrayRef, Measurement, Phase, Tracker};
+use tracing::{error, info, warn};
+
+#[derive(Debug, Parser)]
+#[command(about = "skywatch tracker stage: detection and multi-object tracking of one camera")]
+struct Cli {
+    /// Camera id.
+    #[arg(long)]
+    camera: u32,
+    #[command(flatten)]
+    stage: StageArgs,
+}
+
+/// Ids of one tracker instance start at `generation * ID_RANGE + 1`.
+const ID_RANGE: u64 = 1_000_000;
+
+type FrameSample = Sample<Ipc, [u8], FrameHeader>;
+
+fn main() {
+    init_logging();
+    let cli = Cli::parse();
+    die_with_parent(cli.stage.parent_pid);
+    if let Err(e) = run(&cli) {
+        error!("tracker-{}: {e:#}", cli.camera);
+        std::process::exit(2);
+    }
+}
+
+struct State {
+    cfg: PipelineConfig,
+    camera: u32,
+    detector: Option<Detector>,
+    tracker: Tracker,
+    prev: Option<FrameSample>,
+    dets: Vec<Detection>,
+    meas: Vec<Measurement>,
+    age_hist: LatencyHistogram,
+    proc_hist: LatencyHistogram,
+    detect_hist: LatencyHistogram,
+    frames: u64,
+    missed: u64,
+    bad_frames: u64,
+    resets: u64,
+    first_seq: Option<u64>,
+    last_seq: u64,
+    confirmed: u64,
+    period_ns: u64,
+    last_bad_log: u64,
+}
+
+fn run(cli: &Cli) -> Result<()> {
+    let cfg = cli.stage.load_config()?;
+    let cam = cfg
+        .cameras()
+        .into_iter()
+        .find(|c| c.id == cli.camera)
+        .with_context(|| format!("camera {} is not in the configuration", cli.camera))?;
+    let run_dir = RunDir::new(&cli.stage.run_dir);
+    let stage = format!("tracker-{}", cam.id);
+    let names = Names::new(&cli.stage.namespace)?;
+    let delivery = if cfg.pipeline.lossless {
+        Delivery::Lossless
+    } else {
+        Delivery::Live
+    };
+    let node = create_node(&format!("skywatch-{}-{stage}", names.namespace()))?;
+    let frames = open_frames(&node, &names, cam.id, delivery)?;
+    let subscriber = frames
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("{stage}: frame subscriber: {e:?}"))?;
+    let frame_event = open_event(&node, &names.frames(cam.id))?;
+    let listener = frame_event
+        .listener_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("{stage}: listener: {e:?}"))?;
+    let tracks = open_tracks(&node, &names, cam.id, delivery)?;
+    let publisher = tracks
+        .publisher_builder()
+        .backpressure_strategy(match delivery {
+            Delivery::Live => BackpressureStrategy::DiscardData,
+            Delivery::Lossless => BackpressureStrategy::RetryUntilDelivered,
+        })
+        .create()
+        .map_err(|e| anyhow::anyhow!("{stage}: track publisher: {e:?}"))?;
+    let track_event = open_event(&node, &names.tracks(cam.id))?;
+    let notifier = track_event
+        .notifier_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("{stage}: notifier: {e:?}"))?;
+
+    let first_id = cli.stage.generation as u64 * ID_RANGE + 1;
+    let fps = if cam.source == skywatch_runtime::SourceKind::Sim {
+        cfg.scene.fps
+    } else {
+        cam.fps
+    };
+    let mut st = State {
+        tracker: Tracker::new(cfg.tracker, first_id),
+        cfg,
+        camera: cam.id,
+        detector: None,
+        prev: None,
+        dets: Vec::with_capacity(256),
+        meas: Vec::with_capacity(256),
+        age_hist: LatencyHistogram::new("capture_to_tracks"),
+        proc_hist: LatencyHistogram::new("tracker_processing"),
+        detect_hist: LatencyHistogram::new("detect"),
+        frames: 0,
+        missed: 0,
+        bad_frames: 0,
+        resets: 0,
+        first_seq: None,
+        last_seq: 0,
+        confirmed: 0,
+        period_ns: (1e9 / fps) as u64,
+        last_bad_log: 0,
+    };
+    let mut stats = StatsFile::new(&stage, cli.stage.generation);
+    // The first stats file tells the launcher this stage is connected.
+    save(&mut st, &mut stats, &run_dir, &stage);
+    info!("{stage}: waiting for frames (first id {first_id})");
+    if delivery == Delivery::Lossless {
+        // A subscriber that has not connected to a new publisher yet is skipped
+        // once its buffer is full: connect as soon as the capture's publisher
+        // exists, before it starts sending.
+        let t0 = mono_ns();
+        while frames.dynamic_config().number_of_publishers() == 0 && mono_ns() - t0 < 30_000_000_000
+        {
+            if node.wait(Duration::from_millis(1)).is_err() {
+                return Ok(());
+            }
+        }
+        let _ = subscriber.update_connections();
+    }
+
+    let waitset = WaitSetBuilder::new()
+        .create::<Ipc>()
+        .map_err(|e| anyhow::anyhow!("{stage}: waitset: {e:?}"))?;
+    let frame_guard = waitset
+        .attach_notification(&listener)
+        .map_err(|e| anyhow::anyhow!("{stage}: attach: {e:?}"))?;
+    let tick = waitset
+        .attach_interval(Duration::from_secs(1))
+        .map_err(|e| anyhow::anyhow!("{stage}: interval: {e:?}"))?;
+    let mut failure: Option<anyhow::Error> = None;
+
+    let on_event = |id: WaitSetAttachmentId<Ipc>| {
+        if id.has_event_from(&frame_guard) {
+            let _ = listener.try_wait(|_| {});
+            loop {
+                match subscriber.receive() {
+                    Ok(Some(sample)) => {
+                        if let Err(e) = process(&mut st, sample, &publisher, &notifier) {
+                            failure = Some(e);
+                            return CallbackProgression::Stop;
+                        }
+                    }
+                    Ok(None) => break,
+                    Err(e) => {
+                        warn!("tracker-{}: receive: {e:?}", st.camera);
+                        break;
+                    }
+                }
+            }
+        }
+        if id.has_event_from(&tick) {
+            save(&mut st, &mut stats, &run_dir, &stage);
+        }
+        CallbackProgression::Continue
+    };
+    let result = waitset.wait_and_process(on_event);
+    // Frames that arrived before the stop are still processed (lossless runs
+    // depend on it).
+    while let Ok(Some(sample)) = subscriber.receive() {
+        process(&mut st, sample, &publisher, &notifier)?;
+    }
+    save(&mut st, &mut stats, &run_dir, &stage);
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    if let Err(e) = result {
+        warn!("{stage}: waitset ended: {e:?}");
+    }
+    info!(
+        "{stage}: {} frames, {} missed, {} bad, {} confirmed tracks",
+        st.frames, st.missed, st.bad_frames, st.confirmed
+    );
+    Ok(())
+}
+
+fn save(st: &mut State, stats: &mut StatsFile, run_dir: &RunDir, stage: &str) {
+    stats.set("frames", st.frames);
+    stats.set("frames_missed", st.missed);
+    stats.set("bad_frames", st.bad_frames);
+    stats.set("resets", st.resets);
+    stats.set("confirmed_tracks", st.confirmed);
+    stats.set("first_sequence", st.first_seq.unwrap_or(0));
+    stats.set("last_sequence", st.last_seq);
+    stats.set("has_frames", st.first_seq.is_some() as u64);
+    // The tracker reads frames in place: no frame byte is copied.
+    stats.set("frame_bytes_copied", 0);
+    if let Err(e) = stats.save(&run_dir.stats_dir()) {
+        warn!("{stage}: cannot write stats: {e}");
+    }
+    for h in [&st.age_hist, &st.proc_hist, &st.detect_hist] {
+        if let Err(e) = h.save(&run_dir.hist_dir(), stage) {
+            warn!("{stage}: cannot write histogram: {e}");
+        }
+    }
+}
+
+fn process(
+    st: &mut State,
+    sample: FrameSample,
+    publisher: &iceoryx2::port::publisher::Publisher<Ipc, TrackBatch, ()>,
+    notifier: &iceoryx2::port::notifier::Notifier<Ipc>,
+) -> Result<()> {
+    let t0 = mono_ns();
+    let header = *sample.user_header();
+    let frame = match validate_frame(sample.user_header(), sample.payload()) {
+        Ok(f) => f,
+        Err(e) => {
+            st.bad_frames += 1;
+            if t0 - st.last_bad_log > 1_000_000_000 {
+                st.last_bad_log = t0;
+                warn!(
+                    "tracker-{}: frame {} rejected: {e} ({} rejected so far)",
+                    st.camera, header.sequence, st.bad_frames
+                );
+            }
+            return Ok(());
+        }
+    };
+    if header.camera != st.camera {
+        st.bad_frames += 1;
+        warn!(
+            "tracker-{}: frame from camera {} ignored",
+            st.camera, header.camera
+        );
+        return Ok(());
+    }
+    let (w, h, stride) = (frame.width(), frame.height(), frame.stride());
+    // Continuity with the held previous frame.
+    let mut reset = header.flags & FrameHeader::FLAG_DISCONTINUITY != 0;
+    if let Some(prev) = &st.prev {
+        let ph = prev.user_header();
+        if ph.width != header.width || ph.height != header.height {
+            reset = true;
+        }
+        if header.sequence <= ph.sequence {
+            reset = true;
+        } else {
+            let gap = header.sequence - ph.sequence - 1;
+            st.missed += gap;
+            if gap > st.cfg.tracker_stage.reset_gap_frames {
+                reset = true;
+            }
+        }
+    }
+    if reset && st.prev.is_some() {
+        st.tracker.reset();
+        st.resets += 1;
+        st.prev = None;
+    }
+    if st
+        .detector
+        .as_ref()
+        .is_none_or(|d| d.width() != w || d.height() != h)
+    {
+        st.detector = Some(Detector::new(st.cfg.detector, w, h)?);
+    }
+    st.first_seq.get_or_insert(header.sequence);
+    st.last_seq = header.sequence;
+    st.frames += 1;
+    let curr = GrayRef::new(frame.data, w, h, stride);
+    st.dets.clear();
+    st.meas.clear();
+    if let (Some(prev), Some(det)) = (&st.prev, st.detector.as_mut()) {
+        let pv = validate_frame(prev.user_header(), prev.payload())?;
+        let p = GrayRef::new(pv.data, pv.width(), pv.height(), pv.stride());
+        let td = mono_ns();
+        det.detect(p, curr, &mut st.dets)?;
+        st.detect_hist.record_ns(mono_ns() - td);
+        for d in &st.dets {
+            let b = d.tight;
+            let area = (b.width() * b.height()).max(1) as f32;
+            st.meas.push(Measurement {
+                x: b.x0 as f32,
+                y: b.y0 as f32,
+                w: b.width() as f32,
+                h: b.height() as f32,
+                score: (d.pixels as f32 / area).min(1.0),
+            });
+        }
+        st.tracker.step(header.sequence, &st.meas);
+    }
+    for ev in st.tracker.events() {
+        if matches!(ev, TrackEvent::Confirmed { .. }) {
+            st.confirmed += 1;
+        }
+    }
+    // Publish this frame's tracks.
+    let mut out = publisher
+        .loan()
+        .map_err(|e| anyhow::anyhow!("track sample: {e:?}"))?;
+    let batch = out.payload_mut();
+    batch.camera = st.camera;
+    batch.sequence = header.sequence;
+    batch.capture_mono_ns = header.capture_mono_ns;
+    batch.wall_ns = header.wall_ns;
+    batch.frame_width = header.width;
+    batch.frame_height = header.height;
+    batch.detections = st.dets.len() as u32;
+    batch.frames_missed = st.missed.min(u32::MAX as u64) as u32;
+    let publish_tentative = st.cfg.tracker_stage.publish_tentative;
+    let mut n = 0;
+    for t in st.tracker.tracks() {
+        if n == MAX_TRACKS {
+            break;
+        }
+        let state = match t.phase {
+            Phase::Confirmed => TrackLifecycle::Confirmed,
+            Phase::Lost => TrackLifecycle::Lost,
+            Phase::Tentative if publish_tentative => TrackLifecycle::Tentative,
+            Phase::Tentative => continue,
+        };
+        let (x, y, bw, bh) = t.bbox();
+        let (vx, vy) = t.kf.velocity();
+        let ts = &mut batch.tracks[n];
+        *ts = TrackState {
+            local_id: t.id,
+            state: state as u32,
+            missed: t.missed,
+            x,
+            y,
+            w: bw,
+            h: bh,
+            vx: vx as f32,
+            vy: vy as f32,
+            age: t.age,
+            hits: t.hits,
+            score: t.score,
+            ..TrackState::default()
+        };
+        if t.phase == Phase::Confirmed {
+            describe(curr, x, y, bw, bh, &mut ts.appearance);
+        }
+        n += 1;
+    }
+    batch.count = n as u32;
+    out.send()
+        .map_err(|e| anyhow::anyhow!("track send: {e:?}"))?;
+    let _ = notifier.notify();
+    let now = mono_ns();
+    st.proc_hist.record_ns(now - t0);
+    st.age_hist
+        .record_ns_corrected(now.saturating_sub(header.capture_mono_ns), st.period_ns);
+    // The current frame becomes the held previous one; the old one is released.
+    st.prev = Some(sample);
+    Ok(())
+}

@@ -1,0 +1,435 @@
+//! The pipeline configuration (TOML). Unknown keys and wrong types are errors that
+//! name the key; values are range-checked with the key in the message.
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use skywatch_sim::SceneConfig;
+use skywatch_vision::{DetectorParams, TrackerParams};
+
+/// Errors of a pipeline configuration.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{path}: {source}")]
+    Read {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}: {message}")]
+    Parse { path: String, message: String },
+    #[error("{path}: {key}: {reason}")]
+    Invalid {
+        path: String,
+        key: String,
+        reason: String,
+    },
+}
+
+/// Where a camera's frames come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum SourceKind {
+    /// The synthetic scene (`[scene]`).
+    #[default]
+    Sim,
+    /// A video file, stream URL or V4L2 device read by an `ffmpeg` child process.
+    Video,
+    /// A folder of PNG/JPEG frames, in name order.
+    Images,
+}
+
+/// Pacing of file sources.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Pace {
+    /// At the source's frame rate.
+    #[default]
+    Source,
+    /// As fast as the consumer allows.
+    Fast,
+}
+
+/// One camera of the pipeline.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraConfig {
+    /// Camera id, `0..16`, unique.
+    pub id: u32,
+    #[serde(default)]
+    pub source: SourceKind,
+    /// File, URL (`rtsp://`, `http://`, …), `/dev/videoN`, or image folder.
+    #[serde(default)]
+    pub path: Option<String>,
+    #[serde(default)]
+    pub pace: Pace,
+    /// Frame rate for image folders (video takes the stream's own).
+    #[serde(default = "default_fps")]
+    pub fps: f64,
+    /// Reopen a source that ends (streams); files end the camera cleanly.
+    #[serde(default)]
+    pub reopen: bool,
+    /// Ground truth (MOTChallenge) for this camera's source, if known.
+    #[serde(default)]
+    pub gt: Option<String>,
+}
+
+fn default_fps() -> f64 {
+    30.0
+}
+
+/// Run-wide settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PipelineSection {
+    /// Name of the run (prefix of the run id).
+    pub name: String,
+    /// Seconds to run; 0 runs until stopped (or until every file source ended).
+    pub seconds: f64,
+    /// Real-time budget of capture → output, ms.
+    pub budget_ms: f64,
+    /// Folder of the run folders.
+    pub runs_dir: String,
+    /// Evaluation mode: the capture waits for the tracker instead of dropping.
+    pub lossless: bool,
+    /// Number of frames per camera to run, 0 = no limit.
+    pub max_frames: u64,
+}
+
+impl Default for PipelineSection {
+    fn default() -> Self {
+        Self {
+            name: "run".into(),
+            seconds: 60.0,
+            budget_ms: 33.0,
+            runs_dir: "runs".into(),
+            lossless: false,
+            max_frames: 0,
+        }
+    }
+}
+
+/// Supervision of the stages.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SupervisorSection {
+    /// First restart delay, ms (doubles per consecutive crash).
+    pub restart_backoff_ms: u64,
+    /// Longest restart delay, ms.
+    pub restart_backoff_max_ms: u64,
+    /// A stage that ran this long is considered healthy again, s.
+    pub healthy_after_s: f64,
+}
+
+impl Default for SupervisorSection {
+    fn default() -> Self {
+        Self {
+            restart_backoff_ms: 100,
+            restart_backoff_max_ms: 5000,
+            healthy_after_s: 10.0,
+        }
+    }
+}
+
+/// Capture-stage settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CaptureSection {
+    /// First reopen delay of a stream that ended, ms.
+    pub reopen_backoff_ms: u64,
+    /// Longest reopen delay, ms.
+    pub reopen_backoff_max_ms: u64,
+    /// `ffmpeg` executable.
+    pub ffmpeg: String,
+    /// `ffprobe` executable.
+    pub ffprobe: String,
+}
+
+impl Default for CaptureSection {
+    fn default() -> Self {
+        Self {
+            reopen_backoff_ms: 200,
+            reopen_backoff_max_ms: 5000,
+            ffmpeg: "ffmpeg".into(),
+            ffprobe: "ffprobe".into(),
+        }
+    }
+}
+
+/// Tracker-stage settings beyond the algorithm's parameters.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrackerStage {
+    /// A gap of more than this many frames resets the tracks.
+    pub reset_gap_frames: u64,
+    /// Publish tentative tracks too (they are never written as results).
+    pub publish_tentative: bool,
+}
+
+impl Default for TrackerStage {
+    fn default() -> Self {
+        Self {
+            reset_gap_frames: 15,
+            publish_tentative: false,
+        }
+    }
+}
+
+/// The whole pipeline configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct PipelineConfig {
+    pub pipeline: PipelineSection,
+    pub supervisor: SupervisorSection,
+    pub scene: SceneConfig,
+    pub capture: CaptureSection,
+    pub detector: DetectorParams,
+    pub tracker: TrackerParams,
+    pub tracker_stage: TrackerStage,
+    /// Cameras; when empty, `scene.cameras` synthetic cameras 0..N.
+    pub camera: Vec<CameraConfig>,
+}
+
+impl PipelineConfig {
+    /// Parses TOML text; `path` names the source in errors.
+    pub fn from_toml(text: &str, path: &str) -> Result<Self, ConfigError> {
+        let cfg: PipelineConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: path.to_string(),
+            message: e.to_string().trim_end().replace('\n', " "),
+        })?;
+        cfg.validate(path)?;
+        Ok(cfg)
+    }
+
+    /// Reads and checks a configuration file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let name = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: name.clone(),
+            source,
+        })?;
+        Self::from_toml(&text, &name)
+    }
+
+    /// TOML of the effective configuration.
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).unwrap_or_default()
+    }
+
+    /// The cameras of the run (the explicit list, or the synthetic ones).
+    pub fn cameras(&self) -> Vec<CameraConfig> {
+        if !self.camera.is_empty() {
+            return self.camera.clone();
+        }
+        (0..self.scene.cameras as u32)
+            .map(|id| CameraConfig {
+                id,
+                source: SourceKind::Sim,
+                path: None,
+                pace: Pace::Source,
+                fps: self.scene.fps,
+                reopen: false,
+                gt: None,
+            })
+            .collect()
+    }
+
+    /// Checks every value; errors name the key.
+    pub fn validate(&self, path: &str) -> Result<(), ConfigError> {
+        let bad = |key: &str, reason: &str| ConfigError::Invalid {
+            path: path.to_string(),
+            key: key.to_string(),
+            reason: reason.to_string(),
+        };
+        let p = &self.pipeline;
+        if !(p.seconds.is_finite() && p.seconds >= 0.0) {
+            return Err(bad("pipeline.seconds", "must be a number >= 0"));
+        }
+        if !(p.budget_ms.is_finite() && p.budget_ms > 0.0) {
+            return Err(bad("pipeline.budget_ms", "must be > 0"));
+        }
+        if p.name.is_empty()
+            || p.name.len() > 24
+            || !p
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+        {
+            return Err(bad("pipeline.name", "1-24 characters of [A-Za-z0-9_-]"));
+        }
+        if p.runs_dir.is_empty() {
+            return Err(bad("pipeline.runs_dir", "must not be empty"));
+        }
+        self.scene
+            .validate()
+            .map_err(|e| bad(&e.to_string(), "invalid value"))?;
+        let d = &self.detector;
+        if d.thresh_min > d.thresh_max {
+            return Err(bad(
+                "detector.thresh_min",
+                "must not exceed detector.thresh_max",
+            ));
+        }
+        if d.thresh_min == 0 {
+            return Err(bad("detector.thresh_min", "must be >= 1"));
+        }
+        if d.dilate_iterations > 200 {
+            return Err(bad("detector.dilate_iterations", "must be 0..=200"));
+        }
+        if d.max_detections == 0 || d.max_detections > 4096 {
+            return Err(bad("detector.max_detections", "must be 1..=4096"));
+        }
+        let t = &self.tracker;
+        for (key, v) in [
+            ("tracker.process_noise", t.process_noise),
+            ("tracker.measurement_noise", t.measurement_noise),
+            ("tracker.gate_px", t.gate_px),
+            ("tracker.link_gate_px", t.link_gate_px),
+            (
+                "tracker.link_max_velocity_change",
+                t.link_max_velocity_change,
+            ),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(bad(key, "must be a number > 0"));
+            }
+        }
+        if t.confirm_hits == 0 {
+            return Err(bad("tracker.confirm_hits", "must be >= 1"));
+        }
+        if t.max_tracks == 0 || t.max_tracks > skywatch_contract::MAX_TRACKS {
+            return Err(bad("tracker.max_tracks", "must be 1..=64"));
+        }
+        if !(0.0..=1.0).contains(&t.size_smoothing) {
+            return Err(bad("tracker.size_smoothing", "must be 0..=1"));
+        }
+        let s = &self.supervisor;
+        if s.restart_backoff_ms == 0 || s.restart_backoff_max_ms < s.restart_backoff_ms {
+            return Err(bad(
+                "supervisor.restart_backoff_ms",
+                "must be > 0 and <= supervisor.restart_backoff_max_ms",
+            ));
+        }
+        let mut seen = std::collections::HashSet::new();
+        for (i, c) in self.camera.iter().enumerate() {
+            let key = |k: &str| format!("camera[{i}].{k}");
+            if c.id as usize >= skywatch_contract::MAX_CAMERAS {
+                return Err(bad(&key("id"), "must be 0..16"));
+            }
+            if !seen.insert(c.id) {
+                return Err(bad(&key("id"), "duplicate camera id"));
+            }
+            if !(c.fps.is_finite() && c.fps > 0.0 && c.fps <= 240.0) {
+                return Err(bad(&key("fps"), "must be in (0, 240]"));
+            }
+            match c.source {
+                SourceKind::Sim => {
+                    if c.id as usize >= self.scene.cameras {
+                        return Err(bad(&key("id"), "sim camera id must be below scene.cameras"));
+                    }
+                }
+                SourceKind::Video | SourceKind::Images => {
+                    let Some(path) = c.path.as_deref() else {
+                        return Err(bad(&key("path"), "required for this source"));
+                    };
+                    validate_source_path(path).map_err(|r| bad(&key("path"), &r))?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Run folder root as a path.
+    pub fn runs_dir(&self) -> PathBuf {
+        PathBuf::from(&self.pipeline.runs_dir)
+    }
+}
+
+/// A source path or URL must not be empty, must not start with `-` (it would be
+/// read as an ffmpeg option) and must not hold control characters. It is passed
+/// as one argument, never through a shell.
+pub fn validate_source_path(path: &str) -> Result<(), String> {
+    if path.is_empty() {
+        return Err("must not be empty".into());
+    }
+    if path.starts_with('-') {
+        return Err("must not start with '-'".into());
+    }
+    if path.chars().any(|c| c.is_control()) {
+        return Err("must not contain control characters".into());
+    }
+    if path.len() > 4096 {
+        return Err("longer than 4096 characters".into());
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn empty_config_gives_the_four_camera_synthetic_default() {
+        let c = PipelineConfig::from_toml("", "x.toml").unwrap();
+        assert_eq!(c.cameras().len(), 4);
+        assert_eq!(c.detector.thresh_min, 30);
+        assert_eq!(c.detector.dilate_iterations, 15);
+        assert_eq!(c.tracker.gate_px, 75.0);
+        assert_eq!(c.tracker.max_idle_frames, 20);
+    }
+
+    #[test]
+    fn unknown_key_is_an_error_naming_the_key() {
+        let e = PipelineConfig::from_toml("[detector]\nthresh_mni = 3\n", "p.toml").unwrap_err();
+        let s = e.to_string();
+        assert!(s.contains("p.toml") && s.contains("thresh_mni"), "{s}");
+    }
+
+    #[test]
+    fn wrong_type_is_an_error_naming_the_key() {
+        let e = PipelineConfig::from_toml("[tracker]\ngate_px = \"far\"\n", "p.toml").unwrap_err();
+        let s = e.to_string();
+        assert!(s.contains("gate_px"), "{s}");
+    }
+
+    #[test]
+    fn out_of_range_values_name_their_key() {
+        for (text, key) in [
+            ("[tracker]\ngate_px = -1.0\n", "tracker.gate_px"),
+            (
+                "[detector]\nthresh_min = 200\nthresh_max = 100\n",
+                "detector.thresh_min",
+            ),
+            ("[scene]\ncameras = 0\n", "scene.cameras"),
+            ("[pipeline]\nbudget_ms = 0\n", "pipeline.budget_ms"),
+            ("[[camera]]\nid = 0\nsource = \"video\"\n", "camera[0].path"),
+            (
+                "[[camera]]\nid = 0\nsource = \"video\"\npath = \"-i evil\"\n",
+                "camera[0].path",
+            ),
+            ("[[camera]]\nid = 1\n[[camera]]\nid = 1\n", "camera[1].id"),
+        ] {
+            let e = PipelineConfig::from_toml(text, "p.toml")
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(key), "{text:?} gave {e}");
+        }
+    }
+
+    #[test]
+    fn effective_config_round_trips_through_toml() {
+        let mut c = PipelineConfig::default();
+        c.scene.cameras = 2;
+        c.camera.push(CameraConfig {
+            id: 1,
+            source: SourceKind::Video,
+            path: Some("a.mp4".into()),
+            pace: Pace::Fast,
+            fps: 30.0,
+            reopen: false,
+            gt: None,
+        });
+        let back = PipelineConfig::from_toml(&c.to_toml(), "t").unwrap();
+        assert_eq!(back, c);
+    }
+}

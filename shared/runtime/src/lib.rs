@@ -1,0 +1,232 @@
+//! # skywatch-runtime
+//!
+//! Process plumbing shared by every skywatch stage: the pipeline configuration,
+//! clocks, latency histograms and counters written into the run folder, logging,
+//! the common command line of a stage, and the iceoryx2 node of a process.
+//!
+//! Run folder layout (`runs/<run-id>/`):
+//! ```text
+//! config.toml            effective configuration
+//! summary.json           run summary (written by the launcher)
+//! events.jsonl           event log (monitor)
+//! mot/cam<N>.txt         MOTChallenge results per camera (monitor)
+//! gt/cam<N>.txt          ground truth per camera (synthetic scene)
+//! hist/<stage>.<pid>.<metric>.hdr   latency histograms (HdrHistogram V2)
+//! stats/<stage>.<pid>.json          counters of each process instance
+//! logs/<stage>.log       stderr of each stage
+//! ```
+
+pub mod config;
+pub mod stats;
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use clap::Args;
+use iceoryx2::node::NodeView;
+use iceoryx2::prelude::*;
+use skywatch_contract::Ipc;
+
+pub use config::{CameraConfig, ConfigError, Pace, PipelineConfig, SourceKind};
+pub use stats::{LatencyHistogram, StatsFile};
+
+/// CLOCK_MONOTONIC now, ns (the clock every message's capture time uses).
+pub fn mono_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes into the timespec we own.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Wall-clock time now, ns since the UNIX epoch.
+pub fn wall_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}
+
+/// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` (returns at once if past).
+pub fn sleep_until_mono(deadline_ns: u64) {
+    let now = mono_ns();
+    if deadline_ns > now {
+        std::thread::sleep(Duration::from_nanos(deadline_ns - now));
+    }
+}
+
+/// Command-line arguments every stage takes from the launcher.
+#[derive(Debug, Clone, Args)]
+pub struct StageArgs {
+    /// Effective pipeline configuration (TOML).
+    #[arg(long)]
+    pub config: PathBuf,
+    /// Run folder to write outputs, histograms and counters into.
+    #[arg(long)]
+    pub run_dir: PathBuf,
+    /// Service namespace of this pipeline.
+    #[arg(long, default_value = "default")]
+    pub namespace: String,
+    /// CLOCK_MONOTONIC time of the run start, ns (0 = now).
+    #[arg(long, default_value_t = 0)]
+    pub start_mono_ns: u64,
+    /// Instance number of this process within the run (0 = first start); restarted
+    /// stages get the next number.
+    #[arg(long, default_value_t = 0)]
+    pub generation: u32,
+    /// Exit when this process id is no longer the parent (the launcher died).
+    #[arg(long)]
+    pub parent_pid: Option<i32>,
+}
+
+impl StageArgs {
+    /// Loads the configuration named by `--config`.
+    pub fn load_config(&self) -> Result<PipelineConfig, ConfigError> {
+        PipelineConfig::load(&self.config)
+    }
+    pub fn start_ns(&self) -> u64 {
+        if self.start_mono_ns == 0 {
+            mono_ns()
+        } else {
+            self.start_mono_ns
+        }
+    }
+}
+
+/// Logs to stderr; `RUST_LOG` overrides the level (default `info`), and
+/// `IOX2_LOG_LEVEL` the level of iceoryx2 (default `Error`).
+pub fn init_logging() {
+    set_log_level_from_env_or(LogLevel::Error);
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .try_init();
+}
+
+/// Asks the kernel to send SIGTERM to this process when its parent dies, and exits
+/// at once if the expected parent is already gone. Stages never outlive the
+/// launcher.
+pub fn die_with_parent(parent_pid: Option<i32>) {
+    // SAFETY: prctl(PR_SET_PDEATHSIG) only sets a flag of this process.
+    unsafe {
+        libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM);
+    }
+    if let Some(p) = parent_pid {
+        // SAFETY: getppid has no preconditions.
+        if unsafe { libc::getppid() } != p {
+            tracing::warn!("launcher {p} is gone; exiting");
+            std::process::exit(0);
+        }
+    }
+}
+
+/// Creates the iceoryx2 node of a stage (cleaning up dead nodes of crashed
+/// processes first). SIGINT/SIGTERM are turned into termination requests seen by
+/// `node.wait` and WaitSets.
+pub fn create_node(name: &str) -> anyhow::Result<Node<Ipc>> {
+    set_log_level_from_env_or(LogLevel::Error);
+    let node_name = NodeName::new(name).map_err(|e| anyhow::anyhow!("node name {name}: {e:?}"))?;
+    let node = NodeBuilder::new()
+        .name(&node_name)
+        .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
+        .create::<Ipc>()
+        .map_err(|e| anyhow::anyhow!("creating iceoryx2 node {name}: {e:?}"))?;
+    let _ = node.try_cleanup_dead_nodes();
+    Ok(node)
+}
+
+/// Removes what dead iceoryx2 nodes left behind (after a crash or at launcher
+/// start). Returns the number of dead nodes cleaned.
+pub fn cleanup_dead_nodes() -> usize {
+    let config = iceoryx2::config::Config::global_config();
+    let mut dead = Vec::new();
+    let _ = Node::<Ipc>::list(config, |state| {
+        if let NodeState::Dead(d) = state {
+            dead.push(d);
+        }
+        CallbackProgression::Continue
+    });
+    let mut n = 0;
+    for d in dead {
+        if d.try_remove_stale_resources().is_ok() {
+            n += 1;
+        }
+    }
+    n
+}
+
+/// Process ids of live iceoryx2 nodes whose name starts with `prefix`.
+pub fn live_nodes(prefix: &str) -> Vec<u32> {
+    let config = iceoryx2::config::Config::global_config();
+    let mut pids = Vec::new();
+    let _ = Node::<Ipc>::list(config, |state| {
+        if let NodeState::Alive(a) = &state {
+            if let Some(details) = a.details() {
+                if details.name().as_str().starts_with(prefix) {
+                    pids.push(details.process_id().value() as u32);
+                }
+            }
+        }
+        CallbackProgression::Continue
+    });
+    pids
+}
+
+/// Paths inside a run folder.
+#[derive(Debug, Clone)]
+pub struct RunDir {
+    pub root: PathBuf,
+}
+
+impl RunDir {
+    pub fn new(root: impl Into<PathBuf>) -> Self {
+        Self { root: root.into() }
+    }
+    /// Creates the sub-folders.
+    pub fn create(&self) -> std::io::Result<()> {
+        for d in ["mot", "gt", "hist", "stats", "logs"] {
+            std::fs::create_dir_all(self.root.join(d))?;
+        }
+        Ok(())
+    }
+    pub fn mot(&self, camera: u32) -> PathBuf {
+        self.root.join("mot").join(format!("cam{camera}.txt"))
+    }
+    pub fn gt(&self, camera: u32) -> PathBuf {
+        self.root.join("gt").join(format!("cam{camera}.txt"))
+    }
+    pub fn events(&self) -> PathBuf {
+        self.root.join("events.jsonl")
+    }
+    pub fn hist_dir(&self) -> PathBuf {
+        self.root.join("hist")
+    }
+    pub fn stats_dir(&self) -> PathBuf {
+        self.root.join("stats")
+    }
+    pub fn logs_dir(&self) -> PathBuf {
+        self.root.join("logs")
+    }
+    pub fn summary(&self) -> PathBuf {
+        self.root.join("summary.json")
+    }
+    pub fn config(&self) -> PathBuf {
+        self.root.join("config.toml")
+    }
+}
+
+/// Writes `bytes` to `path` atomically (temporary file + rename), so a reader or a
+/// crash never sees half a file.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    let tmp = path.with_extension(format!(
+        "{}.tmp",
+        path.extension().and_then(|e| e.to_str()).unwrap_or("")
+    ));
+    std::fs::write(&tmp, bytes)?;
+    std::fs::rename(&tmp, path)
+}

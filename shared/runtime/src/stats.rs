@@ -1,0 +1,306 @@
+//! Latency histograms and counters of a process, written into the run folder.
+//!
+//! Histograms hold microseconds (1 µs .. 60 s, 3 significant digits) and are stored
+//! as HdrHistogram V2 files `hist/<stage>.<pid>.<metric>.hdr`; the launcher merges
+//! every instance of a metric. Files are rewritten periodically and at exit, so a
+//! killed process loses at most the last period.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use hdrhistogram::serialization::{Deserializer, Serializer, V2Serializer};
+use hdrhistogram::Histogram;
+use serde::Serialize;
+
+use crate::write_atomic;
+
+/// Percentiles of a latency distribution, milliseconds.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Default)]
+pub struct Percentiles {
+    pub p50: f64,
+    pub p90: f64,
+    pub p99: f64,
+    pub p999: f64,
+    pub max: f64,
+    pub count: u64,
+}
+
+impl Percentiles {
+    pub fn of(h: &Histogram<u64>) -> Self {
+        let ms = |us: u64| us as f64 / 1000.0;
+        Self {
+            p50: ms(h.value_at_quantile(0.5)),
+            p90: ms(h.value_at_quantile(0.9)),
+            p99: ms(h.value_at_quantile(0.99)),
+            p999: ms(h.value_at_quantile(0.999)),
+            max: ms(h.max()),
+            count: h.len(),
+        }
+    }
+}
+
+/// New empty histogram of the range every stage uses.
+pub fn new_histogram() -> Histogram<u64> {
+    // 1 µs .. 60 s at 3 significant digits: a fixed, small footprint; values above
+    // are clamped to the top.
+    Histogram::new_with_bounds(1, 60_000_000, 3).expect("static histogram bounds are valid")
+}
+
+/// One latency metric of one process.
+#[derive(Debug, Clone)]
+pub struct LatencyHistogram {
+    metric: String,
+    hist: Histogram<u64>,
+}
+
+impl LatencyHistogram {
+    pub fn new(metric: &str) -> Self {
+        Self {
+            metric: metric.to_string(),
+            hist: new_histogram(),
+        }
+    }
+
+    /// Records a duration in ns.
+    pub fn record_ns(&mut self, ns: u64) {
+        let us = (ns / 1000).clamp(1, 60_000_000);
+        let _ = self.hist.record(us);
+    }
+
+    /// Records a duration in ns and, when it exceeds `expected_interval_ns`, the
+    /// values a stalled stage would have shown for the samples it could not take in
+    /// the meantime (coordinated-omission correction).
+    pub fn record_ns_corrected(&mut self, ns: u64, expected_interval_ns: u64) {
+        let us = (ns / 1000).clamp(1, 60_000_000);
+        let interval = (expected_interval_ns / 1000).max(1);
+        let _ = self.hist.record_correct(us, interval);
+    }
+
+    pub fn histogram(&self) -> &Histogram<u64> {
+        &self.hist
+    }
+    pub fn metric(&self) -> &str {
+        &self.metric
+    }
+
+    /// Writes `dir/<stage>.<pid>.<metric>.hdr`.
+    pub fn save(&self, dir: &Path, stage: &str) -> std::io::Result<()> {
+        let mut buf = Vec::new();
+        V2Serializer::new()
+            .serialize(&self.hist, &mut buf)
+            .map_err(|e| std::io::Error::other(format!("{e:?}")))?;
+        let path = dir.join(format!(
+            "{stage}.{}.{}.hdr",
+            std::process::id(),
+            self.metric
+        ));
+        write_atomic(&path, &buf)
+    }
+}
+
+/// Reads one histogram file.
+pub fn load_histogram(path: &Path) -> std::io::Result<Histogram<u64>> {
+    let bytes = std::fs::read(path)?;
+    Deserializer::new()
+        .deserialize(&mut bytes.as_slice())
+        .map_err(|e| std::io::Error::other(format!("{}: {e:?}", path.display())))
+}
+
+/// Merges every `hist/*.<metric>.hdr` whose stage starts with `stage_prefix`.
+/// Returns None when there is none; unreadable files are skipped and listed.
+pub fn merge_histograms(
+    dir: &Path,
+    stage_prefix: &str,
+    metric: &str,
+) -> (Option<Histogram<u64>>, Vec<PathBuf>) {
+    let mut merged: Option<Histogram<u64>> = None;
+    let mut bad = Vec::new();
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return (None, bad);
+    };
+    let suffix = format!(".{metric}.hdr");
+    let mut paths: Vec<PathBuf> = entries.flatten().map(|e| e.path()).collect();
+    paths.sort();
+    for path in paths {
+        let Some(name) = path.file_name().and_then(|n| n.to_str()) else {
+            continue;
+        };
+        if !name.starts_with(stage_prefix) || !name.ends_with(&suffix) {
+            continue;
+        }
+        match load_histogram(&path) {
+            Ok(h) => match merged.as_mut() {
+                Some(m) => {
+                    if m.add(&h).is_err() {
+                        bad.push(path);
+                    }
+                }
+                None => {
+                    let mut m = new_histogram();
+                    if m.add(&h).is_err() {
+                        bad.push(path);
+                    } else {
+                        merged = Some(m);
+                    }
+                }
+            },
+            Err(_) => bad.push(path),
+        }
+    }
+    (merged, bad)
+}
+
+/// Counters of one process instance, as written to `stats/<stage>.<pid>.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct StatsFile {
+    pub stage: String,
+    pub pid: u32,
+    pub generation: u32,
+    pub started_mono_ns: u64,
+    pub updated_mono_ns: u64,
+    pub counters: BTreeMap<String, u64>,
+    /// Free-form notes (source description, errors).
+    pub notes: BTreeMap<String, String>,
+}
+
+impl StatsFile {
+    pub fn new(stage: &str, generation: u32) -> Self {
+        Self {
+            stage: stage.to_string(),
+            pid: std::process::id(),
+            generation,
+            started_mono_ns: crate::mono_ns(),
+            updated_mono_ns: crate::mono_ns(),
+            counters: BTreeMap::new(),
+            notes: BTreeMap::new(),
+        }
+    }
+    pub fn set(&mut self, key: &str, v: u64) {
+        if let Some(c) = self.counters.get_mut(key) {
+            *c = v;
+        } else {
+            self.counters.insert(key.to_string(), v);
+        }
+    }
+    pub fn add(&mut self, key: &str, v: u64) {
+        if let Some(c) = self.counters.get_mut(key) {
+            *c += v;
+        } else {
+            self.counters.insert(key.to_string(), v);
+        }
+    }
+    pub fn get(&self, key: &str) -> u64 {
+        self.counters.get(key).copied().unwrap_or(0)
+    }
+    pub fn note(&mut self, key: &str, v: impl Into<String>) {
+        self.notes.insert(key.to_string(), v.into());
+    }
+    /// Writes the file atomically.
+    pub fn save(&mut self, dir: &Path) -> std::io::Result<()> {
+        self.updated_mono_ns = crate::mono_ns();
+        let path = dir.join(format!("{}.{}.json", self.stage, self.pid));
+        let text = serde_json::to_vec_pretty(self).map_err(std::io::Error::other)?;
+        write_atomic(&path, &text)
+    }
+}
+
+/// Counters of every instance of stages starting with `stage_prefix`, summed.
+pub fn sum_counters(dir: &Path, stage_prefix: &str) -> BTreeMap<String, u64> {
+    let mut out = BTreeMap::new();
+    for v in read_stats(dir, stage_prefix) {
+        if let Some(c) = v.get("counters").and_then(|c| c.as_object()) {
+            for (k, n) in c {
+                *out.entry(k.clone()).or_insert(0) += n.as_u64().unwrap_or(0);
+            }
+        }
+    }
+    out
+}
+
+/// Every stats file of stages starting with `stage_prefix`, parsed.
+pub fn read_stats(dir: &Path, stage_prefix: &str) -> Vec<serde_json::Value> {
+    let mut out = Vec::new();
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return out;
+    };
+    for e in entries.flatten() {
+        let path = e.path();
+        let Some(name) = path.file_name().and_then(|n| n.to_str()) else {
+            continue;
+        };
+        // Stage names end before ".<pid>.json"; match the whole stage name.
+        let Some(stem) = name.strip_suffix(".json") else {
+            continue;
+        };
+        let Some((stage, _pid)) = stem.rsplit_once('.') else {
+            continue;
+        };
+        if stage != stage_prefix && !stage.starts_with(&format!("{stage_prefix}-")) {
+            continue;
+        }
+        if let Ok(text) = std::fs::read_to_string(&path) {
+            if let Ok(v) = serde_json::from_str::<serde_json::Value>(&text) {
+                out.push(v);
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn histograms_of_two_instances_merge_into_one() {
+        let dir = std::env::temp_dir().join(format!("skyw-hist-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut a = LatencyHistogram::new("lat");
+        for v in 1..=100 {
+            a.record_ns(v * 1_000_000);
+        }
+        a.save(&dir, "tracker-0").unwrap();
+        let mut b = LatencyHistogram::new("lat");
+        b.record_ns(500_000_000);
+        // Same pid: write under another stage name.
+        b.save(&dir, "tracker-1").unwrap();
+        let (m, bad) = merge_histograms(&dir, "tracker", "lat");
+        let m = m.unwrap();
+        assert!(bad.is_empty());
+        assert_eq!(m.len(), 101);
+        let p = Percentiles::of(&m);
+        assert!((p.p50 - 51.0).abs() < 0.1, "{p:?}");
+        assert!((p.max - 500.0).abs() < 1.0);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_stall_shows_up_in_the_corrected_histogram() {
+        let mut h = LatencyHistogram::new("x");
+        for _ in 0..99 {
+            h.record_ns_corrected(1_000_000, 33_000_000);
+        }
+        // One 1-second stall at 30 fps hides ~30 frames that would each have
+        // waited; the corrected record adds them.
+        h.record_ns_corrected(1_000_000_000, 33_333_333);
+        assert!(h.histogram().len() > 120);
+        let p = Percentiles::of(h.histogram());
+        assert!(p.p90 > 100.0, "{p:?}");
+    }
+
+    #[test]
+    fn counters_of_stage_instances_are_summed_by_stage_name() {
+        let dir = std::env::temp_dir().join(format!("skyw-stats-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let mut a = StatsFile::new("capture-1", 0);
+        a.set("frames", 10);
+        a.save(&dir).unwrap();
+        let mut b = StatsFile::new("capture-10", 0);
+        b.pid += 1;
+        b.set("frames", 5);
+        b.save(&dir).unwrap();
+        assert_eq!(sum_counters(&dir, "capture-1")["frames"], 10);
+        assert_eq!(sum_counters(&dir, "capture")["frames"], 15);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -1,0 +1,897 @@
+//! The seed-001 motion detector: absolute difference of two consecutive frames,
+//! binary threshold between `thresh_min` and `thresh_max`, dilation with a 3x3 kernel
+//! repeated `dilate_iterations` times, connected components (8-connectivity), and a
+//! minimum area.
+//!
+//! Repeated 3x3 dilation equals one dilation with a `(2·D_I+1)`-square, which is
+//! separable. Both passes here cost O(1) per pixel whatever `D_I` is: the horizontal
+//! pass expands runs of set pixels, the vertical pass keeps a running count per
+//! column of the set pixels in the `2·D_I+1` rows around the output row. Components
+//! are labelled on the run-length encoding of the dilated rows as they are produced,
+//! so the dilated image is never stored.
+//!
+//! Each detection reports two boxes: the dilated blob (what groups nearby pixels into
+//! one object) and the tight box of the undilated difference pixels inside it (the
+//! object itself).
+//!
+//! ```text
+//! prev      curr      |diff|>=30   dilate D_I=1   component box    tight box
+//! . . . .   . . . .   . . . . .    # # # . .      x0=0 y0=0        x0=1 y0=1
+//! . . . .   . # . .   . # . . .    # # # . .      x1=3 y1=3        x1=2 y1=2
+//! . . . .   . . . .   . . . . .    # # # . .
+//! ```
+
+use serde::{Deserialize, Serialize};
+
+/// Parameters of the detector (seed-001 defaults).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DetectorParams {
+    /// Lowest absolute difference that counts as motion (`Thresh_MIN`).
+    pub thresh_min: u8,
+    /// Highest absolute difference that counts as motion (`Thresh_MAX`).
+    pub thresh_max: u8,
+    /// Iterations of the 3x3 dilation (`D_I`).
+    pub dilate_iterations: u32,
+    /// Smallest number of undilated difference pixels in a component.
+    pub min_area: u32,
+    /// Detections kept per frame (the largest components win).
+    pub max_detections: usize,
+    /// Refine each tight box on the current frame: the extent of the pixels that
+    /// deviate from the local background by at least `refine_fraction` of the
+    /// strongest deviation (the object now, not the union of its old and new
+    /// positions that the difference shows).
+    pub refine_boxes: bool,
+    pub refine_fraction: f32,
+}
+
+impl Default for DetectorParams {
+    fn default() -> Self {
+        Self {
+            thresh_min: 30,
+            thresh_max: 255,
+            dilate_iterations: 15,
+            min_area: 1,
+            max_detections: 256,
+            refine_boxes: true,
+            refine_fraction: 0.5,
+        }
+    }
+}
+
+/// Box with inclusive-exclusive pixel bounds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, PartialOrd, Ord)]
+pub struct PixelBox {
+    pub x0: u32,
+    pub y0: u32,
+    pub x1: u32,
+    pub y1: u32,
+}
+
+impl PixelBox {
+    pub fn width(&self) -> u32 {
+        self.x1 - self.x0
+    }
+    pub fn height(&self) -> u32 {
+        self.y1 - self.y0
+    }
+}
+
+/// One connected component of the dilated difference mask.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Detection {
+    /// Box of the dilated component.
+    pub blob: PixelBox,
+    /// Box of the undilated difference pixels inside the component.
+    pub tight: PixelBox,
+    /// Number of undilated difference pixels.
+    pub pixels: u32,
+    /// Centroid of the undilated difference pixels.
+    pub cx: f32,
+    pub cy: f32,
+}
+
+/// Errors of the detector's input checks.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum DetectError {
+    #[error("frame is {got_w}x{got_h}, detector was built for {want_w}x{want_h}")]
+    SizeMismatch {
+        got_w: usize,
+        got_h: usize,
+        want_w: usize,
+        want_h: usize,
+    },
+    #[error("buffer of {len} bytes too small for {width}x{height} with stride {stride}")]
+    BufferTooSmall {
+        len: usize,
+        width: usize,
+        height: usize,
+        stride: usize,
+    },
+    #[error("thresh_min {min} above thresh_max {max}")]
+    BadThresholds { min: u8, max: u8 },
+}
+
+/// A gray image borrowed from a caller (a frame sample, a test buffer).
+#[derive(Debug, Clone, Copy)]
+pub struct GrayRef<'a> {
+    pub data: &'a [u8],
+    pub width: usize,
+    pub height: usize,
+    pub stride: usize,
+}
+
+impl<'a> GrayRef<'a> {
+    pub fn new(data: &'a [u8], width: usize, height: usize, stride: usize) -> Self {
+        Self {
+            data,
+            width,
+            height,
+            stride,
+        }
+    }
+    fn check(&self) -> Result<(), DetectError> {
+        let need = if self.height == 0 {
+            0
+        } else {
+            self.stride * (self.height - 1) + self.width
+        };
+        if self.stride < self.width || self.data.len() < need {
+            return Err(DetectError::BufferTooSmall {
+                len: self.data.len(),
+                width: self.width,
+                height: self.height,
+                stride: self.stride,
+            });
+        }
+        Ok(())
+    }
+    #[inline]
+    pub fn row(&self, y: usize) -> &'a [u8] {
+        &self.data[y * self.stride..y * self.stride + self.width]
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Run {
+    y: u32,
+    start: u32,
+    end: u32, // exclusive
+    parent: u32,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Stats {
+    blob: PixelBox,
+    tight: PixelBox,
+    pixels: u32,
+    sum_x: u64,
+    sum_y: u64,
+}
+
+/// Reusable detector: all buffers are allocated once for a frame size.
+#[derive(Debug)]
+pub struct Detector {
+    params: DetectorParams,
+    width: usize,
+    height: usize,
+    /// Thresholded mask, 0/1 per pixel.
+    mask: Vec<u8>,
+    /// Horizontally dilated mask, 0/1 per pixel.
+    hmask: Vec<u8>,
+    /// Does row y of `mask` hold any set pixel?
+    row_active: Vec<bool>,
+    /// Per-column count of set `hmask` pixels in the vertical window.
+    counts: Vec<u16>,
+    runs: Vec<Run>,
+    stats: Vec<Stats>,
+    root_slot: Vec<u32>,
+    /// Timings of the last call, ns: threshold, horizontal, vertical+labelling.
+    pub last_step_ns: [u64; 3],
+    pub measure_steps: bool,
+}
+
+impl Detector {
+    pub fn new(params: DetectorParams, width: usize, height: usize) -> Result<Self, DetectError> {
+        if params.thresh_min > params.thresh_max {
+            return Err(DetectError::BadThresholds {
+                min: params.thresh_min,
+                max: params.thresh_max,
+            });
+        }
+        Ok(Self {
+            params,
+            width,
+            height,
+            mask: vec![0; width * height],
+            hmask: vec![0; width * height],
+            row_active: vec![false; height],
+            counts: vec![0; width],
+            runs: Vec::with_capacity(4096),
+            stats: Vec::with_capacity(1024),
+            root_slot: Vec::with_capacity(4096),
+            last_step_ns: [0; 3],
+            measure_steps: false,
+        })
+    }
+
+    pub fn params(&self) -> &DetectorParams {
+        &self.params
+    }
+    pub fn width(&self) -> usize {
+        self.width
+    }
+    pub fn height(&self) -> usize {
+        self.height
+    }
+
+    /// The thresholded (undilated) mask of the last call, 0/1 per pixel, row-major.
+    pub fn mask(&self) -> &[u8] {
+        &self.mask
+    }
+
+    /// Detects moving objects between `prev` and `curr`; `out` is cleared first.
+    pub fn detect(
+        &mut self,
+        prev: GrayRef<'_>,
+        curr: GrayRef<'_>,
+        out: &mut Vec<Detection>,
+    ) -> Result<(), DetectError> {
+        out.clear();
+        for img in [&prev, &curr] {
+            if img.width != self.width || img.height != self.height {
+                return Err(DetectError::SizeMismatch {
+                    got_w: img.width,
+                    got_h: img.height,
+                    want_w: self.width,
+                    want_h: self.height,
+                });
+            }
+            img.check()?;
+        }
+        let t0 = self.measure_steps.then(std::time::Instant::now);
+        self.threshold(prev, curr);
+        let t1 = self.measure_steps.then(std::time::Instant::now);
+        self.dilate_rows();
+        let t2 = self.measure_steps.then(std::time::Instant::now);
+        self.dilate_columns_and_label();
+        self.collect(out);
+        if self.params.refine_boxes {
+            let f = self.params.refine_fraction;
+            let floor = self.params.thresh_min / 2;
+            for d in out.iter_mut() {
+                d.tight = refine_box(curr, d.tight, f, floor);
+            }
+        }
+        if let (Some(t0), Some(t1), Some(t2)) = (t0, t1, t2) {
+            let t3 = std::time::Instant::now();
+            self.last_step_ns = [
+                (t1 - t0).as_nanos() as u64,
+                (t2 - t1).as_nanos() as u64,
+                (t3 - t2).as_nanos() as u64,
+            ];
+        }
+        Ok(())
+    }
+
+    fn threshold(&mut self, prev: GrayRef<'_>, curr: GrayRef<'_>) {
+        let (lo, hi) = (self.params.thresh_min, self.params.thresh_max);
+        let w = self.width;
+        for y in 0..self.height {
+            let p = prev.row(y);
+            let c = curr.row(y);
+            let m = &mut self.mask[y * w..(y + 1) * w];
+            let mut any = 0u8;
+            for ((m, &a), &b) in m.iter_mut().zip(p).zip(c) {
+                let d = a.abs_diff(b);
+                let v = ((d >= lo) & (d <= hi)) as u8;
+                *m = v;
+                any |= v;
+            }
+            self.row_active[y] = any != 0;
+        }
+    }
+
+    fn dilate_rows(&mut self) {
+        let w = self.width;
+        let r = self.params.dilate_iterations as usize;
+        for y in 0..self.height {
+            if !self.row_active[y] {
+                continue;
+            }
+            let m = &self.mask[y * w..(y + 1) * w];
+            let h = &mut self.hmask[y * w..(y + 1) * w];
+            h.fill(0);
+            let mut x = 0;
+            // Expand each run of set pixels by r on both sides.
+            let mut filled_to = 0usize; // hmask[..filled_to] is final
+            while x < w {
+                // Skip zero bytes eight at a time.
+                while x + 8 <= w && u64::from_ne_bytes(m[x..x + 8].try_into().unwrap()) == 0 {
+                    x += 8;
+                }
+                while x < w && m[x] == 0 {
+                    x += 1;
+                }
+                if x >= w {
+                    break;
+                }
+                let start = x;
+                while x < w && m[x] != 0 {
+                    x += 1;
+                }
+                let lo = start.saturating_sub(r).max(filled_to);
+                let hi = (x + r).min(w);
+                if lo < hi {
+                    h[lo..hi].fill(1);
+                    filled_to = hi;
+                }
+            }
+        }
+    }
+
+    fn dilate_columns_and_label(&mut self) {
+        let w = self.width;
+        let hgt = self.height;
+        let r = self.params.dilate_iterations as usize;
+        self.counts.fill(0);
+        self.runs.clear();
+        let mut active_in_window = 0usize;
+        // Window for output row y: rows [y-r, y+r]. Preload rows [0, r-1].
+        for yy in 0..r.min(hgt) {
+            if self.row_active[yy] {
+                add_row(&mut self.counts, &self.hmask[yy * w..(yy + 1) * w]);
+                active_in_window += 1;
+            }
+        }
+        let mut prev_runs = 0..0usize;
+        for y in 0..hgt {
+            let add = y + r;
+            if add < hgt && self.row_active[add] {
+                add_row(&mut self.counts, &self.hmask[add * w..(add + 1) * w]);
+                active_in_window += 1;
+            }
+            if y > r {
+                let sub = y - r - 1;
+                if self.row_active[sub] {
+                    sub_row(&mut self.counts, &self.hmask[sub * w..(sub + 1) * w]);
+                    active_in_window -= 1;
+                }
+            }
+            if active_in_window == 0 {
+                prev_runs = self.runs.len()..self.runs.len();
+                continue;
+            }
+            let row_start = self.runs.len();
+            let mut x = 0;
+            let counts = &self.counts;
+            while x < w {
+                while x + 4 <= w && (counts[x] | counts[x + 1] | counts[x + 2] | counts[x + 3]) == 0
+                {
+                    x += 4;
+                }
+                while x < w && counts[x] == 0 {
+                    x += 1;
+                }
+                if x >= w {
+                    break;
+                }
+                let start = x;
+                while x < w && counts[x] != 0 {
+                    x += 1;
+                }
+                let idx = self.runs.len() as u32;
+                self.runs.push(Run {
+                    y: y as u32,
+                    start: start as u32,
+                    end: x as u32,
+                    parent: idx,
+                });
+            }
+            // Union with overlapping runs of the previous row (8-connectivity).
+            let cur = row_start..self.runs.len();
+            let mut j = prev_runs.start;
+            for i in cur.clone() {
+                let (s, e) = (self.runs[i].start, self.runs[i].end);
+                while j < prev_runs.end && self.runs[j].end < s {
+                    j += 1;
+                }
+                let mut k = j;
+                while k < prev_runs.end && self.runs[k].start <= e {
+                    union(&mut self.runs, i as u32, k as u32);
+                    k += 1;
+                }
+            }
+            prev_runs = cur;
+        }
+    }
+
+    fn collect(&mut self, out: &mut Vec<Detection>) {
+        let w = self.width;
+        self.stats.clear();
+        self.root_slot.clear();
+        self.root_slot.resize(self.runs.len(), u32::MAX);
+        for i in 0..self.runs.len() {
+            let root = find(&mut self.runs, i as u32) as usize;
+            let run = self.runs[i];
+            let slot = if self.root_slot[root] == u32::MAX {
+                self.root_slot[root] = self.stats.len() as u32;
+                self.stats.push(Stats {
+                    blob: PixelBox {
+                        x0: run.start,
+                        y0: run.y,
+                        x1: run.end,
+                        y1: run.y + 1,
+                    },
+                    tight: PixelBox {
+                        x0: u32::MAX,
+                        y0: u32::MAX,
+                        x1: 0,
+                        y1: 0,
+                    },
+                    pixels: 0,
+                    sum_x: 0,
+                    sum_y: 0,
+                });
+                self.stats.len() - 1
+            } else {
+                self.root_slot[root] as usize
+            };
+            let st = &mut self.stats[slot];
+            st.blob.x0 = st.blob.x0.min(run.start);
+            st.blob.x1 = st.blob.x1.max(run.end);
+            st.blob.y1 = st.blob.y1.max(run.y + 1);
+            let y = run.y as usize;
+            if !self.row_active[y] {
+                continue;
+            }
+            let m = &self.mask[y * w + run.start as usize..y * w + run.end as usize];
+            let mut n = 0u32;
+            let mut sx = 0u64;
+            let mut first = u32::MAX;
+            let mut last = 0u32;
+            for (dx, &v) in m.iter().enumerate() {
+                if v != 0 {
+                    let x = run.start + dx as u32;
+                    n += 1;
+                    sx += x as u64;
+                    first = first.min(x);
+                    last = x;
+                }
+            }
+            if n > 0 {
+                st.tight.x0 = st.tight.x0.min(first);
+                st.tight.x1 = st.tight.x1.max(last + 1);
+                st.tight.y0 = st.tight.y0.min(run.y);
+                st.tight.y1 = st.tight.y1.max(run.y + 1);
+                st.pixels += n;
+                st.sum_x += sx;
+                st.sum_y += run.y as u64 * n as u64;
+            }
+        }
+        let min_area = self.params.min_area.max(1);
+        for st in &self.stats {
+            if st.pixels < min_area {
+                continue;
+            }
+            out.push(Detection {
+                blob: st.blob,
+                tight: st.tight,
+                pixels: st.pixels,
+                cx: st.sum_x as f32 / st.pixels as f32 + 0.5,
+                cy: st.sum_y as f32 / st.pixels as f32 + 0.5,
+            });
+        }
+        if out.len() > self.params.max_detections {
+            out.sort_unstable_by_key(|d| std::cmp::Reverse(d.pixels));
+            out.truncate(self.params.max_detections);
+        }
+    }
+}
+
+#[inline]
+fn add_row(counts: &mut [u16], row: &[u8]) {
+    for (c, &v) in counts.iter_mut().zip(row) {
+        *c += v as u16;
+    }
+}
+
+#[inline]
+fn sub_row(counts: &mut [u16], row: &[u8]) {
+    for (c, &v) in counts.iter_mut().zip(row) {
+        *c -= v as u16;
+    }
+}
+
+fn find(runs: &mut [Run], mut i: u32) -> u32 {
+    while runs[i as usize].parent != i {
+        let p = runs[i as usize].parent;
+        runs[i as usize].parent = runs[p as usize].parent;
+        i = p;
+    }
+    i
+}
+
+fn union(runs: &mut [Run], a: u32, b: u32) {
+    let ra = find(runs, a);
+    let rb = find(runs, b);
+    if ra != rb {
+        // Keep the smaller index as root (it belongs to an earlier row).
+        let (lo, hi) = if ra < rb { (ra, rb) } else { (rb, ra) };
+        runs[hi as usize].parent = lo;
+    }
+}
+
+/// The extent of the object in `img` around `tight`: the background is the median
+/// of a ring 3 px outside the box grown by 2 px; object pixels deviate from it by at
+/// least `fraction` of the strongest deviation inside and by at least `floor`.
+/// Returns `tight` unchanged when nothing stands out.
+pub fn refine_box(img: GrayRef<'_>, tight: PixelBox, fraction: f32, floor: u8) -> PixelBox {
+    let (w, h) = (img.width as i64, img.height as i64);
+    let grow = |b: &PixelBox, g: i64| PixelBox {
+        x0: (b.x0 as i64 - g).max(0) as u32,
+        y0: (b.y0 as i64 - g).max(0) as u32,
+        x1: (b.x1 as i64 + g).min(w) as u32,
+        y1: (b.y1 as i64 + g).min(h) as u32,
+    };
+    let region = grow(&tight, 2);
+    let ring = grow(&region, 3);
+    let mut hist = [0u32; 256];
+    let mut n = 0u32;
+    for y in ring.y0..ring.y1 {
+        let row = img.row(y as usize);
+        for x in ring.x0..ring.x1 {
+            if y >= region.y0 && y < region.y1 && x >= region.x0 && x < region.x1 {
+                continue;
+            }
+            hist[row[x as usize] as usize] += 1;
+            n += 1;
+        }
+    }
+    if n == 0 {
+        return tight;
+    }
+    let mut acc = 0;
+    let mut bg = 0u8;
+    for (v, &c) in hist.iter().enumerate() {
+        acc += c;
+        if acc * 2 >= n {
+            bg = v as u8;
+            break;
+        }
+    }
+    let mut peak = 0u8;
+    for y in region.y0..region.y1 {
+        for &v in &img.row(y as usize)[region.x0 as usize..region.x1 as usize] {
+            peak = peak.max(v.abs_diff(bg));
+        }
+    }
+    if peak < floor.max(1) {
+        return tight;
+    }
+    let level = ((peak as f32 * fraction).round() as u8).max(floor).max(1);
+    let mut out = PixelBox {
+        x0: u32::MAX,
+        y0: u32::MAX,
+        x1: 0,
+        y1: 0,
+    };
+    for y in region.y0..region.y1 {
+        let row = img.row(y as usize);
+        for x in region.x0..region.x1 {
+            if row[x as usize].abs_diff(bg) >= level {
+                out.x0 = out.x0.min(x);
+                out.y0 = out.y0.min(y);
+                out.x1 = out.x1.max(x + 1);
+                out.y1 = out.y1.max(y + 1);
+            }
+        }
+    }
+    if out.x1 <= out.x0 {
+        tight
+    } else {
+        out
+    }
+}
+
+/// Straightforward reference of the same chain: per-pixel threshold, `D_I` times a
+/// 3x3 dilation, flood-fill labelling. Slow; for tests and benchmarks.
+pub fn reference_detect(
+    params: &DetectorParams,
+    prev: GrayRef<'_>,
+    curr: GrayRef<'_>,
+) -> Vec<Detection> {
+    let (w, h) = (curr.width, curr.height);
+    let mut mask = vec![0u8; w * h];
+    for y in 0..h {
+        for x in 0..w {
+            let d = prev.row(y)[x].abs_diff(curr.row(y)[x]);
+            mask[y * w + x] = (d >= params.thresh_min && d <= params.thresh_max) as u8;
+        }
+    }
+    let mut dil = mask.clone();
+    for _ in 0..params.dilate_iterations {
+        let src = dil.clone();
+        for y in 0..h {
+            for x in 0..w {
+                let mut v = 0;
+                for dy in -1i64..=1 {
+                    for dx in -1i64..=1 {
+                        let (yy, xx) = (y as i64 + dy, x as i64 + dx);
+                        if yy >= 0 && xx >= 0 && (yy as usize) < h && (xx as usize) < w {
+                            v |= src[yy as usize * w + xx as usize];
+                        }
+                    }
+                }
+                dil[y * w + x] = v;
+            }
+        }
+    }
+    let mut label = vec![0u32; w * h];
+    let mut out = Vec::new();
+    let mut next = 1;
+    for y0 in 0..h {
+        for x0 in 0..w {
+            if dil[y0 * w + x0] == 0 || label[y0 * w + x0] != 0 {
+                continue;
+            }
+            let mut stack = vec![(x0, y0)];
+            label[y0 * w + x0] = next;
+            let mut blob = PixelBox {
+                x0: x0 as u32,
+                y0: y0 as u32,
+                x1: x0 as u32 + 1,
+                y1: y0 as u32 + 1,
+            };
+            let mut tight = PixelBox {
+                x0: u32::MAX,
+                y0: u32::MAX,
+                x1: 0,
+                y1: 0,
+            };
+            let (mut n, mut sx, mut sy) = (0u32, 0u64, 0u64);
+            while let Some((x, y)) = stack.pop() {
+                blob.x0 = blob.x0.min(x as u32);
+                blob.y0 = blob.y0.min(y as u32);
+                blob.x1 = blob.x1.max(x as u32 + 1);
+                blob.y1 = blob.y1.max(y as u32 + 1);
+                if mask[y * w + x] != 0 {
+                    n += 1;
+                    sx += x as u64;
+                    sy += y as u64;
+                    tight.x0 = tight.x0.min(x as u32);
+                    tight.y0 = tight.y0.min(y as u32);
+                    tight.x1 = tight.x1.max(x as u32 + 1);
+                    tight.y1 = tight.y1.max(y as u32 + 1);
+                }
+                for dy in -1i64..=1 {
+                    for dx in -1i64..=1 {
+                        let (yy, xx) = (y as i64 + dy, x as i64 + dx);
+                        if yy >= 0 && xx >= 0 && (yy as usize) < h && (xx as usize) < w {
+                            let i = yy as usize * w + xx as usize;
+                            if dil[i] != 0 && label[i] == 0 {
+                                label[i] = next;
+                                stack.push((xx as usize, yy as usize));
+                            }
+                        }
+                    }
+                }
+            }
+            next += 1;
+            if n >= params.min_area.max(1) {
+                out.push(Detection {
+                    blob,
+                    tight,
+                    pixels: n,
+                    cx: sx as f32 / n as f32 + 0.5,
+                    cy: sy as f32 / n as f32 + 0.5,
+                });
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    struct Lcg(u64);
+    impl Lcg {
+        fn next(&mut self) -> u32 {
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (self.0 >> 33) as u32
+        }
+    }
+
+    fn random_pair(rng: &mut Lcg, w: usize, h: usize, density: u32) -> (Vec<u8>, Vec<u8>) {
+        let prev: Vec<u8> = (0..w * h).map(|_| 100 + (rng.next() % 8) as u8).collect();
+        let mut curr = prev.clone();
+        for v in curr.iter_mut() {
+            if rng.next() % 1000 < density {
+                *v = (rng.next() % 256) as u8;
+            }
+        }
+        (prev, curr)
+    }
+
+    fn sorted(mut v: Vec<Detection>) -> Vec<(PixelBox, PixelBox, u32)> {
+        let mut k: Vec<_> = v.drain(..).map(|d| (d.blob, d.tight, d.pixels)).collect();
+        k.sort();
+        k
+    }
+
+    #[test]
+    fn detector_equals_brute_force_reference_on_random_frames() {
+        let mut rng = Lcg(42);
+        for case in 0..40 {
+            let w = 8 + (rng.next() % 60) as usize;
+            let h = 6 + (rng.next() % 40) as usize;
+            let params = DetectorParams {
+                thresh_min: 20 + (rng.next() % 40) as u8,
+                thresh_max: 200 + (rng.next() % 56) as u8,
+                dilate_iterations: rng.next() % 6,
+                min_area: 1 + rng.next() % 3,
+                max_detections: 10_000,
+                refine_boxes: false,
+                refine_fraction: 0.5,
+            };
+            let density = 5 + rng.next() % 30;
+            let (prev, curr) = random_pair(&mut rng, w, h, density);
+            let p = GrayRef::new(&prev, w, h, w);
+            let c = GrayRef::new(&curr, w, h, w);
+            let mut det = Detector::new(params, w, h).unwrap();
+            let mut out = Vec::new();
+            det.detect(p, c, &mut out).unwrap();
+            let want = reference_detect(&params, p, c);
+            assert_eq!(sorted(out), sorted(want), "case {case}: {w}x{h} {params:?}");
+        }
+    }
+
+    #[test]
+    fn detector_reused_across_frames_gives_the_same_answer_as_a_fresh_one() {
+        let mut rng = Lcg(7);
+        let (w, h) = (50, 30);
+        let params = DetectorParams {
+            dilate_iterations: 3,
+            refine_boxes: false,
+            ..Default::default()
+        };
+        let mut det = Detector::new(params, w, h).unwrap();
+        let mut out = Vec::new();
+        for _ in 0..5 {
+            let (prev, curr) = random_pair(&mut rng, w, h, 20);
+            let p = GrayRef::new(&prev, w, h, w);
+            let c = GrayRef::new(&curr, w, h, w);
+            det.detect(p, c, &mut out).unwrap();
+            assert_eq!(sorted(out.clone()), sorted(reference_detect(&params, p, c)));
+        }
+    }
+
+    #[test]
+    fn single_changed_pixel_gives_a_dilated_blob_and_a_one_pixel_tight_box() {
+        let (w, h) = (20, 20);
+        let prev = vec![50u8; w * h];
+        let mut curr = prev.clone();
+        curr[10 * w + 5] = 200;
+        let params = DetectorParams {
+            dilate_iterations: 2,
+            refine_boxes: false,
+            ..Default::default()
+        };
+        let mut det = Detector::new(params, w, h).unwrap();
+        let mut out = Vec::new();
+        det.detect(
+            GrayRef::new(&prev, w, h, w),
+            GrayRef::new(&curr, w, h, w),
+            &mut out,
+        )
+        .unwrap();
+        assert_eq!(out.len(), 1);
+        assert_eq!(
+            out[0].blob,
+            PixelBox {
+                x0: 3,
+                y0: 8,
+                x1: 8,
+                y1: 13
+            }
+        );
+        assert_eq!(
+            out[0].tight,
+            PixelBox {
+                x0: 5,
+                y0: 10,
+                x1: 6,
+                y1: 11
+            }
+        );
+        assert_eq!((out[0].cx, out[0].cy), (5.5, 10.5));
+    }
+
+    #[test]
+    fn two_objects_closer_than_twice_the_dilation_merge_into_one() {
+        let (w, h) = (40, 10);
+        let prev = vec![0u8; w * h];
+        let mut curr = prev.clone();
+        curr[5 * w + 10] = 255;
+        curr[5 * w + 14] = 255;
+        curr[5 * w + 30] = 255;
+        let params = DetectorParams {
+            dilate_iterations: 2,
+            refine_boxes: false,
+            ..Default::default()
+        };
+        let mut det = Detector::new(params, w, h).unwrap();
+        let mut out = Vec::new();
+        det.detect(
+            GrayRef::new(&prev, w, h, w),
+            GrayRef::new(&curr, w, h, w),
+            &mut out,
+        )
+        .unwrap();
+        assert_eq!(out.len(), 2);
+        let merged = out.iter().find(|d| d.pixels == 2).unwrap();
+        assert_eq!((merged.tight.x0, merged.tight.x1), (10, 15));
+    }
+
+    #[test]
+    fn refined_box_is_the_object_now_not_its_old_and_new_positions() {
+        // A dark 4x3 object on a flat sky moves 3 px to the right.
+        let (w, h) = (40, 20);
+        let sky = 150u8;
+        let mut prev = vec![sky; w * h];
+        let mut curr = vec![sky; w * h];
+        for y in 8..11 {
+            for x in 10..14 {
+                prev[y * w + x] = 40;
+                curr[y * w + x + 3] = 40;
+            }
+        }
+        let mut det = Detector::new(DetectorParams::default(), w, h).unwrap();
+        let mut out = Vec::new();
+        det.detect(
+            GrayRef::new(&prev, w, h, w),
+            GrayRef::new(&curr, w, h, w),
+            &mut out,
+        )
+        .unwrap();
+        assert_eq!(out.len(), 1);
+        assert_eq!(
+            out[0].tight,
+            PixelBox {
+                x0: 13,
+                y0: 8,
+                x1: 17,
+                y1: 11
+            }
+        );
+    }
+
+    #[test]
+    fn frame_of_the_wrong_size_is_an_error_not_a_panic() {
+        let mut det = Detector::new(DetectorParams::default(), 16, 16).unwrap();
+        let a = vec![0u8; 16 * 16];
+        let b = vec![0u8; 15 * 16];
+        let mut out = Vec::new();
+        assert!(matches!(
+            det.detect(
+                GrayRef::new(&a, 16, 16, 16),
+                GrayRef::new(&b, 15, 16, 15),
+                &mut out
+            ),
+            Err(DetectError::SizeMismatch { .. })
+        ));
+        assert!(matches!(
+            det.detect(
+                GrayRef::new(&a, 16, 16, 16),
+                GrayRef::new(&b, 16, 16, 16),
+                &mut out
+            ),
+            Err(DetectError::BufferTooSmall { .. })
+        ));
+    }
+}

@@ -1,0 +1,20 @@
+//! # skywatch-vision
+//!
+//! The per-camera algorithms of skywatch, free of any process plumbing:
+//! - [`detector`]: the seed-001 frame-difference detector, O(1) per pixel in `D_I`;
+//! - [`kalman`]: constant-velocity Kalman filter;
+//! - [`jv`]: Jonker–Volgenant linear assignment;
+//! - [`tracker`]: the multi-object tracker with online tracklet linking;
+//! - [`appearance`]: the short appearance descriptor carried per track.
+//!
+//! All of them keep their buffers between calls: a caller builds one per camera and
+//! feeds it frame after frame without allocation.
+
+pub mod appearance;
+pub mod detector;
+pub mod jv;
+pub mod kalman;
+pub mod tracker;
+
+pub use detector::{Detection, Detector, DetectorParams, GrayRef, PixelBox};
+pub use tracker::{Measurement, Phase, Track, Tracker, TrackerParams};

@@ -1,0 +1,556 @@
+//! Multi-object tracker of seed 001 with the online form of seed 000's tracklet
+//! linking.
+//!
+//! Per frame: predict every track (constant-velocity Kalman), build the cost matrix
+//! of Euclidean distances between predicted centres and detections, solve it with
+//! Jonker–Volgenant, accept pairs closer than the gate `D_V`, update matched tracks,
+//! start tentative tracks from unmatched detections, age unmatched tracks. A track
+//! is confirmed after `confirm_hits` hits, coasts as lost while unmatched, and is
+//! removed after `F_S` idle frames. A tentative track is dropped as soon as it
+//! misses more than `tentative_max_missed` frames in a row (clutter rarely
+//! persists).
+//!
+//! Linking: a removed confirmed track stays dormant for `link_window_frames`. When a
+//! new track is confirmed and its start lies where a dormant (or long-lost) track
+//! would be by now, moving with a similar velocity, the new track takes the old id:
+//! short tracks are chained into long ones as they happen.
+
+use serde::{Deserialize, Serialize};
+
+use crate::jv::Assignment;
+use crate::kalman::Kalman;
+
+/// Tracker parameters (seed-001 defaults where the paper gives one).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrackerParams {
+    /// Kalman process noise `Q` (times identity).
+    pub process_noise: f64,
+    /// Kalman measurement noise `R` (times identity).
+    pub measurement_noise: f64,
+    /// Largest distance between prediction and detection for a valid match (`D_V`), px.
+    pub gate_px: f64,
+    /// Frames a track may go without a detection before removal (`F_S`).
+    pub max_idle_frames: u32,
+    /// Hits that confirm a track.
+    pub confirm_hits: u32,
+    /// Consecutive misses after which a tentative track is dropped.
+    pub tentative_max_missed: u32,
+    /// Frames a removed confirmed track can still be linked to a new one.
+    pub link_window_frames: u32,
+    /// Largest distance between a dormant track's extrapolation and a new track's
+    /// start for linking, px (grows by half a pixel per frame of gap).
+    pub link_gate_px: f64,
+    /// Largest velocity difference for linking, px per frame.
+    pub link_max_velocity_change: f64,
+    /// Smoothing of box width/height (0 = newest only, 1 = frozen).
+    pub size_smoothing: f32,
+    /// Tracks kept at most (the oldest tentative ones are dropped first).
+    pub max_tracks: usize,
+}
+
+impl Default for TrackerParams {
+    fn default() -> Self {
+        Self {
+            process_noise: 10.0,
+            measurement_noise: 0.001,
+            gate_px: 75.0,
+            max_idle_frames: 20,
+            confirm_hits: 3,
+            tentative_max_missed: 1,
+            link_window_frames: 60,
+            link_gate_px: 40.0,
+            link_max_velocity_change: 4.0,
+            size_smoothing: 0.3,
+            max_tracks: 64,
+        }
+    }
+}
+
+/// One detection as the tracker sees it.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Measurement {
+    /// Box left, top, width, height.
+    pub x: f32,
+    pub y: f32,
+    pub w: f32,
+    pub h: f32,
+    /// Quality in 0..=1.
+    pub score: f32,
+}
+
+impl Measurement {
+    pub fn centre(&self) -> (f64, f64) {
+        (
+            (self.x + self.w * 0.5) as f64,
+            (self.y + self.h * 0.5) as f64,
+        )
+    }
+}
+
+/// Lifecycle of a track.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Phase {
+    Tentative,
+    /// Confirmed and matched this frame.
+    Confirmed,
+    /// Confirmed, not matched this frame.
+    Lost,
+}
+
+/// A track after the latest step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Track {
+    /// Public id; 0 while tentative (ids are spent on confirmed tracks only).
+    pub id: u64,
+    pub phase: Phase,
+    pub kf: Kalman,
+    pub w: f32,
+    pub h: f32,
+    pub age: u32,
+    pub hits: u32,
+    pub missed: u32,
+    pub score: f32,
+    /// Index of the measurement matched this frame, if any.
+    pub matched: Option<usize>,
+    /// Frame of the first detection.
+    pub first_frame: u64,
+    /// Position at the first detection.
+    first_pos: (f64, f64),
+    pub last_frame: u64,
+    /// Was this track ever confirmed?
+    ever_confirmed: bool,
+}
+
+impl Track {
+    /// Box (left, top, width, height) at the filtered centre.
+    pub fn bbox(&self) -> (f32, f32, f32, f32) {
+        let (cx, cy) = self.kf.position();
+        (
+            cx as f32 - self.w * 0.5,
+            cy as f32 - self.h * 0.5,
+            self.w,
+            self.h,
+        )
+    }
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Dormant {
+    id: u64,
+    last_frame: u64,
+    pos: (f64, f64),
+    vel: (f64, f64),
+}
+
+/// Events of one step that a caller may log.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TrackEvent {
+    Confirmed { id: u64 },
+    Linked { id: u64, gap_frames: u64 },
+    Removed { id: u64 },
+}
+
+/// The tracker; reuse it across frames.
+#[derive(Debug)]
+pub struct Tracker {
+    params: TrackerParams,
+    tracks: Vec<Track>,
+    dormant: Vec<Dormant>,
+    next_id: u64,
+    frame: u64,
+    lap: Assignment,
+    cost: Vec<f64>,
+    det_used: Vec<bool>,
+    events: Vec<TrackEvent>,
+}
+
+impl Tracker {
+    /// `first_id`: the first public id this tracker hands out (a restarted tracker
+    /// continues in a fresh range so ids never collide within a run).
+    pub fn new(params: TrackerParams, first_id: u64) -> Self {
+        Self {
+            params,
+            tracks: Vec::with_capacity(params.max_tracks * 2),
+            dormant: Vec::with_capacity(64),
+            next_id: first_id.max(1),
+            frame: 0,
+            lap: Assignment::default(),
+            cost: Vec::with_capacity(4096),
+            det_used: Vec::with_capacity(256),
+            events: Vec::with_capacity(16),
+        }
+    }
+
+    pub fn params(&self) -> &TrackerParams {
+        &self.params
+    }
+
+    /// Tracks after the latest step.
+    pub fn tracks(&self) -> &[Track] {
+        &self.tracks
+    }
+
+    /// Events of the latest step.
+    pub fn events(&self) -> &[TrackEvent] {
+        &self.events
+    }
+
+    /// Forgets every track (a gap in the frame stream); ids keep increasing.
+    pub fn reset(&mut self) {
+        for t in &self.tracks {
+            if t.id != 0 {
+                self.events.push(TrackEvent::Removed { id: t.id });
+            }
+        }
+        self.tracks.clear();
+        self.dormant.clear();
+    }
+
+    /// Processes the detections of the next frame (`frame` increases by one per
+    /// call; a larger jump coasts the tracks over the missing frames).
+    pub fn step(&mut self, frame: u64, dets: &[Measurement]) {
+        self.events.clear();
+        let skipped = frame.saturating_sub(self.frame + 1).min(5);
+        self.frame = frame;
+        for t in self.tracks.iter_mut() {
+            for _ in 0..=skipped {
+                t.kf.predict();
+            }
+            t.age += 1;
+            t.matched = None;
+        }
+        self.associate(dets);
+        self.update_lifecycle(dets);
+    }
+
+    fn associate(&mut self, dets: &[Measurement]) {
+        let n = self.tracks.len();
+        let m = dets.len();
+        self.det_used.clear();
+        self.det_used.resize(m, false);
+        if n == 0 || m == 0 {
+            return;
+        }
+        let gate = self.params.gate_px;
+        // Pairs beyond the gate get a cost no valid pair can reach, so they are
+        // only chosen when nothing else is possible and then rejected.
+        let forbidden = gate * 4.0 + 1e3;
+        self.cost.clear();
+        for t in &self.tracks {
+            let (px, py) = t.kf.position();
+            for d in dets {
+                let (dx, dy) = d.centre();
+                let dist = ((px - dx).powi(2) + (py - dy).powi(2)).sqrt();
+                self.cost.push(if dist < gate { dist } else { forbidden });
+            }
+        }
+        if self.lap.solve(&self.cost, n, m).is_err() {
+            return;
+        }
+        for (ti, dj) in self.lap.row_to_col().iter().enumerate() {
+            if let Some(dj) = *dj {
+                if self.cost[ti * m + dj] < gate {
+                    self.tracks[ti].matched = Some(dj);
+                    self.det_used[dj] = true;
+                }
+            }
+        }
+    }
+
+    fn update_lifecycle(&mut self, dets: &[Measurement]) {
+        let p = self.params;
+        let alpha = p.size_smoothing.clamp(0.0, 1.0);
+        let frame = self.frame;
+        for t in self.tracks.iter_mut() {
+            if let Some(j) = t.matched {
+                let d = dets[j];
+                let (cx, cy) = d.centre();
+                t.kf.update(cx, cy);
+                t.w = alpha * t.w + (1.0 - alpha) * d.w;
+                t.h = alpha * t.h + (1.0 - alpha) * d.h;
+                t.hits += 1;
+                t.missed = 0;
+                t.score = d.score;
+                t.last_frame = frame;
+            } else {
+                t.missed += 1;
+            }
+        }
+        // Promote, demote, remove.
+        let mut i = 0;
+        while i < self.tracks.len() {
+            let t = &self.tracks[i];
+            let remove = if t.ever_confirmed {
+                t.missed > p.max_idle_frames
+            } else {
+                t.missed > p.tentative_max_missed
+            };
+            if remove {
+                let t = self.tracks.swap_remove(i);
+                if t.ever_confirmed {
+                    self.events.push(TrackEvent::Removed { id: t.id });
+                    let (vx, vy) = t.kf.velocity();
+                    let (x, y) = t.kf.position();
+                    // Position at its last hit, so extrapolation starts from data.
+                    let back = (frame - t.last_frame) as f64;
+                    self.dormant.push(Dormant {
+                        id: t.id,
+                        last_frame: t.last_frame,
+                        pos: (x - vx * back, y - vy * back),
+                        vel: (vx, vy),
+                    });
+                }
+                continue;
+            }
+            i += 1;
+        }
+        self.dormant
+            .retain(|d| frame.saturating_sub(d.last_frame) <= p.link_window_frames as u64);
+        for i in 0..self.tracks.len() {
+            let t = &self.tracks[i];
+            if t.matched.is_some() {
+                if !t.ever_confirmed && t.hits >= p.confirm_hits {
+                    let id = self.link_or_new_id(i);
+                    let t = &mut self.tracks[i];
+                    t.id = id;
+                    t.ever_confirmed = true;
+                }
+                let t = &mut self.tracks[i];
+                if t.ever_confirmed {
+                    t.phase = Phase::Confirmed;
+                }
+            } else if self.tracks[i].ever_confirmed {
+                self.tracks[i].phase = Phase::Lost;
+            }
+        }
+        // New tentative tracks.
+        for (j, d) in dets.iter().enumerate() {
+            if self.det_used[j] {
+                continue;
+            }
+            let (cx, cy) = d.centre();
+            self.tracks.push(Track {
+                id: 0,
+                phase: Phase::Tentative,
+                kf: Kalman::new(
+                    cx,
+                    cy,
+                    p.process_noise,
+                    p.measurement_noise,
+                    p.measurement_noise.max(1.0),
+                    100.0,
+                ),
+                w: d.w,
+                h: d.h,
+                age: 1,
+                hits: 1,
+                missed: 0,
+                score: d.score,
+                matched: Some(j),
+                first_frame: frame,
+                first_pos: (cx, cy),
+                last_frame: frame,
+                ever_confirmed: false,
+            });
+        }
+        if self.tracks.len() > p.max_tracks {
+            // Keep confirmed tracks first, then the tentative ones with most hits.
+            self.tracks.sort_by_key(|t| {
+                (
+                    std::cmp::Reverse(t.ever_confirmed),
+                    std::cmp::Reverse(t.hits),
+                )
+            });
+            self.tracks.truncate(p.max_tracks);
+        }
+    }
+
+    /// Id for a track being confirmed: a dormant or long-lost track's id when the
+    /// motion is consistent, else a fresh one.
+    fn link_or_new_id(&mut self, idx: usize) -> u64 {
+        let p = self.params;
+        let t = &self.tracks[idx];
+        let (vx, vy) = t.kf.velocity();
+        let start_frame = t.first_frame;
+        let start = t.first_pos;
+        let mut best: Option<(f64, usize, bool)> = None; // (dist, index, is_dormant)
+        let mut consider =
+            |pos: (f64, f64), vel: (f64, f64), last: u64, index: usize, dormant: bool| {
+                if last >= start_frame {
+                    return;
+                }
+                let gap = (start_frame - last) as f64;
+                let px = pos.0 + vel.0 * gap;
+                let py = pos.1 + vel.1 * gap;
+                let dist = ((px - start.0).powi(2) + (py - start.1).powi(2)).sqrt();
+                let dv = ((vel.0 - vx).powi(2) + (vel.1 - vy).powi(2)).sqrt();
+                if dist < p.link_gate_px + 0.5 * gap
+                    && dv < p.link_max_velocity_change
+                    && best.is_none_or(|b| dist < b.0)
+                {
+                    best = Some((dist, index, dormant));
+                }
+            };
+        for (k, d) in self.dormant.iter().enumerate() {
+            consider(d.pos, d.vel, d.last_frame, k, true);
+        }
+        for (k, o) in self.tracks.iter().enumerate() {
+            if k != idx && o.phase == Phase::Lost && o.missed >= 2 {
+                let (ox, oy) = o.kf.position();
+                let (ovx, ovy) = o.kf.velocity();
+                let back = (self.frame - o.last_frame) as f64;
+                consider(
+                    (ox - ovx * back, oy - ovy * back),
+                    (ovx, ovy),
+                    o.last_frame,
+                    k,
+                    false,
+                );
+            }
+        }
+        match best {
+            Some((_, k, true)) => {
+                let d = self.dormant.swap_remove(k);
+                self.events.push(TrackEvent::Linked {
+                    id: d.id,
+                    gap_frames: start_frame - d.last_frame,
+                });
+                d.id
+            }
+            Some((_, k, false)) => {
+                let id = self.tracks[k].id;
+                let gap = start_frame - self.tracks[k].last_frame;
+                // The lost track hands its id over and ends here.
+                self.tracks[k].missed = u32::MAX / 2;
+                self.tracks[k].id = 0;
+                self.tracks[k].ever_confirmed = false;
+                self.tracks[k].phase = Phase::Tentative;
+                self.events.push(TrackEvent::Linked {
+                    id,
+                    gap_frames: gap,
+                });
+                id
+            }
+            None => {
+                let id = self.next_id;
+                self.next_id += 1;
+                self.events.push(TrackEvent::Confirmed { id });
+                id
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn det(x: f32, y: f32) -> Measurement {
+        Measurement {
+            x: x - 2.0,
+            y: y - 2.0,
+            w: 4.0,
+            h: 4.0,
+            score: 1.0,
+        }
+    }
+
+    #[test]
+    fn two_crossing_targets_keep_their_ids() {
+        let mut tr = Tracker::new(TrackerParams::default(), 1);
+        let mut ids_a = std::collections::HashSet::new();
+        for f in 0..60u64 {
+            let t = f as f32;
+            let a = det(100.0 + 3.0 * t, 100.0 + 0.5 * t);
+            let b = det(280.0 - 3.0 * t, 100.0 + 2.0 * t);
+            tr.step(f, &[a, b]);
+            for trk in tr.tracks() {
+                if trk.phase == Phase::Confirmed {
+                    let (x, y, _, _) = trk.bbox();
+                    // Track whose box is near target a.
+                    if (x + 2.0 - (100.0 + 3.0 * t)).abs() < 2.0
+                        && (y + 2.0 - (100.0 + 0.5 * t)).abs() < 2.0
+                    {
+                        ids_a.insert(trk.id);
+                    }
+                }
+            }
+        }
+        assert_eq!(ids_a.len(), 1, "target a changed id: {ids_a:?}");
+        let confirmed: Vec<_> = tr.tracks().iter().filter(|t| t.id != 0).collect();
+        assert_eq!(confirmed.len(), 2);
+    }
+
+    #[test]
+    fn clutter_seen_once_never_becomes_a_confirmed_track() {
+        let mut tr = Tracker::new(TrackerParams::default(), 1);
+        for f in 0..50u64 {
+            // A new blink somewhere else every frame.
+            let x = 50.0 + (f * 97 % 500) as f32;
+            tr.step(f, &[det(x, 300.0)]);
+            assert!(tr.tracks().iter().all(|t| t.id == 0));
+        }
+    }
+
+    #[test]
+    fn track_lost_longer_than_idle_limit_is_removed_and_relinked_when_motion_agrees() {
+        let params = TrackerParams {
+            max_idle_frames: 5,
+            ..Default::default()
+        };
+        let mut tr = Tracker::new(params, 1);
+        let mut first_id = 0;
+        for f in 0..20u64 {
+            tr.step(f, &[det(100.0 + 2.0 * f as f32, 200.0)]);
+            if let Some(t) = tr.tracks().iter().find(|t| t.id != 0) {
+                first_id = t.id;
+            }
+        }
+        assert_ne!(first_id, 0);
+        // Occluded for 15 frames (longer than F_S = 5): the track is removed.
+        for f in 20..35u64 {
+            tr.step(f, &[]);
+        }
+        assert!(tr.tracks().iter().all(|t| t.id != first_id));
+        // Reappears where constant motion puts it: the old id comes back.
+        let mut relinked = None;
+        for f in 35..45u64 {
+            tr.step(f, &[det(100.0 + 2.0 * f as f32, 200.0)]);
+            if let Some(t) = tr.tracks().iter().find(|t| t.id != 0) {
+                relinked = Some(t.id);
+            }
+        }
+        assert_eq!(relinked, Some(first_id));
+    }
+
+    #[test]
+    fn target_reappearing_elsewhere_gets_a_new_id() {
+        let params = TrackerParams {
+            max_idle_frames: 5,
+            ..Default::default()
+        };
+        let mut tr = Tracker::new(params, 1);
+        for f in 0..20u64 {
+            tr.step(f, &[det(100.0 + 2.0 * f as f32, 200.0)]);
+        }
+        for f in 20..35u64 {
+            tr.step(f, &[]);
+        }
+        let mut ids = Vec::new();
+        for f in 35..45u64 {
+            tr.step(f, &[det(600.0, 50.0 + f as f32)]);
+            ids.extend(tr.tracks().iter().filter(|t| t.id != 0).map(|t| t.id));
+        }
+        assert!(!ids.is_empty() && ids.iter().all(|&i| i == 2), "{ids:?}");
+    }
+
+    #[test]
+    fn restarted_tracker_hands_out_ids_from_its_own_range() {
+        let mut tr = Tracker::new(TrackerParams::default(), 1_000_001);
+        for f in 0..5u64 {
+            tr.step(f, &[det(10.0 + f as f32, 10.0)]);
+        }
+        assert_eq!(tr.tracks()[0].id, 1_000_001);
+    }
+}

@@ -1,0 +1,137 @@
+//! Helpers of the end-to-end tests: run the launcher (`launch/skywatch`) with the
+//! release binaries, find run folders, read summaries.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::sync::{Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+/// End-to-end runs share two cores: one at a time.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+pub fn serial() -> MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
+}
+
+/// The launcher script.
+pub fn launcher() -> PathBuf {
+    repo_root().join("launch").join("skywatch")
+}
+
+/// A fresh temporary folder.
+pub fn temp_dir(tag: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!(
+        "skywatch-e2e-{tag}-{}-{}",
+        std::process::id(),
+        Instant::now().elapsed().as_nanos()
+    ));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn launcher_command(args: &[&str]) -> Command {
+    let mut c = Command::new(launcher());
+    c.args(args)
+        .env("SKYWATCH_SKIP_BUILD", "1")
+        .env("RUST_LOG", "warn")
+        .stdin(Stdio::null());
+    c
+}
+
+/// Runs the launcher to completion.
+pub fn run_launcher(args: &[&str]) -> Output {
+    launcher_command(args).output().expect("launcher starts")
+}
+
+/// Starts the launcher in the background.
+pub fn spawn_launcher(args: &[&str]) -> Child {
+    launcher_command(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("launcher starts")
+}
+
+/// The single run folder under `runs_dir` (waits up to `timeout` for it).
+pub fn find_run_dir(runs_dir: &Path, timeout: Duration) -> Option<PathBuf> {
+    let t0 = Instant::now();
+    loop {
+        if let Ok(rd) = std::fs::read_dir(runs_dir) {
+            for e in rd.flatten() {
+                let p = e.path();
+                if p.is_dir() && p.file_name().is_some_and(|n| n != "latest") {
+                    return Some(p);
+                }
+            }
+        }
+        if t0.elapsed() > timeout {
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Pid of the running instance of `stage` (from its counters file).
+pub fn stage_pid(run_dir: &Path, stage: &str, timeout: Duration) -> Option<u32> {
+    let t0 = Instant::now();
+    loop {
+        if let Ok(rd) = std::fs::read_dir(run_dir.join("stats")) {
+            for e in rd.flatten() {
+                let name = e.file_name().to_string_lossy().to_string();
+                if let Some(rest) = name.strip_prefix(&format!("{stage}.")) {
+                    if let Some(pid) = rest.strip_suffix(".json").and_then(|p| p.parse().ok()) {
+                        if process_alive(pid) {
+                            return Some(pid);
+                        }
+                    }
+                }
+            }
+        }
+        if t0.elapsed() > timeout {
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+pub fn process_alive(pid: u32) -> bool {
+    // SAFETY: signal 0 only checks existence.
+    unsafe { libc::kill(pid as libc::pid_t, 0) == 0 }
+}
+
+pub fn kill(pid: u32, sig: i32) {
+    // SAFETY: sending a signal to a pid of our own test run.
+    unsafe {
+        libc::kill(pid as libc::pid_t, sig);
+    }
+}
+
+pub fn read_summary(run_dir: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(run_dir.join("summary.json")).expect("summary.json exists");
+    serde_json::from_str(&text).expect("summary.json parses")
+}
+
+/// Writes a pipeline configuration into `dir` and returns its path.
+pub fn write_config(dir: &Path, text: &str) -> PathBuf {
+    let p = dir.join("pipeline.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// Whether `ffmpeg` is available (installed by the launcher's setup).
+pub fn have_ffmpeg() -> bool {
+    Command::new("ffmpeg")
+        .arg("-version")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
+}

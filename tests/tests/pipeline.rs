@@ -1,0 +1,201 @@
+//! End-to-end runs of the synthetic pipeline through the launcher.
+
+use std::time::Duration;
+
+use skywatch_e2e::*;
+
+fn two_camera_config(runs: &std::path::Path, seconds: u32) -> String {
+    format!(
+        r#"
+[pipeline]
+name = "e2e"
+seconds = {seconds}
+runs_dir = "{}"
+
+[scene]
+cameras = 2
+
+[detector]
+dilate_iterations = 4
+"#,
+        runs.display()
+    )
+}
+
+#[test]
+fn launcher_runs_two_synthetic_cameras_and_reports_accuracy_and_latency() {
+    let _g = serial();
+    let dir = temp_dir("two-cams");
+    let runs = dir.join("runs");
+    let cfg = write_config(&dir, &two_camera_config(&runs, 10));
+    let out = run_launcher(&["run", cfg.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "launcher failed:\n{stdout}\n{stderr}");
+    assert!(stdout.contains("budget"), "no summary table:\n{stdout}");
+    let run_dir = find_run_dir(&runs, Duration::from_secs(1)).expect("run folder");
+    assert!(
+        runs.join("latest").join("summary.json").exists(),
+        "runs/latest link"
+    );
+    let s = read_summary(&run_dir);
+    let cams = s["cameras"].as_array().unwrap();
+    assert_eq!(cams.len(), 2);
+    for c in cams {
+        let published = c["frames_published"].as_u64().unwrap();
+        assert!(
+            published > 200,
+            "camera {} published only {published}",
+            c["id"]
+        );
+        assert_eq!(c["bad_frames"].as_u64(), Some(0), "corrupt frames seen");
+        assert!(c["frames_processed"].as_u64().unwrap() + 5 >= published);
+        assert_eq!(c["frame_bytes_copied_tracker"].as_u64(), Some(0));
+        let idf1 = c["idf1"].as_f64().unwrap();
+        assert!(idf1 > 0.6, "camera {} IDF1 {idf1}", c["id"]);
+        // The outputs exist and parse.
+        let id = c["id"].as_u64().unwrap();
+        let res = skywatch_eval::read_mot(&run_dir.join(format!("mot/cam{id}.txt")), false)
+            .expect("MOT results parse");
+        assert!(!res.is_empty());
+        skywatch_eval::read_mot(&run_dir.join(format!("gt/cam{id}.txt")), true).expect("GT parses");
+    }
+    let lat = &s["latency_ms"]["capture_to_tracks"];
+    assert!(lat["count"].as_u64().unwrap() > 400, "{lat}");
+    assert!(lat["p99"].as_f64().unwrap() > 0.0);
+    assert!(s["budget_ok"].is_boolean());
+    assert_eq!(s["stale_nodes_after"].as_u64(), Some(0));
+    let events = std::fs::read_to_string(run_dir.join("events.jsonl")).unwrap();
+    for line in events.lines() {
+        serde_json::from_str::<serde_json::Value>(line).expect("event line is JSON");
+    }
+    assert!(events.contains("track_confirmed"));
+    assert!(run_dir.join("gt/truth3d.csv").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn tracker_killed_mid_run_is_restarted_and_the_run_completes() {
+    let _g = serial();
+    let dir = temp_dir("kill-tracker");
+    let runs = dir.join("runs");
+    let cfg = write_config(&dir, &two_camera_config(&runs, 9));
+    let child = spawn_launcher(&["run", cfg.to_str().unwrap()]);
+    let run_dir = find_run_dir(&runs, Duration::from_secs(10)).expect("run folder");
+    let pid = stage_pid(&run_dir, "tracker-1", Duration::from_secs(10)).expect("tracker-1 runs");
+    std::thread::sleep(Duration::from_secs(3));
+    kill(pid, libc::SIGKILL);
+    let t0 = std::time::Instant::now();
+    let new_pid = loop {
+        if let Some(p) = stage_pid(&run_dir, "tracker-1", Duration::from_millis(10)) {
+            if p != pid {
+                break Some(p);
+            }
+        }
+        if t0.elapsed() > Duration::from_secs(3) {
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(new_pid.is_some(), "tracker-1 was not restarted");
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s = read_summary(&run_dir);
+    let p = s["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == "tracker-1")
+        .unwrap();
+    assert!(p["restarts"].as_u64().unwrap() >= 1, "{p}");
+    // Both cameras kept producing tracks; the killed camera resumed.
+    for c in s["cameras"].as_array().unwrap() {
+        assert!(c["frames_processed"].as_u64().unwrap() > 150, "{c}");
+    }
+    // Ids of the restarted tracker come from a fresh range: no collision.
+    let res = skywatch_eval::read_mot(&run_dir.join("mot/cam1.txt"), false).unwrap();
+    assert!(
+        res.iter().any(|r| r.id > 1_000_000),
+        "no track after the restart"
+    );
+    let events = std::fs::read_to_string(run_dir.join("events.jsonl")).unwrap();
+    assert!(events.contains("stage_restarted"));
+    assert_eq!(s["stale_nodes_after"].as_u64(), Some(0));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn config_with_an_unknown_key_is_refused_naming_the_key() {
+    let dir = temp_dir("bad-config");
+    let cfg = write_config(&dir, "[tracker]\ngate_pxx = 3.0\n");
+    let out = run_launcher(&["run", cfg.to_str().unwrap()]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("gate_pxx"), "{err}");
+    let cfg = write_config(&dir, "[scene]\ncameras = \"four\"\n");
+    let out = run_launcher(&["run", cfg.to_str().unwrap()]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("cameras"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_camera_whose_video_is_missing_fails_alone_while_the_others_run() {
+    let _g = serial();
+    let dir = temp_dir("missing-video");
+    let runs = dir.join("runs");
+    let cfg = write_config(
+        &dir,
+        &format!(
+            r#"
+[pipeline]
+name = "e2e"
+seconds = 5
+runs_dir = "{}"
+
+[scene]
+cameras = 1
+
+[[camera]]
+id = 0
+source = "sim"
+
+[[camera]]
+id = 1
+source = "video"
+path = "{}/no-such-video.mp4"
+"#,
+            runs.display(),
+            dir.display()
+        ),
+    );
+    let out = run_launcher(&["run", cfg.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run_dir = find_run_dir(&runs, Duration::from_secs(1)).unwrap();
+    let s = read_summary(&run_dir);
+    let cams = s["cameras"].as_array().unwrap();
+    assert!(cams[0]["frames_processed"].as_u64().unwrap() > 60);
+    assert_eq!(cams[1]["frames_published"].as_u64(), Some(0));
+    let cap1 = s["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == "capture-1")
+        .unwrap();
+    assert!(
+        cap1["failed"].as_str().unwrap().contains("camera 1"),
+        "{cap1}"
+    );
+    let log = std::fs::read_to_string(run_dir.join("logs/capture-1.log")).unwrap();
+    assert!(log.contains("no-such-video.mp4"), "{log}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -1,0 +1,181 @@
+//! End-to-end runs of the file sources (image folder, video through ffmpeg) in
+//! lossless mode, including broken inputs.
+
+use std::path::Path;
+use std::process::Command;
+use std::time::Duration;
+
+use skywatch_e2e::*;
+
+const W: u32 = 320;
+const H: u32 = 240;
+const FRAMES: u32 = 60;
+
+/// A dark 6x6 square crossing a gray sky, 3 px per frame.
+fn write_frames(dir: &Path) {
+    std::fs::create_dir_all(dir).unwrap();
+    for f in 0..FRAMES {
+        let mut img = image::GrayImage::from_pixel(W, H, image::Luma([160]));
+        let x0 = 20 + 3 * f;
+        for y in 100..106 {
+            for x in x0..x0 + 6 {
+                img.put_pixel(x, y, image::Luma([40]));
+            }
+        }
+        img.save(dir.join(format!("frame{f:04}.png"))).unwrap();
+    }
+}
+
+fn file_config(runs: &Path, source: &str, path: &Path) -> String {
+    format!(
+        r#"
+[pipeline]
+name = "e2e"
+seconds = 0
+lossless = true
+runs_dir = "{}"
+
+[detector]
+dilate_iterations = 4
+
+[[camera]]
+id = 0
+source = "{source}"
+path = "{}"
+pace = "fast"
+"#,
+        runs.display(),
+        path.display()
+    )
+}
+
+fn longest_track_len(run_dir: &Path) -> usize {
+    let res = skywatch_eval::read_mot(&run_dir.join("mot/cam0.txt"), false).unwrap();
+    let mut counts = std::collections::HashMap::new();
+    for r in &res {
+        *counts.entry(r.id).or_insert(0usize) += 1;
+    }
+    counts.values().copied().max().unwrap_or(0)
+}
+
+#[test]
+fn image_folder_runs_losslessly_and_the_moving_square_is_tracked() {
+    let _g = serial();
+    let dir = temp_dir("images");
+    let frames = dir.join("frames");
+    write_frames(&frames);
+    // A broken file in the folder is skipped with its name logged.
+    std::fs::write(frames.join("frame0030b.png"), b"garbage").unwrap();
+    let runs = dir.join("runs");
+    let cfg = write_config(&dir, &file_config(&runs, "images", &frames));
+    let out = run_launcher(&["run", cfg.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run_dir = find_run_dir(&runs, Duration::from_secs(1)).unwrap();
+    let s = read_summary(&run_dir);
+    let c = &s["cameras"][0];
+    assert_eq!(c["frames_published"].as_u64(), Some(FRAMES as u64), "{c}");
+    assert_eq!(c["frames_processed"].as_u64(), Some(FRAMES as u64), "{c}");
+    // The broken file is the one frame missing from the sequence.
+    assert_eq!(c["frames_dropped"].as_u64(), Some(1), "{c}");
+    // Every frame but the first few (no previous frame, confirmation) has a box.
+    assert!(longest_track_len(&run_dir) >= FRAMES as usize - 6);
+    let log = std::fs::read_to_string(run_dir.join("logs/capture-0.log")).unwrap();
+    assert!(log.contains("frame0030b.png"), "{log}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn truncated_video_ends_the_camera_cleanly_after_the_frames_it_holds() {
+    if !have_ffmpeg() {
+        panic!("ffmpeg is required (./launch/skywatch setup installs it)");
+    }
+    let _g = serial();
+    let dir = temp_dir("video");
+    let frames = dir.join("frames");
+    write_frames(&frames);
+    let video = dir.join("clip.mp4");
+    let st = Command::new("ffmpeg")
+        .args(["-loglevel", "error", "-y", "-framerate", "30", "-i"])
+        .arg(frames.join("frame%04d.png"))
+        .args(["-c:v", "libx264", "-pix_fmt", "yuv420p", "-g", "10"])
+        .arg(&video)
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let runs = dir.join("runs");
+    let cfg = write_config(&dir, &file_config(&runs, "video", &video));
+    let out = run_launcher(&["run", cfg.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run_dir = find_run_dir(&runs, Duration::from_secs(1)).unwrap();
+    let s = read_summary(&run_dir);
+    assert_eq!(
+        s["cameras"][0]["frames_processed"].as_u64(),
+        Some(FRAMES as u64)
+    );
+    assert!(longest_track_len(&run_dir) >= FRAMES as usize - 6);
+
+    // Cut the file in half: the camera ends after what could be decoded.
+    let bytes = std::fs::read(&video).unwrap();
+    let cut = dir.join("cut.mp4");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let runs2 = dir.join("runs2");
+    let cfg = write_config(&dir, &file_config(&runs2, "video", &cut));
+    let out = run_launcher(&["run", cfg.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run_dir = find_run_dir(&runs2, Duration::from_secs(1)).unwrap();
+    let s = read_summary(&run_dir);
+    let p = s["cameras"][0]["frames_processed"].as_u64().unwrap();
+    assert!(p < FRAMES as u64, "{p}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn eval_mot_scores_hand_made_files() {
+    let dir = temp_dir("eval-mot");
+    let gt = dir.join("gt.txt");
+    let res = dir.join("res.txt");
+    std::fs::write(&gt, "1,1,0,0,10,10,1,3,1\n2,1,0,0,10,10,1,3,1\n").unwrap();
+    std::fs::write(&res, "1,7,0,0,10,10,1,-1,-1,-1\n").unwrap();
+    let out = run_launcher(&[
+        "eval",
+        "mot",
+        "--gt",
+        gt.to_str().unwrap(),
+        "--res",
+        res.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    // One of two GT boxes found: MOTA 0.5, IDF1 = 2*1/(2+1).
+    assert!((v["mota"].as_f64().unwrap() - 0.5).abs() < 1e-9);
+    assert!((v["idf1"].as_f64().unwrap() - 2.0 / 3.0).abs() < 1e-9);
+    std::fs::write(&res, "1,7,0,zero,10,10\n").unwrap();
+    let out = run_launcher(&[
+        "eval",
+        "mot",
+        "--gt",
+        gt.to_str().unwrap(),
+        "--res",
+        res.to_str().unwrap(),
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("res.txt:1"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
