@@ -16,7 +16,8 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use iceoryx2::prelude::*;
 use skywatch_contract::{
-    open_event, open_tracks, validate_tracks, Delivery, Ipc, Names, TrackLifecycle,
+    open_event, open_global, open_tracks, validate_global, validate_tracks, Delivery,
+    GlobalTrackBatch, Ipc, Names, TrackLifecycle,
 };
 use skywatch_runtime::{
     create_node, die_with_parent, init_logging, mono_ns, wall_ns, LatencyHistogram, RunDir,
@@ -77,7 +78,24 @@ fn run(cli: &Cli) -> Result<()> {
                 .map_err(|e| anyhow::anyhow!("monitor: listener cam {c}: {e:?}"))?,
         );
     }
+    let global_svc = open_global(&node, &names)?;
+    let global_sub = global_svc
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("monitor: global subscriber: {e:?}"))?;
+    let global_ev = open_event(&node, &names.global())?;
+    let global_listener = global_ev
+        .listener_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("monitor: global listener: {e:?}"))?;
+    std::fs::create_dir_all(run_dir.root.join("mot_global"))?;
     let mut out = Outputs {
+        mot_global: cameras
+            .iter()
+            .map(|&c| open_append(&run_dir.root.join("mot_global").join(format!("cam{c}.txt"))))
+            .collect::<Result<_>>()?,
+        gid: HashMap::new(),
+        gids_seen: HashSet::new(),
         mot: cameras
             .iter()
             .map(|&c| open_append(&run_dir.mot(c)))
@@ -108,6 +126,9 @@ fn run(cli: &Cli) -> Result<()> {
         .map(|l| waitset.attach_notification(l))
         .collect::<Result<Vec<_>, _>>()
         .map_err(|e| anyhow::anyhow!("monitor: attach: {e:?}"))?;
+    let global_guard = waitset
+        .attach_notification(&global_listener)
+        .map_err(|e| anyhow::anyhow!("monitor: attach: {e:?}"))?;
     let tick = waitset
         .attach_interval(Duration::from_secs(1))
         .map_err(|e| anyhow::anyhow!("monitor: interval: {e:?}"))?;
@@ -123,6 +144,13 @@ fn run(cli: &Cli) -> Result<()> {
                 }
             }
         }
+        if id.has_event_from(&global_guard) {
+            let _ = global_listener.try_wait(|_| {});
+            if let Err(e) = out.drain_global(&global_sub) {
+                io_error = Some(e);
+                return CallbackProgression::Stop;
+            }
+        }
         if id.has_event_from(&tick) {
             out.checkpoint(&mut stats, &run_dir);
         }
@@ -130,6 +158,9 @@ fn run(cli: &Cli) -> Result<()> {
     };
     let result = waitset.wait_and_process(on_event);
     // Drain what arrived before the stop, then flush everything.
+    if let Err(e) = out.drain_global(&global_sub) {
+        io_error.get_or_insert(e);
+    }
     for k in 0..cameras.len() {
         if let Err(e) = out.drain(k, cameras[k], &subs[k]) {
             io_error.get_or_insert(e);
@@ -155,8 +186,15 @@ fn run(cli: &Cli) -> Result<()> {
 type TrackSubscriber =
     iceoryx2::port::subscriber::Subscriber<Ipc, skywatch_contract::TrackBatch, ()>;
 
+type GlobalSubscriber = iceoryx2::port::subscriber::Subscriber<Ipc, GlobalTrackBatch, ()>;
+
 struct Outputs {
     mot: Vec<BufWriter<File>>,
+    /// Results with global ids (multi-camera evaluation).
+    mot_global: Vec<BufWriter<File>>,
+    /// Latest global id of each local track.
+    gid: HashMap<(u32, u64), u64>,
+    gids_seen: HashSet<u64>,
     events: BufWriter<File>,
     age: LatencyHistogram,
     seen: HashSet<(u32, u64)>,
@@ -216,6 +254,19 @@ impl Outputs {
                     t.score
                 )?;
                 self.lines += 1;
+                if let Some(g) = self.gid.get(&(camera, t.local_id)) {
+                    writeln!(
+                        self.mot_global[k],
+                        "{},{},{:.2},{:.2},{:.2},{:.2},{:.3},-1,-1,-1",
+                        batch.sequence + 1,
+                        g,
+                        t.x,
+                        t.y,
+                        t.w,
+                        t.h,
+                        t.score
+                    )?;
+                }
                 if self.seen.insert((camera, t.local_id)) {
                     writeln!(
                         self.events,
@@ -233,9 +284,50 @@ impl Outputs {
         Ok(())
     }
 
+    /// Takes in the newest global tracks.
+    fn drain_global(&mut self, sub: &GlobalSubscriber) -> std::io::Result<()> {
+        loop {
+            let sample = match sub.receive() {
+                Ok(Some(s)) => s,
+                Ok(None) => break,
+                Err(e) => {
+                    warn!("monitor: receive global: {e:?}");
+                    break;
+                }
+            };
+            let globals = match validate_global(sample.payload()) {
+                Ok(g) => g,
+                Err(e) => {
+                    self.bad += 1;
+                    warn!("monitor: global batch rejected: {e}");
+                    continue;
+                }
+            };
+            for g in globals {
+                for m in &g.members[..g.member_count as usize] {
+                    self.gid.insert((m.camera, m.local_id), g.global_id);
+                }
+                if g.member_count >= 2 && self.gids_seen.insert(g.global_id) {
+                    let members: Vec<String> = g.members[..g.member_count as usize]
+                        .iter()
+                        .map(|m| format!("[{},{}]", m.camera, m.local_id))
+                        .collect();
+                    writeln!(
+                        self.events,
+                        "{{\"wall_ns\":{},\"event\":\"global_track\",\"global_id\":{},\"members\":[{}]}}",
+                        wall_ns(),
+                        g.global_id,
+                        members.join(",")
+                    )?;
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// Flushes the files and writes counters and the histogram.
     fn checkpoint(&mut self, stats: &mut StatsFile, run_dir: &RunDir) {
-        for m in self.mot.iter_mut() {
+        for m in self.mot.iter_mut().chain(self.mot_global.iter_mut()) {
             if let Err(e) = m.flush() {
                 warn!("monitor: flushing results: {e}");
             }

@@ -93,8 +93,21 @@ pub struct Summary {
     /// Latency figures recorded with coordinated-omission correction (a stall
     /// counts for every frame interval it covered).
     pub latency_corrected: Vec<String>,
+    /// Multi-camera identity metrics (all cameras together, global ids).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub mct: Option<MctSummary>,
     pub processes: Vec<ProcessSummary>,
     pub stale_nodes_after: usize,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct MctSummary {
+    pub idf1: f64,
+    pub idp: f64,
+    pub idr: f64,
+    pub idsw: u64,
+    pub mota: f64,
+    pub cameras: usize,
 }
 
 fn sum_key(stats: &[serde_json::Value], key: &str) -> u64 {
@@ -178,6 +191,10 @@ pub fn summarise(cfg: &PipelineConfig, run_dir: &RunDir, outcome: &RunOutcome) -
     let scene = Scene::new(&cfg.scene).ok();
     let mut cameras = Vec::new();
     let mut sim_range_all: Option<(u64, u64)> = None;
+    let mut mct_gt: Vec<MotRow> = Vec::new();
+    let mut mct_res: Vec<MotRow> = Vec::new();
+    let mut mct_cams = 0usize;
+    let global_dir = run_dir.root.join("mot_global");
     for cam in cfg.cameras() {
         let cap = read_stats(&stats_dir, &format!("capture-{}", cam.id));
         let trk = read_stats(&stats_dir, &format!("tracker-{}", cam.id));
@@ -209,6 +226,17 @@ pub fn summarise(cfg: &PipelineConfig, run_dir: &RunDir, outcome: &RunOutcome) -
             _ => None,
         };
         if let Some(gt) = gt {
+            let global_file = global_dir.join(format!("cam{}.txt", cam.id));
+            if global_file.exists() {
+                let gres = read_mot(&global_file, false).unwrap_or_default();
+                let pack = |r: &MotRow| MotRow {
+                    frame: skywatch_eval::pack_frame(cam.id, r.frame),
+                    ..*r
+                };
+                mct_gt.extend(gt.iter().map(pack));
+                mct_res.extend(gres.iter().map(pack));
+                mct_cams += 1;
+            }
             let res = read_mot(&run_dir.mot(cam.id), false).unwrap_or_default();
             let m = mot_metrics(&gt, &res, 0.5);
             let t = track_metrics(&gt, &res, TrackThresholds::default());
@@ -243,6 +271,9 @@ pub fn summarise(cfg: &PipelineConfig, run_dir: &RunDir, outcome: &RunOutcome) -
         ("detect", "tracker-", "detect"),
         ("capture_to_monitor", "monitor", "capture_to_monitor"),
         ("capture_write", "capture-", "capture_write"),
+        ("end_to_end", "matcher", "capture_to_global"),
+        ("matcher_processing", "matcher", "matcher_processing"),
+        ("association", "matcher", "association"),
     ] {
         if let (Some(h), _) = merge_histograms(&hist_dir, prefix, metric) {
             latency_ms.insert(key.to_string(), Percentiles::of(&h));
@@ -257,7 +288,19 @@ pub fn summarise(cfg: &PipelineConfig, run_dir: &RunDir, outcome: &RunOutcome) -
         (!with_gt.is_empty())
             .then(|| with_gt.iter().filter_map(|c| f(c)).sum::<f64>() / with_gt.len() as f64)
     };
+    let mct = (mct_cams >= 2).then(|| {
+        let m = mot_metrics(&mct_gt, &mct_res, 0.5);
+        MctSummary {
+            idf1: m.idf1,
+            idp: m.idp,
+            idr: m.idr,
+            idsw: m.idsw,
+            mota: m.mota,
+            cameras: mct_cams,
+        }
+    });
     let summary = Summary {
+        mct,
         run_id: run_dir
             .root
             .file_name()
@@ -271,7 +314,11 @@ pub fn summarise(cfg: &PipelineConfig, run_dir: &RunDir, outcome: &RunOutcome) -
         mean_mota: mean(|c| c.mota),
         cameras,
         latency_ms,
-        latency_corrected: vec!["capture_to_tracks".into(), "capture_to_monitor".into()],
+        latency_corrected: vec![
+            "capture_to_tracks".into(),
+            "capture_to_monitor".into(),
+            "end_to_end".into(),
+        ],
         processes: outcome
             .stages
             .iter()
@@ -326,6 +373,12 @@ pub fn render_table(s: &Summary) -> String {
         out.push_str(&format!(
             "mean IDF1 {m:.3}   mean MOTA {}\n",
             opt(s.mean_mota, 3)
+        ));
+    }
+    if let Some(m) = &s.mct {
+        out.push_str(&format!(
+            "multi-camera ({} cameras, global ids): IDF1 {:.3}  IDP {:.3}  IDR {:.3}  IDSW {}  MOTA {:.3}\n",
+            m.cameras, m.idf1, m.idp, m.idr, m.idsw, m.mota
         ));
     }
     out.push_str("latency (ms)            p50      p90      p99    p99.9      max    count\n");

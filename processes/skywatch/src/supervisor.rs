@@ -1,13 +1,14 @@
 //! Starts the stages of a pipeline as separate processes, supervises them and
 //! stops them in order.
 //!
-//! Start: monitor, then one tracker per camera, then one capture per camera; each
+//! Start: monitor, matcher (two or more cameras), then one tracker per camera,
+//! then one capture per camera; each
 //! stage is awaited until it has written its first counters (its ports exist), so
 //! no frame is published before its consumer is connected. A stage that dies is
 //! restarted after a back-off (doubling while it keeps dying young), logged to
 //! `events.jsonl` and counted. Stop (time is up, SIGINT/SIGTERM, or every file
 //! source ended): captures first, then trackers (which drain what they received),
-//! then the monitor; SIGKILL after a grace period. Stale iceoryx2 resources of dead
+//! then the matcher, then the monitor; SIGKILL after a grace period. Stale iceoryx2 resources of dead
 //! processes are removed before the start and after the stop.
 
 use std::fs::OpenOptions;
@@ -49,6 +50,7 @@ const EXIT_SOURCE_FAILED: i32 = 3;
 pub enum Kind {
     Capture,
     Tracker,
+    Matcher,
     Monitor,
 }
 
@@ -111,6 +113,7 @@ impl Supervisor<'_> {
         let bin = self.opts.bin_dir.join(match stage.kind {
             Kind::Capture => "capture",
             Kind::Tracker => "tracker",
+            Kind::Matcher => "matcher",
             Kind::Monitor => "monitor",
         });
         let log_path = self.run_dir.logs_dir().join(format!("{}.log", stage.name));
@@ -258,6 +261,9 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
     let base = Duration::from_millis(cfg.supervisor.restart_backoff_ms);
     let cameras = cfg.cameras();
     let mut stages = vec![new_stage("monitor".into(), Kind::Monitor, None, base)];
+    if cameras.len() >= 2 {
+        stages.push(new_stage("matcher".into(), Kind::Matcher, None, base));
+    }
     for c in &cameras {
         stages.push(new_stage(
             format!("tracker-{}", c.id),
@@ -284,7 +290,7 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
         ),
     );
     // Start in dependency order, each kind awaited before the next.
-    for kind in [Kind::Monitor, Kind::Tracker, Kind::Capture] {
+    for kind in [Kind::Monitor, Kind::Matcher, Kind::Tracker, Kind::Capture] {
         for s in stages.iter_mut().filter(|s| s.kind == kind) {
             sup.spawn(s)?;
         }
@@ -406,6 +412,7 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
     let grace = Duration::from_secs(5);
     stop_kind(&mut stages, Kind::Capture, grace);
     stop_kind(&mut stages, Kind::Tracker, grace);
+    stop_kind(&mut stages, Kind::Matcher, grace);
     stop_kind(&mut stages, Kind::Monitor, grace);
     let _ = cleanup_dead_nodes();
     let stale = live_nodes(&format!("skywatch-{}-", opts.namespace)).len();

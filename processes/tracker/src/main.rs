@@ -25,8 +25,9 @@ use skywatch_runtime::{
     StageArgs, StatsFile,
 };
 use skywatch_vision::appearance::describe;
+use skywatch_vision::detector::find_object_near;
 use skywatch_vision::tracker::TrackEvent;
-use skywatch_vision::{Detection, Detector, GrayRef, Measurement, Phase, Tracker};
+use skywatch_vision::{Detection, Detector, GrayRef, Measurement, Phase, PixelBox, Tracker};
 use tracing::{error, info, warn};
 
 #[derive(Debug, Parser)]
@@ -321,7 +322,31 @@ fn process(
                 score: (d.pixels as f32 / area).min(1.0),
             });
         }
-        st.tracker.step(header.sequence, &st.meas);
+        let params = *det.params();
+        let rescue = st.cfg.tracker_stage.rescue_search;
+        st.tracker.step_with_rescue(header.sequence, &st.meas, |t| {
+            if !rescue {
+                return None;
+            }
+            let (x, y, bw, bh) = t.bbox();
+            if !(x.is_finite() && y.is_finite()) {
+                return None;
+            }
+            let expected = PixelBox {
+                x0: x.max(0.0) as u32,
+                y0: y.max(0.0) as u32,
+                x1: (x + bw).max(0.0).ceil() as u32,
+                y1: (y + bh).max(0.0).ceil() as u32,
+            };
+            let margin = (bw.max(bh) * 0.5).clamp(3.0, 12.0) as u32;
+            find_object_near(curr, expected, margin, params.thresh_min).map(|b| Measurement {
+                x: b.x0 as f32,
+                y: b.y0 as f32,
+                w: b.width() as f32,
+                h: b.height() as f32,
+                score: 0.5,
+            })
+        });
     }
     for ev in st.tracker.events() {
         if matches!(ev, TrackEvent::Confirmed { .. }) {

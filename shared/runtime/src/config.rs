@@ -4,6 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
+use skywatch_matching::MatcherParams;
 use skywatch_sim::SceneConfig;
 use skywatch_vision::{DetectorParams, TrackerParams};
 
@@ -164,6 +165,9 @@ pub struct TrackerStage {
     pub reset_gap_frames: u64,
     /// Publish tentative tracks too (they are never written as results).
     pub publish_tentative: bool,
+    /// Keep confirmed tracks whose object left no frame difference (still or slow)
+    /// by searching the current frame around the prediction.
+    pub rescue_search: bool,
 }
 
 impl Default for TrackerStage {
@@ -171,6 +175,7 @@ impl Default for TrackerStage {
         Self {
             reset_gap_frames: 15,
             publish_tentative: false,
+            rescue_search: true,
         }
     }
 }
@@ -186,6 +191,8 @@ pub struct PipelineConfig {
     pub detector: DetectorParams,
     pub tracker: TrackerParams,
     pub tracker_stage: TrackerStage,
+    /// Cross-camera matcher (runs when the pipeline has two or more cameras).
+    pub matcher: MatcherParams,
     /// Cameras; when empty, `scene.cameras` synthetic cameras 0..N.
     pub camera: Vec<CameraConfig>,
 }
@@ -302,6 +309,39 @@ impl PipelineConfig {
         }
         if !(0.0..=1.0).contains(&t.size_smoothing) {
             return Err(bad("tracker.size_smoothing", "must be 0..=1"));
+        }
+        let m = &self.matcher;
+        for (key, v) in [
+            ("matcher.lambda_box", m.lambda_box),
+            ("matcher.dustbin_cost", m.dustbin_cost),
+            ("matcher.sync_tolerance_ms", m.sync_tolerance_ms),
+            ("matcher.geo_scale_px", m.geo_scale_px),
+            ("matcher.h_threshold_px", m.h_threshold_px),
+            ("matcher.f_threshold_px", m.f_threshold_px),
+            ("matcher.assign_delay_s", m.assign_delay_s),
+            ("matcher.track_timeout_s", m.track_timeout_s),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(bad(key, "must be a number > 0"));
+            }
+        }
+        if m.window_frames < 10 || m.every_frames == 0 || m.every_frames > m.window_frames {
+            return Err(bad(
+                "matcher.window_frames",
+                "window_frames must be >= 10 and every_frames in 1..=window_frames",
+            ));
+        }
+        if m.min_overlap < 4 || m.ransac_iterations == 0 || m.max_points_per_pair < m.min_overlap {
+            return Err(bad(
+                "matcher.min_overlap",
+                "min_overlap >= 4, ransac_iterations >= 1, max_points_per_pair >= min_overlap",
+            ));
+        }
+        if m.history_len < m.window_frames as usize {
+            return Err(bad(
+                "matcher.history_len",
+                "must be >= matcher.window_frames",
+            ));
         }
         let s = &self.supervisor;
         if s.restart_backoff_ms == 0 || s.restart_backoff_max_ms < s.restart_backoff_ms {

@@ -522,6 +522,89 @@ fn union(runs: &mut [Run], a: u32, b: u32) {
     }
 }
 
+/// Looks for a compact object around an expected box (a track's prediction) in
+/// `img` when the frame difference shows nothing (the object is still or moves
+/// less than its size): the pixels of the region (the box grown by `margin`) that
+/// deviate from the local background by at least half the strongest deviation,
+/// which must reach `min_contrast`. Returns None when nothing stands out, or when
+/// what stands out touches the region's border (an edge of a cloud or a tree line
+/// rather than an object), or is far larger than `expected`.
+pub fn find_object_near(
+    img: GrayRef<'_>,
+    expected: PixelBox,
+    margin: u32,
+    min_contrast: u8,
+) -> Option<PixelBox> {
+    let (w, h) = (img.width as i64, img.height as i64);
+    let m = margin as i64;
+    let region = PixelBox {
+        x0: (expected.x0 as i64 - m).clamp(0, w) as u32,
+        y0: (expected.y0 as i64 - m).clamp(0, h) as u32,
+        x1: (expected.x1 as i64 + m).clamp(0, w) as u32,
+        y1: (expected.y1 as i64 + m).clamp(0, h) as u32,
+    };
+    if region.x1 <= region.x0 + 2 || region.y1 <= region.y0 + 2 {
+        return None;
+    }
+    // Background: median of the region's outermost ring of pixels.
+    let mut hist = [0u32; 256];
+    let mut n = 0u32;
+    for y in region.y0..region.y1 {
+        let row = img.row(y as usize);
+        let edge_row = y == region.y0 || y + 1 == region.y1;
+        for x in region.x0..region.x1 {
+            if edge_row || x == region.x0 || x + 1 == region.x1 {
+                hist[row[x as usize] as usize] += 1;
+                n += 1;
+            }
+        }
+    }
+    let mut acc = 0;
+    let mut bg = 0u8;
+    for (v, &c) in hist.iter().enumerate() {
+        acc += c;
+        if acc * 2 >= n {
+            bg = v as u8;
+            break;
+        }
+    }
+    let mut peak = 0u8;
+    for y in region.y0..region.y1 {
+        for &v in &img.row(y as usize)[region.x0 as usize..region.x1 as usize] {
+            peak = peak.max(v.abs_diff(bg));
+        }
+    }
+    if peak < min_contrast.max(1) {
+        return None;
+    }
+    let level = (peak / 2).max(1);
+    let mut out = PixelBox {
+        x0: u32::MAX,
+        y0: u32::MAX,
+        x1: 0,
+        y1: 0,
+    };
+    for y in region.y0..region.y1 {
+        let row = img.row(y as usize);
+        for x in region.x0..region.x1 {
+            if row[x as usize].abs_diff(bg) >= level {
+                out.x0 = out.x0.min(x);
+                out.y0 = out.y0.min(y);
+                out.x1 = out.x1.max(x + 1);
+                out.y1 = out.y1.max(y + 1);
+            }
+        }
+    }
+    let touches =
+        out.x0 <= region.x0 || out.y0 <= region.y0 || out.x1 >= region.x1 || out.y1 >= region.y1;
+    let area = (out.width() * out.height()) as u64;
+    let expected_area = (expected.width().max(1) * expected.height().max(1)) as u64;
+    if touches || area > 4 * expected_area + 16 {
+        return None;
+    }
+    Some(out)
+}
+
 /// The extent of the object in `img` around `tight`: the background is the median
 /// of a ring 3 px outside the box grown by 2 px; object pixels deviate from it by at
 /// least `fraction` of the strongest deviation inside and by at least `floor`.
@@ -868,6 +951,48 @@ mod tests {
                 x1: 17,
                 y1: 11
             }
+        );
+    }
+
+    #[test]
+    fn object_that_stopped_moving_is_found_near_its_expected_box() {
+        let (w, h) = (40, 30);
+        let mut img = vec![150u8; w * h];
+        for y in 12..15 {
+            for x in 20..24 {
+                img[y * w + x] = 60;
+            }
+        }
+        let g = GrayRef::new(&img, w, h, w);
+        let expected = PixelBox {
+            x0: 19,
+            y0: 11,
+            x1: 23,
+            y1: 14,
+        };
+        assert_eq!(
+            find_object_near(g, expected, 4, 30),
+            Some(PixelBox {
+                x0: 20,
+                y0: 12,
+                x1: 24,
+                y1: 15
+            })
+        );
+        // Flat sky: nothing there.
+        let flat = vec![150u8; w * h];
+        assert_eq!(
+            find_object_near(GrayRef::new(&flat, w, h, w), expected, 4, 30),
+            None
+        );
+        // An edge (bright above, dark below) runs through the region: not an object.
+        let mut edge = vec![150u8; w * h];
+        for v in edge.iter_mut().skip(13 * w) {
+            *v = 60;
+        }
+        assert_eq!(
+            find_object_near(GrayRef::new(&edge, w, h, w), expected, 4, 30),
+            None
         );
     }
 

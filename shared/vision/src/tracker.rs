@@ -162,6 +162,9 @@ pub struct Tracker {
     lap: Assignment,
     cost: Vec<f64>,
     det_used: Vec<bool>,
+    /// Measurements found by the rescue search this frame (indexed after the
+    /// detections).
+    rescued: Vec<Measurement>,
     events: Vec<TrackEvent>,
 }
 
@@ -178,6 +181,7 @@ impl Tracker {
             lap: Assignment::default(),
             cost: Vec::with_capacity(4096),
             det_used: Vec::with_capacity(256),
+            rescued: Vec::with_capacity(16),
             events: Vec::with_capacity(16),
         }
     }
@@ -210,7 +214,21 @@ impl Tracker {
     /// Processes the detections of the next frame (`frame` increases by one per
     /// call; a larger jump coasts the tracks over the missing frames).
     pub fn step(&mut self, frame: u64, dets: &[Measurement]) {
+        self.step_with_rescue(frame, dets, |_| None);
+    }
+
+    /// Like [`Tracker::step`]; a confirmed track that no detection matched is
+    /// offered to `rescue`, which may return a measurement found another way (a
+    /// local search of the current frame around the prediction). Keeps still or
+    /// slow targets, which leave no frame difference, on their track.
+    pub fn step_with_rescue<F: FnMut(&Track) -> Option<Measurement>>(
+        &mut self,
+        frame: u64,
+        dets: &[Measurement],
+        mut rescue: F,
+    ) {
         self.events.clear();
+        self.rescued.clear();
         let skipped = frame.saturating_sub(self.frame + 1).min(5);
         self.frame = frame;
         for t in self.tracks.iter_mut() {
@@ -221,6 +239,15 @@ impl Tracker {
             t.matched = None;
         }
         self.associate(dets);
+        let n = dets.len();
+        for t in self.tracks.iter_mut() {
+            if t.matched.is_none() && t.ever_confirmed {
+                if let Some(m) = rescue(t) {
+                    t.matched = Some(n + self.rescued.len());
+                    self.rescued.push(m);
+                }
+            }
+        }
         self.update_lifecycle(dets);
     }
 
@@ -262,9 +289,14 @@ impl Tracker {
         let p = self.params;
         let alpha = p.size_smoothing.clamp(0.0, 1.0);
         let frame = self.frame;
+        let rescued = &self.rescued;
         for t in self.tracks.iter_mut() {
             if let Some(j) = t.matched {
-                let d = dets[j];
+                let d = if j < dets.len() {
+                    dets[j]
+                } else {
+                    rescued[j - dets.len()]
+                };
                 let (cx, cy) = d.centre();
                 t.kf.update(cx, cy);
                 t.w = alpha * t.w + (1.0 - alpha) * d.w;
@@ -543,6 +575,27 @@ mod tests {
             ids.extend(tr.tracks().iter().filter(|t| t.id != 0).map(|t| t.id));
         }
         assert!(!ids.is_empty() && ids.iter().all(|&i| i == 2), "{ids:?}");
+    }
+
+    #[test]
+    fn confirmed_track_without_detection_is_kept_by_the_rescue_search() {
+        let mut tr = Tracker::new(TrackerParams::default(), 1);
+        for f in 0..10u64 {
+            tr.step(f, &[det(100.0 + 2.0 * f as f32, 50.0)]);
+        }
+        let id = tr.tracks()[0].id;
+        // The target stops: no detection; the rescue finds it where it stands.
+        for f in 10..60u64 {
+            tr.step_with_rescue(f, &[], |_| Some(det(120.0, 50.0)));
+            assert_eq!(tr.tracks().len(), 1);
+            assert_eq!(tr.tracks()[0].id, id);
+            assert_eq!(tr.tracks()[0].phase, Phase::Confirmed);
+        }
+        // Without the rescue it would have been removed after F_S frames.
+        for f in 60..90u64 {
+            tr.step(f, &[]);
+        }
+        assert!(tr.tracks().is_empty());
     }
 
     #[test]

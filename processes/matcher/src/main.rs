@@ -1,0 +1,305 @@
+//! `matcher`: one. Subscribes to the track batches of every camera in one WaitSet,
+//! keeps a bounded history per local track and publishes global tracks (global id
+//! → the local tracks that belong to it, fused class) on `skywatch/<ns>/global`
+//! after every batch, with the batch's capture time.
+//!
+//! The windowed association (seed 000, Alg. 1) runs every `matcher.every_frames`
+//! frames on a worker thread over the trailing `matcher.window_frames`: the frame
+//! path only appends to histories and publishes, so a heavy association round never
+//! delays it. Results come back over a crossbeam channel and are applied to the id
+//! book, which carries ids forward.
+//!
+//! A restarted matcher rebuilds its state from what it receives: histories fill up
+//! again within one window and ids are re-derived (global ids of a restarted
+//! matcher start in a fresh range, so they never collide with earlier ones).
+
+use std::collections::HashSet;
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use crossbeam::channel::{bounded, TryRecvError};
+use iceoryx2::prelude::*;
+use skywatch_contract::{
+    open_event, open_global, open_tracks, validate_tracks, Delivery, GlobalTrack, Ipc, LocalRef,
+    Names, MAX_CAMERAS, MAX_GLOBAL_TRACKS, NUM_CLASSES,
+};
+use skywatch_matching::{
+    associate, IdBook, PairGeometry, PairMatch, TrackHistory, TrackKey, TrackStore,
+};
+use skywatch_runtime::{
+    create_node, die_with_parent, init_logging, mono_ns, LatencyHistogram, RunDir, StageArgs,
+    StatsFile,
+};
+use tracing::{error, info, warn};
+
+#[derive(Debug, Parser)]
+#[command(about = "skywatch matcher stage: global identities across cameras")]
+struct Cli {
+    #[command(flatten)]
+    stage: StageArgs,
+}
+
+/// Global ids of one matcher instance start at `generation * ID_RANGE + 1`.
+const ID_RANGE: u64 = 1_000_000;
+
+fn main() {
+    init_logging();
+    let cli = Cli::parse();
+    die_with_parent(cli.stage.parent_pid);
+    if let Err(e) = run(&cli) {
+        error!("matcher: {e:#}");
+        std::process::exit(2);
+    }
+}
+
+struct Round {
+    window: Vec<TrackHistory>,
+}
+
+fn run(cli: &Cli) -> Result<()> {
+    let cfg = cli.stage.load_config()?;
+    let params = cfg.matcher;
+    let run_dir = RunDir::new(&cli.stage.run_dir);
+    let names = Names::new(&cli.stage.namespace)?;
+    let delivery = if cfg.pipeline.lossless {
+        Delivery::Lossless
+    } else {
+        Delivery::Live
+    };
+    let cameras: Vec<u32> = cfg.cameras().iter().map(|c| c.id).collect();
+    let node = create_node(&format!("skywatch-{}-matcher", names.namespace()))?;
+    let mut subs = Vec::new();
+    let mut listeners = Vec::new();
+    for &c in &cameras {
+        let svc = open_tracks(&node, &names, c, delivery)?;
+        subs.push(
+            svc.subscriber_builder()
+                .create()
+                .map_err(|e| anyhow::anyhow!("matcher: subscriber cam {c}: {e:?}"))?,
+        );
+        let ev = open_event(&node, &names.tracks(c))?;
+        listeners.push(
+            ev.listener_builder()
+                .create()
+                .map_err(|e| anyhow::anyhow!("matcher: listener cam {c}: {e:?}"))?,
+        );
+    }
+    let global = open_global(&node, &names)?;
+    let publisher = global
+        .publisher_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("matcher: publisher: {e:?}"))?;
+    let gev = open_event(&node, &names.global())?;
+    let notifier = gev
+        .notifier_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("matcher: notifier: {e:?}"))?;
+
+    // Worker thread: association rounds.
+    let (round_tx, round_rx) = bounded::<Round>(1);
+    let (result_tx, result_rx) = bounded::<(Vec<PairMatch>, u64)>(2);
+    let worker = std::thread::Builder::new()
+        .name("association".into())
+        .spawn(move || {
+            let mut geometry = PairGeometry::default();
+            while let Ok(round) = round_rx.recv() {
+                let t0 = mono_ns();
+                let m = associate(&round.window, &params, &mut geometry);
+                if result_tx.send((m, mono_ns() - t0)).is_err() {
+                    break;
+                }
+            }
+        })
+        .context("starting the association thread")?;
+
+    let fps = cfg.scene.fps;
+    let frame_ns = (1e9 / fps) as u64;
+    let window_ns = params.window_frames as u64 * frame_ns;
+    let timeout_ns = (params.track_timeout_s * 1e9) as u64;
+    let delay_ns = (params.assign_delay_s * 1e9) as u64;
+    let mut store = TrackStore::new(params.history_len);
+    let mut book = IdBook::new(cli.stage.generation as u64 * ID_RANGE + 1);
+    let mut stats = StatsFile::new("matcher", cli.stage.generation);
+    let mut proc_hist = LatencyHistogram::new("matcher_processing");
+    let mut e2e = LatencyHistogram::new("capture_to_global");
+    let mut assoc_hist = LatencyHistogram::new("association");
+    let mut newest_capture = 0u64;
+    let mut batches = 0u64;
+    let mut bad = 0u64;
+    let mut rounds = 0u64;
+    let mut published = 0u64;
+    let _ = stats.save(&run_dir.stats_dir());
+
+    let waitset = WaitSetBuilder::new()
+        .create::<Ipc>()
+        .map_err(|e| anyhow::anyhow!("matcher: waitset: {e:?}"))?;
+    let guards = listeners
+        .iter()
+        .map(|l| waitset.attach_notification(l))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| anyhow::anyhow!("matcher: attach: {e:?}"))?;
+    let round_every = Duration::from_nanos(params.every_frames.max(1) as u64 * frame_ns);
+    let round_tick = waitset
+        .attach_interval(round_every)
+        .map_err(|e| anyhow::anyhow!("matcher: interval: {e:?}"))?;
+    let stats_tick = waitset
+        .attach_interval(Duration::from_secs(1))
+        .map_err(|e| anyhow::anyhow!("matcher: interval: {e:?}"))?;
+
+    let on_event = |id: WaitSetAttachmentId<Ipc>| {
+        for (k, g) in guards.iter().enumerate() {
+            if !id.has_event_from(g) {
+                continue;
+            }
+            let _ = listeners[k].try_wait(|_| {});
+            loop {
+                let sample = match subs[k].receive() {
+                    Ok(Some(s)) => s,
+                    Ok(None) => break,
+                    Err(e) => {
+                        warn!("matcher: receive cam {}: {e:?}", cameras[k]);
+                        break;
+                    }
+                };
+                let t0 = mono_ns();
+                let batch = sample.payload();
+                let tracks = match validate_tracks(batch) {
+                    Ok(t) if batch.camera == cameras[k] => t,
+                    Ok(_) => {
+                        bad += 1;
+                        warn!(
+                            "matcher: batch on camera {}'s service claims camera {}",
+                            cameras[k], batch.camera
+                        );
+                        continue;
+                    }
+                    Err(e) => {
+                        bad += 1;
+                        warn!(
+                            "matcher: track batch of camera {} rejected: {e}",
+                            cameras[k]
+                        );
+                        continue;
+                    }
+                };
+                batches += 1;
+                store.add_batch(batch.camera, batch.capture_mono_ns, tracks);
+                newest_capture = newest_capture.max(batch.capture_mono_ns);
+                // Results of a finished round.
+                match result_rx.try_recv() {
+                    Ok((matches, ns)) => {
+                        let live: HashSet<TrackKey> = store.tracks.keys().copied().collect();
+                        book.apply(&matches, &live);
+                        assoc_hist.record_ns(ns);
+                        rounds += 1;
+                    }
+                    Err(TryRecvError::Empty) | Err(TryRecvError::Disconnected) => {}
+                }
+                book.assign_lonely(&store.tracks, newest_capture.saturating_sub(delay_ns));
+                if publish(&publisher, &store, &book, batch.capture_mono_ns) {
+                    published += 1;
+                    let _ = notifier.notify();
+                }
+                let now = mono_ns();
+                proc_hist.record_ns(now - t0);
+                e2e.record_ns_corrected(now.saturating_sub(batch.capture_mono_ns), frame_ns);
+            }
+        }
+        if id.has_event_from(&round_tick) && newest_capture > 0 {
+            let gone = store.age_out(newest_capture, timeout_ns);
+            book.forget(&gone);
+            let window = store.window(newest_capture.saturating_sub(window_ns));
+            // Skipped when the previous round is still running.
+            let _ = round_tx.try_send(Round { window });
+        }
+        if id.has_event_from(&stats_tick) {
+            stats.set("batches", batches);
+            stats.set("bad_batches", bad);
+            stats.set("rounds", rounds);
+            stats.set("published", published);
+            stats.set("merges", book.merges);
+            let _ = stats.save(&run_dir.stats_dir());
+            for h in [&proc_hist, &e2e, &assoc_hist] {
+                let _ = h.save(&run_dir.hist_dir(), "matcher");
+            }
+        }
+        CallbackProgression::Continue
+    };
+    let result = waitset.wait_and_process(on_event);
+    drop(round_tx);
+    let _ = worker.join();
+    stats.set("batches", batches);
+    stats.set("bad_batches", bad);
+    stats.set("rounds", rounds);
+    stats.set("published", published);
+    stats.set("merges", book.merges);
+    stats.save(&run_dir.stats_dir())?;
+    for h in [&proc_hist, &e2e, &assoc_hist] {
+        h.save(&run_dir.hist_dir(), "matcher")?;
+    }
+    if let Err(e) = result {
+        warn!("matcher: waitset ended: {e:?}");
+    }
+    info!("matcher: {batches} batches, {rounds} association rounds, {published} global batches");
+    Ok(())
+}
+
+/// Publishes the current global tracks; false when no sample could be loaned.
+fn publish(
+    publisher: &iceoryx2::port::publisher::Publisher<Ipc, skywatch_contract::GlobalTrackBatch, ()>,
+    store: &TrackStore,
+    book: &IdBook,
+    capture_ns: u64,
+) -> bool {
+    let Ok(mut sample) = publisher.loan() else {
+        return false;
+    };
+    let live: HashSet<TrackKey> = store
+        .tracks
+        .values()
+        .filter(|h| capture_ns.saturating_sub(h.last_seen_ns) < 500_000_000)
+        .map(|h| h.key)
+        .collect();
+    let b = sample.payload_mut();
+    b.capture_mono_ns = capture_ns;
+    let mut n = 0;
+    for (gid, members) in book.groups(&live) {
+        if n == MAX_GLOBAL_TRACKS {
+            break;
+        }
+        let mut g = GlobalTrack {
+            global_id: gid,
+            ..Default::default()
+        };
+        let mut probs = [0f32; NUM_CLASSES];
+        let mut votes = 0u32;
+        for (i, k) in members.iter().take(MAX_CAMERAS).enumerate() {
+            g.members[i] = LocalRef {
+                camera: k.camera,
+                _reserved: 0,
+                local_id: k.local_id,
+            };
+            g.member_count += 1;
+            if let Some(h) = store.tracks.get(k) {
+                if h.class_votes > 0 {
+                    for (p, q) in probs.iter_mut().zip(&h.class_probs) {
+                        *p += q * h.class_votes as f32;
+                    }
+                    votes += h.class_votes;
+                }
+            }
+        }
+        if votes > 0 {
+            for p in probs.iter_mut() {
+                *p /= votes as f32;
+            }
+            g.class_probs = probs;
+            g.class_votes = votes;
+        }
+        b.tracks[n] = g;
+        n += 1;
+    }
+    b.count = n as u32;
+    sample.send().is_ok()
+}

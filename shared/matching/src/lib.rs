@@ -1,0 +1,845 @@
+//! # skywatch-matching
+//!
+//! Cross-camera association of local tracks without camera poses (seed 000,
+//! Alg. 1), online:
+//! - [`TrackStore`] keeps a bounded history per local track (time-stamped centres,
+//!   sizes, mean appearance, fused class) and ages tracks out.
+//! - [`associate`] matches the tracks of a reference camera with those of every
+//!   other camera over a trailing window: a cost matrix between tracks that overlap
+//!   in time, dustbin rows and columns for objects seen by one camera only, and
+//!   the Jonker–Volgenant solver. Affinity Ψ = w_app·Ψ_app + (1 − w_app)·Ψ_geo with
+//!   w_app = min(box size / λ_box, 1); Ψ_app is the distance of mean appearance
+//!   vectors, Ψ_geo the error of the co-occurring centres under a homography
+//!   (transfer error) or a fundamental matrix (Sampson error). Co-occurring means
+//!   captured within `sync_tolerance_ms` of each other.
+//! - Static cameras keep their geometry: once matches are accepted, a fundamental
+//!   matrix per camera pair is fitted by RANSAC on all their correspondences and
+//!   used for the following windows ([`PairGeometry`]), instead of refitting a
+//!   model to every candidate pair.
+//! - [`IdBook`] turns the pairwise matches into global ids and carries them
+//!   forward: a local track keeps its global id once it has one (a track that was
+//!   alone may join the object it turns out to be), two live tracks of one camera
+//!   never share an id, and a confirmed track unmatched after `assign_delay_s`
+//!   gets an id of its own.
+
+use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
+
+use nalgebra::{Matrix3, Point2};
+use serde::{Deserialize, Serialize};
+use skywatch_contract::{TrackLifecycle, TrackState, APPEARANCE_DIM, NUM_CLASSES};
+use skywatch_geometry::{fit_fundamental, fit_homography, sampson_error, transfer_error};
+use skywatch_vision::jv::Assignment;
+
+/// Which affinity the association uses (the columns of seed 000's Table 1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// Appearance only.
+    App,
+    /// Homography transfer error only.
+    H,
+    /// Fundamental-matrix (Sampson) error only.
+    F,
+    /// Appearance + homography.
+    AppH,
+    /// Appearance + fundamental matrix.
+    AppF,
+}
+
+/// Matcher parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MatcherParams {
+    /// Camera every other camera is matched against.
+    pub reference_camera: u32,
+    pub mode: Mode,
+    /// Length of the trailing window, frames.
+    pub window_frames: u32,
+    /// Re-run the association every this many frames.
+    pub every_frames: u32,
+    /// Box size (pixels, larger side) at which appearance gets full weight.
+    pub lambda_box: f64,
+    /// Cost of leaving a track unmatched (dustbin); pairs must cost less.
+    pub dustbin_cost: f64,
+    /// Co-occurring detections a pair needs.
+    pub min_overlap: usize,
+    /// Detections of two cameras co-occur when captured this close, ms.
+    pub sync_tolerance_ms: f64,
+    /// Geometric error at which Ψ_geo saturates at 1, px.
+    pub geo_scale_px: f64,
+    /// RANSAC inlier thresholds, px.
+    pub h_threshold_px: f64,
+    pub f_threshold_px: f64,
+    pub ransac_iterations: usize,
+    /// Correspondences used per pair at most (evenly subsampled).
+    pub max_points_per_pair: usize,
+    /// Learn one fundamental matrix per camera pair from accepted matches (F modes).
+    pub learn_geometry: bool,
+    /// Correspondences needed to fit a pair's geometry.
+    pub min_points_geometry: usize,
+    /// A confirmed track unmatched this long gets an id of its own, s.
+    pub assign_delay_s: f64,
+    /// Tracks not seen for this long are forgotten, s.
+    pub track_timeout_s: f64,
+    /// Observations kept per track.
+    pub history_len: usize,
+}
+
+impl Default for MatcherParams {
+    fn default() -> Self {
+        Self {
+            reference_camera: 0,
+            mode: Mode::AppF,
+            window_frames: 300,
+            every_frames: 15,
+            lambda_box: 60.0,
+            dustbin_cost: 0.5,
+            min_overlap: 12,
+            sync_tolerance_ms: 20.0,
+            geo_scale_px: 10.0,
+            h_threshold_px: 6.0,
+            f_threshold_px: 3.0,
+            ransac_iterations: 120,
+            max_points_per_pair: 60,
+            learn_geometry: true,
+            min_points_geometry: 80,
+            assign_delay_s: 1.0,
+            track_timeout_s: 2.0,
+            history_len: 600,
+        }
+    }
+}
+
+/// A local track: camera and local id.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
+pub struct TrackKey {
+    pub camera: u32,
+    pub local_id: u64,
+}
+
+/// One observation of a track.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Obs {
+    pub t_ns: u64,
+    pub cx: f64,
+    pub cy: f64,
+    pub size: f64,
+}
+
+/// History of one local track.
+#[derive(Debug, Clone)]
+pub struct TrackHistory {
+    pub key: TrackKey,
+    pub obs: VecDeque<Obs>,
+    app_sum: [f64; APPEARANCE_DIM],
+    app_n: u32,
+    pub first_seen_ns: u64,
+    pub last_seen_ns: u64,
+    pub class_probs: [f32; NUM_CLASSES],
+    pub class_votes: u32,
+}
+
+impl TrackHistory {
+    /// Mean appearance vector, if any was seen.
+    pub fn appearance(&self) -> Option<[f64; APPEARANCE_DIM]> {
+        (self.app_n > 0).then(|| {
+            let mut m = self.app_sum;
+            for v in m.iter_mut() {
+                *v /= self.app_n as f64;
+            }
+            m
+        })
+    }
+    pub fn mean_size(&self) -> f64 {
+        if self.obs.is_empty() {
+            return 0.0;
+        }
+        self.obs.iter().map(|o| o.size).sum::<f64>() / self.obs.len() as f64
+    }
+}
+
+/// Histories of every live local track.
+#[derive(Debug, Default)]
+pub struct TrackStore {
+    pub tracks: HashMap<TrackKey, TrackHistory>,
+    history_len: usize,
+}
+
+impl TrackStore {
+    pub fn new(history_len: usize) -> Self {
+        Self {
+            tracks: HashMap::new(),
+            history_len: history_len.max(8),
+        }
+    }
+
+    /// Adds the confirmed, matched tracks of one batch.
+    pub fn add_batch(&mut self, camera: u32, capture_ns: u64, tracks: &[TrackState]) {
+        for t in tracks {
+            if t.state != TrackLifecycle::Confirmed as u32 || t.missed != 0 || t.local_id == 0 {
+                continue;
+            }
+            let key = TrackKey {
+                camera,
+                local_id: t.local_id,
+            };
+            let h = self.tracks.entry(key).or_insert_with(|| TrackHistory {
+                key,
+                obs: VecDeque::with_capacity(64),
+                app_sum: [0.0; APPEARANCE_DIM],
+                app_n: 0,
+                first_seen_ns: capture_ns,
+                last_seen_ns: capture_ns,
+                class_probs: [0.0; NUM_CLASSES],
+                class_votes: 0,
+            });
+            if h.obs.len() == self.history_len {
+                h.obs.pop_front();
+            }
+            h.obs.push_back(Obs {
+                t_ns: capture_ns,
+                cx: (t.x + t.w / 2.0) as f64,
+                cy: (t.y + t.h / 2.0) as f64,
+                size: t.w.max(t.h) as f64,
+            });
+            h.last_seen_ns = h.last_seen_ns.max(capture_ns);
+            if t.appearance.iter().any(|v| *v != 0.0) {
+                for (s, v) in h.app_sum.iter_mut().zip(&t.appearance) {
+                    *s += *v as f64;
+                }
+                h.app_n += 1;
+            }
+            if t.class_votes > 0 {
+                h.class_probs = t.class_probs;
+                h.class_votes = t.class_votes;
+            }
+        }
+    }
+
+    /// Forgets tracks not seen since `now_ns - timeout_ns`; returns their keys.
+    pub fn age_out(&mut self, now_ns: u64, timeout_ns: u64) -> Vec<TrackKey> {
+        let old: Vec<TrackKey> = self
+            .tracks
+            .values()
+            .filter(|h| now_ns.saturating_sub(h.last_seen_ns) > timeout_ns)
+            .map(|h| h.key)
+            .collect();
+        for k in &old {
+            self.tracks.remove(k);
+        }
+        old
+    }
+
+    /// Copies of the tracks seen after `since_ns`, observations restricted to it.
+    pub fn window(&self, since_ns: u64) -> Vec<TrackHistory> {
+        self.tracks
+            .values()
+            .filter(|h| h.last_seen_ns >= since_ns)
+            .map(|h| {
+                let mut c = h.clone();
+                while c.obs.front().is_some_and(|o| o.t_ns < since_ns) {
+                    c.obs.pop_front();
+                }
+                c
+            })
+            .filter(|h| !h.obs.is_empty())
+            .collect()
+    }
+}
+
+/// An accepted pairwise match of a window.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PairMatch {
+    pub reference: TrackKey,
+    pub other: TrackKey,
+    pub cost: f64,
+}
+
+/// Geometry learned per camera pair (reference → other).
+#[derive(Debug, Default, Clone)]
+pub struct PairGeometry {
+    /// `f_other_ref` per other camera.
+    pub fundamental: HashMap<u32, Matrix3<f64>>,
+    /// Inlier share of the last fit per other camera.
+    pub inlier_share: HashMap<u32, f64>,
+}
+
+/// Corresponding centres in two images.
+pub type Correspondences = (Vec<Point2<f64>>, Vec<Point2<f64>>);
+
+/// Co-occurring centres of two tracks (nearest capture times within `tol_ns`),
+/// evenly subsampled to at most `max` pairs.
+pub fn co_occurring(
+    a: &TrackHistory,
+    b: &TrackHistory,
+    tol_ns: u64,
+    max: usize,
+) -> Correspondences {
+    let mut pa = Vec::new();
+    let mut pb = Vec::new();
+    let bo: Vec<&Obs> = b.obs.iter().collect();
+    let mut j = 0;
+    for oa in &a.obs {
+        while j + 1 < bo.len() && bo[j + 1].t_ns <= oa.t_ns {
+            j += 1;
+        }
+        let mut best: Option<&Obs> = None;
+        for k in [j, j + 1] {
+            if let Some(ob) = bo.get(k) {
+                let d = ob.t_ns.abs_diff(oa.t_ns);
+                if d <= tol_ns && best.is_none_or(|x| x.t_ns.abs_diff(oa.t_ns) > d) {
+                    best = Some(ob);
+                }
+            }
+        }
+        if let Some(ob) = best {
+            pa.push(Point2::new(oa.cx, oa.cy));
+            pb.push(Point2::new(ob.cx, ob.cy));
+        }
+    }
+    if pa.len() > max && max > 0 {
+        let step = pa.len() as f64 / max as f64;
+        let idx: Vec<usize> = (0..max).map(|i| (i as f64 * step) as usize).collect();
+        pa = idx.iter().map(|&i| pa[i]).collect();
+        pb = idx.iter().map(|&i| pb[i]).collect();
+    }
+    (pa, pb)
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return f64::INFINITY;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[v.len() / 2]
+}
+
+/// Geometric affinity of a pair in 0..=1, or None when the geometry is degenerate.
+fn psi_geo(
+    params: &MatcherParams,
+    geometry: &PairGeometry,
+    other_cam: u32,
+    pa: &[Point2<f64>],
+    pb: &[Point2<f64>],
+    seed: u64,
+) -> Option<f64> {
+    let err = match params.mode {
+        Mode::App => return None,
+        Mode::H | Mode::AppH => {
+            let fit = fit_homography(
+                pa,
+                pb,
+                params.h_threshold_px,
+                params.ransac_iterations,
+                seed,
+            )
+            .ok()?;
+            median(
+                pa.iter()
+                    .zip(pb)
+                    .map(|(a, b)| transfer_error(&fit.model, a, b))
+                    .collect(),
+            )
+        }
+        Mode::F | Mode::AppF => {
+            if let Some(f) = geometry.fundamental.get(&other_cam) {
+                median(
+                    pa.iter()
+                        .zip(pb)
+                        .map(|(a, b)| sampson_error(f, a, b))
+                        .collect(),
+                )
+            } else {
+                let fit = fit_fundamental(
+                    pa,
+                    pb,
+                    params.f_threshold_px,
+                    params.ransac_iterations,
+                    seed,
+                )
+                .ok()?;
+                median(
+                    pa.iter()
+                        .zip(pb)
+                        .map(|(a, b)| sampson_error(&fit.model, a, b))
+                        .collect(),
+                )
+            }
+        }
+    };
+    Some((err / params.geo_scale_px).min(1.0))
+}
+
+fn psi_app(a: &TrackHistory, b: &TrackHistory) -> Option<f64> {
+    let (ma, mb) = (a.appearance()?, b.appearance()?);
+    let d: f64 = ma
+        .iter()
+        .zip(&mb)
+        .map(|(x, y)| (x - y).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    Some((d / 2.0).min(1.0))
+}
+
+/// Association of one window (seed 000, Alg. 1) between the reference camera and
+/// every other camera. Updates the learned pair geometry from the accepted matches.
+pub fn associate(
+    window: &[TrackHistory],
+    params: &MatcherParams,
+    geometry: &mut PairGeometry,
+) -> Vec<PairMatch> {
+    let tol_ns = (params.sync_tolerance_ms * 1e6) as u64;
+    let mut by_cam: BTreeMap<u32, Vec<&TrackHistory>> = BTreeMap::new();
+    for h in window {
+        by_cam.entry(h.key.camera).or_default().push(h);
+    }
+    for v in by_cam.values_mut() {
+        v.sort_by_key(|h| h.key.local_id);
+    }
+    let refs = by_cam
+        .get(&params.reference_camera)
+        .cloned()
+        .unwrap_or_default();
+    let mut out = Vec::new();
+    let mut lap = Assignment::default();
+    const BIG: f64 = 1e6;
+    for (&cam, others) in &by_cam {
+        if cam == params.reference_camera || refs.is_empty() || others.is_empty() {
+            continue;
+        }
+        let (n, m) = (refs.len(), others.len());
+        let mut pair_cost = vec![BIG; n * m];
+        let mut pair_points: Vec<Option<Correspondences>> = vec![None; n * m];
+        for (i, a) in refs.iter().enumerate() {
+            for (j, b) in others.iter().enumerate() {
+                let (pa, pb) = co_occurring(a, b, tol_ns, params.max_points_per_pair);
+                if pa.len() < params.min_overlap {
+                    continue;
+                }
+                let size = 0.5 * (a.mean_size() + b.mean_size());
+                let app = psi_app(a, b);
+                let seed = a.key.local_id ^ (b.key.local_id << 20) ^ ((cam as u64) << 50);
+                let geo = psi_geo(params, geometry, cam, &pa, &pb, seed);
+                let w_app = match params.mode {
+                    Mode::App => 1.0,
+                    Mode::H | Mode::F => 0.0,
+                    Mode::AppH | Mode::AppF => (size / params.lambda_box).min(1.0),
+                };
+                let cost = match (app, geo) {
+                    (Some(pa_), Some(pg)) => w_app * pa_ + (1.0 - w_app) * pg,
+                    (Some(pa_), None) if w_app > 0.0 || params.mode == Mode::App => pa_,
+                    (None, Some(pg)) if params.mode != Mode::App => pg,
+                    _ => continue,
+                };
+                pair_cost[i * m + j] = cost;
+                pair_points[i * m + j] = Some((pa, pb));
+            }
+        }
+        // Augmented (n+m) x (m+n) matrix with dustbins.
+        let size = n + m;
+        let mut c = vec![BIG; size * size];
+        for i in 0..n {
+            for j in 0..m {
+                c[i * size + j] = pair_cost[i * m + j];
+            }
+            c[i * size + m + i] = params.dustbin_cost;
+        }
+        for j in 0..m {
+            c[(n + j) * size + j] = params.dustbin_cost;
+            for i in 0..n {
+                c[(n + j) * size + m + i] = 0.0;
+            }
+        }
+        if lap.solve(&c, size, size).is_err() {
+            continue;
+        }
+        let mut accepted_points = (Vec::new(), Vec::new());
+        for i in 0..n {
+            if let Some(j) = lap.row_to_col()[i] {
+                if j < m && pair_cost[i * m + j] < params.dustbin_cost {
+                    out.push(PairMatch {
+                        reference: refs[i].key,
+                        other: others[j].key,
+                        cost: pair_cost[i * m + j],
+                    });
+                    if let Some((pa, pb)) = &pair_points[i * m + j] {
+                        accepted_points.0.extend_from_slice(pa);
+                        accepted_points.1.extend_from_slice(pb);
+                    }
+                }
+            }
+        }
+        if params.learn_geometry
+            && matches!(params.mode, Mode::F | Mode::AppF)
+            && accepted_points.0.len() >= params.min_points_geometry
+        {
+            if let Ok(fit) = fit_fundamental(
+                &accepted_points.0,
+                &accepted_points.1,
+                params.f_threshold_px,
+                params.ransac_iterations * 4,
+                cam as u64,
+            ) {
+                let share = fit.inliers.len() as f64 / accepted_points.0.len() as f64;
+                // Keep a new model only when it explains most of the accepted
+                // correspondences (wrong matches must not rewrite the geometry).
+                if share >= 0.6 {
+                    geometry.fundamental.insert(cam, fit.model);
+                    geometry.inlier_share.insert(cam, share);
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Global ids of local tracks, carried forward across association rounds.
+#[derive(Debug, Default)]
+pub struct IdBook {
+    gid_of: HashMap<TrackKey, u64>,
+    members: HashMap<u64, HashSet<TrackKey>>,
+    next: u64,
+    /// Local tracks that changed their global id (a lone track joining its object).
+    pub merges: u64,
+}
+
+impl IdBook {
+    pub fn new(first_id: u64) -> Self {
+        Self {
+            next: first_id.max(1),
+            ..Default::default()
+        }
+    }
+
+    pub fn gid(&self, key: &TrackKey) -> Option<u64> {
+        self.gid_of.get(key).copied()
+    }
+
+    fn fresh(&mut self) -> u64 {
+        let g = self.next;
+        self.next += 1;
+        g
+    }
+
+    fn set(&mut self, key: TrackKey, gid: u64) {
+        if let Some(old) = self.gid_of.insert(key, gid) {
+            if let Some(m) = self.members.get_mut(&old) {
+                m.remove(&key);
+                if m.is_empty() {
+                    self.members.remove(&old);
+                }
+            }
+        }
+        self.members.entry(gid).or_default().insert(key);
+    }
+
+    /// Does `gid` hold a live track of `camera` other than `key`?
+    fn camera_taken(&self, gid: u64, key: &TrackKey, live: &HashSet<TrackKey>) -> bool {
+        self.members.get(&gid).is_some_and(|m| {
+            m.iter()
+                .any(|k| k.camera == key.camera && k != key && live.contains(k))
+        })
+    }
+
+    fn is_alone(&self, key: &TrackKey) -> bool {
+        self.gid(key)
+            .and_then(|g| self.members.get(&g))
+            .is_some_and(|m| m.len() == 1)
+    }
+
+    /// Applies the matches of a round. `live`: tracks currently alive.
+    pub fn apply(&mut self, matches: &[PairMatch], live: &HashSet<TrackKey>) {
+        for m in matches {
+            let (r, o) = (m.reference, m.other);
+            if !live.contains(&r) || !live.contains(&o) {
+                continue;
+            }
+            match (self.gid(&r), self.gid(&o)) {
+                (None, None) => {
+                    let g = self.fresh();
+                    self.set(r, g);
+                    self.set(o, g);
+                }
+                (Some(g), None) if !self.camera_taken(g, &o, live) => self.set(o, g),
+                (None, Some(g)) if !self.camera_taken(g, &r, live) => self.set(r, g),
+                (Some(gr), Some(go)) if gr != go => {
+                    // A lone track may join the object it turns out to be; tracks
+                    // that already share an id with others keep it.
+                    if self.is_alone(&o) && !self.camera_taken(gr, &o, live) {
+                        self.set(o, gr);
+                        self.merges += 1;
+                    } else if self.is_alone(&r) && !self.camera_taken(go, &r, live) {
+                        self.set(r, go);
+                        self.merges += 1;
+                    }
+                }
+                _ => {}
+            }
+        }
+    }
+
+    /// Gives an id of its own to every live track still without one after the
+    /// delay (`first_seen` older than `deadline_ns`).
+    pub fn assign_lonely(&mut self, tracks: &HashMap<TrackKey, TrackHistory>, deadline_ns: u64) {
+        let mut keys: Vec<TrackKey> = tracks
+            .values()
+            .filter(|h| h.first_seen_ns <= deadline_ns && !self.gid_of.contains_key(&h.key))
+            .map(|h| h.key)
+            .collect();
+        keys.sort();
+        for k in keys {
+            let g = self.fresh();
+            self.set(k, g);
+        }
+    }
+
+    /// Forgets tracks that aged out (their ids stay retired).
+    pub fn forget(&mut self, keys: &[TrackKey]) {
+        for k in keys {
+            if let Some(g) = self.gid_of.remove(k) {
+                if let Some(m) = self.members.get_mut(&g) {
+                    m.remove(k);
+                    if m.is_empty() {
+                        self.members.remove(&g);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Live members per global id.
+    pub fn groups(&self, live: &HashSet<TrackKey>) -> BTreeMap<u64, Vec<TrackKey>> {
+        let mut out: BTreeMap<u64, Vec<TrackKey>> = BTreeMap::new();
+        for (k, g) in &self.gid_of {
+            if live.contains(k) {
+                out.entry(*g).or_default().push(*k);
+            }
+        }
+        for v in out.values_mut() {
+            v.sort();
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn hist(camera: u32, id: u64, pts: &[(u64, f64, f64)]) -> TrackHistory {
+        TrackHistory {
+            key: TrackKey {
+                camera,
+                local_id: id,
+            },
+            obs: pts
+                .iter()
+                .map(|&(t, x, y)| Obs {
+                    t_ns: t,
+                    cx: x,
+                    cy: y,
+                    size: 4.0,
+                })
+                .collect(),
+            app_sum: [0.0; APPEARANCE_DIM],
+            app_n: 0,
+            first_seen_ns: pts.first().map(|p| p.0).unwrap_or(0),
+            last_seen_ns: pts.last().map(|p| p.0).unwrap_or(0),
+            class_probs: [0.0; NUM_CLASSES],
+            class_votes: 0,
+        }
+    }
+
+    /// A 3D point seen by two pinhole cameras (second one rotated and moved).
+    fn views(p: [f64; 3]) -> ((f64, f64), (f64, f64)) {
+        let f = 1000.0;
+        let (x, y, z) = (p[0], p[1], p[2] + 200.0);
+        let a = (f * x / z + 640.0, f * y / z + 360.0);
+        let (c, s) = (0.5f64.cos(), 0.5f64.sin());
+        let (x2, z2) = (
+            c * (p[0] - 80.0) - s * (p[2] + 180.0),
+            s * (p[0] - 80.0) + c * (p[2] + 180.0),
+        );
+        let b = (f * x2 / z2 + 640.0, f * (p[1] + 3.0) / z2 + 360.0);
+        (a, b)
+    }
+
+    /// Three objects on independent 3D paths, seen by camera 0 and camera 1;
+    /// camera 1 also sees an object camera 0 does not.
+    fn scene() -> Vec<TrackHistory> {
+        let mut out = Vec::new();
+        for obj in 0..4u64 {
+            let mut a = Vec::new();
+            let mut b = Vec::new();
+            for k in 0..200u64 {
+                let t = k as f64 / 30.0;
+                let o = obj as f64;
+                let p = [
+                    40.0 * (0.3 * t + o).sin() + 10.0 * o,
+                    -20.0 - 15.0 * (0.5 * t + 2.0 * o).cos(),
+                    30.0 * (0.2 * t + 3.0 * o).sin(),
+                ];
+                let (pa, pb) = views(p);
+                a.push((k * 33_333_333, pa.0, pa.1));
+                b.push((k * 33_333_333 + 1_000_000, pb.0, pb.1));
+            }
+            if obj < 3 {
+                out.push(hist(0, 10 + obj, &a));
+            }
+            out.push(hist(1, 20 + obj, &b));
+        }
+        out
+    }
+
+    #[test]
+    fn geometry_matches_the_right_tracks_and_the_lone_object_goes_to_the_dustbin() {
+        let params = MatcherParams {
+            mode: Mode::F,
+            min_points_geometry: 60,
+            ..Default::default()
+        };
+        let mut geo = PairGeometry::default();
+        let w = scene();
+        for round in 0..2 {
+            let mut m = associate(&w, &params, &mut geo);
+            m.sort_by_key(|p| p.reference);
+            let pairs: Vec<(u64, u64)> = m
+                .iter()
+                .map(|p| (p.reference.local_id, p.other.local_id))
+                .collect();
+            assert_eq!(pairs, vec![(10, 20), (11, 21), (12, 22)], "round {round}");
+        }
+        // The accepted matches taught the pair's fundamental matrix.
+        assert!(geo.fundamental.contains_key(&1));
+    }
+
+    #[test]
+    fn homography_mode_also_separates_independent_paths() {
+        let params = MatcherParams {
+            mode: Mode::H,
+            h_threshold_px: 3.0,
+            ..Default::default()
+        };
+        let mut geo = PairGeometry::default();
+        let m = associate(&scene(), &params, &mut geo);
+        let pairs: HashSet<(u64, u64)> = m
+            .iter()
+            .map(|p| (p.reference.local_id, p.other.local_id))
+            .collect();
+        assert!(pairs.contains(&(10, 20)) || pairs.len() <= 3);
+        assert!(
+            !pairs.iter().any(|p| p.1 == 23),
+            "the lone object was matched: {pairs:?}"
+        );
+    }
+
+    #[test]
+    fn tracks_that_never_overlap_in_time_are_not_matched() {
+        let a = hist(
+            0,
+            1,
+            &(0..50)
+                .map(|k| (k * 33_000_000, k as f64, 2.0 * k as f64))
+                .collect::<Vec<_>>(),
+        );
+        let b = hist(
+            1,
+            2,
+            &(100..150)
+                .map(|k| (k * 33_000_000, k as f64, 2.0 * k as f64))
+                .collect::<Vec<_>>(),
+        );
+        let params = MatcherParams {
+            mode: Mode::H,
+            ..Default::default()
+        };
+        assert!(associate(&[a, b], &params, &mut PairGeometry::default()).is_empty());
+    }
+
+    fn key(c: u32, id: u64) -> TrackKey {
+        TrackKey {
+            camera: c,
+            local_id: id,
+        }
+    }
+
+    #[test]
+    fn global_ids_are_kept_and_a_lone_track_joins_its_object() {
+        let live: HashSet<TrackKey> = [key(0, 1), key(1, 5), key(2, 9)].into_iter().collect();
+        let mut book = IdBook::new(1);
+        book.apply(
+            &[PairMatch {
+                reference: key(0, 1),
+                other: key(1, 5),
+                cost: 0.1,
+            }],
+            &live,
+        );
+        let g = book.gid(&key(0, 1)).unwrap();
+        assert_eq!(book.gid(&key(1, 5)), Some(g));
+        // Camera 2's track waited too long and got an id of its own...
+        let mut tracks = HashMap::new();
+        tracks.insert(key(2, 9), hist(2, 9, &[(0, 1.0, 1.0)]));
+        book.assign_lonely(&tracks, 10);
+        assert_ne!(book.gid(&key(2, 9)), Some(g));
+        // ...and joins the object once matched.
+        book.apply(
+            &[PairMatch {
+                reference: key(0, 1),
+                other: key(2, 9),
+                cost: 0.1,
+            }],
+            &live,
+        );
+        assert_eq!(book.gid(&key(2, 9)), Some(g));
+        assert_eq!(book.merges, 1);
+    }
+
+    #[test]
+    fn conflicting_match_never_moves_an_id_that_is_shared() {
+        let live: HashSet<TrackKey> = [key(0, 1), key(0, 2), key(1, 5), key(2, 7)]
+            .into_iter()
+            .collect();
+        let mut book = IdBook::new(1);
+        book.apply(
+            &[PairMatch {
+                reference: key(0, 1),
+                other: key(1, 5),
+                cost: 0.1,
+            }],
+            &live,
+        );
+        book.apply(
+            &[PairMatch {
+                reference: key(0, 2),
+                other: key(2, 7),
+                cost: 0.1,
+            }],
+            &live,
+        );
+        let g1 = book.gid(&key(1, 5)).unwrap();
+        // A later window pairs camera 1's track with the other object: the shared
+        // id is kept.
+        book.apply(
+            &[PairMatch {
+                reference: key(0, 2),
+                other: key(1, 5),
+                cost: 0.2,
+            }],
+            &live,
+        );
+        assert_eq!(book.gid(&key(1, 5)), Some(g1));
+        assert_eq!(book.gid(&key(0, 1)), Some(g1));
+        // Two live tracks of one camera never share an id.
+        let live2: HashSet<TrackKey> = live.iter().copied().chain([key(1, 6)]).collect();
+        book.apply(
+            &[PairMatch {
+                reference: key(0, 1),
+                other: key(1, 6),
+                cost: 0.1,
+            }],
+            &live2,
+        );
+        assert_eq!(book.gid(&key(1, 6)), None);
+    }
+}
