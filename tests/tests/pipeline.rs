@@ -71,6 +71,17 @@ fn launcher_runs_two_synthetic_cameras_and_reports_accuracy_and_latency() {
     }
     assert!(events.contains("track_confirmed"));
     assert!(run_dir.join("gt/truth3d.csv").exists());
+    // The matcher published global tracks that join both cameras, and the
+    // multi-camera identity metrics are reported.
+    assert!(
+        events.contains("\"global_track\""),
+        "no global track joined two cameras"
+    );
+    let mct = &s["mct"];
+    assert_eq!(mct["cameras"].as_u64(), Some(2), "{mct}");
+    let idf1 = mct["idf1"].as_f64().unwrap();
+    assert!(idf1 > 0.25, "multi-camera IDF1 {idf1}");
+    assert!(s["latency_ms"]["end_to_end"]["count"].as_u64().unwrap() > 400);
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -99,13 +99,14 @@ fn run(cli: &Cli) -> Result<()> {
     // Worker thread: association rounds.
     let (round_tx, round_rx) = bounded::<Round>(1);
     let (result_tx, result_rx) = bounded::<(Vec<PairMatch>, u64)>(2);
+    let frame_ns_worker = (1e9 / cfg.scene.fps) as u64;
     let worker = std::thread::Builder::new()
         .name("association".into())
         .spawn(move || {
             let mut geometry = PairGeometry::default();
             while let Ok(round) = round_rx.recv() {
                 let t0 = mono_ns();
-                let m = associate(&round.window, &params, &mut geometry);
+                let m = associate(&round.window, &params, &mut geometry, frame_ns_worker);
                 if result_tx.send((m, mono_ns() - t0)).is_err() {
                     break;
                 }

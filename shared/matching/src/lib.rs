@@ -83,13 +83,16 @@ pub struct MatcherParams {
     pub track_timeout_s: f64,
     /// Observations kept per track.
     pub history_len: usize,
+    /// Largest time offset between cameras searched when learning geometry, frames.
+    pub max_offset_frames: u32,
 }
 
 impl Default for MatcherParams {
     fn default() -> Self {
         Self {
             reference_camera: 0,
-            mode: Mode::AppF,
+            // The best of the five modes measured on the default demo.
+            mode: Mode::AppH,
             window_frames: 300,
             every_frames: 15,
             lambda_box: 60.0,
@@ -106,6 +109,7 @@ impl Default for MatcherParams {
             assign_delay_s: 1.0,
             track_timeout_s: 2.0,
             history_len: 600,
+            max_offset_frames: 6,
         }
     }
 }
@@ -140,6 +144,23 @@ pub struct TrackHistory {
 }
 
 impl TrackHistory {
+    /// A track with no observation yet.
+    pub fn empty() -> Self {
+        Self {
+            key: TrackKey {
+                camera: 0,
+                local_id: 0,
+            },
+            obs: VecDeque::new(),
+            app_sum: [0.0; APPEARANCE_DIM],
+            app_n: 0,
+            first_seen_ns: 0,
+            last_seen_ns: 0,
+            class_probs: [0.0; NUM_CLASSES],
+            class_votes: 0,
+        }
+    }
+
     /// Mean appearance vector, if any was seen.
     pub fn appearance(&self) -> Option<[f64; APPEARANCE_DIM]> {
         (self.app_n > 0).then(|| {
@@ -262,6 +283,15 @@ pub struct PairGeometry {
     pub fundamental: HashMap<u32, Matrix3<f64>>,
     /// Inlier share of the last fit per other camera.
     pub inlier_share: HashMap<u32, f64>,
+    /// Estimated capture-time offset of each other camera against the reference,
+    /// ns (added to the other camera's times before pairing detections).
+    pub offset_ns: HashMap<u32, i64>,
+    /// Track pairs the learned geometry explained when it was learned, and the
+    /// median Sampson error of their correspondences.
+    pub learned_pairs: HashMap<u32, usize>,
+    pub learned_error: HashMap<u32, f64>,
+    /// Association rounds run.
+    pub rounds: u64,
 }
 
 /// Corresponding centres in two images.
@@ -275,23 +305,37 @@ pub fn co_occurring(
     tol_ns: u64,
     max: usize,
 ) -> Correspondences {
+    co_occurring_shifted(a, b, 0, tol_ns, max)
+}
+
+/// Like [`co_occurring`], with `shift_ns` added to the times of `b`.
+pub fn co_occurring_shifted(
+    a: &TrackHistory,
+    b: &TrackHistory,
+    shift_ns: i64,
+    tol_ns: u64,
+    max: usize,
+) -> Correspondences {
     let mut pa = Vec::new();
     let mut pb = Vec::new();
     let bo: Vec<&Obs> = b.obs.iter().collect();
+    let tb = |o: &Obs| o.t_ns as i64 + shift_ns;
     let mut j = 0;
     for oa in &a.obs {
-        while j + 1 < bo.len() && bo[j + 1].t_ns <= oa.t_ns {
+        let ta = oa.t_ns as i64;
+        while j + 1 < bo.len() && tb(bo[j + 1]) <= ta {
             j += 1;
         }
-        let mut best: Option<&Obs> = None;
+        let mut best: Option<(&Obs, u64)> = None;
         for k in [j, j + 1] {
             if let Some(ob) = bo.get(k) {
-                let d = ob.t_ns.abs_diff(oa.t_ns);
-                if d <= tol_ns && best.is_none_or(|x| x.t_ns.abs_diff(oa.t_ns) > d) {
-                    best = Some(ob);
+                let d = tb(ob).abs_diff(ta);
+                if d <= tol_ns && best.is_none_or(|x| x.1 > d) {
+                    best = Some((ob, d));
                 }
             }
         }
+        let best = best.map(|b| b.0);
         if let Some(ob) = best {
             pa.push(Point2::new(oa.cx, oa.cy));
             pb.push(Point2::new(ob.cx, ob.cy));
@@ -381,12 +425,173 @@ fn psi_app(a: &TrackHistory, b: &TrackHistory) -> Option<f64> {
     Some((d / 2.0).min(1.0))
 }
 
+/// Learns the geometry of a camera pair from the tracks themselves, with no
+/// matches known: RANSAC over *pairs of tracks*. Each hypothesis fits a
+/// fundamental matrix to the co-occurring centres of two candidate track pairs and
+/// counts how many candidate pairs it explains under a one-to-one assignment
+/// (median Sampson error below the threshold); wrong pairs do not agree on one
+/// geometry, true ones do. The winner is refitted on all the pairs it explains,
+/// then the capture-time offset of the pair of cameras is searched within
+/// ±`max_offset_frames` frames.
+pub fn learn_geometry(
+    refs: &[&TrackHistory],
+    others: &[&TrackHistory],
+    params: &MatcherParams,
+    frame_ns: u64,
+    max_offset_frames: i64,
+    seed: u64,
+) -> Option<(Matrix3<f64>, i64, usize, f64)> {
+    let tol_ns = (params.sync_tolerance_ms * 1e6) as u64;
+    let mut cands: Vec<(usize, usize, Correspondences)> = Vec::new();
+    for (i, a) in refs.iter().enumerate() {
+        for (j, b) in others.iter().enumerate() {
+            let c = co_occurring(a, b, tol_ns, params.max_points_per_pair);
+            // Learning needs longer overlaps than matching does.
+            if c.0.len() >= 2 * params.min_overlap {
+                cands.push((i, j, c));
+            }
+        }
+    }
+    if cands.len() < 2 {
+        return None;
+    }
+    let (n, m) = (refs.len(), others.len());
+    let thr = params.f_threshold_px * 2.0;
+    let mut lap = Assignment::default();
+    let score =
+        |f: &Matrix3<f64>, cands: &[(usize, usize, Correspondences)], lap: &mut Assignment| {
+            const BIG: f64 = 1e6;
+            let mut cost = vec![BIG; n * m];
+            for (i, j, (pa, pb)) in cands {
+                let e = median(
+                    pa.iter()
+                        .zip(pb)
+                        .map(|(a, b)| sampson_error(f, a, b))
+                        .collect(),
+                );
+                cost[i * m + j] = e.min(BIG);
+            }
+            let mut good = Vec::new();
+            let mut total = 0.0;
+            if lap.solve(&cost, n, m).is_ok() {
+                for (i, c) in lap.row_to_col().iter().enumerate() {
+                    if let Some(j) = *c {
+                        if cost[i * m + j] < thr {
+                            good.push((i, j));
+                            total += cost[i * m + j];
+                        }
+                    }
+                }
+            }
+            (good, total)
+        };
+    let mut rng = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    let mut next = |k: usize| {
+        rng = rng
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((rng >> 33) % k as u64) as usize
+    };
+    let mut best: Option<(Vec<(usize, usize)>, f64)> = None;
+    let iterations = (params.ransac_iterations * 3).max(30);
+    for _ in 0..iterations {
+        let x = next(cands.len());
+        let y = next(cands.len());
+        let (cx, cy) = (&cands[x], &cands[y]);
+        if cx.0 == cy.0 || cx.1 == cy.1 {
+            continue;
+        }
+        let mut pa = cx.2 .0.clone();
+        pa.extend_from_slice(&cy.2 .0);
+        let mut pb = cx.2 .1.clone();
+        pb.extend_from_slice(&cy.2 .1);
+        if !skywatch_geometry::is_spread(&pa, 0.05) || !skywatch_geometry::is_spread(&pb, 0.05) {
+            continue;
+        }
+        let Some(f) = skywatch_geometry::fundamental_8point(&pa, &pb) else {
+            continue;
+        };
+        let (good, total) = score(&f, &cands, &mut lap);
+        if best
+            .as_ref()
+            .is_none_or(|b| good.len() > b.0.len() || (good.len() == b.0.len() && total < b.1))
+        {
+            best = Some((good, total));
+        }
+    }
+    let (good, _) = best?;
+    if good.len() < 2 {
+        return None;
+    }
+    let find = |i: usize, j: usize| cands.iter().find(|c| c.0 == i && c.1 == j);
+    // The time offset: least-squares fits of every explained pair at each
+    // candidate shift; then one robust fit at the best shift.
+    let points_at = |shift: i64| {
+        let (mut pa, mut pb) = (Vec::new(), Vec::new());
+        for &(i, j) in &good {
+            if find(i, j).is_none() {
+                continue;
+            }
+            let (a, b) = co_occurring_shifted(
+                refs[i],
+                others[j],
+                shift,
+                tol_ns,
+                params.max_points_per_pair,
+            );
+            pa.extend(a);
+            pb.extend(b);
+        }
+        (pa, pb)
+    };
+    let mut best_shift: Option<(i64, f64)> = None;
+    for off in -max_offset_frames..=max_offset_frames {
+        let shift = off * frame_ns as i64;
+        let (pa, pb) = points_at(shift);
+        if pa.len() < params.min_points_geometry {
+            continue;
+        }
+        let Some(f) = skywatch_geometry::fundamental_8point(&pa, &pb) else {
+            continue;
+        };
+        let err = median(
+            pa.iter()
+                .zip(&pb)
+                .map(|(a, b)| sampson_error(&f, a, b))
+                .collect(),
+        );
+        if best_shift.is_none_or(|b| err < b.1) {
+            best_shift = Some((shift, err));
+        }
+    }
+    let (shift, _) = best_shift?;
+    let (pa, pb) = points_at(shift);
+    let fit = fit_fundamental(
+        &pa,
+        &pb,
+        params.f_threshold_px,
+        params.ransac_iterations * 2,
+        seed,
+    )
+    .ok()?;
+    let err = median(
+        pa.iter()
+            .zip(&pb)
+            .map(|(a, b)| sampson_error(&fit.model, a, b))
+            .collect(),
+    );
+    Some((fit.model, shift, good.len(), err))
+}
+
 /// Association of one window (seed 000, Alg. 1) between the reference camera and
 /// every other camera. Updates the learned pair geometry from the accepted matches.
 pub fn associate(
     window: &[TrackHistory],
     params: &MatcherParams,
     geometry: &mut PairGeometry,
+    frame_ns: u64,
 ) -> Vec<PairMatch> {
     let tol_ns = (params.sync_tolerance_ms * 1e6) as u64;
     let mut by_cam: BTreeMap<u32, Vec<&TrackHistory>> = BTreeMap::new();
@@ -408,11 +613,44 @@ pub fn associate(
             continue;
         }
         let (n, m) = (refs.len(), others.len());
+        let learning = params.learn_geometry && matches!(params.mode, Mode::F | Mode::AppF);
+        if learning
+            && (!geometry.fundamental.contains_key(&cam) || geometry.rounds.is_multiple_of(8))
+        {
+            let need = 3.min(n.min(m)).max(2);
+            if let Some((f, shift, k, err)) = learn_geometry(
+                &refs,
+                others,
+                params,
+                frame_ns,
+                params.max_offset_frames as i64,
+                cam as u64 ^ geometry.rounds,
+            ) {
+                let known = geometry.learned_pairs.get(&cam).copied().unwrap_or(0);
+                let known_err = geometry
+                    .learned_error
+                    .get(&cam)
+                    .copied()
+                    .unwrap_or(f64::INFINITY);
+                if k >= need && (k > known || (k == known && err < known_err)) {
+                    geometry.learned_error.insert(cam, err);
+                    geometry.fundamental.insert(cam, f);
+                    geometry.offset_ns.insert(cam, shift);
+                    geometry.learned_pairs.insert(cam, k);
+                }
+            }
+        }
+        if learning && !geometry.fundamental.contains_key(&cam) {
+            // No geometry yet: matching on per-pair fits would only guess.
+            continue;
+        }
+        let shift = geometry.offset_ns.get(&cam).copied().unwrap_or(0);
         let mut pair_cost = vec![BIG; n * m];
         let mut pair_points: Vec<Option<Correspondences>> = vec![None; n * m];
         for (i, a) in refs.iter().enumerate() {
             for (j, b) in others.iter().enumerate() {
-                let (pa, pb) = co_occurring(a, b, tol_ns, params.max_points_per_pair);
+                let (pa, pb) =
+                    co_occurring_shifted(a, b, shift, tol_ns, params.max_points_per_pair);
                 if pa.len() < params.min_overlap {
                     continue;
                 }
@@ -701,7 +939,7 @@ mod tests {
         let mut geo = PairGeometry::default();
         let w = scene();
         for round in 0..2 {
-            let mut m = associate(&w, &params, &mut geo);
+            let mut m = associate(&w, &params, &mut geo, 33_333_333);
             m.sort_by_key(|p| p.reference);
             let pairs: Vec<(u64, u64)> = m
                 .iter()
@@ -721,7 +959,7 @@ mod tests {
             ..Default::default()
         };
         let mut geo = PairGeometry::default();
-        let m = associate(&scene(), &params, &mut geo);
+        let m = associate(&scene(), &params, &mut geo, 33_333_333);
         let pairs: HashSet<(u64, u64)> = m
             .iter()
             .map(|p| (p.reference.local_id, p.other.local_id))
@@ -753,7 +991,7 @@ mod tests {
             mode: Mode::H,
             ..Default::default()
         };
-        assert!(associate(&[a, b], &params, &mut PairGeometry::default()).is_empty());
+        assert!(associate(&[a, b], &params, &mut PairGeometry::default(), 33_333_333).is_empty());
     }
 
     fn key(c: u32, id: u64) -> TrackKey {
