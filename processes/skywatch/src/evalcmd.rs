@@ -32,6 +32,25 @@ pub enum EvalCmd {
         #[arg(long)]
         json: bool,
     },
+    /// Replay the labelled drone of an ALBL-style multi-camera folder (K copies
+    /// shifted in time) through the tracker and the cross-camera association.
+    Albl {
+        /// Folder like albl/dataset3 (detections/, cameras.txt, sync.txt,
+        /// ../calibration).
+        #[arg(long)]
+        data: PathBuf,
+        /// Copies of the flight flown at once.
+        #[arg(long, default_value_t = 3)]
+        copies: usize,
+        /// Time shift between copies, s.
+        #[arg(long, default_value_t = 20.0)]
+        shift_s: f64,
+        /// Pipeline configuration for tracker and matcher settings.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
     /// Run capture + tracker over every video of a Halmstad-style folder
     /// (videos/*.mp4 + gt/*.txt) and report per class and overall.
     Halmstad {
@@ -89,6 +108,21 @@ pub fn eval(cmd: EvalCmd) -> Result<i32> {
             } else {
                 print_figures_header();
                 print_figures_row(&gt.display().to_string(), &f);
+            }
+            Ok(0)
+        }
+        EvalCmd::Albl {
+            data,
+            copies,
+            shift_s,
+            config,
+            json,
+        } => {
+            let r = crate::albl::run(&data, copies, shift_s, config.as_deref())?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                crate::albl::print(&r);
             }
             Ok(0)
         }

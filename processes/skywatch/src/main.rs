@@ -9,6 +9,7 @@
 //! `launch/skywatch` is the script users call; it builds what is missing and runs
 //! this binary.
 
+mod albl;
 mod evalcmd;
 mod summary;
 mod supervisor;

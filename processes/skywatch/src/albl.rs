@@ -1,0 +1,541 @@
+//! `skywatch eval albl`: real multi-camera geometry with real label noise.
+//!
+//! A folder laid out like `albl/dataset3` holds the labelled image position of one
+//! drone per camera frame (`detections/camK.txt`), the camera models
+//! (`cameras.txt`, intrinsics in `../calibration/<model>/*.json`) and the time
+//! alignment of every camera to camera 0 (`sync.txt`: frame j of camera K =
+//! alpha·i + beta, i = frame of camera 0). The labels are undistorted with the
+//! intrinsics, placed on each camera's own time line, and K copies of the flight,
+//! each shifted in time, are overlaid so that K targets fly at once over real
+//! geometry (ground-truth id = copy). The detections run through the tracker
+//! (`skywatch_vision::Tracker`) and the cross-camera association
+//! (`skywatch_matching`) exactly as in the pipeline, in time order.
+//!
+//! The pair geometry is learned during the first half of the flight only and then
+//! frozen; its Sampson error is measured on ground-truth correspondences of the
+//! second half (frames it did not fit on). A camera whose learned geometry does not
+//! explain its own correspondences (variable frame rate breaks the time alignment)
+//! is reported as inconsistent and left out of the association.
+
+use std::collections::{BTreeMap, HashMap, HashSet};
+use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use nalgebra::{Matrix3, Point2};
+use serde::Serialize;
+use skywatch_contract::{TrackLifecycle, TrackState};
+use skywatch_eval::{mot_metrics, pack_frame, MotRow};
+use skywatch_geometry::sampson_error;
+use skywatch_matching::{
+    associate, IdBook, MatcherParams, Mode, PairGeometry, TrackKey, TrackStore,
+};
+use skywatch_runtime::PipelineConfig;
+use skywatch_vision::{Measurement, Phase, Tracker};
+
+/// Side of the box placed around each labelled position, px.
+const BOX: f64 = 10.0;
+
+struct Camera {
+    id: u32,
+    model: String,
+    fps: f64,
+    alpha: f64,
+    beta: f64,
+    /// Undistorted labelled positions by the camera's own frame number.
+    labels: BTreeMap<i64, (f64, f64)>,
+}
+
+fn read_json(path: &Path) -> Result<serde_json::Value> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: not valid JSON", path.display()))
+}
+
+/// Intrinsics of a camera model: K, distortion [k1, k2, p1, p2, k3], fps.
+fn intrinsics(calib_dir: &Path, model: &str) -> Result<(Matrix3<f64>, [f64; 5], f64)> {
+    let dir = calib_dir.join(model);
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .with_context(|| format!("{}: no calibration folder", dir.display()))?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.extension().and_then(|e| e.to_str()) == Some("json"))
+        .collect();
+    files.sort();
+    let file = files
+        .first()
+        .with_context(|| format!("{}: no calibration file", dir.display()))?;
+    let v = read_json(file)?;
+    let k = v["K-matrix"]
+        .as_array()
+        .with_context(|| format!("{}: no K-matrix", file.display()))?;
+    let mut km = Matrix3::zeros();
+    for r in 0..3 {
+        for c in 0..3 {
+            km[(r, c)] = k
+                .get(r)
+                .and_then(|row| row.get(c))
+                .and_then(|x| x.as_f64())
+                .with_context(|| format!("{}: K-matrix is not 3x3 numbers", file.display()))?;
+        }
+    }
+    let mut dist = [0.0; 5];
+    if let Some(d) = v["distCoeff"].as_array() {
+        for (i, x) in d.iter().take(5).enumerate() {
+            dist[i] = x.as_f64().unwrap_or(0.0);
+        }
+    }
+    let fps = v["fps"].as_f64().filter(|f| *f > 0.0).unwrap_or(30.0);
+    Ok((km, dist, fps))
+}
+
+/// Undistorts a pixel (OpenCV radial-tangential model) by fixed-point iteration and
+/// maps it back to pixels with the same K.
+fn undistort(k: &Matrix3<f64>, d: &[f64; 5], u: f64, v: f64) -> (f64, f64) {
+    let (fx, fy, cx, cy) = (k[(0, 0)], k[(1, 1)], k[(0, 2)], k[(1, 2)]);
+    let (xd, yd) = ((u - cx) / fx, (v - cy) / fy);
+    let (mut x, mut y) = (xd, yd);
+    for _ in 0..20 {
+        let r2 = x * x + y * y;
+        let radial = 1.0 + d[0] * r2 + d[1] * r2 * r2 + d[4] * r2 * r2 * r2;
+        let dx = 2.0 * d[2] * x * y + d[3] * (r2 + 2.0 * x * x);
+        let dy = d[2] * (r2 + 2.0 * y * y) + 2.0 * d[3] * x * y;
+        x = (xd - dx) / radial;
+        y = (yd - dy) / radial;
+    }
+    (fx * x + cx, fy * y + cy)
+}
+
+fn load(data: &Path) -> Result<Vec<Camera>> {
+    let cams_txt = std::fs::read_to_string(data.join("cameras.txt"))
+        .with_context(|| format!("{}: no cameras.txt", data.display()))?;
+    let sync_txt = std::fs::read_to_string(data.join("sync.txt"))
+        .with_context(|| format!("{}: no sync.txt", data.display()))?;
+    let mut sync = HashMap::new();
+    for line in sync_txt.lines() {
+        let l = line.trim();
+        if l.is_empty() || l.starts_with('#') {
+            continue;
+        }
+        let f: Vec<&str> = l.split_whitespace().collect();
+        if f.len() < 3 {
+            bail!("sync.txt: line {l:?} is not 'cam alpha beta'");
+        }
+        let (c, a, b): (u32, f64, f64) = (
+            f[0].parse().with_context(|| format!("sync.txt: {l:?}"))?,
+            f[1].parse().with_context(|| format!("sync.txt: {l:?}"))?,
+            f[2].parse().with_context(|| format!("sync.txt: {l:?}"))?,
+        );
+        sync.insert(c, (a, b));
+    }
+    let calib_dir = data.join("..").join("calibration");
+    let mut cams = Vec::new();
+    for line in cams_txt.lines() {
+        let l = line.trim();
+        let Some((name, model)) = l.split_once('-') else {
+            continue;
+        };
+        let name = name.trim();
+        let Some(id) = name.strip_prefix("cam").and_then(|n| n.parse::<u32>().ok()) else {
+            continue;
+        };
+        let model = model.trim().to_string();
+        let (k, d, fps) = intrinsics(&calib_dir, &model)?;
+        let &(alpha, beta) = sync
+            .get(&id)
+            .with_context(|| format!("sync.txt has no line for camera {id}"))?;
+        let det_path = data.join("detections").join(format!("cam{id}.txt"));
+        let text = std::fs::read_to_string(&det_path)
+            .with_context(|| format!("reading {}", det_path.display()))?;
+        let mut labels = BTreeMap::new();
+        for (n, line) in text.lines().enumerate().skip(1) {
+            let f: Vec<f64> = line
+                .split_whitespace()
+                .filter_map(|x| x.parse().ok())
+                .collect();
+            if f.len() < 3 {
+                bail!("{}:{}: expected 'frame x y'", det_path.display(), n + 1);
+            }
+            if f[1] == 0.0 && f[2] == 0.0 {
+                continue;
+            }
+            labels.insert(f[0].round() as i64, undistort(&k, &d, f[1], f[2]));
+        }
+        cams.push(Camera {
+            id,
+            model,
+            fps,
+            alpha,
+            beta,
+            labels,
+        });
+    }
+    if cams.len() < 2 {
+        bail!("{}: fewer than two cameras", data.display());
+    }
+    Ok(cams)
+}
+
+#[derive(Debug, Serialize)]
+pub struct PairReport {
+    pub camera: u32,
+    pub model: String,
+    pub geometry_learned: bool,
+    pub held_out_points: usize,
+    pub sampson_median_px: Option<f64>,
+    pub sampson_p90_px: Option<f64>,
+    pub consistent: bool,
+    pub estimated_offset_ms: Option<f64>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct AlblReport {
+    pub data: String,
+    pub copies: usize,
+    pub shift_s: f64,
+    pub mode: String,
+    pub mct_idf1: f64,
+    pub mct_idp: f64,
+    pub mct_idr: f64,
+    pub mct_idsw: u64,
+    /// Multi-camera IDF1 over the consistent cameras only.
+    pub mct_idf1_consistent: f64,
+    pub sct_idf1: BTreeMap<u32, f64>,
+    pub pairs: Vec<PairReport>,
+}
+
+/// Runs the evaluation.
+pub fn run(data: &Path, copies: usize, shift_s: f64, config: Option<&Path>) -> Result<AlblReport> {
+    if copies == 0 || copies > 20 {
+        bail!("--copies must be 1..=20");
+    }
+    let cfg = match config {
+        Some(p) => PipelineConfig::load(p)?,
+        None => PipelineConfig::default(),
+    };
+    let cams = load(data)?;
+    let fps0 = cams[0].fps;
+    // Time (s, camera-0 time line) of frame j of a camera.
+    let time_of = |c: &Camera, j: i64| (j as f64 - c.beta) / c.alpha / fps0;
+    let mut params: MatcherParams = cfg.matcher;
+    params.mode = Mode::F;
+    params.reference_camera = cams[0].id;
+    params.learn_geometry = true;
+    let frame_ns = (1e9 / 30.0) as u64;
+
+    // Per camera, per frame: detections of every copy (box around the label).
+    struct Frame {
+        t_ns: u64,
+        cam: usize,
+        frame: i64,
+        dets: Vec<(usize, f64, f64)>, // copy, x, y
+    }
+    let mut frames = Vec::new();
+    let mut gt: Vec<MotRow> = Vec::new();
+    let mut t_end: f64 = 0.0;
+    for (ci, c) in cams.iter().enumerate() {
+        let (Some(&j0), Some(&j1)) = (c.labels.keys().next(), c.labels.keys().next_back()) else {
+            continue;
+        };
+        let frames_per_s = c.alpha * fps0;
+        let shift_frames = (shift_s * frames_per_s).round() as i64;
+        for j in j0..=j1 + shift_frames * (copies as i64 - 1) {
+            let t = time_of(c, j);
+            if t < 0.0 {
+                continue;
+            }
+            let mut dets = Vec::new();
+            for copy in 0..copies {
+                if let Some(&(x, y)) = c.labels.get(&(j - shift_frames * copy as i64)) {
+                    dets.push((copy, x, y));
+                    gt.push(MotRow {
+                        frame: pack_frame(c.id, j as u64 + 1),
+                        id: copy as u64 + 1,
+                        x: x - BOX / 2.0,
+                        y: y - BOX / 2.0,
+                        w: BOX,
+                        h: BOX,
+                        conf: 1.0,
+                        class: 3,
+                    });
+                }
+            }
+            t_end = t_end.max(t);
+            frames.push(Frame {
+                t_ns: (t * 1e9) as u64,
+                cam: ci,
+                frame: j,
+                dets,
+            });
+        }
+    }
+    frames.sort_by_key(|f| (f.t_ns, f.cam));
+    let learn_until_ns = (t_end * 0.5 * 1e9) as u64;
+
+    let mut trackers: Vec<Tracker> = cams.iter().map(|_| Tracker::new(cfg.tracker, 1)).collect();
+    let mut store = TrackStore::new(params.history_len);
+    let mut book = IdBook::new(1);
+    let mut geometry = PairGeometry::default();
+    let mut excluded: HashSet<u32> = HashSet::new();
+    let mut results: Vec<MotRow> = Vec::new();
+    let mut local: BTreeMap<u32, Vec<MotRow>> = BTreeMap::new();
+    let mut next_round = 0u64;
+    let round_ns = params.every_frames as u64 * frame_ns;
+    let window_ns = params.window_frames as u64 * frame_ns;
+    let delay_ns = (params.assign_delay_s * 1e9) as u64;
+    let mut frozen = false;
+    let mut meas = Vec::new();
+    let mut states = Vec::new();
+    for f in &frames {
+        let cam = &cams[f.cam];
+        meas.clear();
+        for &(_, x, y) in &f.dets {
+            meas.push(Measurement {
+                x: (x - BOX / 2.0) as f32,
+                y: (y - BOX / 2.0) as f32,
+                w: BOX as f32,
+                h: BOX as f32,
+                score: 1.0,
+            });
+        }
+        let tr = &mut trackers[f.cam];
+        tr.step(f.frame.max(0) as u64, &meas);
+        states.clear();
+        for t in tr.tracks() {
+            if t.phase != Phase::Confirmed {
+                continue;
+            }
+            let (x, y, w, h) = t.bbox();
+            states.push(TrackState {
+                local_id: t.id,
+                state: TrackLifecycle::Confirmed as u32,
+                x,
+                y,
+                w,
+                h,
+                ..TrackState::default()
+            });
+            local.entry(cam.id).or_default().push(MotRow {
+                frame: pack_frame(cam.id, f.frame as u64 + 1),
+                id: t.id,
+                x: x as f64,
+                y: y as f64,
+                w: w as f64,
+                h: h as f64,
+                conf: 1.0,
+                class: -1,
+            });
+        }
+        if !excluded.contains(&cam.id) {
+            store.add_batch(cam.id, f.t_ns, &states);
+        }
+        if f.t_ns >= next_round {
+            next_round = f.t_ns + round_ns;
+            let gone = store.age_out(f.t_ns, (params.track_timeout_s * 1e9) as u64);
+            book.forget(&gone);
+            if !frozen && f.t_ns > learn_until_ns {
+                frozen = true;
+                params.learn_geometry = false;
+                // Cameras whose learned geometry does not explain its own
+                // correspondences are left out from here on.
+                for c in cams.iter().skip(1) {
+                    let err = geometry.learned_error.get(&c.id).copied();
+                    if err.is_none_or(|e| e > 3.0 * params.f_threshold_px) {
+                        excluded.insert(c.id);
+                    }
+                }
+                store.tracks.retain(|k, _| !excluded.contains(&k.camera));
+            }
+            let window = store.window(f.t_ns.saturating_sub(window_ns));
+            let matches = associate(&window, &params, &mut geometry, frame_ns);
+            let live: HashSet<TrackKey> = store.tracks.keys().copied().collect();
+            book.apply(&matches, &live);
+            book.assign_lonely(&store.tracks, f.t_ns.saturating_sub(delay_ns));
+        }
+        for s in &states {
+            let key = TrackKey {
+                camera: cam.id,
+                local_id: s.local_id,
+            };
+            if let Some(g) = book.gid(&key) {
+                results.push(MotRow {
+                    frame: pack_frame(cam.id, f.frame as u64 + 1),
+                    id: g,
+                    x: s.x as f64,
+                    y: s.y as f64,
+                    w: s.w as f64,
+                    h: s.h as f64,
+                    conf: 1.0,
+                    class: -1,
+                });
+            }
+        }
+    }
+    let m = mot_metrics(&gt, &results, 0.5);
+    let consistent_gt: Vec<MotRow> = gt
+        .iter()
+        .filter(|r| !excluded.contains(&((r.frame >> 32) as u32)))
+        .copied()
+        .collect();
+    let consistent_res: Vec<MotRow> = results
+        .iter()
+        .filter(|r| !excluded.contains(&((r.frame >> 32) as u32)))
+        .copied()
+        .collect();
+    let mc = mot_metrics(&consistent_gt, &consistent_res, 0.5);
+    if let Ok(dir) = std::env::var("SKYWATCH_ALBL_DUMP") {
+        let _ = std::fs::create_dir_all(&dir);
+        let dump = |name: &str, rows: &[MotRow]| {
+            let mut text = String::new();
+            for r in rows {
+                text.push_str(&format!(
+                    "{},{},{:.2},{:.2},{:.2},{:.2},1,-1,-1,-1\n",
+                    r.frame & 0xFFFF_FFFF,
+                    r.id,
+                    r.x,
+                    r.y,
+                    r.w,
+                    r.h
+                ));
+            }
+            let _ = std::fs::write(Path::new(&dir).join(name), text);
+        };
+        for c in &cams {
+            let g: Vec<MotRow> = gt
+                .iter()
+                .filter(|r| (r.frame >> 32) as u32 == c.id)
+                .copied()
+                .collect();
+            dump(&format!("gt{}.txt", c.id), &g);
+            dump(
+                &format!("local{}.txt", c.id),
+                local.get(&c.id).map(Vec::as_slice).unwrap_or(&[]),
+            );
+        }
+    }
+    let mut sct = BTreeMap::new();
+    for c in &cams {
+        let g: Vec<MotRow> = gt
+            .iter()
+            .filter(|r| (r.frame >> 32) as u32 == c.id)
+            .copied()
+            .collect();
+        let r = local.get(&c.id).cloned().unwrap_or_default();
+        sct.insert(c.id, mot_metrics(&g, &r, 0.5).idf1);
+    }
+    // Held-out Sampson errors: ground-truth correspondences of the second half.
+    let ref_cam = &cams[0];
+    let mut pairs = Vec::new();
+    for c in cams.iter().skip(1) {
+        let f = geometry.fundamental.get(&c.id);
+        let mut errs = Vec::new();
+        if let Some(f) = f {
+            for (&j, &(x, y)) in &c.labels {
+                let t = time_of(c, j);
+                if t * 1e9 <= learn_until_ns as f64 {
+                    continue;
+                }
+                let i = (j as f64 - c.beta) / c.alpha;
+                let ir = i.round();
+                if (i - ir).abs() > 0.25 {
+                    continue;
+                }
+                if let Some(&(xr, yr)) = ref_cam.labels.get(&(ir as i64)) {
+                    errs.push(sampson_error(f, &Point2::new(xr, yr), &Point2::new(x, y)));
+                }
+            }
+        }
+        errs.sort_by(|a, b| a.total_cmp(b));
+        let pick =
+            |q: f64| (!errs.is_empty()).then(|| errs[((errs.len() - 1) as f64 * q) as usize]);
+        pairs.push(PairReport {
+            camera: c.id,
+            model: c.model.clone(),
+            geometry_learned: f.is_some(),
+            held_out_points: errs.len(),
+            sampson_median_px: pick(0.5),
+            sampson_p90_px: pick(0.9),
+            consistent: !excluded.contains(&c.id),
+            estimated_offset_ms: geometry.offset_ns.get(&c.id).map(|o| *o as f64 / 1e6),
+        });
+    }
+    Ok(AlblReport {
+        data: data.display().to_string(),
+        copies,
+        shift_s,
+        mode: "f (learned)".into(),
+        mct_idf1: m.idf1,
+        mct_idp: m.idp,
+        mct_idr: m.idr,
+        mct_idsw: m.idsw,
+        mct_idf1_consistent: mc.idf1,
+        sct_idf1: sct,
+        pairs,
+    })
+}
+
+/// Prints the report as a table.
+pub fn print(r: &AlblReport) {
+    println!(
+        "{} with {} copies shifted by {:.0} s, association mode {}",
+        r.data, r.copies, r.shift_s, r.mode
+    );
+    println!(
+        "multi-camera IDF1 {:.3} (IDP {:.3}, IDR {:.3}, IDSW {}); over consistent cameras {:.3}",
+        r.mct_idf1, r.mct_idp, r.mct_idr, r.mct_idsw, r.mct_idf1_consistent
+    );
+    println!("pair    model               learned  held-out  Sampson median   p90   offset ms  consistent");
+    for p in &r.pairs {
+        let f = |v: Option<f64>| v.map(|x| format!("{x:.2}")).unwrap_or_else(|| "-".into());
+        println!(
+            "0-{:<4}  {:<18}  {:<7}  {:>8}  {:>14}  {:>5}  {:>9}  {}",
+            p.camera,
+            p.model,
+            p.geometry_learned,
+            p.held_out_points,
+            f(p.sampson_median_px),
+            f(p.sampson_p90_px),
+            f(p.estimated_offset_ms),
+            p.consistent
+        );
+    }
+    let sct: Vec<String> = r
+        .sct_idf1
+        .iter()
+        .map(|(c, v)| format!("cam{c} {v:.3}"))
+        .collect();
+    println!("single-camera IDF1: {}", sct.join(", "));
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn distort(k: &Matrix3<f64>, d: &[f64; 5], u: f64, v: f64) -> (f64, f64) {
+        let (fx, fy, cx, cy) = (k[(0, 0)], k[(1, 1)], k[(0, 2)], k[(1, 2)]);
+        let (x, y) = ((u - cx) / fx, (v - cy) / fy);
+        let r2 = x * x + y * y;
+        let radial = 1.0 + d[0] * r2 + d[1] * r2 * r2 + d[4] * r2 * r2 * r2;
+        let xd = x * radial + 2.0 * d[2] * x * y + d[3] * (r2 + 2.0 * x * x);
+        let yd = y * radial + d[2] * (r2 + 2.0 * y * y) + 2.0 * d[3] * x * y;
+        (fx * xd + cx, fy * yd + cy)
+    }
+
+    #[test]
+    fn undistortion_inverts_the_radial_tangential_model() {
+        let k = Matrix3::new(1500.0, 0.0, 960.0, 0.0, 1500.0, 540.0, 0.0, 0.0, 1.0);
+        let d = [-0.26, 0.075, -1.4e-4, 1.7e-4, -0.009];
+        for &(u, v) in &[
+            (100.0, 80.0),
+            (960.0, 540.0),
+            (1800.0, 1000.0),
+            (300.0, 900.0),
+        ] {
+            let (ud, vd) = distort(&k, &d, u, v);
+            let (ur, vr) = undistort(&k, &d, ud, vd);
+            assert!(
+                (ur - u).abs() < 1e-3 && (vr - v).abs() < 1e-3,
+                "{u},{v} -> {ur},{vr}"
+            );
+        }
+    }
+}
