@@ -185,6 +185,10 @@ pub struct PairReport {
     pub sampson_p90_px: Option<f64>,
     pub consistent: bool,
     pub estimated_offset_ms: Option<f64>,
+    /// Reference: a fundamental matrix fitted by RANSAC to the ground-truth
+    /// (sync.txt) correspondences of the first half, on the same held-out frames.
+    pub oracle_median_px: Option<f64>,
+    pub oracle_p90_px: Option<f64>,
 }
 
 #[derive(Debug, Serialize)]
@@ -427,26 +431,42 @@ pub fn run(data: &Path, copies: usize, shift_s: f64, config: Option<&Path>) -> R
     let mut pairs = Vec::new();
     for c in cams.iter().skip(1) {
         let f = geometry.fundamental.get(&c.id);
-        let mut errs = Vec::new();
-        if let Some(f) = f {
-            for (&j, &(x, y)) in &c.labels {
-                let t = time_of(c, j);
+        // Ground-truth correspondences, split into the learning half and the
+        // held-out half.
+        let (mut fit_a, mut fit_b, mut held) = (Vec::new(), Vec::new(), Vec::new());
+        for (&j, &(x, y)) in &c.labels {
+            let t = time_of(c, j);
+            let i = (j as f64 - c.beta) / c.alpha;
+            let ir = i.round();
+            if (i - ir).abs() > 0.25 {
+                continue;
+            }
+            if let Some(&(xr, yr)) = ref_cam.labels.get(&(ir as i64)) {
+                let (pa, pb) = (Point2::new(xr, yr), Point2::new(x, y));
                 if t * 1e9 <= learn_until_ns as f64 {
-                    continue;
-                }
-                let i = (j as f64 - c.beta) / c.alpha;
-                let ir = i.round();
-                if (i - ir).abs() > 0.25 {
-                    continue;
-                }
-                if let Some(&(xr, yr)) = ref_cam.labels.get(&(ir as i64)) {
-                    errs.push(sampson_error(f, &Point2::new(xr, yr), &Point2::new(x, y)));
+                    fit_a.push(pa);
+                    fit_b.push(pb);
+                } else {
+                    held.push((pa, pb));
                 }
             }
         }
+        let mut errs: Vec<f64> = match f {
+            Some(f) => held.iter().map(|(a, b)| sampson_error(f, a, b)).collect(),
+            None => Vec::new(),
+        };
         errs.sort_by(|a, b| a.total_cmp(b));
-        let pick =
-            |q: f64| (!errs.is_empty()).then(|| errs[((errs.len() - 1) as f64 * q) as usize]);
+        let mut oracle: Vec<f64> = skywatch_geometry::fit_fundamental(&fit_a, &fit_b, 2.0, 1000, 3)
+            .map(|fit| {
+                held.iter()
+                    .map(|(a, b)| sampson_error(&fit.model, a, b))
+                    .collect()
+            })
+            .unwrap_or_default();
+        oracle.sort_by(|a, b| a.total_cmp(b));
+        let pick_of =
+            |v: &[f64], q: f64| (!v.is_empty()).then(|| v[((v.len() - 1) as f64 * q) as usize]);
+        let pick = |q: f64| pick_of(&errs, q);
         pairs.push(PairReport {
             camera: c.id,
             model: c.model.clone(),
@@ -456,6 +476,8 @@ pub fn run(data: &Path, copies: usize, shift_s: f64, config: Option<&Path>) -> R
             sampson_p90_px: pick(0.9),
             consistent: !excluded.contains(&c.id),
             estimated_offset_ms: geometry.offset_ns.get(&c.id).map(|o| *o as f64 / 1e6),
+            oracle_median_px: pick_of(&oracle, 0.5),
+            oracle_p90_px: pick_of(&oracle, 0.9),
         });
     }
     Ok(AlblReport {
@@ -483,11 +505,13 @@ pub fn print(r: &AlblReport) {
         "multi-camera IDF1 {:.3} (IDP {:.3}, IDR {:.3}, IDSW {}); over consistent cameras {:.3}",
         r.mct_idf1, r.mct_idp, r.mct_idr, r.mct_idsw, r.mct_idf1_consistent
     );
-    println!("pair    model               learned  held-out  Sampson median   p90   offset ms  consistent");
+    println!(
+        "pair    model               learned  held-out  Sampson median     p90  offset ms  consistent  GT-fitted median    p90"
+    );
     for p in &r.pairs {
         let f = |v: Option<f64>| v.map(|x| format!("{x:.2}")).unwrap_or_else(|| "-".into());
         println!(
-            "0-{:<4}  {:<18}  {:<7}  {:>8}  {:>14}  {:>5}  {:>9}  {}",
+            "0-{:<4}  {:<18}  {:<7}  {:>8}  {:>14}  {:>6}  {:>9}  {:<10}  {:>16}  {:>6}",
             p.camera,
             p.model,
             p.geometry_learned,
@@ -495,7 +519,9 @@ pub fn print(r: &AlblReport) {
             f(p.sampson_median_px),
             f(p.sampson_p90_px),
             f(p.estimated_offset_ms),
-            p.consistent
+            p.consistent,
+            f(p.oracle_median_px),
+            f(p.oracle_p90_px)
         );
     }
     let sct: Vec<String> = r

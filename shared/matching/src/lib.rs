@@ -276,6 +276,9 @@ pub struct PairMatch {
     pub cost: f64,
 }
 
+/// Accepted correspondences kept per camera pair for refitting.
+const RESERVOIR: usize = 3000;
+
 /// Geometry learned per camera pair (reference → other).
 #[derive(Debug, Default, Clone)]
 pub struct PairGeometry {
@@ -292,6 +295,9 @@ pub struct PairGeometry {
     pub learned_error: HashMap<u32, f64>,
     /// Association rounds run.
     pub rounds: u64,
+    /// Correspondences of accepted matches per other camera (at the learned time
+    /// offset), the newest last.
+    pub reservoir: HashMap<u32, Correspondences>,
 }
 
 /// Corresponding centres in two images.
@@ -547,8 +553,8 @@ pub fn learn_geometry(
         (pa, pb)
     };
     let mut best_shift: Option<(i64, f64)> = None;
-    for off in -max_offset_frames..=max_offset_frames {
-        let shift = off * frame_ns as i64;
+    for half in -2 * max_offset_frames..=2 * max_offset_frames {
+        let shift = half * frame_ns as i64 / 2;
         let (pa, pb) = points_at(shift);
         if pa.len() < params.min_points_geometry {
             continue;
@@ -633,6 +639,9 @@ pub fn associate(
                     .copied()
                     .unwrap_or(f64::INFINITY);
                 if k >= need && (k > known || (k == known && err < known_err)) {
+                    if geometry.offset_ns.get(&cam).is_some_and(|o| *o != shift) {
+                        geometry.reservoir.remove(&cam);
+                    }
                     geometry.learned_error.insert(cam, err);
                     geometry.fundamental.insert(cam, f);
                     geometry.offset_ns.insert(cam, shift);
@@ -707,23 +716,33 @@ pub fn associate(
                 }
             }
         }
-        if params.learn_geometry
-            && matches!(params.mode, Mode::F | Mode::AppF)
-            && accepted_points.0.len() >= params.min_points_geometry
-        {
-            if let Ok(fit) = fit_fundamental(
-                &accepted_points.0,
-                &accepted_points.1,
-                params.f_threshold_px,
-                params.ransac_iterations * 4,
-                cam as u64,
-            ) {
-                let share = fit.inliers.len() as f64 / accepted_points.0.len() as f64;
-                // Keep a new model only when it explains most of the accepted
-                // correspondences (wrong matches must not rewrite the geometry).
-                if share >= 0.6 {
-                    geometry.fundamental.insert(cam, fit.model);
-                    geometry.inlier_share.insert(cam, share);
+        if params.learn_geometry && matches!(params.mode, Mode::F | Mode::AppF) {
+            // Accepted correspondences accumulate over the run (the cameras are
+            // static), so the geometry is refitted on far more of the image than
+            // one window covers.
+            let res = geometry.reservoir.entry(cam).or_default();
+            res.0.extend(accepted_points.0);
+            res.1.extend(accepted_points.1);
+            if res.0.len() > RESERVOIR {
+                let drop = res.0.len() - RESERVOIR;
+                res.0.drain(..drop);
+                res.1.drain(..drop);
+            }
+            if res.0.len() >= params.min_points_geometry {
+                if let Ok(fit) = fit_fundamental(
+                    &res.0,
+                    &res.1,
+                    params.f_threshold_px,
+                    params.ransac_iterations * 4,
+                    cam as u64 ^ geometry.rounds,
+                ) {
+                    let share = fit.inliers.len() as f64 / res.0.len() as f64;
+                    // Keep a new model only when it explains most of the accepted
+                    // correspondences (wrong matches must not rewrite the geometry).
+                    if share >= 0.6 {
+                        geometry.fundamental.insert(cam, fit.model);
+                        geometry.inlier_share.insert(cam, share);
+                    }
                 }
             }
         }
