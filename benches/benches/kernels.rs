@@ -1,6 +1,7 @@
 //! Criterion benchmarks of the hot kernels: the detection chain and its steps at
-//! 720p and 1080p for D_I = 15, 30, 40; JV for n = 10, 50, 200; the Kalman step;
-//! rendering of one synthetic frame.
+//! 720p and 1080p for D_I = 15, 30, 40; JV for n = 10, 50, 200, 1000; the Kalman
+//! step; homography and fundamental-matrix RANSAC; rendering of one synthetic
+//! frame. The iceoryx2 frame hop is in `benches/benches/frame_hop.rs`.
 //!
 //! `cargo bench -p skywatch-benches`
 
@@ -63,7 +64,8 @@ fn detection(c: &mut Criterion) {
 
 fn assignment(c: &mut Criterion) {
     let mut g = c.benchmark_group("jv");
-    for n in [10usize, 50, 200] {
+    g.sample_size(10);
+    for n in [10usize, 50, 200, 1000] {
         let mut s = 1u64;
         let cost: Vec<f64> = (0..n * n)
             .map(|_| {
@@ -112,5 +114,42 @@ fn render(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, detection, assignment, kalman, render);
+fn ransac(c: &mut Criterion) {
+    use nalgebra::Point2;
+    // Correspondences of 3D points seen by two cameras, a quarter of them wrong.
+    let mut s = 7u64;
+    let mut unit = || {
+        s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        (s >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let (mut a, mut b) = (Vec::new(), Vec::new());
+    for i in 0..200 {
+        let (x, y, z) = (
+            unit() * 100.0 - 50.0,
+            unit() * 60.0 - 30.0,
+            200.0 + unit() * 80.0,
+        );
+        a.push(Point2::new(1000.0 * x / z + 640.0, 1000.0 * y / z + 360.0));
+        let (c, sn) = (0.4f64.cos(), 0.4f64.sin());
+        let (x2, z2) = (c * (x - 60.0) - sn * z, sn * (x - 60.0) + c * z);
+        let p = Point2::new(1000.0 * x2 / z2 + 640.0, 1000.0 * y / z2 + 360.0);
+        b.push(if i % 4 == 0 {
+            Point2::new(unit() * 1280.0, unit() * 720.0)
+        } else {
+            p
+        });
+    }
+    let mut g = c.benchmark_group("ransac");
+    g.bench_function("homography 200 pts x 120 iterations", |bch| {
+        bch.iter(|| black_box(skywatch_geometry::fit_homography(&a, &b, 3.0, 120, 1).ok()))
+    });
+    g.bench_function("fundamental 200 pts x 120 iterations", |bch| {
+        bch.iter(|| black_box(skywatch_geometry::fit_fundamental(&a, &b, 1.5, 120, 1).ok()))
+    });
+    g.finish();
+}
+
+criterion_group!(benches, detection, assignment, kalman, render, ransac);
 criterion_main!(benches);

@@ -50,7 +50,10 @@ fn launcher_runs_two_synthetic_cameras_and_reports_accuracy_and_latency() {
         );
         assert_eq!(c["bad_frames"].as_u64(), Some(0), "corrupt frames seen");
         assert!(c["frames_processed"].as_u64().unwrap() + 5 >= published);
+        // Zero copy: the capture renders into the loaned sample, the tracker
+        // reads it in place.
         assert_eq!(c["frame_bytes_copied_tracker"].as_u64(), Some(0));
+        assert_eq!(c["frame_bytes_copied_capture"].as_u64(), Some(0));
         let idf1 = c["idf1"].as_f64().unwrap();
         assert!(idf1 > 0.6, "camera {} IDF1 {idf1}", c["id"]);
         // The outputs exist and parse.
@@ -208,5 +211,56 @@ path = "{}/no-such-video.mp4"
     );
     let log = std::fs::read_to_string(run_dir.join("logs/capture-1.log")).unwrap();
     assert!(log.contains("no-such-video.mp4"), "{log}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bench_runs_the_pipeline_per_camera_count_and_writes_its_report_and_plot() {
+    let _g = serial();
+    let dir = temp_dir("bench");
+    let runs = dir.join("runs");
+    let cfg = write_config(&dir, &two_camera_config(&runs, 3));
+    let out = run_launcher(&[
+        "bench",
+        "--cameras",
+        "1,2",
+        "--seconds",
+        "3",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("bench prints JSON");
+    let runs_v = v.as_array().unwrap();
+    assert_eq!(runs_v.len(), 2);
+    for (r, n) in runs_v.iter().zip([1u64, 2]) {
+        assert_eq!(r["cameras"].as_u64(), Some(n));
+        assert!(
+            r["latency_ms"]["capture_to_tracks"]["p99"]
+                .as_f64()
+                .unwrap()
+                > 0.0
+        );
+        assert_eq!(r["frames_dropped"].as_array().unwrap().len() as u64, n);
+        assert!(r["total_cpu_pct_of_machine"].as_f64().unwrap() > 0.0);
+        assert!(r["processes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|p| p["peak_rss_mb"].as_f64().unwrap() > 0.0));
+        assert_eq!(
+            r["frame_bytes_copied_per_frame_tracker"].as_f64(),
+            Some(0.0)
+        );
+    }
+    let bench_dir = find_run_dir(&runs, Duration::from_secs(1)).unwrap();
+    assert!(bench_dir.join("bench.json").exists());
+    let svg = std::fs::read_to_string(bench_dir.join("bench.svg")).unwrap();
+    assert!(svg.starts_with("<svg") && svg.contains("polyline"));
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -10,6 +10,7 @@
 //! this binary.
 
 mod albl;
+mod bench;
 mod evalcmd;
 mod summary;
 mod supervisor;
@@ -38,6 +39,53 @@ enum Cmd {
     /// Evaluate tracking results.
     #[command(subcommand)]
     Eval(evalcmd::EvalCmd),
+    /// Benchmark the pipeline per camera count, or the detection chain.
+    Bench(BenchArgs),
+}
+
+#[derive(Debug, clap::Args)]
+#[command(args_conflicts_with_subcommands = true)]
+pub struct BenchArgs {
+    #[command(subcommand)]
+    what: Option<BenchCmd>,
+    /// Camera counts, one run each.
+    #[arg(long, default_value = "1,2,4,8")]
+    cameras: String,
+    /// Seconds per run.
+    #[arg(long, default_value_t = 30.0)]
+    seconds: f64,
+    /// Frame rate of the synthetic cameras.
+    #[arg(long, default_value_t = 30.0)]
+    fps: f64,
+    /// Base configuration (default: launch/configs/demo.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Exit with 1 when a run missed the budget or dropped frames.
+    #[arg(long)]
+    require_budget: bool,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Debug, Subcommand)]
+enum BenchCmd {
+    /// The detection chain at 1280x720 against the memory floor (and OpenCV).
+    Detect {
+        /// Also time OpenCV's chain on the same frames and compare the boxes.
+        #[arg(long)]
+        vs_opencv: bool,
+        /// Frame pairs.
+        #[arg(long, default_value_t = 30)]
+        frames: usize,
+        /// D_I.
+        #[arg(long, default_value_t = 15)]
+        dilate: u32,
+        /// Python with OpenCV (default: the project's .venv).
+        #[arg(long)]
+        python: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 #[derive(Debug, clap::Args)]
@@ -65,6 +113,23 @@ fn main() {
     let result = match cli.cmd {
         Cmd::Run(a) => run(a),
         Cmd::Eval(e) => evalcmd::eval(e),
+        Cmd::Bench(b) => match b.what {
+            Some(BenchCmd::Detect {
+                vs_opencv,
+                frames,
+                dilate,
+                python,
+                json,
+            }) => bench::detect(vs_opencv, frames, dilate, json, python.as_deref()),
+            None => bench::pipeline(
+                &bench::parse_counts(&b.cameras).unwrap_or_default(),
+                b.seconds,
+                b.fps,
+                b.config.as_deref(),
+                b.json,
+                b.require_budget,
+            ),
+        },
     };
     match result {
         Ok(code) => std::process::exit(code),
@@ -91,6 +156,26 @@ pub fn bin_dir() -> Result<PathBuf> {
         }
     }
     Ok(dir)
+}
+
+/// A file of the repository: `$SKYWATCH_ROOT/rel`, else relative to the
+/// executable (`target/release/..`), else to the working folder.
+pub fn repo_file(rel: &str) -> Option<PathBuf> {
+    let mut roots = Vec::new();
+    if let Ok(r) = std::env::var("SKYWATCH_ROOT") {
+        roots.push(PathBuf::from(r));
+    }
+    if let Ok(exe) = std::env::current_exe() {
+        if let Some(d) = exe
+            .parent()
+            .and_then(|p| p.parent())
+            .and_then(|p| p.parent())
+        {
+            roots.push(d.to_path_buf());
+        }
+    }
+    roots.push(PathBuf::from("."));
+    roots.into_iter().map(|r| r.join(rel)).find(|p| p.exists())
 }
 
 /// A run id: `<name>-<UTC date>-<time>-<pid>`.

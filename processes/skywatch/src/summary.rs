@@ -72,6 +72,10 @@ pub struct ProcessSummary {
     pub pid: u32,
     pub pids: Vec<u32>,
     pub restarts: u32,
+    /// CPU seconds of the last instance (user + system).
+    pub cpu_s: f64,
+    /// Peak resident memory of the last instance, kB.
+    pub peak_rss_kb: u64,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub failed: Option<String>,
 }
@@ -327,6 +331,8 @@ pub fn summarise(cfg: &PipelineConfig, run_dir: &RunDir, outcome: &RunOutcome) -
                 pid: s.pids.last().copied().unwrap_or(0),
                 pids: s.pids.clone(),
                 restarts: s.restarts,
+                cpu_s: s.cpu_s,
+                peak_rss_kb: s.peak_rss_kb,
                 failed: s.failed.clone(),
             })
             .collect(),

@@ -70,6 +70,30 @@ pub struct Stage {
     /// Ended by itself with success (a file source ran out) or failed for good.
     pub done: bool,
     pub failed: Option<String>,
+    /// CPU time (user + system) and peak resident memory of the last instance,
+    /// read from /proc just before the stop.
+    pub cpu_s: f64,
+    pub peak_rss_kb: u64,
+}
+
+/// CPU seconds (user + system) and peak RSS (kB) of a live process, from /proc.
+pub fn proc_usage(pid: u32) -> Option<(f64, u64)> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // Fields after the command name (which may hold spaces) start after ')'.
+    let rest = stat.rsplit_once(')')?.1;
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    // utime and stime are fields 14 and 15 of the whole line: 12 and 13 here.
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    // SAFETY: sysconf has no preconditions.
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) }.max(1) as f64;
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let hwm = status
+        .lines()
+        .find(|l| l.starts_with("VmHWM:"))
+        .and_then(|l| l.split_whitespace().nth(1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0);
+    Some((ticks / hz, hwm))
 }
 
 /// Options of one pipeline run.
@@ -192,6 +216,8 @@ fn new_stage(name: String, kind: Kind, camera: Option<u32>, backoff: Duration) -
         restart_at: None,
         done: false,
         failed: None,
+        cpu_s: 0.0,
+        peak_rss_kb: 0,
     }
 }
 
@@ -409,6 +435,14 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
         std::thread::sleep(Duration::from_millis(20));
     }
     let elapsed_s = t_start.elapsed().as_secs_f64();
+    for s in stages.iter_mut() {
+        if let Some(c) = s.child.as_ref() {
+            if let Some((cpu, rss)) = proc_usage(c.id()) {
+                s.cpu_s = cpu;
+                s.peak_rss_kb = rss;
+            }
+        }
+    }
     let grace = Duration::from_secs(5);
     stop_kind(&mut stages, Kind::Capture, grace);
     stop_kind(&mut stages, Kind::Tracker, grace);
