@@ -264,3 +264,47 @@ fn bench_runs_the_pipeline_per_camera_count_and_writes_its_report_and_plot() {
     assert!(svg.starts_with("<svg") && svg.contains("polyline"));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn shared_memory_of_a_running_pipeline_is_private_to_its_user() {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let _g = serial();
+    let dir = temp_dir("perms");
+    let runs = dir.join("runs");
+    let cfg = write_config(&dir, &two_camera_config(&runs, 5));
+    let started = std::time::SystemTime::now();
+    let child = spawn_launcher(&["run", cfg.to_str().unwrap()]);
+    let run_dir = find_run_dir(&runs, Duration::from_secs(10)).expect("run folder");
+    stage_pid(&run_dir, "capture-1", Duration::from_secs(10)).expect("pipeline up");
+    std::thread::sleep(Duration::from_secs(1));
+    let uid = unsafe { libc::getuid() };
+    let mut checked = 0;
+    for e in std::fs::read_dir("/dev/shm").unwrap().flatten() {
+        let name = e.file_name().to_string_lossy().to_string();
+        let Ok(meta) = e.metadata() else { continue };
+        // Segments of this run (iceoryx2's machine-wide management file is not
+        // the pipeline's).
+        if !name.starts_with("iox2_")
+            || name.contains("global_mgmt")
+            || meta.modified().unwrap() < started
+        {
+            continue;
+        }
+        let mode = meta.permissions().mode() & 0o777;
+        assert_eq!(mode & 0o077, 0, "{name} is accessible to others: {mode:o}");
+        assert_eq!(meta.uid(), uid, "{name}");
+        checked += 1;
+    }
+    assert!(checked > 10, "only {checked} segments found");
+    for d in [
+        "/tmp/iceoryx2",
+        "/tmp/iceoryx2/services",
+        "/tmp/iceoryx2/nodes",
+    ] {
+        let mode = std::fs::metadata(d).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode & 0o007, 0, "{d} is open to others: {mode:o}");
+    }
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success());
+    let _ = std::fs::remove_dir_all(&dir);
+}

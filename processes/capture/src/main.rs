@@ -227,8 +227,20 @@ fn run(cli: &Cli) -> Result<()> {
                 }
                 warn!("{stage}: source ended: {reason}; reopening in {backoff_ms} ms");
                 loop {
-                    if node.wait(Duration::from_millis(backoff_ms)).is_err() {
-                        break 'outer;
+                    // Wait in short steps that keep the heartbeat going.
+                    let until = mono_ns() + backoff_ms * 1_000_000;
+                    while mono_ns() < until {
+                        let step = (until - mono_ns()).min(250_000_000);
+                        if node.wait(Duration::from_nanos(step)).is_err() {
+                            break 'outer;
+                        }
+                        flush(
+                            &mut stats,
+                            &run_dir,
+                            &stage,
+                            &render_hist,
+                            [published, dropped, skipped, copied, reopens],
+                        );
                     }
                     backoff_ms = (backoff_ms * 2).min(cfg.capture.reopen_backoff_max_ms);
                     match source.reopen() {
@@ -245,7 +257,7 @@ fn run(cli: &Cli) -> Result<()> {
                 }
             }
         }
-        if mono_ns() - last_flush > 1_000_000_000 {
+        if mono_ns() - last_flush > 500_000_000 {
             last_flush = mono_ns();
             flush(
                 &mut stats,

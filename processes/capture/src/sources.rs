@@ -2,11 +2,12 @@
 //! caller's buffer (the loaned shared-memory sample).
 
 use std::io::Read;
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdout, Command, Stdio};
 
 use anyhow::{bail, Context, Result};
-use skywatch_runtime::{CameraConfig, Pace, PipelineConfig};
+use skywatch_runtime::{decode_gray, CameraConfig, Pace, PipelineConfig};
 use skywatch_sim::{CameraRenderer, Scene};
 
 /// What a source produced.
@@ -216,6 +217,14 @@ impl VideoSource {
         cmd.stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit());
+        // SAFETY: the closure only calls prctl, which is async-signal-safe; the
+        // ffmpeg child never outlives this capture process (even when it is killed).
+        unsafe {
+            cmd.pre_exec(|| {
+                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
+                Ok(())
+            });
+        }
         let mut child = cmd
             .spawn()
             .with_context(|| format!("starting {} for {}", self.ffmpeg, self.path))?;
@@ -344,7 +353,7 @@ impl ImagesSource {
         // The first decodable image fixes the frame size.
         let mut size = None;
         for f in &files {
-            if let Ok(img) = image::open(f) {
+            if let Some(img) = std::fs::read(f).ok().and_then(|b| decode_gray(&b).ok()) {
                 size = Some((img.width() as usize, img.height() as usize));
                 break;
             }
@@ -388,8 +397,11 @@ impl FrameSource for ImagesSource {
         };
         let sequence = self.index as u64;
         self.index += 1;
-        let img = match image::open(&path) {
-            Ok(i) => i.into_luma8(),
+        let img = match std::fs::read(&path)
+            .map_err(|e| e.to_string())
+            .and_then(|b| decode_gray(&b).map_err(|e| e.to_string()))
+        {
+            Ok(i) => i,
             Err(e) => {
                 return Pull::Skip {
                     reason: format!("{}: {e}", path.display()),

@@ -145,7 +145,7 @@ fn run(cli: &Cli) -> Result<()> {
         .attach_interval(round_every)
         .map_err(|e| anyhow::anyhow!("matcher: interval: {e:?}"))?;
     let stats_tick = waitset
-        .attach_interval(Duration::from_secs(1))
+        .attach_interval(Duration::from_millis(500))
         .map_err(|e| anyhow::anyhow!("matcher: interval: {e:?}"))?;
 
     let on_event = |id: WaitSetAttachmentId<Ipc>| {

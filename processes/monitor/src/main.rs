@@ -90,6 +90,7 @@ fn run(cli: &Cli) -> Result<()> {
         .map_err(|e| anyhow::anyhow!("monitor: global listener: {e:?}"))?;
     std::fs::create_dir_all(run_dir.root.join("mot_global"))?;
     let mut out = Outputs {
+        line: String::with_capacity(256),
         mot_global: cameras
             .iter()
             .map(|&c| open_append(&run_dir.root.join("mot_global").join(format!("cam{c}.txt"))))
@@ -130,7 +131,7 @@ fn run(cli: &Cli) -> Result<()> {
         .attach_notification(&global_listener)
         .map_err(|e| anyhow::anyhow!("monitor: attach: {e:?}"))?;
     let tick = waitset
-        .attach_interval(Duration::from_secs(1))
+        .attach_interval(Duration::from_millis(500))
         .map_err(|e| anyhow::anyhow!("monitor: interval: {e:?}"))?;
     let mut io_error: Option<std::io::Error> = None;
 
@@ -188,7 +189,24 @@ type TrackSubscriber =
 
 type GlobalSubscriber = iceoryx2::port::subscriber::Subscriber<Ipc, GlobalTrackBatch, ()>;
 
+/// Writes one whole line: it is formatted first and handed to the buffer in one
+/// piece, so the buffer never writes half a line to the file (a killed monitor
+/// loses its last lines, never leaves a broken one).
+fn put_line(
+    w: &mut BufWriter<File>,
+    line: &mut String,
+    args: std::fmt::Arguments<'_>,
+) -> std::io::Result<()> {
+    use std::fmt::Write as _;
+    line.clear();
+    let _ = line.write_fmt(args);
+    line.push('\n');
+    w.write_all(line.as_bytes())
+}
+
 struct Outputs {
+    /// Reused line buffer.
+    line: String,
     mot: Vec<BufWriter<File>>,
     /// Results with global ids (multi-camera evaluation).
     mot_global: Vec<BufWriter<File>>,
@@ -242,42 +260,46 @@ impl Outputs {
                 if t.state != TrackLifecycle::Confirmed as u32 || t.missed != 0 {
                     continue;
                 }
-                writeln!(
-                    self.mot[k],
-                    "{},{},{:.2},{:.2},{:.2},{:.2},{:.3},-1,-1,-1",
-                    batch.sequence + 1,
-                    t.local_id,
-                    t.x,
-                    t.y,
-                    t.w,
-                    t.h,
-                    t.score
-                )?;
-                self.lines += 1;
-                if let Some(g) = self.gid.get(&(camera, t.local_id)) {
-                    writeln!(
-                        self.mot_global[k],
+                put_line(
+                    &mut self.mot[k],
+                    &mut self.line,
+                    format_args!(
                         "{},{},{:.2},{:.2},{:.2},{:.2},{:.3},-1,-1,-1",
                         batch.sequence + 1,
-                        g,
+                        t.local_id,
                         t.x,
                         t.y,
                         t.w,
                         t.h,
                         t.score
+                    ),
+                )?;
+                self.lines += 1;
+                if let Some(g) = self.gid.get(&(camera, t.local_id)) {
+                    put_line(
+                        &mut self.mot_global[k],
+                        &mut self.line,
+                        format_args!(
+                            "{},{},{:.2},{:.2},{:.2},{:.2},{:.3},-1,-1,-1",
+                            batch.sequence + 1,
+                            g,
+                            t.x,
+                            t.y,
+                            t.w,
+                            t.h,
+                            t.score
+                        ),
                     )?;
                 }
                 if self.seen.insert((camera, t.local_id)) {
-                    writeln!(
-                        self.events,
-                        "{{\"wall_ns\":{},\"event\":\"track_confirmed\",\"camera\":{},\"local_id\":{},\"frame\":{},\"x\":{:.1},\"y\":{:.1}}}",
+                    put_line(&mut self.events, &mut self.line, format_args!("{{\"wall_ns\":{},\"event\":\"track_confirmed\",\"camera\":{},\"local_id\":{},\"frame\":{},\"x\":{:.1},\"y\":{:.1}}}",
                         batch.wall_ns,
                         camera,
                         t.local_id,
                         batch.sequence + 1,
                         t.x + t.w / 2.0,
                         t.y + t.h / 2.0
-                    )?;
+                    ))?;
                 }
             }
         }
@@ -312,13 +334,11 @@ impl Outputs {
                         .iter()
                         .map(|m| format!("[{},{}]", m.camera, m.local_id))
                         .collect();
-                    writeln!(
-                        self.events,
-                        "{{\"wall_ns\":{},\"event\":\"global_track\",\"global_id\":{},\"members\":[{}]}}",
+                    put_line(&mut self.events, &mut self.line, format_args!("{{\"wall_ns\":{},\"event\":\"global_track\",\"global_id\":{},\"members\":[{}]}}",
                         wall_ns(),
                         g.global_id,
                         members.join(",")
-                    )?;
+                    ))?;
                 }
             }
         }

@@ -105,6 +105,8 @@ pub fn pipeline(
             namespace: supervisor::namespace_for("bench"),
             bin_dir: bin_dir.clone(),
             quiet: true,
+            chaos_kill_every_s: None,
+            rss_sample_s: None,
         };
         let outcome = supervisor::run_pipeline(&cfg, &opts)?;
         let s = crate::summary::summarise(&cfg, &RunDir::new(&run_dir), &outcome)?;

@@ -287,6 +287,8 @@ fn halmstad(
             namespace: supervisor::namespace_for("eval"),
             bin_dir: bin_dir.clone(),
             quiet: true,
+            chaos_kill_every_s: None,
+            rss_sample_s: None,
         };
         let outcome = supervisor::run_pipeline(&cfg, &opts)?;
         let s = crate::summary::summarise(&cfg, &RunDir::new(&run_dir), &outcome)?;

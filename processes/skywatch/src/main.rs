@@ -12,6 +12,7 @@
 mod albl;
 mod bench;
 mod evalcmd;
+mod soak;
 mod summary;
 mod supervisor;
 
@@ -41,6 +42,24 @@ enum Cmd {
     Eval(evalcmd::EvalCmd),
     /// Benchmark the pipeline per camera count, or the detection chain.
     Bench(BenchArgs),
+    /// Run the demo for a long time while killing random stages; report restarts,
+    /// frames lost and memory over time.
+    Soak {
+        /// Length of the run, minutes.
+        #[arg(long, default_value_t = 30.0)]
+        minutes: f64,
+        /// Kill a random stage every this many seconds (0 = never).
+        #[arg(long, default_value_t = 60.0)]
+        kill_every: f64,
+        /// Memory growth is measured from this long after each process started, s.
+        #[arg(long, default_value_t = 60.0)]
+        warmup: f64,
+        /// Configuration (default: launch/configs/demo.toml).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 #[derive(Debug, clap::Args)]
@@ -113,6 +132,13 @@ fn main() {
     let result = match cli.cmd {
         Cmd::Run(a) => run(a),
         Cmd::Eval(e) => evalcmd::eval(e),
+        Cmd::Soak {
+            minutes,
+            kill_every,
+            warmup,
+            config,
+            json,
+        } => soak::run(minutes, kill_every, warmup, config.as_deref(), json),
         Cmd::Bench(b) => match b.what {
             Some(BenchCmd::Detect {
                 vs_opencv,
@@ -227,6 +253,8 @@ fn run(a: RunArgs) -> Result<i32> {
         namespace: supervisor::namespace_for(&cfg.pipeline.name),
         bin_dir: bin_dir()?,
         quiet: a.json,
+        chaos_kill_every_s: None,
+        rss_sample_s: None,
     };
     if !a.json {
         eprintln!(

@@ -9,7 +9,9 @@
 //! `events.jsonl` and counted. Stop (time is up, SIGINT/SIGTERM, or every file
 //! source ended): captures first, then trackers (which drain what they received),
 //! then the matcher, then the monitor; SIGKILL after a grace period. Stale iceoryx2 resources of dead
-//! processes are removed before the start and after the stop.
+//! processes are removed before the start and after the stop. A watchdog kills
+//! and restarts a stage whose counters file (its heartbeat, rewritten every
+//! 0.5 s) went stale for `supervisor.watchdog_s`: a hang is treated like a crash.
 
 use std::fs::OpenOptions;
 use std::io::Write;
@@ -86,14 +88,17 @@ pub fn proc_usage(pid: u32) -> Option<(f64, u64)> {
     let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
     // SAFETY: sysconf has no preconditions.
     let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) }.max(1) as f64;
+    Some((ticks / hz, status_kb(pid, "VmHWM:")?))
+}
+
+/// A `kB` field of `/proc/<pid>/status` (`VmRSS:`, `VmHWM:`).
+pub fn status_kb(pid: u32, key: &str) -> Option<u64> {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let hwm = status
+    status
         .lines()
-        .find(|l| l.starts_with("VmHWM:"))
+        .find(|l| l.starts_with(key))
         .and_then(|l| l.split_whitespace().nth(1))
         .and_then(|v| v.parse().ok())
-        .unwrap_or(0);
-    Some((ticks / hz, hwm))
 }
 
 /// Options of one pipeline run.
@@ -105,6 +110,10 @@ pub struct RunOptions {
     pub bin_dir: PathBuf,
     /// Print progress to stderr.
     pub quiet: bool,
+    /// Kill a random stage every this many seconds (soak runs).
+    pub chaos_kill_every_s: Option<f64>,
+    /// Sample the RSS of every stage into `rss.csv` every this many seconds.
+    pub rss_sample_s: Option<f64>,
 }
 
 /// What a run left behind.
@@ -333,6 +342,21 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
     let healthy_after = Duration::from_secs_f64(cfg.supervisor.healthy_after_s);
     let backoff_max = Duration::from_millis(cfg.supervisor.restart_backoff_max_ms);
     let mut last_report = Instant::now();
+    let watchdog = Duration::from_secs_f64(cfg.supervisor.watchdog_s);
+    let watchdog_grace = Duration::from_secs_f64(cfg.supervisor.watchdog_grace_s);
+    let mut last_watchdog = Instant::now();
+    let mut last_chaos = Instant::now();
+    let mut chaos_rng = std::process::id() as u64 ^ 0x5eed;
+    let mut last_rss = Instant::now();
+    let mut rss_file = match opts.rss_sample_s {
+        Some(_) => Some(std::io::BufWriter::new(
+            std::fs::File::create(run_dir.root.join("rss.csv")).context("creating rss.csv")?,
+        )),
+        None => None,
+    };
+    if let Some(f) = rss_file.as_mut() {
+        writeln!(f, "t_s,stage,pid,rss_kb")?;
+    }
     loop {
         if stop_requested() {
             info!("stop requested");
@@ -348,6 +372,73 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
         if captures_done {
             info!("every source ended");
             break;
+        }
+        if let Some(every) = opts.chaos_kill_every_s {
+            if last_chaos.elapsed().as_secs_f64() >= every {
+                last_chaos = Instant::now();
+                chaos_rng = chaos_rng
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                let live: Vec<usize> = (0..stages.len())
+                    .filter(|&i| stages[i].child.is_some())
+                    .collect();
+                if !live.is_empty() {
+                    let i = live[((chaos_rng >> 33) % live.len() as u64) as usize];
+                    let pid = stages[i].child.as_ref().map(|c| c.id()).unwrap_or(0);
+                    event_line(
+                        &run_dir,
+                        &format!(
+                            "{{\"wall_ns\":{},\"event\":\"chaos_kill\",\"stage\":\"{}\",\"pid\":{pid}}}",
+                            wall_ns(),
+                            stages[i].name
+                        ),
+                    );
+                    signal_stage(&mut stages[i], libc::SIGKILL);
+                }
+            }
+        }
+        if let (Some(every), Some(f)) = (opts.rss_sample_s, rss_file.as_mut()) {
+            if last_rss.elapsed().as_secs_f64() >= every {
+                last_rss = Instant::now();
+                let t = t_start.elapsed().as_secs_f64();
+                for st in stages.iter() {
+                    if let Some(c) = st.child.as_ref() {
+                        if let Some(kb) = status_kb(c.id(), "VmRSS:") {
+                            writeln!(f, "{t:.1},{},{},{kb}", st.name, c.id())?;
+                        }
+                    }
+                }
+                f.flush()?;
+            }
+        }
+        if watchdog > Duration::ZERO && last_watchdog.elapsed() > Duration::from_millis(100) {
+            last_watchdog = Instant::now();
+            for s in stages.iter_mut() {
+                let Some(pid) = s.child.as_ref().map(|c| c.id()) else {
+                    continue;
+                };
+                if s.started.elapsed() < watchdog_grace {
+                    continue;
+                }
+                let path = run_dir.stats_dir().join(format!("{}.{pid}.json", s.name));
+                let age = std::fs::metadata(&path)
+                    .and_then(|m| m.modified())
+                    .ok()
+                    .and_then(|t| t.elapsed().ok());
+                if age.is_none_or(|a| a > watchdog) {
+                    warn!("{} gave no heartbeat for {watchdog:?}: killing it", s.name);
+                    event_line(
+                        &run_dir,
+                        &format!(
+                            "{{\"wall_ns\":{},\"event\":\"stage_hung\",\"stage\":\"{}\",\"pid\":{pid},\"silent_ms\":{}}}",
+                            wall_ns(),
+                            s.name,
+                            age.map(|a| a.as_millis()).unwrap_or(0)
+                        ),
+                    );
+                    signal_stage(s, libc::SIGKILL);
+                }
+            }
         }
         for s in stages.iter_mut() {
             if let Some(c) = s.child.as_mut() {

@@ -170,7 +170,7 @@ fn run(cli: &Cli) -> Result<()> {
         .attach_notification(&listener)
         .map_err(|e| anyhow::anyhow!("{stage}: attach: {e:?}"))?;
     let tick = waitset
-        .attach_interval(Duration::from_secs(1))
+        .attach_interval(Duration::from_millis(500))
         .map_err(|e| anyhow::anyhow!("{stage}: interval: {e:?}"))?;
     let mut failure: Option<anyhow::Error> = None;
 

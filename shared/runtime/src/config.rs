@@ -120,6 +120,11 @@ pub struct SupervisorSection {
     pub restart_backoff_max_ms: u64,
     /// A stage that ran this long is considered healthy again, s.
     pub healthy_after_s: f64,
+    /// A stage whose counters file was not rewritten for this long is hung: it is
+    /// killed and restarted, s (0 = no watchdog). Stages rewrite it every 0.5 s.
+    pub watchdog_s: f64,
+    /// No watchdog in the first seconds of a stage (start-up), s.
+    pub watchdog_grace_s: f64,
 }
 
 impl Default for SupervisorSection {
@@ -128,6 +133,8 @@ impl Default for SupervisorSection {
             restart_backoff_ms: 100,
             restart_backoff_max_ms: 5000,
             healthy_after_s: 10.0,
+            watchdog_s: 2.0,
+            watchdog_grace_s: 5.0,
         }
     }
 }
@@ -344,6 +351,12 @@ impl PipelineConfig {
             ));
         }
         let s = &self.supervisor;
+        if !(s.watchdog_s.is_finite() && s.watchdog_s >= 0.0) {
+            return Err(bad("supervisor.watchdog_s", "must be a number >= 0"));
+        }
+        if !(s.watchdog_grace_s.is_finite() && s.watchdog_grace_s >= 0.0) {
+            return Err(bad("supervisor.watchdog_grace_s", "must be a number >= 0"));
+        }
         if s.restart_backoff_ms == 0 || s.restart_backoff_max_ms < s.restart_backoff_ms {
             return Err(bad(
                 "supervisor.restart_backoff_ms",

@@ -177,6 +177,19 @@ pub fn live_nodes(prefix: &str) -> Vec<u32> {
     pids
 }
 
+/// Decodes a PNG/JPEG image to 8-bit gray with bounded memory: at most
+/// 8192x8192 pixels and 256 MiB of decoder allocations, whatever the file's header
+/// claims. Used by the image-folder source.
+pub fn decode_gray(bytes: &[u8]) -> Result<image::GrayImage, image::ImageError> {
+    let mut reader = image::ImageReader::new(std::io::Cursor::new(bytes)).with_guessed_format()?;
+    let mut limits = image::Limits::default();
+    limits.max_image_width = Some(8192);
+    limits.max_image_height = Some(8192);
+    limits.max_alloc = Some(256 * 1024 * 1024);
+    reader.limits(limits);
+    Ok(reader.decode()?.into_luma8())
+}
+
 /// Paths inside a run folder.
 #[derive(Debug, Clone)]
 pub struct RunDir {

@@ -1,0 +1,182 @@
+//! Fault injection through the launcher: stages killed, a stage hung, the launcher
+//! itself killed.
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use skywatch_e2e::*;
+
+fn config(runs: &Path, seconds: u32) -> String {
+    format!(
+        r#"
+[pipeline]
+name = "faults"
+seconds = {seconds}
+runs_dir = "{}"
+
+[scene]
+cameras = 2
+
+[detector]
+dilate_iterations = 4
+"#,
+        runs.display()
+    )
+}
+
+fn events(run_dir: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(run_dir.join("events.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("every event line is JSON"))
+        .collect()
+}
+
+fn restarts(summary: &serde_json::Value, stage: &str) -> u64 {
+    summary["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == stage)
+        .and_then(|p| p["restarts"].as_u64())
+        .unwrap_or(0)
+}
+
+fn wait_new_pid(run_dir: &Path, stage: &str, old: u32, timeout: Duration) -> Option<u32> {
+    let t0 = Instant::now();
+    while t0.elapsed() < timeout {
+        if let Some(p) = stage_pid(run_dir, stage, Duration::from_millis(10)) {
+            if p != old {
+                return Some(p);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    None
+}
+
+#[test]
+fn capture_matcher_and_monitor_killed_mid_run_are_restarted_and_outputs_stay_complete() {
+    let _g = serial();
+    let dir = temp_dir("kill-each");
+    let runs = dir.join("runs");
+    let cfg = write_config(&dir, &config(&runs, 14));
+    let child = spawn_launcher(&["run", cfg.to_str().unwrap()]);
+    let run_dir = find_run_dir(&runs, Duration::from_secs(10)).expect("run folder");
+    std::thread::sleep(Duration::from_secs(3));
+    for stage in ["capture-0", "matcher", "monitor"] {
+        let pid = stage_pid(&run_dir, stage, Duration::from_secs(10)).expect("stage runs");
+        kill(pid, libc::SIGKILL);
+        let new = wait_new_pid(&run_dir, stage, pid, Duration::from_secs(2));
+        assert!(new.is_some(), "{stage} was not restarted within 2 s");
+        std::thread::sleep(Duration::from_secs(2));
+    }
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s = read_summary(&run_dir);
+    for stage in ["capture-0", "matcher", "monitor"] {
+        assert!(restarts(&s, stage) >= 1, "{stage}: {s}");
+    }
+    let ev = events(&run_dir);
+    for e in ev.iter().filter(|e| e["event"] == "stage_died") {
+        assert!(e["restart_in_ms"].as_u64().unwrap() <= 1000, "{e}");
+    }
+    // The other camera never stopped: its tracker saw (almost) every frame.
+    let cam1 = &s["cameras"][1];
+    assert!(
+        cam1["frames_processed"].as_u64().unwrap() + 30
+            >= cam1["frames_published"].as_u64().unwrap(),
+        "{cam1}"
+    );
+    assert!(cam1["frames_processed"].as_u64().unwrap() > 300, "{cam1}");
+    // Outputs are complete and parse, including what the restarted monitor wrote.
+    for cam in 0..2 {
+        let res = skywatch_eval::read_mot(&run_dir.join(format!("mot/cam{cam}.txt")), false)
+            .expect("results parse");
+        assert!(!res.is_empty());
+        skywatch_eval::read_mot(&run_dir.join(format!("mot_global/cam{cam}.txt")), false)
+            .expect("global results parse");
+    }
+    assert_eq!(s["stale_nodes_after"].as_u64(), Some(0));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_hung_stage_is_detected_by_the_watchdog_and_restarted() {
+    let _g = serial();
+    let dir = temp_dir("hang");
+    let runs = dir.join("runs");
+    let cfg = write_config(&dir, &config(&runs, 14));
+    let child = spawn_launcher(&["run", cfg.to_str().unwrap()]);
+    let run_dir = find_run_dir(&runs, Duration::from_secs(10)).expect("run folder");
+    std::thread::sleep(Duration::from_secs(6));
+    let pid = stage_pid(&run_dir, "tracker-0", Duration::from_secs(5)).expect("tracker-0 runs");
+    kill(pid, libc::SIGSTOP);
+    let new = wait_new_pid(&run_dir, "tracker-0", pid, Duration::from_secs(5));
+    // Let the stopped process go (it was killed already when the watchdog fired).
+    kill(pid, libc::SIGCONT);
+    assert!(new.is_some(), "the hung tracker was not replaced");
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let ev = events(&run_dir);
+    let hung: Vec<_> = ev.iter().filter(|e| e["event"] == "stage_hung").collect();
+    assert!(hung.iter().any(|e| e["stage"] == "tracker-0"), "{hung:?}");
+    let s = read_summary(&run_dir);
+    assert!(restarts(&s, "tracker-0") >= 1);
+    // Camera 1 kept running meanwhile.
+    assert!(s["cameras"][1]["frames_processed"].as_u64().unwrap() > 300);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn killing_the_launcher_stops_every_stage() {
+    let _g = serial();
+    let dir = temp_dir("kill-launcher");
+    let runs = dir.join("runs");
+    let cfg = write_config(&dir, &config(&runs, 60));
+    let mut child = spawn_launcher(&["run", cfg.to_str().unwrap()]);
+    let run_dir = find_run_dir(&runs, Duration::from_secs(10)).expect("run folder");
+    let mut pids = Vec::new();
+    for stage in [
+        "capture-0",
+        "capture-1",
+        "tracker-0",
+        "tracker-1",
+        "matcher",
+        "monitor",
+    ] {
+        pids.push(stage_pid(&run_dir, stage, Duration::from_secs(10)).expect("stage runs"));
+    }
+    // The script execs the supervisor: the child is the launcher itself.
+    kill(child.id(), libc::SIGKILL);
+    let _ = child.wait();
+    let t0 = Instant::now();
+    while pids.iter().any(|p| process_alive(*p)) && t0.elapsed() < Duration::from_secs(5) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let orphans: Vec<u32> = pids.iter().copied().filter(|p| process_alive(*p)).collect();
+    assert!(
+        orphans.is_empty(),
+        "stages outlived the launcher: {orphans:?}"
+    );
+    // The next start cleans up what the dead run left and runs normally.
+    let runs2 = dir.join("runs2");
+    let cfg2 = write_config(&dir, &config(&runs2, 4));
+    let out = run_launcher(&["run", cfg2.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s = read_summary(&find_run_dir(&runs2, Duration::from_secs(1)).unwrap());
+    assert_eq!(s["stale_nodes_after"].as_u64(), Some(0));
+    let _ = std::fs::remove_dir_all(&dir);
+}
