@@ -180,3 +180,138 @@ fn killing_the_launcher_stops_every_stage() {
     assert_eq!(s["stale_nodes_after"].as_u64(), Some(0));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Pids of the direct children of `pid`.
+fn children_of(pid: u32) -> Vec<u32> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(p) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        if let Ok(stat) = std::fs::read_to_string(format!("/proc/{p}/stat")) {
+            if let Some(rest) = stat.rsplit_once(')') {
+                if rest
+                    .1
+                    .split_whitespace()
+                    .nth(1)
+                    .and_then(|x| x.parse::<u32>().ok())
+                    == Some(pid)
+                {
+                    out.push(p);
+                }
+            }
+        }
+    }
+    out
+}
+
+fn counter(run_dir: &Path, stage: &str, key: &str) -> u64 {
+    let mut total = 0;
+    for e in std::fs::read_dir(run_dir.join("stats")).unwrap().flatten() {
+        let name = e.file_name().to_string_lossy().to_string();
+        if name.starts_with(&format!("{stage}.")) {
+            let v: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(e.path()).unwrap()).unwrap();
+            total += v["counters"][key].as_u64().unwrap_or(0);
+        }
+    }
+    total
+}
+
+#[test]
+fn a_lost_stream_is_reopened_and_a_stalled_one_is_restarted_by_the_watchdog() {
+    if !have_ffmpeg() {
+        panic!("ffmpeg is required (./launch/skywatch setup installs it)");
+    }
+    let _g = serial();
+    let dir = temp_dir("stream-loss");
+    let video = dir.join("clip.mp4");
+    let st = std::process::Command::new("ffmpeg")
+        .args([
+            "-loglevel",
+            "error",
+            "-y",
+            "-f",
+            "lavfi",
+            "-i",
+            "testsrc=size=320x240:rate=30",
+            "-t",
+            "20",
+        ])
+        .args(["-c:v", "libx264", "-pix_fmt", "yuv420p"])
+        .arg(&video)
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let runs = dir.join("runs");
+    let cfg = write_config(
+        &dir,
+        &format!(
+            r#"
+[pipeline]
+name = "stream"
+seconds = 14
+runs_dir = "{}"
+
+[capture]
+reopen_backoff_ms = 200
+
+[[camera]]
+id = 0
+source = "video"
+path = "{}"
+pace = "source"
+reopen = true
+"#,
+            runs.display(),
+            video.display()
+        ),
+    );
+    let child = spawn_launcher(&["run", cfg.to_str().unwrap()]);
+    let run_dir = find_run_dir(&runs, Duration::from_secs(10)).expect("run folder");
+    let cap = stage_pid(&run_dir, "capture-0", Duration::from_secs(10)).expect("capture runs");
+    std::thread::sleep(Duration::from_secs(3));
+    // The stream ends abruptly: the capture reopens it by itself.
+    let ff = children_of(cap);
+    assert_eq!(ff.len(), 1, "one ffmpeg child expected: {ff:?}");
+    kill(ff[0], libc::SIGKILL);
+    std::thread::sleep(Duration::from_secs(3));
+    assert!(
+        counter(&run_dir, "capture-0", "reopens") >= 1,
+        "stream was not reopened"
+    );
+    assert_eq!(
+        stage_pid(&run_dir, "capture-0", Duration::from_secs(1)),
+        Some(cap),
+        "capture restarted instead of reopening"
+    );
+    // The stream stalls (its ffmpeg stops delivering): the watchdog restarts the capture.
+    let ff = children_of(cap);
+    assert_eq!(ff.len(), 1);
+    kill(ff[0], libc::SIGSTOP);
+    let new = wait_new_pid(&run_dir, "capture-0", cap, Duration::from_secs(5));
+    assert!(new.is_some(), "stalled capture was not replaced");
+    std::thread::sleep(Duration::from_millis(500));
+    // The stopped ffmpeg died with its capture.
+    assert!(
+        !process_alive(ff[0])
+            || std::fs::read_to_string(format!("/proc/{}/stat", ff[0]))
+                .map(|s| s.contains(") Z"))
+                .unwrap_or(true)
+    );
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let ev = events(&run_dir);
+    assert!(ev
+        .iter()
+        .any(|e| e["event"] == "stage_hung" && e["stage"] == "capture-0"));
+    // The tracker reset on the discontinuities instead of tracking across them.
+    assert!(counter(&run_dir, "tracker-0", "resets") >= 1);
+    let s = read_summary(&run_dir);
+    assert!(s["cameras"][0]["frames_processed"].as_u64().unwrap() > 200);
+    let _ = std::fs::remove_dir_all(&dir);
+}
