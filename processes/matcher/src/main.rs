@@ -21,15 +21,15 @@ use clap::Parser;
 use crossbeam::channel::{bounded, TryRecvError};
 use iceoryx2::prelude::*;
 use skywatch_contract::{
-    open_event, open_global, open_tracks, validate_tracks, Delivery, GlobalTrack, Ipc, LocalRef,
-    Names, MAX_CAMERAS, MAX_GLOBAL_TRACKS, NUM_CLASSES,
+    open_event, open_global, validate_tracks, Delivery, GlobalTrack, Ipc, LocalRef, Names,
+    MAX_CAMERAS, MAX_GLOBAL_TRACKS, NUM_CLASSES,
 };
 use skywatch_matching::{
     associate, IdBook, PairGeometry, PairMatch, TrackHistory, TrackKey, TrackStore,
 };
 use skywatch_runtime::{
-    create_node, die_with_parent, init_logging, mono_ns, LatencyHistogram, RunDir, StageArgs,
-    StatsFile,
+    create_node, die_with_parent, init_logging, mono_ns, subscribe_all_tracks, LatencyHistogram,
+    RunDir, StageArgs, StatsFile,
 };
 use tracing::{error, info, warn};
 
@@ -69,22 +69,7 @@ fn run(cli: &Cli) -> Result<()> {
     };
     let cameras: Vec<u32> = cfg.cameras().iter().map(|c| c.id).collect();
     let node = create_node(&format!("skywatch-{}-matcher", names.namespace()))?;
-    let mut subs = Vec::new();
-    let mut listeners = Vec::new();
-    for &c in &cameras {
-        let svc = open_tracks(&node, &names, c, delivery)?;
-        subs.push(
-            svc.subscriber_builder()
-                .create()
-                .map_err(|e| anyhow::anyhow!("matcher: subscriber cam {c}: {e:?}"))?,
-        );
-        let ev = open_event(&node, &names.tracks(c))?;
-        listeners.push(
-            ev.listener_builder()
-                .create()
-                .map_err(|e| anyhow::anyhow!("matcher: listener cam {c}: {e:?}"))?,
-        );
-    }
+    let (subs, listeners) = subscribe_all_tracks(&node, &names, &cameras, delivery, "matcher")?;
     let global = open_global(&node, &names)?;
     let publisher = global
         .publisher_builder()

@@ -16,12 +16,12 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use iceoryx2::prelude::*;
 use skywatch_contract::{
-    open_event, open_global, open_tracks, validate_global, validate_tracks, Delivery,
-    GlobalTrackBatch, Ipc, Names, TrackLifecycle,
+    open_event, open_global, validate_global, validate_tracks, Delivery, GlobalTrackBatch, Ipc,
+    Names, TrackLifecycle,
 };
 use skywatch_runtime::{
-    create_node, die_with_parent, init_logging, mono_ns, wall_ns, LatencyHistogram, RunDir,
-    StageArgs, StatsFile,
+    create_node, die_with_parent, init_logging, mono_ns, subscribe_all_tracks, wall_ns,
+    LatencyHistogram, RunDir, StageArgs, StatsFile, TrackSubscriber,
 };
 use tracing::{error, info, warn};
 
@@ -62,22 +62,7 @@ fn run(cli: &Cli) -> Result<()> {
     };
     let cameras: Vec<u32> = cfg.cameras().iter().map(|c| c.id).collect();
     let node = create_node(&format!("skywatch-{}-monitor", names.namespace()))?;
-    let mut subs = Vec::new();
-    let mut listeners = Vec::new();
-    for &c in &cameras {
-        let svc = open_tracks(&node, &names, c, delivery)?;
-        subs.push(
-            svc.subscriber_builder()
-                .create()
-                .map_err(|e| anyhow::anyhow!("monitor: subscriber cam {c}: {e:?}"))?,
-        );
-        let ev = open_event(&node, &names.tracks(c))?;
-        listeners.push(
-            ev.listener_builder()
-                .create()
-                .map_err(|e| anyhow::anyhow!("monitor: listener cam {c}: {e:?}"))?,
-        );
-    }
+    let (subs, listeners) = subscribe_all_tracks(&node, &names, &cameras, delivery, "monitor")?;
     let global_svc = open_global(&node, &names)?;
     let global_sub = global_svc
         .subscriber_builder()
@@ -183,9 +168,6 @@ fn run(cli: &Cli) -> Result<()> {
     info!("monitor: {lines} result lines, {bad} rejected batches");
     Ok(())
 }
-
-type TrackSubscriber =
-    iceoryx2::port::subscriber::Subscriber<Ipc, skywatch_contract::TrackBatch, ()>;
 
 type GlobalSubscriber = iceoryx2::port::subscriber::Subscriber<Ipc, GlobalTrackBatch, ()>;
 

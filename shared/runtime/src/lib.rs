@@ -140,6 +140,40 @@ pub fn create_node(name: &str) -> anyhow::Result<Node<Ipc>> {
     Ok(node)
 }
 
+/// Subscriber of one camera's track batches.
+pub type TrackSubscriber =
+    iceoryx2::port::subscriber::Subscriber<Ipc, skywatch_contract::TrackBatch, ()>;
+/// Listener of an event service.
+pub type EventListener = iceoryx2::port::listener::Listener<Ipc>;
+
+/// A subscriber and an event listener on the track service of every camera in
+/// `cameras` (for stages that consume all cameras' tracks in one WaitSet).
+pub fn subscribe_all_tracks(
+    node: &Node<Ipc>,
+    names: &skywatch_contract::Names,
+    cameras: &[u32],
+    delivery: skywatch_contract::Delivery,
+    stage: &str,
+) -> anyhow::Result<(Vec<TrackSubscriber>, Vec<EventListener>)> {
+    let mut subs = Vec::with_capacity(cameras.len());
+    let mut listeners = Vec::with_capacity(cameras.len());
+    for &c in cameras {
+        let svc = skywatch_contract::open_tracks(node, names, c, delivery)?;
+        subs.push(
+            svc.subscriber_builder()
+                .create()
+                .map_err(|e| anyhow::anyhow!("{stage}: track subscriber of camera {c}: {e:?}"))?,
+        );
+        let ev = skywatch_contract::open_event(node, &names.tracks(c))?;
+        listeners.push(
+            ev.listener_builder()
+                .create()
+                .map_err(|e| anyhow::anyhow!("{stage}: track listener of camera {c}: {e:?}"))?,
+        );
+    }
+    Ok((subs, listeners))
+}
+
 /// Removes what dead iceoryx2 nodes left behind (after a crash or at launcher
 /// start). Returns the number of dead nodes cleaned.
 pub fn cleanup_dead_nodes() -> usize {

@@ -522,62 +522,56 @@ fn union(runs: &mut [Run], a: u32, b: u32) {
     }
 }
 
-/// Looks for a compact object around an expected box (a track's prediction) in
-/// `img` when the frame difference shows nothing (the object is still or moves
-/// less than its size): the pixels of the region (the box grown by `margin`) that
-/// deviate from the local background by at least half the strongest deviation,
-/// which must reach `min_contrast`. Returns None when nothing stands out, or when
-/// what stands out touches the region's border (an edge of a cloud or a tree line
-/// rather than an object), or is far larger than `expected`.
-pub fn find_object_near(
-    img: GrayRef<'_>,
-    expected: PixelBox,
-    margin: u32,
-    min_contrast: u8,
-) -> Option<PixelBox> {
-    let (w, h) = (img.width as i64, img.height as i64);
-    let m = margin as i64;
-    let region = PixelBox {
-        x0: (expected.x0 as i64 - m).clamp(0, w) as u32,
-        y0: (expected.y0 as i64 - m).clamp(0, h) as u32,
-        x1: (expected.x1 as i64 + m).clamp(0, w) as u32,
-        y1: (expected.y1 as i64 + m).clamp(0, h) as u32,
-    };
-    if region.x1 <= region.x0 + 2 || region.y1 <= region.y0 + 2 {
-        return None;
+/// `b` grown by `g` pixels on every side, clamped to a `w x h` image.
+fn grow_box(b: &PixelBox, g: i64, w: i64, h: i64) -> PixelBox {
+    PixelBox {
+        x0: (b.x0 as i64 - g).clamp(0, w) as u32,
+        y0: (b.y0 as i64 - g).clamp(0, h) as u32,
+        x1: (b.x1 as i64 + g).clamp(0, w) as u32,
+        y1: (b.y1 as i64 + g).clamp(0, h) as u32,
     }
-    // Background: median of the region's outermost ring of pixels.
+}
+
+/// Median of the pixels of `outer` outside `inner` (the local background).
+fn ring_median(img: GrayRef<'_>, outer: &PixelBox, inner: &PixelBox) -> Option<u8> {
     let mut hist = [0u32; 256];
     let mut n = 0u32;
-    for y in region.y0..region.y1 {
+    for y in outer.y0..outer.y1 {
         let row = img.row(y as usize);
-        let edge_row = y == region.y0 || y + 1 == region.y1;
-        for x in region.x0..region.x1 {
-            if edge_row || x == region.x0 || x + 1 == region.x1 {
-                hist[row[x as usize] as usize] += 1;
-                n += 1;
+        for x in outer.x0..outer.x1 {
+            if y >= inner.y0 && y < inner.y1 && x >= inner.x0 && x < inner.x1 {
+                continue;
             }
+            hist[row[x as usize] as usize] += 1;
+            n += 1;
         }
     }
+    if n == 0 {
+        return None;
+    }
     let mut acc = 0;
-    let mut bg = 0u8;
     for (v, &c) in hist.iter().enumerate() {
         acc += c;
         if acc * 2 >= n {
-            bg = v as u8;
-            break;
+            return Some(v as u8);
         }
     }
+    None
+}
+
+/// Strongest deviation from `bg` inside `region`.
+fn peak_deviation(img: GrayRef<'_>, region: &PixelBox, bg: u8) -> u8 {
     let mut peak = 0u8;
     for y in region.y0..region.y1 {
         for &v in &img.row(y as usize)[region.x0 as usize..region.x1 as usize] {
             peak = peak.max(v.abs_diff(bg));
         }
     }
-    if peak < min_contrast.max(1) {
-        return None;
-    }
-    let level = (peak / 2).max(1);
+    peak
+}
+
+/// Extent of the pixels of `region` that deviate from `bg` by at least `level`.
+fn extent_at(img: GrayRef<'_>, region: &PixelBox, bg: u8, level: u8) -> Option<PixelBox> {
     let mut out = PixelBox {
         x0: u32::MAX,
         y0: u32::MAX,
@@ -595,6 +589,35 @@ pub fn find_object_near(
             }
         }
     }
+    (out.x1 > out.x0).then_some(out)
+}
+
+/// Looks for a compact object around an expected box (a track's prediction) in
+/// `img` when the frame difference shows nothing (the object is still or moves
+/// less than its size): the pixels of the region (the box grown by `margin`) that
+/// deviate from the local background by at least half the strongest deviation,
+/// which must reach `min_contrast`. Returns None when nothing stands out, or when
+/// what stands out touches the region's border (an edge of a cloud or a tree line
+/// rather than an object), or is far larger than `expected`.
+pub fn find_object_near(
+    img: GrayRef<'_>,
+    expected: PixelBox,
+    margin: u32,
+    min_contrast: u8,
+) -> Option<PixelBox> {
+    let (w, h) = (img.width as i64, img.height as i64);
+    let region = grow_box(&expected, margin as i64, w, h);
+    if region.x1 <= region.x0 + 2 || region.y1 <= region.y0 + 2 {
+        return None;
+    }
+    // Background: median of the region's outermost ring of pixels.
+    let inner = grow_box(&region, -1, w, h);
+    let bg = ring_median(img, &region, &inner)?;
+    let peak = peak_deviation(img, &region, bg);
+    if peak < min_contrast.max(1) {
+        return None;
+    }
+    let out = extent_at(img, &region, bg, (peak / 2).max(1))?;
     let touches =
         out.x0 <= region.x0 || out.y0 <= region.y0 || out.x1 >= region.x1 || out.y1 >= region.y1;
     let area = (out.width() * out.height()) as u64;
@@ -611,70 +634,17 @@ pub fn find_object_near(
 /// Returns `tight` unchanged when nothing stands out.
 pub fn refine_box(img: GrayRef<'_>, tight: PixelBox, fraction: f32, floor: u8) -> PixelBox {
     let (w, h) = (img.width as i64, img.height as i64);
-    let grow = |b: &PixelBox, g: i64| PixelBox {
-        x0: (b.x0 as i64 - g).max(0) as u32,
-        y0: (b.y0 as i64 - g).max(0) as u32,
-        x1: (b.x1 as i64 + g).min(w) as u32,
-        y1: (b.y1 as i64 + g).min(h) as u32,
-    };
-    let region = grow(&tight, 2);
-    let ring = grow(&region, 3);
-    let mut hist = [0u32; 256];
-    let mut n = 0u32;
-    for y in ring.y0..ring.y1 {
-        let row = img.row(y as usize);
-        for x in ring.x0..ring.x1 {
-            if y >= region.y0 && y < region.y1 && x >= region.x0 && x < region.x1 {
-                continue;
-            }
-            hist[row[x as usize] as usize] += 1;
-            n += 1;
-        }
-    }
-    if n == 0 {
+    let region = grow_box(&tight, 2, w, h);
+    let ring = grow_box(&region, 3, w, h);
+    let Some(bg) = ring_median(img, &ring, &region) else {
         return tight;
-    }
-    let mut acc = 0;
-    let mut bg = 0u8;
-    for (v, &c) in hist.iter().enumerate() {
-        acc += c;
-        if acc * 2 >= n {
-            bg = v as u8;
-            break;
-        }
-    }
-    let mut peak = 0u8;
-    for y in region.y0..region.y1 {
-        for &v in &img.row(y as usize)[region.x0 as usize..region.x1 as usize] {
-            peak = peak.max(v.abs_diff(bg));
-        }
-    }
+    };
+    let peak = peak_deviation(img, &region, bg);
     if peak < floor.max(1) {
         return tight;
     }
     let level = ((peak as f32 * fraction).round() as u8).max(floor).max(1);
-    let mut out = PixelBox {
-        x0: u32::MAX,
-        y0: u32::MAX,
-        x1: 0,
-        y1: 0,
-    };
-    for y in region.y0..region.y1 {
-        let row = img.row(y as usize);
-        for x in region.x0..region.x1 {
-            if row[x as usize].abs_diff(bg) >= level {
-                out.x0 = out.x0.min(x);
-                out.y0 = out.y0.min(y);
-                out.x1 = out.x1.max(x + 1);
-                out.y1 = out.y1.max(y + 1);
-            }
-        }
-    }
-    if out.x1 <= out.x0 {
-        tight
-    } else {
-        out
-    }
+    extent_at(img, &region, bg, level).unwrap_or(tight)
 }
 
 /// Straightforward reference of the same chain: per-pixel threshold, `D_I` times a
