@@ -26,6 +26,7 @@ use skywatch_runtime::{
 };
 use skywatch_vision::appearance::describe;
 use skywatch_vision::detector::find_object_near;
+use skywatch_vision::motion::MotionEstimator;
 use skywatch_vision::tracker::TrackEvent;
 use skywatch_vision::{Detection, Detector, GrayRef, Measurement, Phase, PixelBox, Tracker};
 use tracing::{error, info, warn};
@@ -59,6 +60,7 @@ struct State {
     cfg: PipelineConfig,
     camera: u32,
     detector: Option<Detector>,
+    motion: MotionEstimator,
     tracker: Tracker,
     prev: Option<FrameSample>,
     dets: Vec<Detection>,
@@ -129,6 +131,7 @@ fn run(cli: &Cli) -> Result<()> {
         cfg,
         camera: cam.id,
         detector: None,
+        motion: MotionEstimator::default(),
         prev: None,
         dets: Vec::with_capacity(256),
         meas: Vec::with_capacity(256),
@@ -309,8 +312,17 @@ fn process(
         let pv = validate_frame(prev.user_header(), prev.payload())?;
         let p = GrayRef::new(pv.data, pv.width(), pv.height(), pv.stride());
         let td = mono_ns();
-        det.detect(p, curr, &mut st.dets)?;
+        let shift = if st.cfg.tracker_stage.motion_compensation {
+            st.motion
+                .estimate(p, curr, st.cfg.tracker_stage.max_shift_px.min(256) as i32)
+        } else {
+            (0, 0)
+        };
+        det.detect_shifted(p, curr, shift, &mut st.dets)?;
         st.detect_hist.record_ns(mono_ns() - td);
+        if shift != (0, 0) {
+            st.tracker.shift_all(shift.0 as f64, shift.1 as f64);
+        }
         for d in &st.dets {
             let b = d.tight;
             let area = (b.width() * b.height()).max(1) as f32;

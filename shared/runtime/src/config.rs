@@ -175,6 +175,11 @@ pub struct TrackerStage {
     /// Keep confirmed tracks whose object left no frame difference (still or slow)
     /// by searching the current frame around the prediction.
     pub rescue_search: bool,
+    /// Compensate the global motion of a panning camera before differencing
+    /// (off for static cameras).
+    pub motion_compensation: bool,
+    /// Largest frame-to-frame camera motion searched, px.
+    pub max_shift_px: u32,
 }
 
 impl Default for TrackerStage {
@@ -183,6 +188,8 @@ impl Default for TrackerStage {
             reset_gap_frames: 15,
             publish_tentative: false,
             rescue_search: true,
+            motion_compensation: false,
+            max_shift_px: 48,
         }
     }
 }

@@ -237,6 +237,19 @@ impl Detector {
         curr: GrayRef<'_>,
         out: &mut Vec<Detection>,
     ) -> Result<(), DetectError> {
+        self.detect_shifted(prev, curr, (0, 0), out)
+    }
+
+    /// Like [`Detector::detect`] for a camera that moved: `curr(x, y)` is compared
+    /// with `prev(x − dx, y − dy)` (see [`crate::motion`]); the border the shift
+    /// uncovers is masked.
+    pub fn detect_shifted(
+        &mut self,
+        prev: GrayRef<'_>,
+        curr: GrayRef<'_>,
+        shift: (i32, i32),
+        out: &mut Vec<Detection>,
+    ) -> Result<(), DetectError> {
         out.clear();
         for img in [&prev, &curr] {
             if img.width != self.width || img.height != self.height {
@@ -250,7 +263,7 @@ impl Detector {
             img.check()?;
         }
         let t0 = self.measure_steps.then(std::time::Instant::now);
-        self.threshold(prev, curr);
+        self.threshold(prev, curr, shift);
         let t1 = self.measure_steps.then(std::time::Instant::now);
         self.dilate_rows();
         let t2 = self.measure_steps.then(std::time::Instant::now);
@@ -274,13 +287,26 @@ impl Detector {
         Ok(())
     }
 
-    fn threshold(&mut self, prev: GrayRef<'_>, curr: GrayRef<'_>) {
+    fn threshold(&mut self, prev: GrayRef<'_>, curr: GrayRef<'_>, (dx, dy): (i32, i32)) {
         let (lo, hi) = (self.params.thresh_min, self.params.thresh_max);
         let w = self.width;
+        let h = self.height as i32;
+        // Columns of `curr` whose shifted counterpart lies inside `prev`.
+        let x0 = dx.clamp(0, w as i32) as usize;
+        let x1 = (w as i32 + dx.min(0)).clamp(0, w as i32) as usize;
         for y in 0..self.height {
-            let p = prev.row(y);
-            let c = curr.row(y);
             let m = &mut self.mask[y * w..(y + 1) * w];
+            let py = y as i32 - dy;
+            if py < 0 || py >= h || x1 <= x0 {
+                m.fill(0);
+                self.row_active[y] = false;
+                continue;
+            }
+            let p = &prev.row(py as usize)[(x0 as i32 - dx) as usize..(x1 as i32 - dx) as usize];
+            let c = &curr.row(y)[x0..x1];
+            m[..x0].fill(0);
+            m[x1..].fill(0);
+            let m = &mut m[x0..x1];
             let mut any = 0u8;
             for ((m, &a), &b) in m.iter_mut().zip(p).zip(c) {
                 let d = a.abs_diff(b);
@@ -964,6 +990,43 @@ mod tests {
             find_object_near(GrayRef::new(&edge, w, h, w), expected, 4, 30),
             None
         );
+    }
+
+    #[test]
+    fn shifted_detection_of_a_panning_view_finds_only_the_moving_object() {
+        // Textured background panning by (6, -2) px; a dark square moves on it.
+        let (w, h) = (120, 80);
+        let bg = |x: i32, y: i32| {
+            (100.0 + 60.0 * ((x as f64) * 0.3).sin() * ((y as f64) * 0.2).cos()) as u8
+        };
+        let mut prev = vec![0u8; w * h];
+        let mut curr = vec![0u8; w * h];
+        for y in 0..h as i32 {
+            for x in 0..w as i32 {
+                prev[y as usize * w + x as usize] = bg(x, y);
+                curr[y as usize * w + x as usize] = bg(x - 6, y + 2);
+            }
+        }
+        for y in 40..44 {
+            for x in 60..64 {
+                curr[y * w + x] = 0;
+            }
+        }
+        let params = DetectorParams {
+            dilate_iterations: 1,
+            ..Default::default()
+        };
+        let mut det = Detector::new(params, w, h).unwrap();
+        let mut out = Vec::new();
+        let (p, c) = (GrayRef::new(&prev, w, h, w), GrayRef::new(&curr, w, h, w));
+        det.detect(p, c, &mut out).unwrap();
+        assert!(
+            out.len() > 3,
+            "the uncompensated difference fires everywhere"
+        );
+        det.detect_shifted(p, c, (6, -2), &mut out).unwrap();
+        assert_eq!(out.len(), 1, "{out:?}");
+        assert_eq!((out[0].tight.x0, out[0].tight.y0), (60, 40));
     }
 
     #[test]

@@ -5,7 +5,8 @@
 //! - [`kalman`]: constant-velocity Kalman filter;
 //! - [`jv`]: Jonker–Volgenant linear assignment;
 //! - [`tracker`]: the multi-object tracker with online tracklet linking;
-//! - [`appearance`]: the short appearance descriptor carried per track.
+//! - [`appearance`]: the short appearance descriptor carried per track;
+//! - [`motion`]: global motion of a panning camera between frames.
 //!
 //! All of them keep their buffers between calls: a caller builds one per camera and
 //! feeds it frame after frame without allocation.
@@ -14,6 +15,7 @@ pub mod appearance;
 pub mod detector;
 pub mod jv;
 pub mod kalman;
+pub mod motion;
 pub mod tracker;
 
 pub use detector::{Detection, Detector, DetectorParams, GrayRef, PixelBox};

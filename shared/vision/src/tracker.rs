@@ -200,6 +200,21 @@ impl Tracker {
         &self.events
     }
 
+    /// Moves every track (and dormant track) by the camera's global motion
+    /// `(dx, dy)` of the coming frame, so predictions stay on the objects.
+    pub fn shift_all(&mut self, dx: f64, dy: f64) {
+        for t in self.tracks.iter_mut() {
+            t.kf.x[0] += dx;
+            t.kf.x[1] += dy;
+            t.first_pos.0 += dx;
+            t.first_pos.1 += dy;
+        }
+        for d in self.dormant.iter_mut() {
+            d.pos.0 += dx;
+            d.pos.1 += dy;
+        }
+    }
+
     /// Forgets every track (a gap in the frame stream); ids keep increasing.
     pub fn reset(&mut self) {
         for t in &self.tracks {
