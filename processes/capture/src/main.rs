@@ -134,6 +134,8 @@ fn run(cli: &Cli) -> Result<()> {
             return Ok(());
         }
     }
+    let touched = skywatch_runtime::prefault_shared_memory();
+    stats.set("prefaulted_bytes", touched);
     let period_ns = (1e9 / fps) as u64;
     let start = cli.stage.start_ns();
     let max_frames = cfg.pipeline.max_frames;

@@ -421,6 +421,10 @@ fn process(
     st.proc_hist.record_ns(now - t0);
     st.age_hist
         .record_ns_corrected(now.saturating_sub(header.capture_mono_ns), st.period_ns);
+    // Once connected to a (new) frame publisher, make its samples resident.
+    if st.frames == 1 || header.flags & FrameHeader::FLAG_DISCONTINUITY != 0 {
+        skywatch_runtime::prefault_shared_memory();
+    }
     // The current frame becomes the held previous one; the old one is released.
     st.prev = Some(sample);
     Ok(())

@@ -174,6 +174,46 @@ pub fn subscribe_all_tracks(
     Ok((subs, listeners))
 }
 
+/// Reads one byte of every page of this process's iceoryx2 shared-memory
+/// mappings, so they are resident before the hot path first touches them: no page
+/// fault on a frame sample used for the first time (a latency spike), and a
+/// resident size that does not creep up as new sample slots come into use.
+/// Returns the bytes touched.
+pub fn prefault_shared_memory() -> u64 {
+    let Ok(maps) = std::fs::read_to_string("/proc/self/maps") else {
+        return 0;
+    };
+    let mut touched = 0u64;
+    for line in maps.lines() {
+        let mut f = line.split_whitespace();
+        let (Some(range), Some(perms)) = (f.next(), f.next()) else {
+            continue;
+        };
+        let path = line.split_whitespace().nth(5).unwrap_or("");
+        if !path.starts_with("/dev/shm/iox2_") || !perms.starts_with('r') {
+            continue;
+        }
+        let Some((a, b)) = range.split_once('-') else {
+            continue;
+        };
+        let (Ok(start), Ok(end)) = (usize::from_str_radix(a, 16), usize::from_str_radix(b, 16))
+        else {
+            continue;
+        };
+        let mut addr = start;
+        while addr < end {
+            // SAFETY: the range is a readable mapping of this process (from its
+            // own /proc/self/maps); a volatile read of one byte changes nothing.
+            unsafe {
+                std::ptr::read_volatile(addr as *const u8);
+            }
+            addr += 4096;
+        }
+        touched += (end - start) as u64;
+    }
+    touched
+}
+
 /// Removes what dead iceoryx2 nodes left behind (after a crash or at launcher
 /// start). Returns the number of dead nodes cleaned.
 pub fn cleanup_dead_nodes() -> usize {
