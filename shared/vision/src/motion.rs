@@ -35,10 +35,12 @@ fn downscale(img: GrayRef<'_>, out: &mut Vec<u16>) -> (usize, usize) {
 }
 
 /// Mean absolute difference of `curr(x, y)` and `prev(x − dx, y − dy)` over the
-/// overlap, sampling every `step` pixels; None when the overlap is too small.
-fn mad<T: Copy + Into<i32>>(
-    prev: &[T],
-    curr: &[T],
+/// overlap of two `w x h` images given by their rows, sampling every `step`
+/// pixels; None when the overlap is too small.
+#[allow(clippy::too_many_arguments)]
+fn mad<'a, T: Copy + Into<i32> + 'a>(
+    prev_row: impl Fn(usize) -> &'a [T],
+    curr_row: impl Fn(usize) -> &'a [T],
     w: usize,
     h: usize,
     dx: i32,
@@ -54,17 +56,13 @@ fn mad<T: Copy + Into<i32>>(
     }
     let mut sum = 0i64;
     let mut n = 0i64;
-    let mut y = y0;
-    while y < y1 {
-        let py = (y as i32 - dy) as usize;
-        let mut x = x0;
-        while x < x1 {
-            let px = (x as i32 - dx) as usize;
-            sum += (curr[y * w + x].into() - prev[py * w + px].into()).abs() as i64;
+    for y in (y0..y1).step_by(step) {
+        let c = curr_row(y);
+        let p = prev_row((y as i32 - dy) as usize);
+        for x in (x0..x1).step_by(step) {
+            sum += (c[x].into() - p[(x as i32 - dx) as usize].into()).abs() as i64;
             n += 1;
-            x += step;
         }
-        y += step;
     }
     (n > 0).then(|| sum as f64 / n as f64)
 }
@@ -87,7 +85,16 @@ impl MotionEstimator {
         let mut best_v = f64::INFINITY;
         for dy in -r..=r {
             for dx in -r..=r {
-                if let Some(v) = mad(&self.small_prev, &self.small_curr, sw, sh, dx, dy, 1) {
+                let (sp, sc) = (self.small_prev.as_slice(), self.small_curr.as_slice());
+                if let Some(v) = mad(
+                    |y| &sp[y * sw..(y + 1) * sw],
+                    |y| &sc[y * sw..(y + 1) * sw],
+                    sw,
+                    sh,
+                    dx,
+                    dy,
+                    1,
+                ) {
                     // Prefer the smaller shift on ties (a still camera).
                     let v = v + 1e-6 * (dx * dx + dy * dy) as f64;
                     if v < best_v {
@@ -104,7 +111,7 @@ impl MotionEstimator {
         let mut fine_v = f64::INFINITY;
         for dy in cy - 3..=cy + 3 {
             for dx in cx - 3..=cx + 3 {
-                if let Some(v) = full_mad(prev, curr, w, h, dx, dy) {
+                if let Some(v) = mad(|y| prev.row(y), |y| curr.row(y), w, h, dx, dy, 2) {
                     let v = v + 1e-6 * (dx * dx + dy * dy) as f64;
                     if v < fine_v {
                         fine_v = v;
@@ -115,35 +122,6 @@ impl MotionEstimator {
         }
         fine
     }
-}
-
-/// [`mad`] on strided frames, every second pixel.
-fn full_mad(
-    prev: GrayRef<'_>,
-    curr: GrayRef<'_>,
-    w: usize,
-    h: usize,
-    dx: i32,
-    dy: i32,
-) -> Option<f64> {
-    let x0 = dx.max(0) as usize;
-    let x1 = (w as i32 + dx.min(0)) as usize;
-    let y0 = dy.max(0) as usize;
-    let y1 = (h as i32 + dy.min(0)) as usize;
-    if x1 <= x0 + w / 4 || y1 <= y0 + h / 4 {
-        return None;
-    }
-    let mut sum = 0i64;
-    let mut n = 0i64;
-    for y in (y0..y1).step_by(2) {
-        let c = curr.row(y);
-        let p = prev.row((y as i32 - dy) as usize);
-        for x in (x0..x1).step_by(2) {
-            sum += (c[x] as i32 - p[(x as i32 - dx) as usize] as i32).abs() as i64;
-            n += 1;
-        }
-    }
-    (n > 0).then(|| sum as f64 / n as f64)
 }
 
 #[cfg(test)]
