@@ -78,11 +78,7 @@ fn run(cli: &Cli) -> Result<()> {
     let stage = format!("capture-{}", cam.id);
     let mut stats = StatsFile::new(&stage, cli.stage.generation);
     let names = Names::new(&cli.stage.namespace)?;
-    let delivery = if cfg.pipeline.lossless {
-        Delivery::Lossless
-    } else {
-        Delivery::Live
-    };
+    let delivery = cfg.delivery();
 
     let mut source = match open_source(&cfg, &cam) {
         Ok(s) => s,

@@ -21,8 +21,8 @@ use clap::Parser;
 use crossbeam::channel::{bounded, TryRecvError};
 use iceoryx2::prelude::*;
 use skywatch_contract::{
-    open_event, open_global, validate_tracks, Delivery, GlobalTrack, Ipc, LocalRef, Names,
-    MAX_CAMERAS, MAX_GLOBAL_TRACKS, NUM_CLASSES,
+    open_event, open_global, validate_tracks, GlobalTrack, Ipc, LocalRef, Names, MAX_CAMERAS,
+    MAX_GLOBAL_TRACKS, NUM_CLASSES,
 };
 use skywatch_matching::{
     associate, IdBook, PairGeometry, PairMatch, TrackHistory, TrackKey, TrackStore,
@@ -62,11 +62,7 @@ fn run(cli: &Cli) -> Result<()> {
     let params = cfg.matcher;
     let run_dir = RunDir::new(&cli.stage.run_dir);
     let names = Names::new(&cli.stage.namespace)?;
-    let delivery = if cfg.pipeline.lossless {
-        Delivery::Lossless
-    } else {
-        Delivery::Live
-    };
+    let delivery = cfg.delivery();
     let cameras: Vec<u32> = cfg.cameras().iter().map(|c| c.id).collect();
     let node = create_node(&format!("skywatch-{}-matcher", names.namespace()))?;
     let (subs, listeners) = subscribe_all_tracks(&node, &names, &cameras, delivery, "matcher")?;

@@ -16,8 +16,8 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use iceoryx2::prelude::*;
 use skywatch_contract::{
-    open_event, open_global, validate_global, validate_tracks, Delivery, GlobalTrackBatch, Ipc,
-    Names, TrackLifecycle,
+    open_event, open_global, validate_global, validate_tracks, GlobalTrackBatch, Ipc, Names,
+    TrackLifecycle,
 };
 use skywatch_runtime::{
     create_node, die_with_parent, init_logging, mono_ns, subscribe_all_tracks, wall_ns,
@@ -55,11 +55,7 @@ fn run(cli: &Cli) -> Result<()> {
     let cfg = cli.stage.load_config()?;
     let run_dir = RunDir::new(&cli.stage.run_dir);
     let names = Names::new(&cli.stage.namespace)?;
-    let delivery = if cfg.pipeline.lossless {
-        Delivery::Lossless
-    } else {
-        Delivery::Live
-    };
+    let delivery = cfg.delivery();
     let cameras: Vec<u32> = cfg.cameras().iter().map(|c| c.id).collect();
     let node = create_node(&format!("skywatch-{}-monitor", names.namespace()))?;
     let (subs, listeners) = subscribe_all_tracks(&node, &names, &cameras, delivery, "monitor")?;

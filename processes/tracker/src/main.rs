@@ -89,11 +89,7 @@ fn run(cli: &Cli) -> Result<()> {
     let run_dir = RunDir::new(&cli.stage.run_dir);
     let stage = format!("tracker-{}", cam.id);
     let names = Names::new(&cli.stage.namespace)?;
-    let delivery = if cfg.pipeline.lossless {
-        Delivery::Lossless
-    } else {
-        Delivery::Live
-    };
+    let delivery = cfg.delivery();
     let node = create_node(&format!("skywatch-{}-{stage}", names.namespace()))?;
     let frames = open_frames(&node, &names, cam.id, delivery)?;
     let subscriber = frames

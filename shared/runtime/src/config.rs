@@ -399,6 +399,16 @@ impl PipelineConfig {
         Ok(())
     }
 
+    /// How streams treat a slow consumer: lossless in evaluation runs, newest
+    /// sample wins otherwise.
+    pub fn delivery(&self) -> skywatch_contract::Delivery {
+        if self.pipeline.lossless {
+            skywatch_contract::Delivery::Lossless
+        } else {
+            skywatch_contract::Delivery::Live
+        }
+    }
+
     /// Run folder root as a path.
     pub fn runs_dir(&self) -> PathBuf {
         PathBuf::from(&self.pipeline.runs_dir)
