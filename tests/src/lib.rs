@@ -135,3 +135,30 @@ pub fn have_ffmpeg() -> bool {
         .status()
         .is_ok_and(|s| s.success())
 }
+
+/// A synthetic pipeline (D_I = 4 as in the demo) writing into `runs`, with `extra`
+/// TOML sections appended.
+pub fn synthetic_config(
+    name: &str,
+    seconds: u32,
+    cameras: usize,
+    runs: &Path,
+    extra: &str,
+) -> String {
+    format!(
+        "[pipeline]\nname = \"{name}\"\nseconds = {seconds}\nruns_dir = \"{}\"\n\n[scene]\ncameras = {cameras}\n\n[detector]\ndilate_iterations = 4\n\n{extra}",
+        runs.display()
+    )
+}
+
+/// Waits for a launcher run to succeed; returns its run folder and summary.
+pub fn finished_run(out: Output, runs: &Path) -> (PathBuf, serde_json::Value) {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run_dir = find_run_dir(runs, Duration::from_secs(1)).expect("run folder");
+    let s = read_summary(&run_dir);
+    (run_dir, s)
+}

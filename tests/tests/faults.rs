@@ -56,15 +56,15 @@ fn wait_new_pid(run_dir: &Path, stage: &str, old: u32, timeout: Duration) -> Opt
 }
 
 #[test]
-fn capture_matcher_and_monitor_killed_mid_run_are_restarted_and_outputs_stay_complete() {
+fn capture_matcher_monitor_and_classifier_killed_mid_run_are_restarted_and_outputs_stay_complete() {
     let _g = serial();
     let dir = temp_dir("kill-each");
     let runs = dir.join("runs");
-    let cfg = write_config(&dir, &config(&runs, 14));
+    let cfg = write_config(&dir, &config(&runs, 16));
     let child = spawn_launcher(&["run", cfg.to_str().unwrap()]);
     let run_dir = find_run_dir(&runs, Duration::from_secs(10)).expect("run folder");
     std::thread::sleep(Duration::from_secs(3));
-    for stage in ["capture-0", "matcher", "monitor"] {
+    for stage in ["capture-0", "matcher", "monitor", "classifier"] {
         let pid = stage_pid(&run_dir, stage, Duration::from_secs(10)).expect("stage runs");
         kill(pid, libc::SIGKILL);
         let new = wait_new_pid(&run_dir, stage, pid, Duration::from_secs(2));
@@ -78,7 +78,7 @@ fn capture_matcher_and_monitor_killed_mid_run_are_restarted_and_outputs_stay_com
         String::from_utf8_lossy(&out.stderr)
     );
     let s = read_summary(&run_dir);
-    for stage in ["capture-0", "matcher", "monitor"] {
+    for stage in ["capture-0", "matcher", "monitor", "classifier"] {
         assert!(restarts(&s, stage) >= 1, "{stage}: {s}");
     }
     let ev = events(&run_dir);
@@ -110,7 +110,7 @@ fn a_hung_stage_is_detected_by_the_watchdog_and_restarted() {
     let _g = serial();
     let dir = temp_dir("hang");
     let runs = dir.join("runs");
-    let cfg = write_config(&dir, &config(&runs, 14));
+    let cfg = write_config(&dir, &config(&runs, 16));
     let child = spawn_launcher(&["run", cfg.to_str().unwrap()]);
     let run_dir = find_run_dir(&runs, Duration::from_secs(10)).expect("run folder");
     std::thread::sleep(Duration::from_secs(6));
@@ -152,6 +152,7 @@ fn killing_the_launcher_stops_every_stage() {
         "tracker-1",
         "matcher",
         "monitor",
+        "classifier",
     ] {
         pids.push(stage_pid(&run_dir, stage, Duration::from_secs(10)).expect("stage runs"));
     }

@@ -1,6 +1,7 @@
 //! Bounded-time fuzzing of every input parser: the pipeline configuration, every
 //! message validator of the contract (arbitrary header and payload bytes), the
-//! MOTChallenge reader and the image decoder of the image-folder source.
+//! MOTChallenge reader, the image decoder of the image-folder source and the
+//! input contract a classification model carries in its metadata.
 //!
 //! Each target first replays its committed corpus (`tests/corpus/<target>/`, where
 //! inputs that once crashed are kept as regression cases), then mutates it
@@ -198,6 +199,24 @@ fn message_validators_never_panic_on_arbitrary_headers_and_payloads() {
         let mut gb: GlobalTrackBatch = read_as(b);
         gb.count %= 200;
         let _ = validate_global(&gb);
+    });
+    assert!(n > 100);
+}
+
+#[test]
+fn model_contract_parser_never_panics_and_what_it_accepts_preprocesses_safely() {
+    let n = fuzz("model_contract", corpus("model_contract"), |b| {
+        if let Ok(spec) =
+            skywatch_classify::ModelSpec::from_json("fuzz.onnx", &String::from_utf8_lossy(b))
+        {
+            // An accepted contract is usable: its class map is complete and a crop
+            // pre-processes into exactly its input length.
+            assert!(spec.class_map("fuzz.onnx").is_ok());
+            let mut out = vec![0.0f32; spec.input_len()];
+            assert!(skywatch_classify::preprocess(
+                &[7u8; 12], 4, 3, &spec, &mut out
+            ));
+        }
     });
     assert!(n > 100);
 }

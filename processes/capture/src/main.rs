@@ -53,9 +53,10 @@ fn main() {
 fn open_source(
     cfg: &skywatch_runtime::PipelineConfig,
     cam: &skywatch_runtime::CameraConfig,
+    run_dir: &RunDir,
 ) -> Result<Box<dyn FrameSource>> {
     Ok(match cam.source {
-        SourceKind::Sim => Box::new(SimSource::new(cfg, cam.id)?),
+        SourceKind::Sim => Box::new(SimSource::new(cfg, cam.id, &run_dir.root.join("cache"))?),
         SourceKind::Video => Box::new(VideoSource::open(cfg, cam)?),
         SourceKind::Images => Box::new(ImagesSource::open(cam)?),
     })
@@ -80,7 +81,7 @@ fn run(cli: &Cli) -> Result<()> {
     let names = Names::new(&cli.stage.namespace)?;
     let delivery = cfg.delivery();
 
-    let mut source = match open_source(&cfg, &cam) {
+    let mut source = match open_source(&cfg, &cam, &run_dir) {
         Ok(s) => s,
         Err(e) => {
             // A source that cannot be opened at all will not open on a restart

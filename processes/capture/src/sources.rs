@@ -1,12 +1,11 @@
 //! Frame sources of the capture stage. Each writes one frame straight into the
 //! caller's buffer (the loaned shared-memory sample).
 
-use std::io::Read;
-use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
-use std::process::{Child, ChildStdout, Command, Stdio};
+use std::process::{Child, ChildStdout};
 
 use anyhow::{bail, Context, Result};
+use skywatch_runtime::video::{gray_ffmpeg_command, probe_video, read_frame, FrameRead};
 use skywatch_runtime::{decode_gray, CameraConfig, Pace, PipelineConfig};
 use skywatch_sim::{CameraRenderer, Scene};
 
@@ -44,14 +43,17 @@ pub struct SimSource {
 }
 
 impl SimSource {
-    pub fn new(cfg: &PipelineConfig, camera: u32) -> Result<Self> {
+    /// The renderer's precomputed state is cached in `cache_dir` (the run
+    /// folder's `cache/`), so a restarted capture resumes within milliseconds.
+    pub fn new(cfg: &PipelineConfig, camera: u32, cache_dir: &Path) -> Result<Self> {
         let scene = Scene::new(&cfg.scene).context("scene")?;
-        let renderer = CameraRenderer::new(&scene, camera as usize).with_context(|| {
-            format!(
-                "camera {camera} is not in the scene (scene.cameras = {})",
-                cfg.scene.cameras
-            )
-        })?;
+        let renderer = CameraRenderer::new_cached(&scene, camera as usize, cache_dir)
+            .with_context(|| {
+                format!(
+                    "camera {camera} is not in the scene (scene.cameras = {})",
+                    cfg.scene.cameras
+                )
+            })?;
         Ok(Self {
             renderer,
             fps: cfg.scene.fps,
@@ -92,62 +94,6 @@ impl FrameSource for SimSource {
     fn describe(&self) -> String {
         format!("sim camera {}", self.camera)
     }
-}
-
-/// Size and rate of a video as ffprobe reports it.
-pub fn probe_video(ffprobe: &str, path: &str) -> Result<(usize, usize, f64)> {
-    let out = Command::new(ffprobe)
-        .args([
-            "-v",
-            "error",
-            "-select_streams",
-            "v:0",
-            "-show_entries",
-            "stream=width,height,avg_frame_rate,r_frame_rate",
-            "-of",
-            "default=noprint_wrappers=1",
-        ])
-        .arg(path)
-        .stdin(Stdio::null())
-        .output()
-        .with_context(|| {
-            format!("running {ffprobe} (is ffmpeg installed? ./launch/skywatch setup installs it)")
-        })?;
-    if !out.status.success() {
-        bail!(
-            "{path}: ffprobe failed: {}",
-            String::from_utf8_lossy(&out.stderr).trim()
-        );
-    }
-    let text = String::from_utf8_lossy(&out.stdout);
-    let mut w = 0;
-    let mut h = 0;
-    let mut fps = 0.0;
-    for line in text.lines() {
-        let Some((k, v)) = line.split_once('=') else {
-            continue;
-        };
-        match k {
-            "width" => w = v.trim().parse().unwrap_or(0),
-            "height" => h = v.trim().parse().unwrap_or(0),
-            "avg_frame_rate" | "r_frame_rate" if fps == 0.0 => {
-                if let Some((a, b)) = v.trim().split_once('/') {
-                    let (a, b): (f64, f64) = (a.parse().unwrap_or(0.0), b.parse().unwrap_or(0.0));
-                    if a > 0.0 && b > 0.0 {
-                        fps = a / b;
-                    }
-                }
-            }
-            _ => {}
-        }
-    }
-    if w == 0 || h == 0 || w > 8192 || h > 8192 {
-        bail!("{path}: no usable video stream (size {w}x{h})");
-    }
-    if !(fps > 0.0 && fps <= 240.0) {
-        fps = 30.0;
-    }
-    Ok((w, h, fps))
 }
 
 /// A video file, stream URL or V4L2 device through an `ffmpeg` child writing raw
@@ -191,40 +137,13 @@ impl VideoSource {
 
     fn spawn(&mut self) -> Result<()> {
         self.kill();
-        let mut cmd = Command::new(&self.ffmpeg);
-        cmd.args(["-nostdin", "-hide_banner", "-loglevel", "error"]);
-        if self.is_file && self.pace == Pace::Source {
-            cmd.arg("-re");
-        }
-        if self.path.starts_with("rtsp://") {
-            cmd.args(["-rtsp_transport", "tcp"]);
-        }
-        if self.path.starts_with("/dev/video") {
-            cmd.args(["-f", "v4l2"]);
-        }
-        // The path is one argument; no shell ever sees it.
-        cmd.arg("-i").arg(&self.path);
-        cmd.args([
-            "-an",
-            "-vf",
-            &format!("scale={}:{},format=gray", self.width, self.height),
-            "-f",
-            "rawvideo",
-            "-pix_fmt",
-            "gray",
-            "pipe:1",
-        ]);
-        cmd.stdin(Stdio::null())
-            .stdout(Stdio::piped())
-            .stderr(Stdio::inherit());
-        // SAFETY: the closure only calls prctl, which is async-signal-safe; the
-        // ffmpeg child never outlives this capture process (even when it is killed).
-        unsafe {
-            cmd.pre_exec(|| {
-                libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL);
-                Ok(())
-            });
-        }
+        let mut cmd = gray_ffmpeg_command(
+            &self.ffmpeg,
+            &self.path,
+            self.width,
+            self.height,
+            self.is_file && self.pace == Pace::Source,
+        );
         let mut child = cmd
             .spawn()
             .with_context(|| format!("starting {} for {}", self.ffmpeg, self.path))?;
@@ -278,29 +197,23 @@ impl FrameSource for VideoSource {
                 reason: format!("{}: not open", self.path),
             };
         };
-        let n = self.width * self.height;
-        let mut filled = 0;
-        while filled < n {
-            match stdout.read(&mut out[filled..n]) {
-                Ok(0) => break,
-                Ok(k) => filled += k,
-                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
-                Err(e) => {
-                    return Pull::End {
-                        reason: self.finish_reason(&format!("read error {e}")),
-                    }
+        match read_frame(stdout, &mut out[..self.width * self.height]) {
+            FrameRead::Full => {}
+            FrameRead::End => {
+                return Pull::End {
+                    reason: self.finish_reason("end of stream"),
                 }
             }
-        }
-        if filled == 0 {
-            return Pull::End {
-                reason: self.finish_reason("end of stream"),
-            };
-        }
-        if filled < n {
-            return Pull::End {
-                reason: self.finish_reason(&format!("truncated frame ({filled} of {n} bytes)")),
-            };
+            FrameRead::Truncated { got, need } => {
+                return Pull::End {
+                    reason: self.finish_reason(&format!("truncated frame ({got} of {need} bytes)")),
+                }
+            }
+            FrameRead::Error(e) => {
+                return Pull::End {
+                    reason: self.finish_reason(&format!("read error {e}")),
+                }
+            }
         }
         let sequence = self.next_sequence;
         self.next_sequence += 1;

@@ -20,9 +20,10 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use crossbeam::channel::{bounded, TryRecvError};
 use iceoryx2::prelude::*;
+use skywatch_classify::ClassBelief;
 use skywatch_contract::{
     open_event, open_global, validate_tracks, GlobalTrack, Ipc, LocalRef, Names, MAX_CAMERAS,
-    MAX_GLOBAL_TRACKS, NUM_CLASSES,
+    MAX_GLOBAL_TRACKS,
 };
 use skywatch_matching::{
     associate, IdBook, PairGeometry, PairMatch, TrackHistory, TrackKey, TrackStore,
@@ -254,8 +255,6 @@ fn publish(
             global_id: gid,
             ..Default::default()
         };
-        let mut probs = [0f32; NUM_CLASSES];
-        let mut votes = 0u32;
         for (i, k) in members.iter().take(MAX_CAMERAS).enumerate() {
             g.members[i] = LocalRef {
                 camera: k.camera,
@@ -263,22 +262,15 @@ fn publish(
                 local_id: k.local_id,
             };
             g.member_count += 1;
-            if let Some(h) = store.tracks.get(k) {
-                if h.class_votes > 0 {
-                    for (p, q) in probs.iter_mut().zip(&h.class_probs) {
-                        *p += q * h.class_votes as f32;
-                    }
-                    votes += h.class_votes;
-                }
-            }
         }
-        if votes > 0 {
-            for p in probs.iter_mut() {
-                *p /= votes as f32;
-            }
-            g.class_probs = probs;
-            g.class_votes = votes;
-        }
+        let fused = ClassBelief::merge(
+            members
+                .iter()
+                .filter_map(|k| store.tracks.get(k))
+                .map(|h| ClassBelief::new(h.class_probs, h.class_votes)),
+        );
+        g.class_probs = fused.probs;
+        g.class_votes = fused.votes;
         b.tracks[n] = g;
         n += 1;
     }

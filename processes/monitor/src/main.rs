@@ -4,6 +4,11 @@
 //! JSON-lines event log (`events.jsonl`). It records the age of each batch at
 //! arrival (capture → monitor).
 //!
+//! It also raises alerts: when a global track (or, in a one-camera pipeline, a
+//! local track) becomes a confident member of the `[alerts]` class, one `alert`
+//! line goes into the event log. The fused class of every track is kept in
+//! `classes.json` (rewritten every second).
+//!
 //! Files are opened in append mode and flushed every second and at exit, so a
 //! restarted monitor continues them and a crash loses at most one second.
 
@@ -15,6 +20,7 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use clap::Parser;
 use iceoryx2::prelude::*;
+use skywatch_classify::{AlertRule, ClassBelief};
 use skywatch_contract::{
     open_event, open_global, validate_global, validate_tracks, GlobalTrackBatch, Ipc, Names,
     TrackLifecycle,
@@ -89,6 +95,14 @@ fn run(cli: &Cli) -> Result<()> {
         lines: 0,
         bad: 0,
         period_ns: (1e9 / cfg.scene.fps) as u64,
+        rule: cfg.alerts.clone(),
+        alert_on_local: cameras.len() < 2,
+        alerted_global: HashSet::new(),
+        alerted_local: HashSet::new(),
+        alerts: 0,
+        local_class: HashMap::new(),
+        global_class: HashMap::new(),
+        classes_path: run_dir.root.join("classes.json"),
     };
     writeln!(
         out.events,
@@ -165,6 +179,66 @@ fn run(cli: &Cli) -> Result<()> {
     Ok(())
 }
 
+/// One row of `classes.json`.
+fn class_row(b: &ClassBelief) -> serde_json::Value {
+    let (class, prob) = b
+        .best()
+        .map(|(c, p)| (c.name(), p))
+        .unwrap_or(("unknown", 0.0));
+    serde_json::json!({
+        "class": class,
+        "prob": (prob * 1000.0).round() / 1000.0,
+        "votes": b.votes,
+        "probs": b.probs.iter().map(|p| (p * 1000.0).round() / 1000.0).collect::<Vec<_>>(),
+    })
+}
+
+impl Outputs {
+    /// Writes the fused classes (atomically) and keeps the tables bounded.
+    fn save_classes(&mut self) {
+        let now = mono_ns();
+        let keep = |t: u64| now.saturating_sub(t) < CLASS_TABLE_KEEP_NS;
+        if self.local_class.len() > CLASS_TABLE_MAX {
+            self.local_class.retain(|_, (_, t)| keep(*t));
+        }
+        if self.global_class.len() > CLASS_TABLE_MAX {
+            self.global_class.retain(|_, (_, _, t)| keep(*t));
+        }
+        let mut local: Vec<serde_json::Value> = self
+            .local_class
+            .iter()
+            .map(|((c, id), (b, _))| {
+                let mut v = class_row(b);
+                v["camera"] = (*c).into();
+                v["local_id"] = (*id).into();
+                v
+            })
+            .collect();
+        local.sort_by_key(|v| (v["camera"].as_u64(), v["local_id"].as_u64()));
+        let mut global: Vec<serde_json::Value> = self
+            .global_class
+            .iter()
+            .map(|(g, (b, n, _))| {
+                let mut v = class_row(b);
+                v["global_id"] = (*g).into();
+                v["cameras"] = (*n).into();
+                v
+            })
+            .collect();
+        global.sort_by_key(|v| v["global_id"].as_u64());
+        let doc = serde_json::json!({
+            "alert_rule": { "class": self.rule.class, "min_prob": self.rule.min_prob, "min_votes": self.rule.min_votes },
+            "alerts": self.alerts,
+            "global": global,
+            "local": local,
+        });
+        let text = serde_json::to_string_pretty(&doc).unwrap_or_default();
+        if let Err(e) = skywatch_runtime::write_atomic(&self.classes_path, text.as_bytes()) {
+            warn!("monitor: {}: {e}", self.classes_path.display());
+        }
+    }
+}
+
 type GlobalSubscriber = iceoryx2::port::subscriber::Subscriber<Ipc, GlobalTrackBatch, ()>;
 
 /// Writes one whole line: it is formatted first and handed to the buffer in one
@@ -198,7 +272,24 @@ struct Outputs {
     lines: u64,
     bad: u64,
     period_ns: u64,
+    rule: AlertRule,
+    /// One camera: no matcher, local tracks alert.
+    alert_on_local: bool,
+    alerted_global: HashSet<u64>,
+    alerted_local: HashSet<(u32, u64)>,
+    alerts: u64,
+    /// Newest fused class of each local track with snapshots (camera, id) and the
+    /// capture time it was seen at.
+    local_class: HashMap<(u32, u64), (ClassBelief, u64)>,
+    /// Newest fused class and number of cameras of each global track.
+    global_class: HashMap<u64, (ClassBelief, u32, u64)>,
+    classes_path: std::path::PathBuf,
 }
+
+/// Entries of the class tables older than this are forgotten once a table holds
+/// more than `CLASS_TABLE_MAX` (a months-long run stays bounded).
+const CLASS_TABLE_MAX: usize = 4096;
+const CLASS_TABLE_KEEP_NS: u64 = 120_000_000_000;
 
 impl Outputs {
     /// Writes every pending batch of camera slot `k`.
@@ -235,6 +326,25 @@ impl Outputs {
                 self.period_ns,
             );
             for t in tracks {
+                if t.class_votes > 0 {
+                    let b = ClassBelief::new(t.class_probs, t.class_votes);
+                    self.local_class
+                        .insert((camera, t.local_id), (b, batch.capture_mono_ns));
+                    if self.alert_on_local
+                        && self.rule.fires(&b)
+                        && self.alerted_local.insert((camera, t.local_id))
+                    {
+                        self.alerts += 1;
+                        put_line(&mut self.events, &mut self.line, format_args!("{{\"wall_ns\":{},\"event\":\"alert\",\"class\":\"{}\",\"prob\":{:.3},\"votes\":{},\"camera\":{},\"local_id\":{}}}",
+                            wall_ns(),
+                            self.rule.class,
+                            b.best().map(|(_, p)| p).unwrap_or(0.0),
+                            b.votes,
+                            camera,
+                            t.local_id
+                        ))?;
+                    }
+                }
                 if t.state != TrackLifecycle::Confirmed as u32 || t.missed != 0 {
                     continue;
                 }
@@ -303,9 +413,30 @@ impl Outputs {
                     continue;
                 }
             };
+            let capture_ns = sample.payload().capture_mono_ns;
             for g in globals {
                 for m in &g.members[..g.member_count as usize] {
                     self.gid.insert((m.camera, m.local_id), g.global_id);
+                }
+                let b = ClassBelief::new(g.class_probs, g.class_votes);
+                if b.votes > 0 {
+                    self.global_class
+                        .insert(g.global_id, (b, g.member_count, capture_ns));
+                }
+                if self.rule.fires(&b) && self.alerted_global.insert(g.global_id) {
+                    self.alerts += 1;
+                    let members: Vec<String> = g.members[..g.member_count as usize]
+                        .iter()
+                        .map(|m| format!("[{},{}]", m.camera, m.local_id))
+                        .collect();
+                    put_line(&mut self.events, &mut self.line, format_args!("{{\"wall_ns\":{},\"event\":\"alert\",\"class\":\"{}\",\"prob\":{:.3},\"votes\":{},\"global_id\":{},\"members\":[{}]}}",
+                        wall_ns(),
+                        self.rule.class,
+                        b.best().map(|(_, p)| p).unwrap_or(0.0),
+                        b.votes,
+                        g.global_id,
+                        members.join(",")
+                    ))?;
                 }
                 if g.member_count >= 2 && self.gids_seen.insert(g.global_id) {
                     let members: Vec<String> = g.members[..g.member_count as usize]
@@ -333,6 +464,8 @@ impl Outputs {
         if let Err(e) = self.events.flush() {
             warn!("monitor: flushing events: {e}");
         }
+        self.save_classes();
+        stats.set("alerts", self.alerts);
         stats.set("result_lines", self.lines);
         stats.set("bad_batches", self.bad);
         for (c, n) in &self.batches {

@@ -51,6 +51,45 @@ pub enum EvalCmd {
         #[arg(long)]
         json: bool,
     },
+    /// Classify target and clutter snapshots of labelled videos (or a folder of
+    /// images) with the Rust classification code of the classifier stage; per-class
+    /// recall, precision, F1, macro F1 and the confusion matrix.
+    Classifier {
+        /// Folder of videos (*.mp4), with --gt.
+        #[arg(long, requires = "gt", conflicts_with = "images")]
+        videos: Option<PathBuf>,
+        /// Folder of MOTChallenge ground truth named like the videos.
+        #[arg(long)]
+        gt: Option<PathBuf>,
+        /// Folder of class sub-folders (aircraft/ drone/ bird/ cloud/), or any
+        /// folder with --label.
+        #[arg(long)]
+        images: Option<PathBuf>,
+        /// Class of every image under --images (e.g. cloud).
+        #[arg(long)]
+        label: Option<String>,
+        /// Videos: all, dev or val (by video number, as in eval halmstad).
+        #[arg(long, default_value = "val")]
+        split: String,
+        /// Videos: a snapshot of each labelled target every this many frames.
+        #[arg(long, default_value_t = 10)]
+        every: u64,
+        /// Videos: cloud/clutter snapshots per video, at most.
+        #[arg(long, default_value_t = 20)]
+        clutter_per_video: usize,
+        /// Only videos whose name contains this.
+        #[arg(long)]
+        filter: Option<String>,
+        /// Model (default: classifier.model of the configuration).
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// Configuration for the snapshot crop, the clutter detector and the
+        /// classifier (default: launch/configs/halmstad.toml).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
     /// Run capture + tracker over every video of a Halmstad-style folder
     /// (videos/*.mp4 + gt/*.txt) and report per class and overall.
     Halmstad {
@@ -97,8 +136,95 @@ fn figures(gt: &[MotRow], res: &[MotRow], iou: f64) -> Figures {
     }
 }
 
+/// The configuration of a Halmstad-style command (its own default).
+pub fn halmstad_config(config: Option<&Path>) -> Result<PipelineConfig> {
+    match config {
+        Some(p) => Ok(PipelineConfig::load(p)?),
+        None => match crate::repo_file("launch/configs/halmstad.toml") {
+            Some(p) => Ok(PipelineConfig::load(&p)?),
+            None => Ok(PipelineConfig::default()),
+        },
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn eval_classifier(
+    videos: Option<PathBuf>,
+    gt: Option<PathBuf>,
+    images: Option<PathBuf>,
+    label: Option<String>,
+    sampling: crate::classeval::Sampling,
+    model: Option<PathBuf>,
+    config: Option<PathBuf>,
+    json: bool,
+) -> Result<i32> {
+    use crate::classeval;
+    let cfg = halmstad_config(config.as_deref())?;
+    let mut cls = classeval::load_classifier(&cfg, model.as_deref())?;
+    let (crops, title) = match (videos, images) {
+        (Some(v), None) => {
+            let gt = gt.context("--videos needs --gt")?;
+            let c = classeval::extract(&cfg, &v, &gt, &sampling, json)?;
+            (c, format!("{} (split {})", v.display(), sampling.split))
+        }
+        (None, Some(dir)) => {
+            let label = match label.as_deref() {
+                None => None,
+                Some(l) => Some(
+                    skywatch_contract::ObjectClass::ALL
+                        .into_iter()
+                        .find(|c| c.name() == l)
+                        .with_context(|| {
+                            format!("--label {l}: not a class (aircraft, drone, bird, cloud)")
+                        })?,
+                ),
+            };
+            (
+                classeval::read_images(&dir, label)?,
+                dir.display().to_string(),
+            )
+        }
+        _ => bail!("give --videos DIR --gt DIR, or --images DIR"),
+    };
+    let r = classeval::classify_all(&mut cls, &crops, json)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else {
+        print!("{}", classeval::render(&r, &title));
+    }
+    Ok(0)
+}
+
 pub fn eval(cmd: EvalCmd) -> Result<i32> {
     match cmd {
+        EvalCmd::Classifier {
+            videos,
+            gt,
+            images,
+            label,
+            split,
+            every,
+            clutter_per_video,
+            filter,
+            model,
+            config,
+            json,
+        } => eval_classifier(
+            videos,
+            gt,
+            images,
+            label,
+            crate::classeval::Sampling {
+                split,
+                every,
+                clutter_per_video,
+                filter,
+                limit: None,
+            },
+            model,
+            config,
+            json,
+        ),
         EvalCmd::Mot { gt, res, iou, json } => {
             let g = read_mot(&gt, true)?;
             let r = read_mot(&res, false)?;

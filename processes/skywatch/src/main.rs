@@ -11,6 +11,7 @@
 
 mod albl;
 mod bench;
+mod classeval;
 mod evalcmd;
 mod soak;
 mod summary;
@@ -42,6 +43,39 @@ enum Cmd {
     Eval(evalcmd::EvalCmd),
     /// Benchmark the pipeline per camera count, or the detection chain.
     Bench(BenchArgs),
+    /// Write the snapshots of labelled videos as a classifier training folder
+    /// (OUT/<class>/*.png): target crops from the ground truth, cloud crops from
+    /// what the motion detector fires on away from the targets.
+    Crops {
+        /// Folder of videos (*.mp4).
+        #[arg(long)]
+        videos: PathBuf,
+        /// Folder of MOTChallenge ground truth named like the videos.
+        #[arg(long)]
+        gt: PathBuf,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// all, dev or val (by video number, as in eval halmstad).
+        #[arg(long, default_value = "dev")]
+        split: String,
+        /// A snapshot of each labelled target every this many frames.
+        #[arg(long, default_value_t = 4)]
+        every: u64,
+        /// Cloud/clutter snapshots per video, at most.
+        #[arg(long, default_value_t = 60)]
+        clutter_per_video: usize,
+        /// Only videos whose name contains this.
+        #[arg(long)]
+        filter: Option<String>,
+        /// At most this many videos.
+        #[arg(long)]
+        limit: Option<usize>,
+        /// Configuration for the crop and the clutter detector (default:
+        /// launch/configs/halmstad.toml).
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
     /// Run the demo for a long time while killing random stages; report restarts,
     /// frames lost and memory over time.
     Soak {
@@ -120,6 +154,9 @@ pub struct RunArgs {
     /// Folder of the run folders (overrides pipeline.runs_dir).
     #[arg(long)]
     runs_dir: Option<PathBuf>,
+    /// Run without the classifier stage (overrides classifier.enabled).
+    #[arg(long)]
+    no_classifier: bool,
     /// Print the summary as JSON instead of a table.
     #[arg(long)]
     json: bool,
@@ -132,6 +169,29 @@ fn main() {
     let result = match cli.cmd {
         Cmd::Run(a) => run(a),
         Cmd::Eval(e) => evalcmd::eval(e),
+        Cmd::Crops {
+            videos,
+            gt,
+            out,
+            split,
+            every,
+            clutter_per_video,
+            filter,
+            limit,
+            config,
+        } => crops(
+            &videos,
+            &gt,
+            &out,
+            classeval::Sampling {
+                split,
+                every,
+                clutter_per_video,
+                filter,
+                limit,
+            },
+            config.as_deref(),
+        ),
         Cmd::Soak {
             minutes,
             kill_every,
@@ -166,6 +226,24 @@ fn main() {
     }
 }
 
+fn crops(
+    videos: &std::path::Path,
+    gt: &std::path::Path,
+    out: &std::path::Path,
+    sampling: classeval::Sampling,
+    config: Option<&std::path::Path>,
+) -> Result<i32> {
+    let cfg = evalcmd::halmstad_config(config)?;
+    let crops = classeval::extract(&cfg, videos, gt, &sampling, false)?;
+    let counts = classeval::write_folder(&crops, out)?;
+    println!("{:<10} {:>7}", "class", "crops");
+    for (c, n) in &counts {
+        println!("{c:<10} {n:>7}");
+    }
+    println!("written to {}", out.display());
+    Ok(0)
+}
+
 /// Folder holding the stage binaries (next to this executable).
 pub fn bin_dir() -> Result<PathBuf> {
     let exe = std::env::current_exe().context("locating the skywatch executable")?;
@@ -173,7 +251,7 @@ pub fn bin_dir() -> Result<PathBuf> {
         .parent()
         .context("executable has no folder")?
         .to_path_buf();
-    for b in ["capture", "tracker", "matcher", "monitor"] {
+    for b in ["capture", "tracker", "matcher", "monitor", "classifier"] {
         if !dir.join(b).exists() {
             bail!(
                 "stage binary {} is missing (build with `cargo build --release` or run ./launch/skywatch)",
@@ -184,25 +262,7 @@ pub fn bin_dir() -> Result<PathBuf> {
     Ok(dir)
 }
 
-/// A file of the repository: `$SKYWATCH_ROOT/rel`, else relative to the
-/// executable (`target/release/..`), else to the working folder.
-pub fn repo_file(rel: &str) -> Option<PathBuf> {
-    let mut roots = Vec::new();
-    if let Ok(r) = std::env::var("SKYWATCH_ROOT") {
-        roots.push(PathBuf::from(r));
-    }
-    if let Ok(exe) = std::env::current_exe() {
-        if let Some(d) = exe
-            .parent()
-            .and_then(|p| p.parent())
-            .and_then(|p| p.parent())
-        {
-            roots.push(d.to_path_buf());
-        }
-    }
-    roots.push(PathBuf::from("."));
-    roots.into_iter().map(|r| r.join(rel)).find(|p| p.exists())
-}
+pub use skywatch_runtime::repo_file;
 
 /// A run id: `<name>-<UTC date>-<time>-<pid>`.
 pub fn run_id(name: &str) -> String {
@@ -243,6 +303,9 @@ fn run(a: RunArgs) -> Result<i32> {
     }
     if let Some(r) = a.runs_dir {
         cfg.pipeline.runs_dir = r.display().to_string();
+    }
+    if a.no_classifier {
+        cfg.classifier.enabled = false;
     }
     cfg.validate(&a.config.display().to_string())?;
     let runs_dir = cfg.runs_dir();

@@ -1,7 +1,7 @@
 //! The run summary: counters, merged latency histograms, accuracy against ground
 //! truth, written to `summary.json` and printed as a table.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::io::Write;
 use std::path::Path;
 
@@ -100,8 +100,54 @@ pub struct Summary {
     /// Multi-camera identity metrics (all cameras together, global ids).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub mct: Option<MctSummary>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub classification: Option<ClassificationSummary>,
     pub processes: Vec<ProcessSummary>,
     pub stale_nodes_after: usize,
+}
+
+/// What the classifier said.
+#[derive(Debug, Clone, Serialize, Default)]
+pub struct ClassificationSummary {
+    pub snapshots_sent: u64,
+    pub snapshots_classified: u64,
+    pub alerts: u64,
+    /// Local tracks with a fused class that overlap a ground-truth object (IoU ≥
+    /// 0.5 in most of their frames), and how many of them have its class.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub tracks_vs_truth: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub class_accuracy_vs_truth: Option<f64>,
+    /// Fused class per global track (from `classes.json`).
+    pub global_tracks: Vec<serde_json::Value>,
+    /// What to keep in mind when reading these figures.
+    pub note: String,
+}
+
+/// For each result id, the ground-truth id it overlaps (IoU ≥ 0.5) most often.
+fn majority_truth(gt: &[MotRow], res: &[MotRow]) -> HashMap<u64, u64> {
+    let mut by_frame: HashMap<u64, Vec<&MotRow>> = HashMap::new();
+    for g in gt {
+        by_frame.entry(g.frame).or_default().push(g);
+    }
+    let mut votes: HashMap<u64, HashMap<u64, u32>> = HashMap::new();
+    for r in res {
+        let Some(gs) = by_frame.get(&r.frame) else {
+            continue;
+        };
+        if let Some(g) = gs
+            .iter()
+            .map(|g| (skywatch_eval::iou(g, r), g))
+            .filter(|(i, _)| *i >= 0.5)
+            .max_by(|a, b| a.0.total_cmp(&b.0))
+        {
+            *votes.entry(r.id).or_default().entry(g.1.id).or_default() += 1;
+        }
+    }
+    votes
+        .into_iter()
+        .filter_map(|(id, v)| v.into_iter().max_by_key(|(_, n)| *n).map(|(g, _)| (id, g)))
+        .collect()
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -199,6 +245,12 @@ pub fn summarise(cfg: &PipelineConfig, run_dir: &RunDir, outcome: &RunOutcome) -
     let mut mct_res: Vec<MotRow> = Vec::new();
     let mut mct_cams = 0usize;
     let global_dir = run_dir.root.join("mot_global");
+    let classes: serde_json::Value = std::fs::read_to_string(run_dir.root.join("classes.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str(&t).ok())
+        .unwrap_or(serde_json::Value::Null);
+    let mut class_checked = 0u64;
+    let mut class_right = 0u64;
     for cam in cfg.cameras() {
         let cap = read_stats(&stats_dir, &format!("capture-{}", cam.id));
         let trk = read_stats(&stats_dir, &format!("tracker-{}", cam.id));
@@ -242,6 +294,26 @@ pub fn summarise(cfg: &PipelineConfig, run_dir: &RunDir, outcome: &RunOutcome) -
                 mct_cams += 1;
             }
             let res = read_mot(&run_dir.mot(cam.id), false).unwrap_or_default();
+            if let Some(local) = classes["local"].as_array() {
+                let truth = majority_truth(&gt, &res);
+                let gt_class: HashMap<u64, i64> = gt.iter().map(|g| (g.id, g.class)).collect();
+                for l in local
+                    .iter()
+                    .filter(|l| l["camera"].as_u64() == Some(cam.id as u64))
+                {
+                    let Some(id) = l["local_id"].as_u64() else {
+                        continue;
+                    };
+                    let want = truth
+                        .get(&id)
+                        .and_then(|g| gt_class.get(g))
+                        .and_then(|c| skywatch_classify::class_of_mot(*c));
+                    if let Some(want) = want {
+                        class_checked += 1;
+                        class_right += (l["class"].as_str() == Some(want.name())) as u64;
+                    }
+                }
+            }
             let m = mot_metrics(&gt, &res, 0.5);
             let t = track_metrics(&gt, &res, TrackThresholds::default());
             cs.idf1 = Some(m.idf1);
@@ -278,6 +350,8 @@ pub fn summarise(cfg: &PipelineConfig, run_dir: &RunDir, outcome: &RunOutcome) -
         ("end_to_end", "matcher", "capture_to_global"),
         ("matcher_processing", "matcher", "matcher_processing"),
         ("association", "matcher", "association"),
+        ("classifier", "classifier", "classifier"),
+        ("snapshot_to_class", "classifier", "snapshot_to_class"),
     ] {
         if let (Some(h), _) = merge_histograms(&hist_dir, prefix, metric) {
             latency_ms.insert(key.to_string(), Percentiles::of(&h));
@@ -303,7 +377,44 @@ pub fn summarise(cfg: &PipelineConfig, run_dir: &RunDir, outcome: &RunOutcome) -
             cameras: mct_cams,
         }
     });
+    let classification = cfg.classifier.enabled.then(|| {
+        let trk: u64 = cfg
+            .cameras()
+            .iter()
+            .map(|c| {
+                sum_key(
+                    &read_stats(&stats_dir, &format!("tracker-{}", c.id)),
+                    "snapshots_sent",
+                )
+            })
+            .sum();
+        let cls = read_stats(&stats_dir, "classifier");
+        let mon = read_stats(&stats_dir, "monitor");
+        let synthetic = cfg.cameras().iter().any(|c| c.source == SourceKind::Sim);
+        ClassificationSummary {
+            snapshots_sent: trk,
+            snapshots_classified: sum_key(&cls, "snapshots_classified"),
+            alerts: mon
+                .iter()
+                .filter_map(|v| v["alerts"].as_u64())
+                .max()
+                .unwrap_or(0),
+            tracks_vs_truth: (class_checked > 0).then_some(class_checked),
+            class_accuracy_vs_truth: (class_checked > 0)
+                .then(|| class_right as f64 / class_checked as f64),
+            global_tracks: classes["global"].as_array().cloned().unwrap_or_default(),
+            note: if synthetic {
+                "synthetic scene: targets are rendered shapes of a few pixels on a drawn sky, \
+                 not real aircraft, drones or birds; the model was trained on real footage, \
+                 so the classes here measure the plumbing, not the classifier"
+                    .into()
+            } else {
+                String::new()
+            },
+        }
+    });
     let summary = Summary {
+        classification,
         mct,
         run_id: run_dir
             .root
@@ -386,6 +497,41 @@ pub fn render_table(s: &Summary) -> String {
             "multi-camera ({} cameras, global ids): IDF1 {:.3}  IDP {:.3}  IDR {:.3}  IDSW {}  MOTA {:.3}\n",
             m.cameras, m.idf1, m.idp, m.idr, m.idsw, m.mota
         ));
+    }
+    if let Some(c) = &s.classification {
+        out.push_str(&format!(
+            "classifier: {} snapshots sent, {} classified, {} alerts{}\n",
+            c.snapshots_sent,
+            c.snapshots_classified,
+            c.alerts,
+            match (c.class_accuracy_vs_truth, c.tracks_vs_truth) {
+                (Some(a), Some(n)) => format!(
+                    "; fused class right for {:.0}% of {n} tracks matched to truth",
+                    a * 100.0
+                ),
+                _ => String::new(),
+            }
+        ));
+        let shown: Vec<String> = c
+            .global_tracks
+            .iter()
+            .take(12)
+            .map(|g| {
+                format!(
+                    "g{} {} {:.2} ({} votes)",
+                    g["global_id"],
+                    g["class"].as_str().unwrap_or("?"),
+                    g["prob"].as_f64().unwrap_or(0.0),
+                    g["votes"]
+                )
+            })
+            .collect();
+        if !shown.is_empty() {
+            out.push_str(&format!("global classes: {}\n", shown.join(", ")));
+        }
+        if !c.note.is_empty() {
+            out.push_str(&format!("note: {}\n", c.note));
+        }
     }
     out.push_str("latency (ms)            p50      p90      p99    p99.9      max    count\n");
     for (k, p) in &s.latency_ms {

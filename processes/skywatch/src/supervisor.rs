@@ -45,7 +45,9 @@ pub fn stop_requested() -> bool {
     STOP.load(Ordering::SeqCst)
 }
 
-/// Exit code of a capture whose source cannot be opened.
+/// Exit code of a stage that cannot work with what it was given (a capture whose
+/// source cannot be opened, a classifier without its model or library): it is
+/// not restarted, the rest of the pipeline goes on.
 const EXIT_SOURCE_FAILED: i32 = 3;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -54,6 +56,7 @@ pub enum Kind {
     Tracker,
     Matcher,
     Monitor,
+    Classifier,
 }
 
 /// One supervised stage.
@@ -148,6 +151,7 @@ impl Supervisor<'_> {
             Kind::Tracker => "tracker",
             Kind::Matcher => "matcher",
             Kind::Monitor => "monitor",
+            Kind::Classifier => "classifier",
         });
         let log_path = self.run_dir.logs_dir().join(format!("{}.log", stage.name));
         let log = OpenOptions::new()
@@ -296,6 +300,9 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
     let base = Duration::from_millis(cfg.supervisor.restart_backoff_ms);
     let cameras = cfg.cameras();
     let mut stages = vec![new_stage("monitor".into(), Kind::Monitor, None, base)];
+    if cfg.classifier.enabled {
+        stages.push(new_stage("classifier".into(), Kind::Classifier, None, base));
+    }
     if cameras.len() >= 2 {
         stages.push(new_stage("matcher".into(), Kind::Matcher, None, base));
     }
@@ -325,7 +332,13 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
         ),
     );
     // Start in dependency order, each kind awaited before the next.
-    for kind in [Kind::Monitor, Kind::Matcher, Kind::Tracker, Kind::Capture] {
+    for kind in [
+        Kind::Monitor,
+        Kind::Classifier,
+        Kind::Matcher,
+        Kind::Tracker,
+        Kind::Capture,
+    ] {
         for s in stages.iter_mut().filter(|s| s.kind == kind) {
             sup.spawn(s)?;
         }
@@ -450,13 +463,21 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
                             s.done = true;
                             continue;
                         }
-                        if s.kind == Kind::Capture && status.code() == Some(EXIT_SOURCE_FAILED) {
+                        if status.code() == Some(EXIT_SOURCE_FAILED)
+                            && matches!(s.kind, Kind::Capture | Kind::Classifier)
+                        {
                             s.done = true;
-                            s.failed = Some(format!(
-                                "source of camera {} cannot be opened (see logs/{}.log)",
-                                s.camera.unwrap_or(0),
-                                s.name
-                            ));
+                            s.failed = Some(match s.kind {
+                                Kind::Capture => format!(
+                                    "source of camera {} cannot be opened (see logs/{}.log)",
+                                    s.camera.unwrap_or(0),
+                                    s.name
+                                ),
+                                _ => format!(
+                                    "model or ONNX Runtime library cannot be loaded (see logs/{}.log); running without classes",
+                                    s.name
+                                ),
+                            });
                             error!("{}: {}", s.name, s.failed.as_deref().unwrap_or(""));
                             continue;
                         }
@@ -538,7 +559,10 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
     stop_kind(&mut stages, Kind::Capture, grace);
     stop_kind(&mut stages, Kind::Tracker, grace);
     stop_kind(&mut stages, Kind::Matcher, grace);
+    stop_kind(&mut stages, Kind::Classifier, grace);
     stop_kind(&mut stages, Kind::Monitor, grace);
+    // Restart caches of the stages (the synthetic renderer's precomputation).
+    let _ = std::fs::remove_dir_all(run_dir.root.join("cache"));
     let _ = cleanup_dead_nodes();
     let stale = live_nodes(&format!("skywatch-{}-", opts.namespace)).len();
     if stale > 0 {

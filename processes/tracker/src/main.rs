@@ -4,6 +4,12 @@
 //! multi-object tracker and publishes one track batch per frame (with the frame's
 //! capture time) on `skywatch/<ns>/cam/<id>/tracks`.
 //!
+//! Suspicious tracks (the `[snapshots]` policy) get a snapshot: the current frame
+//! cropped around the box with a margin, published on `skywatch/<ns>/snapshots`
+//! at most once per track per interval while its class is uncertain. Class results
+//! coming back from the classifier are fused per track and carried in the batch.
+//! Neither waits for the classifier: it is off the frame path.
+//!
 //! The previous frame is kept as a held iceoryx2 sample (the subscriber may borrow
 //! two), never copied. A gap in the sequence longer than
 //! `tracker_stage.reset_gap_frames`, a discontinuity flag or a change of frame size
@@ -16,9 +22,12 @@ use clap::Parser;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
+use skywatch_classify::snapshot::TrackView;
+use skywatch_classify::{copy_crop, crop_rect, ClassBelief, SnapshotScheduler};
 use skywatch_contract::{
-    open_event, open_frames, open_tracks, validate_frame, Delivery, FrameHeader, Ipc, Names,
-    TrackBatch, TrackLifecycle, TrackState, MAX_TRACKS,
+    open_classes, open_event, open_frames, open_snapshots, open_tracks, validate_class,
+    validate_frame, ClassResult, Delivery, FrameHeader, Ipc, Names, SnapshotHeader, TrackBatch,
+    TrackLifecycle, TrackState, MAX_TRACKS,
 };
 use skywatch_runtime::{
     create_node, die_with_parent, init_logging, mono_ns, LatencyHistogram, PipelineConfig, RunDir,
@@ -45,6 +54,36 @@ struct Cli {
 const ID_RANGE: u64 = 1_000_000;
 
 type FrameSample = Sample<Ipc, [u8], FrameHeader>;
+type SnapshotPublisher = iceoryx2::port::publisher::Publisher<Ipc, [u8], SnapshotHeader>;
+type ClassSubscriber = iceoryx2::port::subscriber::Subscriber<Ipc, ClassResult, ()>;
+
+/// The snapshot side of the tracker: publisher, per-track schedule and classes.
+struct Snapshots {
+    publisher: SnapshotPublisher,
+    notifier: iceoryx2::port::notifier::Notifier<Ipc>,
+    classes: ClassSubscriber,
+    schedule: SnapshotScheduler,
+    /// Fused class per live track.
+    beliefs: Vec<(u64, ClassBelief)>,
+    sent: u64,
+    results: u64,
+    bad_results: u64,
+}
+
+impl Snapshots {
+    fn belief(&self, id: u64) -> ClassBelief {
+        self.beliefs
+            .iter()
+            .find(|(i, _)| *i == id)
+            .map(|(_, b)| *b)
+            .unwrap_or_default()
+    }
+
+    fn clear(&mut self) {
+        self.schedule.clear();
+        self.beliefs.clear();
+    }
+}
 
 fn main() {
     init_logging();
@@ -77,6 +116,7 @@ struct State {
     confirmed: u64,
     period_ns: u64,
     last_bad_log: u64,
+    snaps: Option<Snapshots>,
 }
 
 fn run(cli: &Cli) -> Result<()> {
@@ -116,6 +156,37 @@ fn run(cli: &Cli) -> Result<()> {
         .create()
         .map_err(|e| anyhow::anyhow!("{stage}: notifier: {e:?}"))?;
 
+    let snaps = if cfg.classifier.enabled && cfg.snapshots.enabled {
+        let side = cfg.snapshots.max_side as usize;
+        let svc = open_snapshots(&node, &names)?;
+        let publisher = svc
+            .publisher_builder()
+            .initial_max_slice_len(side * side)
+            .allocation_strategy(AllocationStrategy::Static)
+            .max_loaned_samples(2)
+            .create()
+            .map_err(|e| anyhow::anyhow!("{stage}: snapshot publisher: {e:?}"))?;
+        let notifier = open_event(&node, &names.snapshots())?
+            .notifier_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("{stage}: snapshot notifier: {e:?}"))?;
+        let classes = open_classes(&node, &names)?
+            .subscriber_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("{stage}: class subscriber: {e:?}"))?;
+        Some(Snapshots {
+            publisher,
+            notifier,
+            classes,
+            schedule: SnapshotScheduler::new(MAX_TRACKS * 2),
+            beliefs: Vec::with_capacity(MAX_TRACKS * 2),
+            sent: 0,
+            results: 0,
+            bad_results: 0,
+        })
+    } else {
+        None
+    };
     let first_id = cli.stage.generation as u64 * ID_RANGE + 1;
     let fps = if cam.source == skywatch_runtime::SourceKind::Sim {
         cfg.scene.fps
@@ -143,6 +214,7 @@ fn run(cli: &Cli) -> Result<()> {
         confirmed: 0,
         period_ns: (1e9 / fps) as u64,
         last_bad_log: 0,
+        snaps,
     };
     let mut stats = StatsFile::new(&stage, cli.stage.generation);
     // The first stats file tells the launcher this stage is connected.
@@ -228,6 +300,11 @@ fn save(st: &mut State, stats: &mut StatsFile, run_dir: &RunDir, stage: &str) {
     stats.set("has_frames", st.first_seq.is_some() as u64);
     // The tracker reads frames in place: no frame byte is copied.
     stats.set("frame_bytes_copied", 0);
+    if let Some(sn) = &st.snaps {
+        stats.set("snapshots_sent", sn.sent);
+        stats.set("class_results", sn.results);
+        stats.set("bad_class_results", sn.bad_results);
+    }
     if let Err(e) = stats.save(&run_dir.stats_dir()) {
         warn!("{stage}: cannot write stats: {e}");
     }
@@ -288,6 +365,9 @@ fn process(
     }
     if reset && st.prev.is_some() {
         st.tracker.reset();
+        if let Some(sn) = st.snaps.as_mut() {
+            sn.clear();
+        }
         st.resets += 1;
         st.prev = None;
     }
@@ -361,6 +441,9 @@ fn process(
             st.confirmed += 1;
         }
     }
+    if let Some(sn) = st.snaps.as_mut() {
+        receive_classes(sn, st.camera, &st.tracker);
+    }
     // Publish this frame's tracks.
     let mut out = publisher
         .loan()
@@ -407,6 +490,11 @@ fn process(
         if t.phase == Phase::Confirmed {
             describe(curr, x, y, bw, bh, &mut ts.appearance);
         }
+        if let Some(sn) = &st.snaps {
+            let b = sn.belief(t.id);
+            ts.class_votes = b.votes;
+            ts.class_probs = b.probs;
+        }
         n += 1;
     }
     batch.count = n as u32;
@@ -417,6 +505,9 @@ fn process(
     st.proc_hist.record_ns(now - t0);
     st.age_hist
         .record_ns_corrected(now.saturating_sub(header.capture_mono_ns), st.period_ns);
+    if let Some(sn) = st.snaps.as_mut() {
+        take_snapshots(sn, &st.cfg, &st.tracker, &header, frame.data, stride);
+    }
     // Once connected to a (new) frame publisher, make its samples resident.
     if st.frames == 1 || header.flags & FrameHeader::FLAG_DISCONTINUITY != 0 {
         skywatch_runtime::prefault_shared_memory();
@@ -424,4 +515,115 @@ fn process(
     // The current frame becomes the held previous one; the old one is released.
     st.prev = Some(sample);
     Ok(())
+}
+
+/// Fuses the class results for this camera's live tracks; forgets the beliefs of
+/// tracks that ended.
+fn receive_classes(sn: &mut Snapshots, camera: u32, tracker: &Tracker) {
+    while let Ok(Some(r)) = sn.classes.receive() {
+        let r = *r.payload();
+        if r.camera != camera {
+            continue;
+        }
+        if validate_class(&r).is_err() {
+            sn.bad_results += 1;
+            continue;
+        }
+        sn.results += 1;
+        if !tracker.tracks().iter().any(|t| t.id == r.local_id) {
+            continue;
+        }
+        let room = sn.beliefs.len() < sn.beliefs.capacity();
+        match sn.beliefs.iter_mut().find(|(i, _)| *i == r.local_id) {
+            Some((_, b)) => b.add(&r.probs),
+            None if room => {
+                let mut b = ClassBelief::default();
+                b.add(&r.probs);
+                sn.beliefs.push((r.local_id, b));
+            }
+            None => {}
+        }
+    }
+    let live = |id: u64| tracker.tracks().iter().any(|t| t.id == id);
+    sn.beliefs.retain(|(id, _)| live(*id));
+    sn.schedule.retain(live);
+}
+
+/// Publishes a snapshot of every track the policy says is due.
+fn take_snapshots(
+    sn: &mut Snapshots,
+    cfg: &skywatch_runtime::PipelineConfig,
+    tracker: &Tracker,
+    header: &FrameHeader,
+    frame: &[u8],
+    stride: usize,
+) {
+    let pol = &cfg.snapshots;
+    for t in tracker.tracks() {
+        let (x, y, w, h) = t.bbox();
+        let (vx, vy) = t.kf.velocity();
+        let view = TrackView {
+            id: t.id,
+            confirmed: t.phase == Phase::Confirmed,
+            hits: t.hits,
+            x,
+            y,
+            w,
+            h,
+            vx: vx as f32,
+            vy: vy as f32,
+        };
+        let belief = sn.belief(t.id);
+        if !sn.schedule.due(pol, &view, &belief, header.capture_mono_ns) {
+            continue;
+        }
+        let Some(rect) = crop_rect(
+            [x, y, w, h],
+            (header.width, header.height),
+            pol.margin,
+            pol.min_side,
+        ) else {
+            continue;
+        };
+        let side = pol.max_side as usize;
+        let Ok(sample) = sn.publisher.loan_slice_uninit(side * side) else {
+            continue;
+        };
+        // SAFETY: the sample lives in shared memory iceoryx2 mapped and
+        // initialised; any byte is a valid u8. Only the crop's bytes are read by
+        // the classifier (`width * height`, written below).
+        let mut sample = unsafe { sample.assume_init() };
+        let Some((cw, ch)) = copy_crop(
+            frame,
+            header.width,
+            header.height,
+            stride,
+            rect,
+            pol.max_side,
+            sample.payload_mut(),
+        ) else {
+            continue;
+        };
+        *sample.user_header_mut() = SnapshotHeader {
+            camera: header.camera,
+            width: cw,
+            height: ch,
+            _reserved: 0,
+            local_id: t.id,
+            sequence: header.sequence,
+            capture_mono_ns: header.capture_mono_ns,
+            crop_x: rect.x as f32,
+            crop_y: rect.y as f32,
+            crop_w: rect.w as f32,
+            crop_h: rect.h as f32,
+            box_x: x,
+            box_y: y,
+            box_w: w,
+            box_h: h,
+        };
+        if sample.send().is_ok() {
+            sn.sent += 1;
+            let _ = sn.notifier.notify();
+        }
+    }
 }

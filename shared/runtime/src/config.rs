@@ -4,6 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
+use skywatch_classify::{AlertRule, SnapshotPolicy};
 use skywatch_matching::MatcherParams;
 use skywatch_sim::SceneConfig;
 use skywatch_vision::{DetectorParams, TrackerParams};
@@ -194,6 +195,39 @@ impl Default for TrackerStage {
     }
 }
 
+/// The classifier stage.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ClassifierSection {
+    /// Run the classifier stage (trackers take snapshots only when it runs).
+    pub enabled: bool,
+    /// ONNX model carrying its input contract in its metadata. A relative path is
+    /// looked up in the working folder, then in the project folder.
+    pub model: String,
+    /// ONNX Runtime shared library (set up by `launch/skywatch setup`).
+    pub onnxruntime: String,
+    /// Intra-op threads of ONNX Runtime.
+    pub threads: usize,
+    /// Snapshots classified in one call, at most.
+    pub max_batch: usize,
+    /// Scheduling niceness of the stage (0..=19): it yields the CPU to capture,
+    /// tracking and matching, which carry the real-time budget.
+    pub nice: i32,
+}
+
+impl Default for ClassifierSection {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            model: "processes/classifier/model/skywatch-cls.onnx".into(),
+            onnxruntime: ".skywatch/onnxruntime/libonnxruntime.so.1.31.1".into(),
+            threads: 1,
+            max_batch: 8,
+            nice: 10,
+        }
+    }
+}
+
 /// The whole pipeline configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
@@ -207,6 +241,12 @@ pub struct PipelineConfig {
     pub tracker_stage: TrackerStage,
     /// Cross-camera matcher (runs when the pipeline has two or more cameras).
     pub matcher: MatcherParams,
+    /// Which tracks get snapshots for the classifier, how often, how cropped.
+    pub snapshots: SnapshotPolicy,
+    /// The classifier stage.
+    pub classifier: ClassifierSection,
+    /// When a global track raises an alert.
+    pub alerts: AlertRule,
     /// Cameras; when empty, `scene.cameras` synthetic cameras 0..N.
     pub camera: Vec<CameraConfig>,
 }
@@ -355,6 +395,24 @@ impl PipelineConfig {
             return Err(bad(
                 "matcher.history_len",
                 "must be >= matcher.window_frames",
+            ));
+        }
+        self.snapshots.validate().map_err(|(k, r)| bad(&k, &r))?;
+        self.alerts.validate().map_err(|(k, r)| bad(&k, &r))?;
+        let c = &self.classifier;
+        if c.threads == 0 || c.threads > 64 {
+            return Err(bad("classifier.threads", "must be 1..=64"));
+        }
+        if !(0..=19).contains(&c.nice) {
+            return Err(bad("classifier.nice", "must be 0..=19"));
+        }
+        if c.max_batch == 0 || c.max_batch > 256 {
+            return Err(bad("classifier.max_batch", "must be 1..=256"));
+        }
+        if c.enabled && (c.model.is_empty() || c.onnxruntime.is_empty()) {
+            return Err(bad(
+                "classifier.model",
+                "model and onnxruntime paths must not be empty",
             ));
         }
         let s = &self.supervisor;

@@ -18,6 +18,7 @@
 
 pub mod config;
 pub mod stats;
+pub mod video;
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -27,7 +28,7 @@ use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use skywatch_contract::Ipc;
 
-pub use config::{CameraConfig, ConfigError, Pace, PipelineConfig, SourceKind};
+pub use config::{CameraConfig, ClassifierSection, ConfigError, Pace, PipelineConfig, SourceKind};
 pub use stats::{LatencyHistogram, StatsFile};
 
 /// CLOCK_MONOTONIC now, ns (the clock every message's capture time uses).
@@ -316,4 +317,28 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     ));
     std::fs::write(&tmp, bytes)?;
     std::fs::rename(&tmp, path)
+}
+
+/// A file of the project: `rel` itself when it exists (absolute, or relative to
+/// the working folder), else `$SKYWATCH_ROOT/rel`, else relative to the project
+/// folder of the running executable (`target/release/..`).
+pub fn repo_file(rel: &str) -> Option<std::path::PathBuf> {
+    let direct = std::path::PathBuf::from(rel);
+    if direct.is_absolute() {
+        return direct.exists().then_some(direct);
+    }
+    let mut roots = vec![std::path::PathBuf::from(".")];
+    if let Ok(r) = std::env::var("SKYWATCH_ROOT") {
+        roots.push(std::path::PathBuf::from(r));
+    }
+    if let Ok(exe) = std::env::current_exe() {
+        if let Some(d) = exe
+            .parent()
+            .and_then(|p| p.parent())
+            .and_then(|p| p.parent())
+        {
+            roots.push(d.to_path_buf());
+        }
+    }
+    roots.into_iter().map(|r| r.join(rel)).find(|p| p.exists())
 }

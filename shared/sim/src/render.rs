@@ -125,6 +125,112 @@ impl CameraRenderer {
         })
     }
 
+    /// [`Self::new`], through a cache file in `dir`: the precomputed state is
+    /// loaded when the file was written for this very scene and camera (checked by
+    /// a key of the configuration, the sizes and a checksum), else computed and
+    /// written. A restarted capture is back in milliseconds instead of the
+    /// precomputation's ~0.65 s at 720p. Any problem with the file means a
+    /// recomputation, never an error.
+    pub fn new_cached(scene: &Scene, cam: usize, dir: &std::path::Path) -> Option<Self> {
+        let key = hash64(
+            format!("{:?}/{cam}/{}", scene.config, env!("CARGO_PKG_VERSION"))
+                .bytes()
+                .fold(0xCBF2_9CE4_8422_2325u64, |h, b| {
+                    (h ^ b as u64).wrapping_mul(0x100_0000_01B3)
+                }),
+        );
+        let path = dir.join(format!("sim-cam{cam}-{key:016x}.bin"));
+        if let Some(r) = std::fs::read(&path)
+            .ok()
+            .and_then(|b| Self::from_cache(scene, cam, key, &b))
+        {
+            return Some(r);
+        }
+        let r = Self::new(scene, cam)?;
+        let _ = std::fs::create_dir_all(dir);
+        let tmp = path.with_extension(format!("tmp{}", std::process::id()));
+        if std::fs::write(&tmp, r.to_cache(key)).is_ok() {
+            let _ = std::fs::rename(&tmp, &path);
+        }
+        Some(r)
+    }
+
+    const CACHE_MAGIC: &'static [u8; 8] = b"SKYSIMR1";
+
+    fn to_cache(&self, key: u64) -> Vec<u8> {
+        let parts = [&self.background, &self.sky, &self.clouds, &self.noise];
+        let mut out = Vec::with_capacity(64 + parts.iter().map(|p| p.len()).sum::<usize>());
+        out.extend_from_slice(Self::CACHE_MAGIC);
+        out.extend_from_slice(&key.to_le_bytes());
+        out.extend_from_slice(&self.cloud_speed.to_le_bytes());
+        for p in parts {
+            out.extend_from_slice(&(p.len() as u64).to_le_bytes());
+        }
+        let sum = parts
+            .iter()
+            .flat_map(|p| p.iter())
+            .fold(0u64, |h, &b| h.rotate_left(5) ^ b as u64);
+        out.extend_from_slice(&sum.to_le_bytes());
+        for p in parts {
+            out.extend_from_slice(p);
+        }
+        out
+    }
+
+    fn from_cache(scene: &Scene, cam: usize, key: u64, b: &[u8]) -> Option<Self> {
+        let word = |i: usize| -> Option<u64> {
+            Some(u64::from_le_bytes(b.get(i..i + 8)?.try_into().ok()?))
+        };
+        if b.get(..8)? != Self::CACHE_MAGIC || word(8)? != key {
+            return None;
+        }
+        let cloud_speed = f64::from_bits(word(16)?);
+        let lens: Vec<usize> = (0..4)
+            .map(|k| word(24 + 8 * k).map(|v| v as usize))
+            .collect::<Option<_>>()?;
+        let sum = word(56)?;
+        let cfg = &scene.config;
+        let (w, h) = (cfg.width as usize, cfg.height as usize);
+        let cloud_stride = CLOUD_PERIOD + w;
+        if lens[0] != w * h
+            || lens[1] != w * h
+            || lens[2] != cloud_stride * h
+            || lens[3] != w * h + 65_536
+            || b.len() != 64 + lens.iter().sum::<usize>()
+        {
+            return None;
+        }
+        let mut at = 64;
+        let mut take = |n: usize| {
+            let v = b[at..at + n].to_vec();
+            at += n;
+            v
+        };
+        let (background, sky, clouds, noise) =
+            (take(lens[0]), take(lens[1]), take(lens[2]), take(lens[3]));
+        let check = [&background, &sky, &clouds, &noise]
+            .iter()
+            .flat_map(|p| p.iter())
+            .fold(0u64, |h, &b| h.rotate_left(5) ^ b as u64);
+        if check != sum || !cloud_speed.is_finite() {
+            return None;
+        }
+        Some(Self {
+            width: w,
+            height: h,
+            camera: scene.cameras.get(cam)?.clone(),
+            targets: scene.targets.clone(),
+            fps: cfg.fps,
+            seed: hash64(cfg.seed ^ (cam as u64 + 1).wrapping_mul(0xA24B_AED4_963E_E407)),
+            background,
+            sky,
+            clouds,
+            cloud_stride,
+            cloud_speed,
+            noise,
+        })
+    }
+
     pub fn width(&self) -> usize {
         self.width
     }
@@ -278,6 +384,44 @@ mod tests {
         assert_eq!(a, b);
         assert!(r.render(11, &mut b, 320));
         assert_ne!(a, b);
+    }
+
+    #[test]
+    fn a_cached_renderer_renders_the_same_frames_and_a_damaged_cache_is_recomputed() {
+        let scene = small_scene();
+        let dir = std::env::temp_dir().join(format!("skywatch-sim-cache-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        let fresh = CameraRenderer::new(&scene, 1).unwrap();
+        let first = CameraRenderer::new_cached(&scene, 1, &dir).unwrap();
+        let second = CameraRenderer::new_cached(&scene, 1, &dir).unwrap();
+        let (w, h) = (fresh.width(), fresh.height());
+        let mut a = vec![0u8; w * h];
+        let mut b = vec![0u8; w * h];
+        for frame in [0u64, 17, 400] {
+            fresh.render(frame, &mut a, w);
+            second.render(frame, &mut b, w);
+            assert_eq!(a, b, "frame {frame}");
+            first.render(frame, &mut b, w);
+            assert_eq!(a, b, "frame {frame}");
+        }
+        // Damage the file: it is ignored and rewritten.
+        let file = std::fs::read_dir(&dir)
+            .unwrap()
+            .next()
+            .unwrap()
+            .unwrap()
+            .path();
+        let mut bytes = std::fs::read(&file).unwrap();
+        let n = bytes.len();
+        bytes[n - 10] ^= 0xFF;
+        std::fs::write(&file, &bytes).unwrap();
+        let again = CameraRenderer::new_cached(&scene, 1, &dir).unwrap();
+        again.render(17, &mut b, w);
+        fresh.render(17, &mut a, w);
+        assert_eq!(a, b);
+        std::fs::write(&file, b"short").unwrap();
+        assert!(CameraRenderer::new_cached(&scene, 1, &dir).is_some());
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]

@@ -1,0 +1,246 @@
+//! `classifier`: one. Blocks in a WaitSet on the snapshot event, drains every
+//! pending snapshot (validated against its header), classifies them in batches of
+//! at most `classifier.max_batch` with the ONNX model of `classifier.model`, and
+//! publishes one [`ClassResult`] per snapshot on `skywatch/<ns>/classes`.
+//!
+//! It is never on the frame path: trackers publish snapshots into a buffer that
+//! overwrites its oldest entry when this stage is slow or stopped, and they never
+//! wait for a class. A model or library that cannot be loaded ends the stage with
+//! exit code 3 (not restarted); the rest of the pipeline runs without classes.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::Result;
+use clap::Parser;
+use iceoryx2::prelude::*;
+use skywatch_classify::onnx::OnnxClassifier;
+use skywatch_contract::{
+    open_classes, open_event, open_snapshots, validate_snapshot, ClassResult, Ipc, Names,
+    MAX_SNAPSHOT_DIM,
+};
+use skywatch_runtime::{
+    create_node, die_with_parent, init_logging, mono_ns, repo_file, LatencyHistogram, RunDir,
+    StageArgs, StatsFile,
+};
+use tracing::{error, info, warn};
+
+#[derive(Debug, Parser)]
+#[command(about = "skywatch classifier stage: classifies track snapshots with an ONNX model")]
+struct Cli {
+    #[command(flatten)]
+    stage: StageArgs,
+}
+
+/// Exit code of a stage that cannot work with what it was given.
+const EXIT_UNUSABLE: i32 = 3;
+
+fn main() {
+    init_logging();
+    let cli = Cli::parse();
+    die_with_parent(cli.stage.parent_pid);
+    if let Err(e) = run(&cli) {
+        error!("classifier: {e:#}");
+        let unusable = e.downcast_ref::<skywatch_classify::ModelError>().is_some();
+        std::process::exit(if unusable { EXIT_UNUSABLE } else { 2 });
+    }
+}
+
+/// One pending snapshot, copied out of its sample (crops are small; the sample
+/// goes back to the tracker at once).
+struct Pending {
+    result: ClassResult,
+    width: u32,
+    height: u32,
+    pixels: Vec<u8>,
+}
+
+fn run(cli: &Cli) -> Result<()> {
+    let cfg = cli.stage.load_config()?;
+    let run_dir = RunDir::new(&cli.stage.run_dir);
+    let c = &cfg.classifier;
+    let resolve = |p: &str| repo_file(p).unwrap_or_else(|| PathBuf::from(p));
+    let (model, lib) = (resolve(&c.model), resolve(&c.onnxruntime));
+    if c.nice > 0 {
+        // SAFETY: setpriority on this process only; ONNX Runtime's threads,
+        // created later, inherit it.
+        let rc = unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, c.nice) };
+        if rc != 0 {
+            warn!("classifier: cannot set niceness {}", c.nice);
+        }
+    }
+    let t_load = mono_ns();
+    let mut cls = OnnxClassifier::load(&lib, &model, c.threads, c.max_batch)?;
+    info!(
+        "classifier: {} loaded in {} ms ({}x{}x{}, {} thread(s), batch {}): {}",
+        model.display(),
+        (mono_ns() - t_load) / 1_000_000,
+        cls.spec().width,
+        cls.spec().height,
+        cls.spec().channels,
+        c.threads,
+        cls.max_batch(),
+        cls.spec().description
+    );
+    let names = Names::new(&cli.stage.namespace)?;
+    let node = create_node(&format!("skywatch-{}-classifier", names.namespace()))?;
+    let snaps = open_snapshots(&node, &names)?;
+    let subscriber = snaps
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("classifier: snapshot subscriber: {e:?}"))?;
+    let snap_event = open_event(&node, &names.snapshots())?;
+    let listener = snap_event
+        .listener_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("classifier: listener: {e:?}"))?;
+    let classes = open_classes(&node, &names)?;
+    let publisher = classes
+        .publisher_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("classifier: class publisher: {e:?}"))?;
+    let class_event = open_event(&node, &names.classes())?;
+    let notifier = class_event
+        .notifier_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("classifier: notifier: {e:?}"))?;
+
+    let max_batch = cls.max_batch();
+    let side = MAX_SNAPSHOT_DIM as usize;
+    let mut pending: Vec<Pending> = (0..max_batch)
+        .map(|_| Pending {
+            result: ClassResult::default(),
+            width: 0,
+            height: 0,
+            pixels: vec![0u8; side * side],
+        })
+        .collect();
+    let mut probs = Vec::with_capacity(max_batch);
+    let mut st = Counters::default();
+    let mut infer_hist = LatencyHistogram::new("classifier");
+    let mut age_hist = LatencyHistogram::new("snapshot_to_class");
+    let mut stats = StatsFile::new("classifier", cli.stage.generation);
+    // The first stats file tells the launcher the model is loaded and the ports
+    // are up.
+    save(&st, &mut stats, &run_dir, &[&infer_hist, &age_hist]);
+
+    let waitset = WaitSetBuilder::new()
+        .create::<Ipc>()
+        .map_err(|e| anyhow::anyhow!("classifier: waitset: {e:?}"))?;
+    let guard = waitset
+        .attach_notification(&listener)
+        .map_err(|e| anyhow::anyhow!("classifier: attach: {e:?}"))?;
+    let tick = waitset
+        .attach_interval(Duration::from_millis(500))
+        .map_err(|e| anyhow::anyhow!("classifier: interval: {e:?}"))?;
+    let mut failure: Option<anyhow::Error> = None;
+    let on_event = |id: WaitSetAttachmentId<Ipc>| {
+        if id.has_event_from(&guard) {
+            let _ = listener.try_wait(|_| {});
+            loop {
+                // Fill one batch from what is pending.
+                let mut n = 0;
+                while n < max_batch {
+                    match subscriber.receive() {
+                        Ok(Some(sample)) => {
+                            let h = *sample.user_header();
+                            match validate_snapshot(&h, sample.payload()) {
+                                Ok(px) => {
+                                    let p = &mut pending[n];
+                                    p.pixels[..px.len()].copy_from_slice(px);
+                                    p.width = h.width;
+                                    p.height = h.height;
+                                    p.result = ClassResult {
+                                        camera: h.camera,
+                                        local_id: h.local_id,
+                                        sequence: h.sequence,
+                                        capture_mono_ns: h.capture_mono_ns,
+                                        ..ClassResult::default()
+                                    };
+                                    n += 1;
+                                }
+                                Err(e) => {
+                                    st.bad += 1;
+                                    warn!("classifier: snapshot rejected: {e}");
+                                }
+                            }
+                        }
+                        Ok(None) => break,
+                        Err(e) => {
+                            warn!("classifier: receive: {e:?}");
+                            break;
+                        }
+                    }
+                }
+                if n == 0 {
+                    break;
+                }
+                let t0 = mono_ns();
+                let batch = &pending[..n];
+                let crop = |i: usize| {
+                    let p = &batch[i];
+                    (
+                        &p.pixels[..(p.width * p.height) as usize],
+                        p.width,
+                        p.height,
+                    )
+                };
+                if let Err(e) = cls.classify_each(n, crop, &mut probs) {
+                    failure = Some(e.into());
+                    return CallbackProgression::Stop;
+                }
+                let per = (mono_ns() - t0) / n as u64;
+                st.batches += 1;
+                for (p, pr) in pending[..n].iter_mut().zip(&probs) {
+                    p.result.probs = *pr;
+                    p.result.inference_ns = per;
+                    infer_hist.record_ns(per);
+                    match publisher.send_copy(p.result) {
+                        Ok(_) => st.classified += 1,
+                        Err(e) => warn!("classifier: send: {e:?}"),
+                    }
+                    age_hist.record_ns(mono_ns().saturating_sub(p.result.capture_mono_ns));
+                }
+                let _ = notifier.notify();
+            }
+        }
+        if id.has_event_from(&tick) {
+            save(&st, &mut stats, &run_dir, &[&infer_hist, &age_hist]);
+        }
+        CallbackProgression::Continue
+    };
+    let result = waitset.wait_and_process(on_event);
+    save(&st, &mut stats, &run_dir, &[&infer_hist, &age_hist]);
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    if let Err(e) = result {
+        warn!("classifier: waitset ended: {e:?}");
+    }
+    info!(
+        "classifier: {} snapshots classified in {} batches, {} rejected",
+        st.classified, st.batches, st.bad
+    );
+    Ok(())
+}
+
+#[derive(Default)]
+struct Counters {
+    classified: u64,
+    batches: u64,
+    bad: u64,
+}
+
+fn save(st: &Counters, stats: &mut StatsFile, run_dir: &RunDir, hists: &[&LatencyHistogram]) {
+    stats.set("snapshots_classified", st.classified);
+    stats.set("batches", st.batches);
+    stats.set("bad_snapshots", st.bad);
+    if let Err(e) = stats.save(&run_dir.stats_dir()) {
+        warn!("classifier: cannot write stats: {e}");
+    }
+    for h in hists {
+        if let Err(e) = h.save(&run_dir.hist_dir(), "classifier") {
+            warn!("classifier: cannot write histogram: {e}");
+        }
+    }
+}

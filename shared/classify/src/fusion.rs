@@ -1,0 +1,210 @@
+//! Fusion of class probabilities: per track over its snapshots, per global track
+//! over its cameras, and the rule that raises an alert.
+
+use serde::{Deserialize, Serialize};
+use skywatch_contract::{ObjectClass, NUM_CLASSES};
+
+/// The fused class of a track: the running mean of its snapshots' probabilities
+/// (the last `MEMORY` snapshots weigh most, so a track whose look changes — a
+/// bird turning, a cloud edge becoming a drone — is not held by its past forever).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct ClassBelief {
+    pub probs: [f32; NUM_CLASSES],
+    pub votes: u32,
+}
+
+impl ClassBelief {
+    /// Snapshots over which the mean runs before it becomes exponential.
+    pub const MEMORY: u32 = 20;
+
+    pub fn new(probs: [f32; NUM_CLASSES], votes: u32) -> Self {
+        Self { probs, votes }
+    }
+
+    /// Adds one snapshot's probabilities (ignored unless finite, non-negative and
+    /// summing to about 1).
+    pub fn add(&mut self, p: &[f32; NUM_CLASSES]) {
+        let sum: f32 = p.iter().sum();
+        if p.iter().any(|v| !v.is_finite() || *v < 0.0) || (sum - 1.0).abs() > 0.01 {
+            return;
+        }
+        self.votes = self.votes.saturating_add(1);
+        let k = self.votes.min(Self::MEMORY) as f32;
+        for (q, v) in self.probs.iter_mut().zip(p) {
+            *q += (v / sum - *q) / k;
+        }
+    }
+
+    /// The most probable class and its probability; `None` before any snapshot.
+    pub fn best(&self) -> Option<(ObjectClass, f32)> {
+        if self.votes == 0 {
+            return None;
+        }
+        let (i, p) = self
+            .probs
+            .iter()
+            .enumerate()
+            .max_by(|a, b| a.1.total_cmp(b.1))?;
+        Some((ObjectClass::from_index(i)?, *p))
+    }
+
+    /// Whether the best class reaches `min_prob` over at least `min_votes` snapshots.
+    pub fn is_certain(&self, min_prob: f32, min_votes: u32) -> bool {
+        self.votes >= min_votes && self.best().is_some_and(|(_, p)| p >= min_prob)
+    }
+
+    /// Fusion of several tracks of one object (one per camera): the mean of their
+    /// probabilities weighted by their number of snapshots.
+    pub fn merge(beliefs: impl IntoIterator<Item = ClassBelief>) -> ClassBelief {
+        let mut out = ClassBelief::default();
+        let mut weight = 0.0f32;
+        for b in beliefs {
+            if b.votes == 0 {
+                continue;
+            }
+            let w = b.votes.min(Self::MEMORY) as f32;
+            for (o, p) in out.probs.iter_mut().zip(&b.probs) {
+                *o += w * p;
+            }
+            weight += w;
+            out.votes = out.votes.saturating_add(b.votes);
+        }
+        if weight > 0.0 {
+            for o in &mut out.probs {
+                *o /= weight;
+            }
+        }
+        out
+    }
+}
+
+/// The class of a MOTChallenge class column as the Halmstad labels and the
+/// synthetic scene write it: 1 airplane, 2 bird, 3 drone, 4 helicopter (airplane
+/// and helicopter are both aircraft).
+pub fn class_of_mot(class: i64) -> Option<ObjectClass> {
+    match class {
+        1 | 4 => Some(ObjectClass::Aircraft),
+        2 => Some(ObjectClass::Bird),
+        3 => Some(ObjectClass::Drone),
+        _ => None,
+    }
+}
+
+/// When a global track raises an alert (`[alerts]` of the pipeline config).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AlertRule {
+    /// Class that alerts (`aircraft`, `drone`, `bird` or `cloud`).
+    pub class: String,
+    /// Fused probability the class must reach.
+    pub min_prob: f32,
+    /// Snapshots (over all cameras) the fused class must rest on.
+    pub min_votes: u32,
+}
+
+impl Default for AlertRule {
+    fn default() -> Self {
+        Self {
+            class: "drone".into(),
+            min_prob: 0.8,
+            min_votes: 3,
+        }
+    }
+}
+
+impl AlertRule {
+    /// Checks the values; the error names the key.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        if self.target().is_none() {
+            return Err((
+                "alerts.class".into(),
+                format!(
+                    "'{}' is not a class (aircraft, drone, bird, cloud)",
+                    self.class
+                ),
+            ));
+        }
+        if !(self.min_prob.is_finite() && self.min_prob > 0.0 && self.min_prob <= 1.0) {
+            return Err(("alerts.min_prob".into(), "must be in (0, 1]".into()));
+        }
+        if self.min_votes == 0 {
+            return Err(("alerts.min_votes".into(), "must be >= 1".into()));
+        }
+        Ok(())
+    }
+
+    fn target(&self) -> Option<ObjectClass> {
+        ObjectClass::ALL
+            .into_iter()
+            .find(|c| c.name() == self.class)
+    }
+
+    /// Whether a fused class is a confident member of the alerting class.
+    pub fn fires(&self, b: &ClassBelief) -> bool {
+        match (self.target(), b.best()) {
+            (Some(t), Some((c, p))) => c == t && p >= self.min_prob && b.votes >= self.min_votes,
+            _ => false,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn fusion_is_the_mean_of_the_snapshots_and_ignores_bad_ones() {
+        let mut b = ClassBelief::default();
+        assert_eq!(b.best(), None);
+        b.add(&[0.0, 1.0, 0.0, 0.0]);
+        b.add(&[0.0, 0.5, 0.5, 0.0]);
+        b.add(&[f32::NAN, 0.0, 0.0, 1.0]);
+        b.add(&[0.3, 0.3, 0.3, 0.3]);
+        assert_eq!(b.votes, 2);
+        assert!((b.probs[1] - 0.75).abs() < 1e-6 && (b.probs[2] - 0.25).abs() < 1e-6);
+        assert_eq!(b.best().unwrap().0, ObjectClass::Drone);
+        assert!(!b.is_certain(0.8, 2));
+        assert!(b.is_certain(0.7, 2));
+        assert!(!b.is_certain(0.7, 3));
+    }
+
+    #[test]
+    fn an_old_belief_gives_way_to_a_changed_look_within_its_memory() {
+        let mut b = ClassBelief::default();
+        for _ in 0..200 {
+            b.add(&[0.0, 0.0, 1.0, 0.0]);
+        }
+        for _ in 0..ClassBelief::MEMORY {
+            b.add(&[0.0, 1.0, 0.0, 0.0]);
+        }
+        assert_eq!(b.best().unwrap().0, ObjectClass::Drone);
+    }
+
+    #[test]
+    fn cameras_are_fused_by_their_number_of_snapshots() {
+        let a = ClassBelief::new([0.0, 1.0, 0.0, 0.0], 3);
+        let b = ClassBelief::new([0.0, 0.0, 1.0, 0.0], 1);
+        let none = ClassBelief::default();
+        let m = ClassBelief::merge([a, b, none]);
+        assert_eq!(m.votes, 4);
+        assert!((m.probs[1] - 0.75).abs() < 1e-6);
+        assert!((m.probs.iter().sum::<f32>() - 1.0).abs() < 1e-6);
+        assert_eq!(ClassBelief::merge([none]), ClassBelief::default());
+    }
+
+    #[test]
+    fn an_alert_needs_the_class_the_probability_and_the_votes() {
+        let rule = AlertRule::default();
+        assert!(rule.validate().is_ok());
+        assert!(rule.fires(&ClassBelief::new([0.05, 0.9, 0.05, 0.0], 3)));
+        assert!(!rule.fires(&ClassBelief::new([0.05, 0.9, 0.05, 0.0], 2)));
+        assert!(!rule.fires(&ClassBelief::new([0.25, 0.7, 0.05, 0.0], 9)));
+        assert!(!rule.fires(&ClassBelief::new([0.0, 0.0, 1.0, 0.0], 9)));
+        let bad = AlertRule {
+            class: "ufo".into(),
+            ..AlertRule::default()
+        };
+        assert_eq!(bad.validate().unwrap_err().0, "alerts.class");
+        assert!(!bad.fires(&ClassBelief::new([0.0, 1.0, 0.0, 0.0], 9)));
+    }
+}

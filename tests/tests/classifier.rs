@@ -1,0 +1,239 @@
+//! The classifier's model contract through ONNX Runtime (the library the set-up
+//! installs), and the classifier stage in a running pipeline.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use skywatch_classify::onnx::{OnnxClassifier, DEFAULT_LIBRARY};
+use skywatch_classify::ModelError;
+use skywatch_e2e::*;
+
+fn lib() -> PathBuf {
+    let p = repo_root().join(DEFAULT_LIBRARY);
+    assert!(
+        p.is_file(),
+        "{} missing: `launch/skywatch setup` installs it",
+        p.display()
+    );
+    p
+}
+
+fn model(name: &str) -> PathBuf {
+    repo_root().join("tests/corpus/models").join(name)
+}
+
+fn softmax(z: &[f32]) -> Vec<f32> {
+    let m = z.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+    let e: Vec<f32> = z.iter().map(|v| (v - m).exp()).collect();
+    let s: f32 = e.iter().sum();
+    e.iter().map(|v| v / s).collect()
+}
+
+#[test]
+fn a_model_of_another_size_layout_channel_count_and_class_order_is_used_as_its_metadata_says() {
+    let mut c = OnnxClassifier::load(&lib(), &model("mean_nhwc_rgb.onnx"), 1, 4).unwrap();
+    assert_eq!(
+        (c.spec().width, c.spec().height, c.spec().channels),
+        (32, 24, 3)
+    );
+    // A constant crop: every input value of channel k is (v/255 - mean_k)/std_k.
+    let v = 200u8;
+    let crop = vec![v; 10 * 7];
+    let x = v as f32 / 255.0;
+    let chans = [(x - 0.5) / 0.5, (x - 0.25) / 0.25, x];
+    let m = chans.iter().sum::<f32>() / 3.0;
+    // Output order of the model: bird, aircraft, drone, cloud.
+    let p = softmax(&[m, -m, 2.0 * m, 0.0]);
+    let want = [p[1], p[2], p[0], p[3]]; // aircraft, drone, bird, cloud
+    let mut out = Vec::new();
+    c.classify(&[(&crop, 10, 7), (&crop, 10, 7)], &mut out)
+        .unwrap();
+    assert_eq!(out.len(), 2);
+    for k in 0..4 {
+        assert!(
+            (out[0][k] - want[k]).abs() < 1e-4,
+            "{:?} vs {want:?}",
+            out[0]
+        );
+    }
+    // A crop smaller than its stated size is an error, not a panic.
+    let err = c.classify(&[(&crop[..5], 10, 7)], &mut out).unwrap_err();
+    assert!(matches!(err, ModelError::Inference { .. }), "{err}");
+}
+
+#[test]
+fn a_model_that_outputs_logits_gets_them_turned_into_probabilities() {
+    let mut c = OnnxClassifier::load(&lib(), &model("mean_nchw_gray_logits.onnx"), 1, 8).unwrap();
+    let crop: Vec<u8> = (0..40 * 40).map(|i| (i % 256) as u8).collect();
+    let mut out = Vec::new();
+    // More crops than one batch: split into batches of 8.
+    let crops: Vec<(&[u8], u32, u32)> = (0..11).map(|_| (&crop[..], 40u32, 40u32)).collect();
+    c.classify(&crops, &mut out).unwrap();
+    assert_eq!(out.len(), 11);
+    // Reference: the model's input is the bilinear 16x16 resize of the crop / 255.
+    let spec = c.spec().clone();
+    let mut input = vec![0.0f32; spec.input_len()];
+    assert!(skywatch_classify::preprocess(
+        &crop, 40, 40, &spec, &mut input
+    ));
+    let m = input.iter().sum::<f32>() / input.len() as f32;
+    let want = softmax(&[m, 0.0, 0.0, -m]);
+    for k in 0..4 {
+        assert!(
+            (out[10][k] - want[k]).abs() < 1e-4,
+            "{:?} vs {want:?}",
+            out[10]
+        );
+    }
+    assert!((out[0].iter().sum::<f32>() - 1.0).abs() < 1e-5);
+}
+
+#[test]
+fn a_model_without_its_contract_or_whose_graph_disagrees_or_a_missing_file_is_refused_clearly() {
+    let e = OnnxClassifier::load(&lib(), &model("no_metadata.onnx"), 1, 1)
+        .err()
+        .unwrap();
+    assert!(e.to_string().contains("skywatch.input"), "{e}");
+    let e = OnnxClassifier::load(&lib(), &model("wrong_size.onnx"), 1, 1)
+        .err()
+        .unwrap();
+    assert!(e.to_string().contains("graph input"), "{e}");
+    let e = OnnxClassifier::load(&lib(), &model("nope.onnx"), 1, 1)
+        .err()
+        .unwrap();
+    assert!(matches!(e, ModelError::ModelMissing(_)), "{e}");
+    let e = OnnxClassifier::load(
+        &repo_root().join("no/such/libonnxruntime.so"),
+        &model("mean_nhwc_rgb.onnx"),
+        1,
+        1,
+    )
+    .err()
+    .unwrap();
+    assert!(matches!(e, ModelError::LibraryMissing { .. }), "{e}");
+    assert!(e.to_string().contains("launch/skywatch setup"), "{e}");
+}
+
+#[test]
+fn the_shipped_model_loads_with_its_contract_and_gives_probabilities() {
+    let path = repo_root().join("processes/classifier/model/skywatch-cls.onnx");
+    let mut c = OnnxClassifier::load(&lib(), &path, 1, 8).unwrap();
+    let s = c.spec().clone();
+    assert_eq!(s.classes.len(), 4);
+    assert!(std::fs::metadata(&path).unwrap().len() <= 20_000_000);
+    // A dark blob on a bright sky.
+    let mut crop = vec![180u8; 48 * 48];
+    for y in 20..28 {
+        for x in 18..30 {
+            crop[y * 48 + x] = 40;
+        }
+    }
+    let mut out = Vec::new();
+    c.classify(&[(&crop, 48, 48)], &mut out).unwrap();
+    assert!(
+        (out[0].iter().sum::<f32>() - 1.0).abs() < 1e-4,
+        "{:?}",
+        out[0]
+    );
+}
+
+#[test]
+fn the_demo_pipeline_classifies_snapshots_and_reports_the_fused_classes() {
+    let _g = serial();
+    let dir = temp_dir("classifier-run");
+    let runs = dir.join("runs");
+    let extra = "[snapshots]\nmin_hits = 3\ninterval_s = 0.3\n";
+    let cfg = write_config(&dir, &synthetic_config("classify", 12, 2, &runs, extra));
+    let (run_dir, s) = finished_run(run_launcher(&["run", cfg.to_str().unwrap()]), &runs);
+    let c = &s["classification"];
+    let sent = c["snapshots_sent"].as_u64().unwrap();
+    let classified = c["snapshots_classified"].as_u64().unwrap();
+    assert!(sent > 10, "{c}");
+    // Nothing waits for the classifier; it keeps up with a few snapshots a second.
+    assert!(classified * 10 >= sent * 8, "{c}");
+    assert!(
+        s["latency_ms"]["classifier"]["count"].as_u64().unwrap() > 0,
+        "{s}"
+    );
+    // Fused classes reach the trackers' batches, the matcher and the monitor.
+    let classes: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("classes.json")).unwrap())
+            .unwrap();
+    let local = classes["local"].as_array().unwrap();
+    assert!(!local.is_empty(), "{classes}");
+    for l in local {
+        let sum: f64 = l["probs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| p.as_f64().unwrap())
+            .sum();
+        assert!((sum - 1.0).abs() < 0.01, "{l}");
+        assert!(l["votes"].as_u64().unwrap() >= 1);
+    }
+    assert!(
+        !classes["global"].as_array().unwrap().is_empty(),
+        "{classes}"
+    );
+    assert_eq!(s["stale_nodes_after"].as_u64(), Some(0));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_pipeline_whose_model_is_missing_runs_on_without_classes_and_says_why() {
+    let _g = serial();
+    let dir = temp_dir("classifier-missing");
+    let runs = dir.join("runs");
+    let extra = "[classifier]\nmodel = \"/nonexistent/model.onnx\"\n";
+    let cfg = write_config(&dir, &synthetic_config("nomodel", 5, 1, &runs, extra));
+    let (run_dir, s) = finished_run(run_launcher(&["run", cfg.to_str().unwrap()]), &runs);
+    let p = s["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == "classifier")
+        .unwrap()
+        .clone();
+    assert_eq!(p["restarts"].as_u64(), Some(0), "{p}");
+    assert!(p["failed"].as_str().unwrap().contains("model"), "{p}");
+    let log = std::fs::read_to_string(run_dir.join("logs/classifier.log")).unwrap();
+    assert!(
+        log.contains("/nonexistent/model.onnx: no such model file"),
+        "{log}"
+    );
+    // Tracking went on.
+    assert!(
+        s["cameras"][0]["frames_processed"].as_u64().unwrap() > 60,
+        "{s}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_stopped_classifier_never_holds_up_tracking() {
+    let _g = serial();
+    let dir = temp_dir("classifier-stopped");
+    let runs = dir.join("runs");
+    let extra = "[snapshots]\nmin_hits = 3\ninterval_s = 0.2\n";
+    let cfg = write_config(&dir, &synthetic_config("clsstop", 12, 2, &runs, extra));
+    let child = spawn_launcher(&["run", cfg.to_str().unwrap()]);
+    let run_dir = find_run_dir(&runs, Duration::from_secs(10)).expect("run folder");
+    let pid = stage_pid(&run_dir, "classifier", Duration::from_secs(10)).expect("classifier runs");
+    std::thread::sleep(Duration::from_secs(3));
+    // Hung: trackers keep publishing snapshots into a buffer nobody drains.
+    kill(pid, libc::SIGSTOP);
+    std::thread::sleep(Duration::from_secs(4));
+    kill(pid, libc::SIGCONT);
+    let (_, s) = finished_run(child.wait_with_output().unwrap(), &runs);
+    for cam in s["cameras"].as_array().unwrap() {
+        let published = cam["frames_published"].as_u64().unwrap();
+        let processed = cam["frames_processed"].as_u64().unwrap();
+        assert!(published > 250, "{cam}");
+        assert!(processed + 5 >= published, "tracking fell behind: {cam}");
+        assert!(cam["frames_dropped"].as_u64().unwrap() <= 5, "{cam}");
+    }
+    // The watchdog replaced the hung classifier, and classes flowed again.
+    let c = &s["classification"];
+    assert!(c["snapshots_classified"].as_u64().unwrap() > 0, "{c}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
