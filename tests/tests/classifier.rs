@@ -155,13 +155,16 @@ fn the_demo_pipeline_classifies_snapshots_and_reports_the_fused_classes() {
         s["latency_ms"]["classifier"]["count"].as_u64().unwrap() > 0,
         "{s}"
     );
-    // Fused classes reach the trackers' batches, the matcher and the monitor.
-    let classes: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run_dir.join("classes.json")).unwrap())
-            .unwrap();
-    let local = classes["local"].as_array().unwrap();
-    assert!(!local.is_empty(), "{classes}");
-    for l in local {
+    // Fused classes reach the trackers' batches, the matcher and the monitor,
+    // which writes every ended track's final class as a JSON line.
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(run_dir.join("classes.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("every line is JSON"))
+        .collect();
+    let local: Vec<&serde_json::Value> = lines.iter().filter(|v| v["local_id"].is_u64()).collect();
+    assert!(!local.is_empty(), "{lines:?}");
+    for l in &local {
         let sum: f64 = l["probs"]
             .as_array()
             .unwrap()
@@ -171,10 +174,8 @@ fn the_demo_pipeline_classifies_snapshots_and_reports_the_fused_classes() {
         assert!((sum - 1.0).abs() < 0.01, "{l}");
         assert!(l["votes"].as_u64().unwrap() >= 1);
     }
-    assert!(
-        !classes["global"].as_array().unwrap().is_empty(),
-        "{classes}"
-    );
+    assert!(lines.iter().any(|v| v["global_id"].is_u64()), "{lines:?}");
+    assert!(!c["global_tracks"].as_array().unwrap().is_empty(), "{c}");
     assert_eq!(s["stale_nodes_after"].as_u64(), Some(0));
     let _ = std::fs::remove_dir_all(&dir);
 }

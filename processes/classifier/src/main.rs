@@ -71,8 +71,9 @@ fn run(cli: &Cli) -> Result<()> {
     }
     let t_load = mono_ns();
     let mut cls = OnnxClassifier::load(&lib, &model, c.threads, c.max_batch)?;
+    cls.warm_up()?;
     info!(
-        "classifier: {} loaded in {} ms ({}x{}x{}, {} thread(s), batch {}): {}",
+        "classifier: {} loaded and warmed up in {} ms ({}x{}x{}, {} thread(s), batch {}): {}",
         model.display(),
         (mono_ns() - t_load) / 1_000_000,
         cls.spec().width,

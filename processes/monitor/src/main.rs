@@ -7,7 +7,9 @@
 //! It also raises alerts: when a global track (or, in a one-camera pipeline, a
 //! local track) becomes a confident member of the `[alerts]` class, one `alert`
 //! line goes into the event log. The fused class of every track is kept in
-//! `classes.json` (rewritten every second).
+//! `classes.json` (the live tracks, rewritten every second); a track that has not
+//! been seen for `TRACK_GONE_NS` is appended to `classes.jsonl` and forgotten, so
+//! the monitor's memory stays bounded however long it runs.
 //!
 //! Files are opened in append mode and flushed every second and at exit, so a
 //! restarted monitor continues them and a crash loses at most one second.
@@ -90,7 +92,7 @@ fn run(cli: &Cli) -> Result<()> {
             .collect::<Result<_>>()?,
         events: open_append(&run_dir.events())?,
         age: LatencyHistogram::new("capture_to_monitor"),
-        seen: HashSet::new(),
+        seen: HashMap::new(),
         batches: HashMap::new(),
         lines: 0,
         bad: 0,
@@ -103,6 +105,7 @@ fn run(cli: &Cli) -> Result<()> {
         local_class: HashMap::new(),
         global_class: HashMap::new(),
         classes_path: run_dir.root.join("classes.json"),
+        ended: open_append(&run_dir.root.join("classes.jsonl"))?,
     };
     writeln!(
         out.events,
@@ -167,6 +170,8 @@ fn run(cli: &Cli) -> Result<()> {
         "{{\"wall_ns\":{},\"event\":\"monitor_stopped\"}}",
         wall_ns()
     )?;
+    // Every track's final class goes to classes.jsonl.
+    out.save_classes(true);
     out.checkpoint(&mut stats, &run_dir);
     if let Some(e) = io_error {
         return Err(e).context("monitor: writing outputs");
@@ -194,15 +199,47 @@ fn class_row(b: &ClassBelief) -> serde_json::Value {
 }
 
 impl Outputs {
-    /// Writes the fused classes (atomically) and keeps the tables bounded.
-    fn save_classes(&mut self) {
+    /// Moves ended tracks to `classes.jsonl`, forgets them, and writes the live
+    /// ones to `classes.json` (atomically).
+    fn save_classes(&mut self, all_ended: bool) {
         let now = mono_ns();
-        let keep = |t: u64| now.saturating_sub(t) < CLASS_TABLE_KEEP_NS;
-        if self.local_class.len() > CLASS_TABLE_MAX {
-            self.local_class.retain(|_, (_, t)| keep(*t));
+        let gone = |t: u64| all_ended || now.saturating_sub(t) > TRACK_GONE_NS;
+        let mut lines: Vec<serde_json::Value> = Vec::new();
+        self.local_class.retain(|(c, id), (b, t)| {
+            if !gone(*t) {
+                return true;
+            }
+            let mut v = class_row(b);
+            v["camera"] = (*c).into();
+            v["local_id"] = (*id).into();
+            lines.push(v);
+            false
+        });
+        self.global_class.retain(|g, (b, n, t)| {
+            if !gone(*t) {
+                return true;
+            }
+            let mut v = class_row(b);
+            v["global_id"] = (*g).into();
+            v["cameras"] = (*n).into();
+            lines.push(v);
+            false
+        });
+        for v in &lines {
+            if let Err(e) = writeln!(self.ended, "{v}") {
+                warn!("monitor: classes.jsonl: {e}");
+            }
         }
-        if self.global_class.len() > CLASS_TABLE_MAX {
-            self.global_class.retain(|_, (_, _, t)| keep(*t));
+        let _ = self.ended.flush();
+        let before = self.seen.len();
+        self.seen.retain(|_, t| !gone(*t));
+        if self.seen.len() != before {
+            let seen = &self.seen;
+            self.gid.retain(|k, _| seen.contains_key(k));
+            self.alerted_local.retain(|k| seen.contains_key(k));
+            let live: HashSet<u64> = self.gid.values().copied().collect();
+            self.alerted_global.retain(|g| live.contains(g));
+            self.gids_seen.retain(|g| live.contains(g));
         }
         let mut local: Vec<serde_json::Value> = self
             .local_class
@@ -267,7 +304,8 @@ struct Outputs {
     gids_seen: HashSet<u64>,
     events: BufWriter<File>,
     age: LatencyHistogram,
-    seen: HashSet<(u32, u64)>,
+    /// Capture time each confirmed local track was last written at.
+    seen: HashMap<(u32, u64), u64>,
     batches: HashMap<u32, u64>,
     lines: u64,
     bad: u64,
@@ -284,12 +322,13 @@ struct Outputs {
     /// Newest fused class and number of cameras of each global track.
     global_class: HashMap<u64, (ClassBelief, u32, u64)>,
     classes_path: std::path::PathBuf,
+    /// Final classes of tracks that ended (JSON lines).
+    ended: BufWriter<File>,
 }
 
-/// Entries of the class tables older than this are forgotten once a table holds
-/// more than `CLASS_TABLE_MAX` (a months-long run stays bounded).
-const CLASS_TABLE_MAX: usize = 4096;
-const CLASS_TABLE_KEEP_NS: u64 = 120_000_000_000;
+/// A track not seen for this long has ended: its class goes to `classes.jsonl`
+/// and the monitor forgets it (ids, class, alert state).
+const TRACK_GONE_NS: u64 = 10_000_000_000;
 
 impl Outputs {
     /// Writes every pending batch of camera slot `k`.
@@ -379,7 +418,11 @@ impl Outputs {
                         ),
                     )?;
                 }
-                if self.seen.insert((camera, t.local_id)) {
+                if self
+                    .seen
+                    .insert((camera, t.local_id), batch.capture_mono_ns)
+                    .is_none()
+                {
                     put_line(&mut self.events, &mut self.line, format_args!("{{\"wall_ns\":{},\"event\":\"track_confirmed\",\"camera\":{},\"local_id\":{},\"frame\":{},\"x\":{:.1},\"y\":{:.1}}}",
                         batch.wall_ns,
                         camera,
@@ -464,7 +507,7 @@ impl Outputs {
         if let Err(e) = self.events.flush() {
             warn!("monitor: flushing events: {e}");
         }
-        self.save_classes();
+        self.save_classes(false);
         stats.set("alerts", self.alerts);
         stats.set("result_lines", self.lines);
         stats.set("bad_batches", self.bad);

@@ -124,6 +124,41 @@ pub struct ClassificationSummary {
     pub note: String,
 }
 
+/// The fused classes of a run: every track's last line in `classes.jsonl` (ended
+/// tracks), then the live ones of `classes.json`, as `{"local": [...], "global": [...]}`.
+fn read_classes(root: &Path) -> serde_json::Value {
+    let mut local: BTreeMap<(u64, u64), serde_json::Value> = BTreeMap::new();
+    let mut global: BTreeMap<u64, serde_json::Value> = BTreeMap::new();
+    let mut take = |v: serde_json::Value| {
+        if let (Some(c), Some(id)) = (v["camera"].as_u64(), v["local_id"].as_u64()) {
+            local.insert((c, id), v);
+        } else if let Some(g) = v["global_id"].as_u64() {
+            global.insert(g, v);
+        }
+    };
+    if let Ok(text) = std::fs::read_to_string(root.join("classes.jsonl")) {
+        for line in text.lines() {
+            if let Ok(v) = serde_json::from_str::<serde_json::Value>(line) {
+                take(v);
+            }
+        }
+    }
+    if let Some(live) = std::fs::read_to_string(root.join("classes.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+    {
+        for key in ["local", "global"] {
+            for v in live[key].as_array().cloned().unwrap_or_default() {
+                take(v);
+            }
+        }
+    }
+    serde_json::json!({
+        "local": local.into_values().collect::<Vec<_>>(),
+        "global": global.into_values().collect::<Vec<_>>(),
+    })
+}
+
 /// For each result id, the ground-truth id it overlaps (IoU ≥ 0.5) most often.
 fn majority_truth(gt: &[MotRow], res: &[MotRow]) -> HashMap<u64, u64> {
     let mut by_frame: HashMap<u64, Vec<&MotRow>> = HashMap::new();
@@ -245,10 +280,7 @@ pub fn summarise(cfg: &PipelineConfig, run_dir: &RunDir, outcome: &RunOutcome) -
     let mut mct_res: Vec<MotRow> = Vec::new();
     let mut mct_cams = 0usize;
     let global_dir = run_dir.root.join("mot_global");
-    let classes: serde_json::Value = std::fs::read_to_string(run_dir.root.join("classes.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok())
-        .unwrap_or(serde_json::Value::Null);
+    let classes = read_classes(&run_dir.root);
     let mut class_checked = 0u64;
     let mut class_right = 0u64;
     for cam in cfg.cameras() {

@@ -151,6 +151,19 @@ impl OnnxClassifier {
         })
     }
 
+    /// Runs one largest batch and one single crop, so ONNX Runtime allocates its
+    /// buffers for every batch size now, not on the first busy moment (the
+    /// resident size stays flat afterwards).
+    pub fn warm_up(&mut self) -> Result<(), ModelError> {
+        let side = self.spec.width.max(self.spec.height);
+        let crop = vec![128u8; (side * side) as usize];
+        let mut out = Vec::with_capacity(self.max_batch);
+        for n in [self.max_batch, 1] {
+            self.classify_each(n, |_| (&crop[..], side, side), &mut out)?;
+        }
+        Ok(())
+    }
+
     pub fn spec(&self) -> &ModelSpec {
         &self.spec
     }
