@@ -426,11 +426,7 @@ pub fn summarise(cfg: &PipelineConfig, run_dir: &RunDir, outcome: &RunOutcome) -
         ClassificationSummary {
             snapshots_sent: trk,
             snapshots_classified: sum_key(&cls, "snapshots_classified"),
-            alerts: mon
-                .iter()
-                .filter_map(|v| v["alerts"].as_u64())
-                .max()
-                .unwrap_or(0),
+            alerts: sum_key(&mon, "alerts"),
             tracks_vs_truth: (class_checked > 0).then_some(class_checked),
             class_accuracy_vs_truth: (class_checked > 0)
                 .then(|| class_right as f64 / class_checked as f64),
