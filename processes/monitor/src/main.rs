@@ -198,6 +198,22 @@ fn class_row(b: &ClassBelief) -> serde_json::Value {
     })
 }
 
+/// Row of a local track (camera, local id).
+fn local_row(camera: u32, local_id: u64, b: &ClassBelief) -> serde_json::Value {
+    let mut v = class_row(b);
+    v["camera"] = camera.into();
+    v["local_id"] = local_id.into();
+    v
+}
+
+/// Row of a global track (global id, number of cameras).
+fn global_row(global_id: u64, cameras: u32, b: &ClassBelief) -> serde_json::Value {
+    let mut v = class_row(b);
+    v["global_id"] = global_id.into();
+    v["cameras"] = cameras.into();
+    v
+}
+
 impl Outputs {
     /// Moves ended tracks to `classes.jsonl`, forgets them, and writes the live
     /// ones to `classes.json` (atomically).
@@ -209,20 +225,14 @@ impl Outputs {
             if !gone(*t) {
                 return true;
             }
-            let mut v = class_row(b);
-            v["camera"] = (*c).into();
-            v["local_id"] = (*id).into();
-            lines.push(v);
+            lines.push(local_row(*c, *id, b));
             false
         });
         self.global_class.retain(|g, (b, n, t)| {
             if !gone(*t) {
                 return true;
             }
-            let mut v = class_row(b);
-            v["global_id"] = (*g).into();
-            v["cameras"] = (*n).into();
-            lines.push(v);
+            lines.push(global_row(*g, *n, b));
             false
         });
         for v in &lines {
@@ -244,23 +254,13 @@ impl Outputs {
         let mut local: Vec<serde_json::Value> = self
             .local_class
             .iter()
-            .map(|((c, id), (b, _))| {
-                let mut v = class_row(b);
-                v["camera"] = (*c).into();
-                v["local_id"] = (*id).into();
-                v
-            })
+            .map(|((c, id), (b, _))| local_row(*c, *id, b))
             .collect();
         local.sort_by_key(|v| (v["camera"].as_u64(), v["local_id"].as_u64()));
         let mut global: Vec<serde_json::Value> = self
             .global_class
             .iter()
-            .map(|(g, (b, n, _))| {
-                let mut v = class_row(b);
-                v["global_id"] = (*g).into();
-                v["cameras"] = (*n).into();
-                v
-            })
+            .map(|(g, (b, n, _))| global_row(*g, *n, b))
             .collect();
         global.sort_by_key(|v| v["global_id"].as_u64());
         let doc = serde_json::json!({

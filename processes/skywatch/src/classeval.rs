@@ -197,6 +197,19 @@ fn video_crops(
     Ok(())
 }
 
+/// A progress bar of `len` steps (hidden when `quiet`: JSON output).
+fn progress(len: usize, template: &str, quiet: bool) -> ProgressBar {
+    let bar = if quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(len as u64)
+    };
+    bar.set_style(
+        ProgressStyle::with_template(template).unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar
+}
+
 /// The crops of every video of the split, with a progress bar.
 pub fn extract(
     cfg: &PipelineConfig,
@@ -206,14 +219,10 @@ pub fn extract(
     quiet: bool,
 ) -> Result<Vec<Crop>> {
     let list = videos(videos_dir, gt_dir, s)?;
-    let bar = if quiet {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(list.len() as u64)
-    };
-    bar.set_style(
-        ProgressStyle::with_template("{bar:30} {pos}/{len} videos {msg} [{elapsed}]")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    let bar = progress(
+        list.len(),
+        "{bar:30} {pos}/{len} videos {msg} [{elapsed}]",
+        quiet,
     );
     let mut out = Vec::new();
     for (stem, video, gt) in &list {
@@ -389,15 +398,7 @@ pub fn report(truth: &[ObjectClass], pred: &[ObjectClass], per_crop_ns: &mut [u6
 /// Classifies every crop one at a time (the per-snapshot latency of the stage
 /// at batch 1) and reports.
 pub fn classify_all(cls: &mut OnnxClassifier, crops: &[Crop], quiet: bool) -> Result<ClassReport> {
-    let bar = if quiet {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(crops.len() as u64)
-    };
-    bar.set_style(
-        ProgressStyle::with_template("{bar:30} {pos}/{len} crops [{elapsed}]")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
+    let bar = progress(crops.len(), "{bar:30} {pos}/{len} crops [{elapsed}]", quiet);
     let mut probs = Vec::with_capacity(1);
     let mut pred = Vec::with_capacity(crops.len());
     let mut ns = Vec::with_capacity(crops.len());

@@ -50,6 +50,13 @@ fn environment(lib: &Path) -> Result<&'static Environment, ModelError> {
     }
 }
 
+fn inference_error(model: &str, reason: impl std::fmt::Display) -> ModelError {
+    ModelError::Inference {
+        model: model.to_string(),
+        reason: reason.to_string(),
+    }
+}
+
 /// A loaded model with its contract and its input buffer.
 pub struct OnnxClassifier {
     session: Session,
@@ -198,10 +205,10 @@ impl OnnxClassifier {
             for i in 0..n {
                 let (px, w, h) = crop(first + i);
                 if !preprocess(px, w, h, &self.spec, &mut self.input[i * len..][..len]) {
-                    return Err(ModelError::Inference {
-                        model: self.name.clone(),
-                        reason: format!("crop {w}x{h} with {} bytes", px.len()),
-                    });
+                    return Err(inference_error(
+                        &self.name,
+                        format!("crop {w}x{h} with {} bytes", px.len()),
+                    ));
                 }
             }
             let (c, h, w) = (
@@ -214,38 +221,25 @@ impl OnnxClassifier {
             } else {
                 [n, h, w, c]
             };
-            let fail = |e: ort::Error| ModelError::Inference {
-                model: self.name.clone(),
-                reason: e.to_string(),
-            };
-            let tensor =
-                TensorRef::from_array_view((shape, &self.input[..n * len])).map_err(fail)?;
-            let outputs =
-                self.session
-                    .run(ort::inputs![tensor])
-                    .map_err(|e| ModelError::Inference {
-                        model: self.name.clone(),
-                        reason: e.to_string(),
-                    })?;
+            let name = &self.name;
+            let tensor = TensorRef::from_array_view((shape, &self.input[..n * len]))
+                .map_err(|e| inference_error(name, e))?;
+            let outputs = self
+                .session
+                .run(ort::inputs![tensor])
+                .map_err(|e| inference_error(name, e))?;
             let value = outputs
                 .values()
                 .next()
-                .ok_or_else(|| ModelError::Inference {
-                    model: self.name.clone(),
-                    reason: "no output".into(),
-                })?;
-            let (_, data) =
-                value
-                    .try_extract_tensor::<f32>()
-                    .map_err(|e| ModelError::Inference {
-                        model: self.name.clone(),
-                        reason: e.to_string(),
-                    })?;
+                .ok_or_else(|| inference_error(name, "no output"))?;
+            let (_, data) = value
+                .try_extract_tensor::<f32>()
+                .map_err(|e| inference_error(name, e))?;
             if data.len() < n * NUM_CLASSES {
-                return Err(ModelError::Inference {
-                    model: self.name.clone(),
-                    reason: format!("{} output values for {n} crops", data.len()),
-                });
+                return Err(inference_error(
+                    name,
+                    format!("{} output values for {n} crops", data.len()),
+                ));
             }
             self.raw[..n * NUM_CLASSES].copy_from_slice(&data[..n * NUM_CLASSES]);
             drop(outputs);

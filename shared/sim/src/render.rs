@@ -40,7 +40,7 @@ impl CameraRenderer {
         let camera = scene.cameras.get(cam)?.clone();
         let cfg = &scene.config;
         let (w, h) = (cfg.width as usize, cfg.height as usize);
-        let seed = hash64(cfg.seed ^ (cam as u64 + 1).wrapping_mul(0xA24B_AED4_963E_E407));
+        let seed = camera_seed(cfg.seed, cam);
         let mut rng = Rng::new(seed);
         let noise_levels = noise_table(&mut rng, w * h + 65_536, cfg.noise_sigma);
         let noise_mean = noise_levels.1;
@@ -166,11 +166,7 @@ impl CameraRenderer {
         for p in parts {
             out.extend_from_slice(&(p.len() as u64).to_le_bytes());
         }
-        let sum = parts
-            .iter()
-            .flat_map(|p| p.iter())
-            .fold(0u64, |h, &b| h.rotate_left(5) ^ b as u64);
-        out.extend_from_slice(&sum.to_le_bytes());
+        out.extend_from_slice(&checksum(parts).to_le_bytes());
         for p in parts {
             out.extend_from_slice(p);
         }
@@ -208,11 +204,7 @@ impl CameraRenderer {
         };
         let (background, sky, clouds, noise) =
             (take(lens[0]), take(lens[1]), take(lens[2]), take(lens[3]));
-        let check = [&background, &sky, &clouds, &noise]
-            .iter()
-            .flat_map(|p| p.iter())
-            .fold(0u64, |h, &b| h.rotate_left(5) ^ b as u64);
-        if check != sum || !cloud_speed.is_finite() {
+        if checksum([&background, &sky, &clouds, &noise]) != sum || !cloud_speed.is_finite() {
             return None;
         }
         Some(Self {
@@ -221,7 +213,7 @@ impl CameraRenderer {
             camera: scene.cameras.get(cam)?.clone(),
             targets: scene.targets.clone(),
             fps: cfg.fps,
-            seed: hash64(cfg.seed ^ (cam as u64 + 1).wrapping_mul(0xA24B_AED4_963E_E407)),
+            seed: camera_seed(cfg.seed, cam),
             background,
             sky,
             clouds,
@@ -329,6 +321,19 @@ impl CameraRenderer {
             }
         }
     }
+}
+
+/// Seed of camera `cam`'s static content and noise.
+fn camera_seed(scene_seed: u64, cam: usize) -> u64 {
+    hash64(scene_seed ^ (cam as u64 + 1).wrapping_mul(0xA24B_AED4_963E_E407))
+}
+
+/// Checksum of the cached buffers.
+fn checksum(parts: [&Vec<u8>; 4]) -> u64 {
+    parts
+        .iter()
+        .flat_map(|p| p.iter())
+        .fold(0u64, |h, &b| h.rotate_left(5) ^ b as u64)
 }
 
 /// Table of noise values with standard deviation ≈ `sigma` around a mean (the
