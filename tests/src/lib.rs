@@ -51,6 +51,18 @@ pub fn run_launcher(args: &[&str]) -> Output {
     launcher_command(args).output().expect("launcher starts")
 }
 
+/// Runs the launcher to completion, requires success and parses its JSON output.
+pub fn launcher_json(args: &[&str]) -> serde_json::Value {
+    let out = run_launcher(args);
+    assert!(
+        out.status.success(),
+        "launcher {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("launcher {args:?} printed no JSON: {e}"))
+}
+
 /// Starts the launcher in the background.
 pub fn spawn_launcher(args: &[&str]) -> Child {
     launcher_command(args)

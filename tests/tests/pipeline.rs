@@ -11,6 +11,7 @@ fn two_camera_config(runs: &std::path::Path, seconds: u32) -> String {
 name = "e2e"
 seconds = {seconds}
 runs_dir = "{}"
+record_tracks = true
 
 [scene]
 cameras = 2
@@ -84,6 +85,40 @@ fn launcher_runs_two_synthetic_cameras_and_reports_accuracy_and_latency() {
     assert_eq!(mct["cameras"].as_u64(), Some(2), "{mct}");
     let idf1 = mct["idf1"].as_f64().unwrap();
     assert!(idf1 > 0.25, "multi-camera IDF1 {idf1}");
+    // The run's files give the same figure through `eval mtmc`.
+    let r = launcher_json(&[
+        "eval",
+        "mtmc",
+        "--gt",
+        run_dir.join("gt").to_str().unwrap(),
+        "--res",
+        run_dir.join("mot_global").to_str().unwrap(),
+        "--json",
+    ]);
+    let again = r["overall"]["idf1"].as_f64().unwrap();
+    assert!(
+        (again - idf1).abs() < 1e-9,
+        "eval mtmc {again} vs summary {idf1}"
+    );
+    // The recorded track batches replay through the association: it joins the
+    // cameras' tracks (better than no association) and stays below the bound.
+    let r = launcher_json(&[
+        "eval",
+        "matcher",
+        "--run",
+        run_dir.to_str().unwrap(),
+        "--modes",
+        "app_f",
+        "--json",
+    ]);
+    let replay = r["modes"][0]["idf1"].as_f64().unwrap();
+    let none = r["no_association_idf1"].as_f64().unwrap();
+    let bound = r["upper_bound_idf1"].as_f64().unwrap();
+    assert!(
+        replay > none,
+        "replayed association {replay} vs none {none}"
+    );
+    assert!(bound >= none, "upper bound {bound} vs none {none}");
     assert!(s["latency_ms"]["end_to_end"]["count"].as_u64().unwrap() > 400);
     let _ = std::fs::remove_dir_all(&dir);
 }

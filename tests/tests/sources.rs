@@ -148,7 +148,7 @@ fn eval_mot_scores_hand_made_files() {
     let res = dir.join("res.txt");
     std::fs::write(&gt, "1,1,0,0,10,10,1,3,1\n2,1,0,0,10,10,1,3,1\n").unwrap();
     std::fs::write(&res, "1,7,0,0,10,10,1,-1,-1,-1\n").unwrap();
-    let out = run_launcher(&[
+    let v = launcher_json(&[
         "eval",
         "mot",
         "--gt",
@@ -157,12 +157,6 @@ fn eval_mot_scores_hand_made_files() {
         res.to_str().unwrap(),
         "--json",
     ]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     // One of two GT boxes found: MOTA 0.5, IDF1 = 2*1/(2+1).
     assert!((v["mota"].as_f64().unwrap() - 0.5).abs() < 1e-9);
     assert!((v["idf1"].as_f64().unwrap() - 2.0 / 3.0).abs() < 1e-9);

@@ -29,8 +29,8 @@ use skywatch_matching::{
     associate, IdBook, PairGeometry, PairMatch, TrackHistory, TrackKey, TrackStore,
 };
 use skywatch_runtime::{
-    create_node, die_with_parent, init_logging, mono_ns, subscribe_all_tracks, LatencyHistogram,
-    RunDir, StageArgs, StatsFile,
+    create_node, die_with_parent, init_logging, mono_ns, release_free_heap, subscribe_all_tracks,
+    LatencyHistogram, RunDir, StageArgs, StatsFile,
 };
 use tracing::{error, info, warn};
 
@@ -80,7 +80,7 @@ fn run(cli: &Cli) -> Result<()> {
 
     // Worker thread: association rounds.
     let (round_tx, round_rx) = bounded::<Round>(1);
-    let (result_tx, result_rx) = bounded::<(Vec<PairMatch>, u64)>(2);
+    let (result_tx, result_rx) = bounded::<(Vec<PairMatch>, HashSet<TrackKey>, u64)>(2);
     let frame_ns_worker = (1e9 / cfg.scene.fps) as u64;
     let worker = std::thread::Builder::new()
         .name("association".into())
@@ -89,7 +89,8 @@ fn run(cli: &Cli) -> Result<()> {
             while let Ok(round) = round_rx.recv() {
                 let t0 = mono_ns();
                 let m = associate(&round.window, &params, &mut geometry, frame_ns_worker);
-                if result_tx.send((m, mono_ns() - t0)).is_err() {
+                let seen: HashSet<TrackKey> = round.window.iter().map(|h| h.key).collect();
+                if result_tx.send((m, seen, mono_ns() - t0)).is_err() {
                     break;
                 }
             }
@@ -112,6 +113,7 @@ fn run(cli: &Cli) -> Result<()> {
     let mut bad = 0u64;
     let mut rounds = 0u64;
     let mut published = 0u64;
+    let mut ticks = 0u64;
     let _ = stats.save(&run_dir.stats_dir());
 
     let waitset = WaitSetBuilder::new()
@@ -171,9 +173,14 @@ fn run(cli: &Cli) -> Result<()> {
                 newest_capture = newest_capture.max(batch.capture_mono_ns);
                 // Results of a finished round.
                 match result_rx.try_recv() {
-                    Ok((matches, ns)) => {
-                        let live: HashSet<TrackKey> = store.tracks.keys().copied().collect();
-                        book.apply(&matches, &live);
+                    Ok((matches, seen, ns)) => {
+                        book.apply(
+                            &matches,
+                            &seen,
+                            &store.tracks,
+                            newest_capture,
+                            newest_capture.saturating_sub(delay_ns),
+                        );
                         assoc_hist.record_ns(ns);
                         rounds += 1;
                     }
@@ -197,11 +204,15 @@ fn run(cli: &Cli) -> Result<()> {
             let _ = round_tx.try_send(Round { window });
         }
         if id.has_event_from(&stats_tick) {
+            ticks += 1;
+            if ticks.is_multiple_of(20) {
+                release_free_heap();
+            }
             stats.set("batches", batches);
             stats.set("bad_batches", bad);
             stats.set("rounds", rounds);
             stats.set("published", published);
-            stats.set("merges", book.merges);
+            stats.set("relabels", book.relabels);
             let _ = stats.save(&run_dir.stats_dir());
             for h in [&proc_hist, &e2e, &assoc_hist] {
                 let _ = h.save(&run_dir.hist_dir(), "matcher");
@@ -216,7 +227,7 @@ fn run(cli: &Cli) -> Result<()> {
     stats.set("bad_batches", bad);
     stats.set("rounds", rounds);
     stats.set("published", published);
-    stats.set("merges", book.merges);
+    stats.set("relabels", book.relabels);
     stats.save(&run_dir.stats_dir())?;
     for h in [&proc_hist, &e2e, &assoc_hist] {
         h.save(&run_dir.hist_dir(), "matcher")?;

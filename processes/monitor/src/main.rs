@@ -28,8 +28,8 @@ use skywatch_contract::{
     TrackLifecycle,
 };
 use skywatch_runtime::{
-    create_node, die_with_parent, init_logging, mono_ns, subscribe_all_tracks, wall_ns,
-    LatencyHistogram, RunDir, StageArgs, StatsFile, TrackSubscriber,
+    create_node, die_with_parent, init_logging, mono_ns, release_free_heap, subscribe_all_tracks,
+    wall_ns, LatencyHistogram, RunDir, StageArgs, StatsFile, TrackSubscriber,
 };
 use tracing::{error, info, warn};
 
@@ -57,6 +57,24 @@ fn open_append(path: &std::path::Path) -> Result<BufWriter<File>> {
         .open(path)
         .with_context(|| format!("opening {}", path.display()))?;
     Ok(BufWriter::with_capacity(64 * 1024, f))
+}
+
+/// One file per camera of every published track of every batch (the matcher's
+/// input, replayed by `skywatch eval matcher`).
+fn open_track_records(dir: &std::path::Path, cameras: &[u32]) -> Result<Vec<BufWriter<File>>> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    cameras
+        .iter()
+        .map(|&c| {
+            let path = dir.join(format!("cam{c}.csv"));
+            let fresh = !path.exists();
+            let mut w = open_append(&path)?;
+            if fresh {
+                writeln!(w, "{}", skywatch_contract::TRACK_RECORD_HEADER)?;
+            }
+            Ok(w)
+        })
+        .collect()
 }
 
 fn run(cli: &Cli) -> Result<()> {
@@ -106,6 +124,10 @@ fn run(cli: &Cli) -> Result<()> {
         global_class: HashMap::new(),
         classes_path: run_dir.root.join("classes.json"),
         ended: open_append(&run_dir.root.join("classes.jsonl"))?,
+        record: match cfg.pipeline.record_tracks {
+            false => None,
+            true => Some(open_track_records(&run_dir.root.join("tracks"), &cameras)?),
+        },
     };
     writeln!(
         out.events,
@@ -132,6 +154,7 @@ fn run(cli: &Cli) -> Result<()> {
         .attach_interval(Duration::from_millis(500))
         .map_err(|e| anyhow::anyhow!("monitor: interval: {e:?}"))?;
     let mut io_error: Option<std::io::Error> = None;
+    let mut ticks = 0u64;
 
     let on_event = |id: WaitSetAttachmentId<Ipc>| {
         for (k, g) in guards.iter().enumerate() {
@@ -152,6 +175,10 @@ fn run(cli: &Cli) -> Result<()> {
         }
         if id.has_event_from(&tick) {
             out.checkpoint(&mut stats, &run_dir);
+            ticks += 1;
+            if ticks.is_multiple_of(20) {
+                release_free_heap();
+            }
         }
         CallbackProgression::Continue
     };
@@ -324,6 +351,8 @@ struct Outputs {
     classes_path: std::path::PathBuf,
     /// Final classes of tracks that ended (JSON lines).
     ended: BufWriter<File>,
+    /// Every track batch per camera slot (`pipeline.record_tracks`).
+    record: Option<Vec<BufWriter<File>>>,
 }
 
 /// A track not seen for this long has ended: its class goes to `classes.jsonl`
@@ -364,6 +393,13 @@ impl Outputs {
                 mono_ns().saturating_sub(batch.capture_mono_ns),
                 self.period_ns,
             );
+            if let Some(rec) = self.record.as_mut() {
+                for t in tracks {
+                    self.line.clear();
+                    skywatch_contract::write_track_record(&mut self.line, batch, t);
+                    rec[k].write_all(self.line.as_bytes())?;
+                }
+            }
             for t in tracks {
                 if t.class_votes > 0 {
                     let b = ClassBelief::new(t.class_probs, t.class_votes);
@@ -499,7 +535,13 @@ impl Outputs {
 
     /// Flushes the files and writes counters and the histogram.
     fn checkpoint(&mut self, stats: &mut StatsFile, run_dir: &RunDir) {
-        for m in self.mot.iter_mut().chain(self.mot_global.iter_mut()) {
+        let records = self.record.iter_mut().flatten();
+        for m in self
+            .mot
+            .iter_mut()
+            .chain(self.mot_global.iter_mut())
+            .chain(records)
+        {
             if let Err(e) = m.flush() {
                 warn!("monitor: flushing results: {e}");
             }

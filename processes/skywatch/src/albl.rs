@@ -351,9 +351,10 @@ pub fn run(data: &Path, copies: usize, shift_s: f64, config: Option<&Path>) -> R
             }
             let window = store.window(f.t_ns.saturating_sub(window_ns));
             let matches = associate(&window, &params, &mut geometry, frame_ns);
-            let live: HashSet<TrackKey> = store.tracks.keys().copied().collect();
-            book.apply(&matches, &live);
-            book.assign_lonely(&store.tracks, f.t_ns.saturating_sub(delay_ns));
+            let seen: HashSet<TrackKey> = window.iter().map(|h| h.key).collect();
+            let deadline = f.t_ns.saturating_sub(delay_ns);
+            book.apply(&matches, &seen, &store.tracks, f.t_ns, deadline);
+            book.assign_lonely(&store.tracks, deadline);
         }
         for s in &states {
             let key = TrackKey {

@@ -32,6 +32,40 @@ pub enum EvalCmd {
         #[arg(long)]
         json: bool,
     },
+    /// Multi-camera identity metrics of per-camera MOTChallenge files whose ids are
+    /// global (one object has the same id in every camera): GT/<name>.txt against
+    /// RES/<name>.txt, all cameras evaluated as one sequence (e.g. a run's gt/ and
+    /// mot_global/ folders).
+    Mtmc {
+        /// Folder of ground-truth files, one per camera (*.txt).
+        #[arg(long)]
+        gt: PathBuf,
+        /// Folder of result files named like the ground truth.
+        #[arg(long)]
+        res: PathBuf,
+        /// IoU threshold of CLEAR and ID metrics.
+        #[arg(long, default_value_t = 0.5)]
+        iou: f64,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Replay the track batches a run recorded (pipeline.record_tracks; the demo
+    /// does) through the cross-camera association in every mode and score the
+    /// global ids (multi-camera IDF1) against the run's ground truth.
+    Matcher {
+        /// Run folder (e.g. runs/latest).
+        #[arg(long)]
+        run: PathBuf,
+        /// Modes: all, or a comma-separated list of app, h, f, app_h, app_f.
+        #[arg(long, default_value = "all")]
+        modes: String,
+        /// Also write each mode's global-id results to OUT/<mode>/cam<N>.txt
+        /// (MOTChallenge, for `eval mtmc` or a look).
+        #[arg(long)]
+        write: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
     /// Replay the labelled drone of an ALBL-style multi-camera folder (K copies
     /// shifted in time) through the tracker and the cross-camera association.
     Albl {
@@ -237,6 +271,30 @@ pub fn eval(cmd: EvalCmd) -> Result<i32> {
             }
             Ok(0)
         }
+        EvalCmd::Mtmc { gt, res, iou, json } => {
+            let r = mtmc(&gt, &res, iou)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                print_mtmc(&r);
+            }
+            Ok(0)
+        }
+        EvalCmd::Matcher {
+            run,
+            modes,
+            write,
+            json,
+        } => {
+            let modes = parse_modes(&modes)?;
+            let r = crate::matcheval::run(&run, &modes, write.as_deref())?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                crate::matcheval::print(&r);
+            }
+            Ok(0)
+        }
         EvalCmd::Albl {
             data,
             copies,
@@ -272,6 +330,108 @@ pub fn eval(cmd: EvalCmd) -> Result<i32> {
             json,
         ),
     }
+}
+
+fn parse_modes(text: &str) -> Result<Vec<skywatch_matching::Mode>> {
+    use skywatch_matching::Mode;
+    if text == "all" {
+        return Ok(Mode::ALL.to_vec());
+    }
+    text.split(',')
+        .map(|m| {
+            Mode::ALL
+                .into_iter()
+                .find(|x| x.name() == m.trim())
+                .with_context(|| {
+                    format!("--modes: '{m}' is not one of all, app, h, f, app_h, app_f")
+                })
+        })
+        .collect()
+}
+
+/// Result of `eval mtmc`: the figures over all cameras together and per camera.
+#[derive(Debug, Serialize)]
+pub struct MtmcReport {
+    pub cameras: Vec<MtmcCamera>,
+    pub overall: MotMetrics,
+}
+
+#[derive(Debug, Serialize)]
+pub struct MtmcCamera {
+    pub name: String,
+    /// False when the result file is missing (every ground-truth box is missed).
+    pub has_result: bool,
+    #[serde(flatten)]
+    pub metrics: MotMetrics,
+}
+
+/// Multi-camera metrics of GT_DIR/<name>.txt against RES_DIR/<name>.txt: frames of
+/// camera k are packed with k, ids are kept (global), so an object that keeps
+/// one id across cameras is one identity and a switch between cameras counts.
+pub fn mtmc(gt_dir: &Path, res_dir: &Path, iou: f64) -> Result<MtmcReport> {
+    if !res_dir.is_dir() {
+        bail!("result folder {} does not exist", res_dir.display());
+    }
+    let mut names: Vec<String> = std::fs::read_dir(gt_dir)
+        .with_context(|| format!("reading ground-truth folder {}", gt_dir.display()))?
+        .filter_map(|e| e.ok())
+        .map(|e| e.path())
+        .filter(|p| p.is_file() && p.extension().is_some_and(|x| x == "txt"))
+        .filter_map(|p| p.file_name().map(|n| n.to_string_lossy().into_owned()))
+        .collect();
+    names.sort();
+    if names.is_empty() {
+        bail!("no ground-truth files (*.txt) in {}", gt_dir.display());
+    }
+    let (mut all_gt, mut all_res) = (Vec::new(), Vec::new());
+    let mut cameras = Vec::new();
+    for (k, name) in names.iter().enumerate() {
+        let gt = read_mot(&gt_dir.join(name), true)?;
+        let res_path = res_dir.join(name);
+        let has_result = res_path.exists();
+        let res = if has_result {
+            read_mot(&res_path, false)?
+        } else {
+            Vec::new()
+        };
+        let pack = |r: &MotRow| MotRow {
+            frame: pack_frame(k as u32, r.frame),
+            ..*r
+        };
+        all_gt.extend(gt.iter().map(pack));
+        all_res.extend(res.iter().map(pack));
+        cameras.push(MtmcCamera {
+            name: name.clone(),
+            has_result,
+            metrics: mot_metrics(&gt, &res, iou),
+        });
+    }
+    Ok(MtmcReport {
+        overall: mot_metrics(&all_gt, &all_res, iou),
+        cameras,
+    })
+}
+
+fn print_mtmc(r: &MtmcReport) {
+    println!(
+        "{:<22} {:>6} {:>6} {:>6} {:>5} {:>6} {:>7} {:>7}",
+        "camera", "IDF1", "IDP", "IDR", "IDSW", "MOTA", "GT", "results"
+    );
+    let row = |name: &str, m: &MotMetrics| {
+        println!(
+            "{:<22} {:>6.3} {:>6.3} {:>6.3} {:>5} {:>6.3} {:>7} {:>7}",
+            name, m.idf1, m.idp, m.idr, m.idsw, m.mota, m.num_gt, m.num_hyp
+        )
+    };
+    for c in &r.cameras {
+        let name = if c.has_result {
+            c.name.clone()
+        } else {
+            format!("{} (no result)", c.name)
+        };
+        row(&name, &c.metrics);
+    }
+    row("all cameras (global)", &r.overall);
 }
 
 fn print_figures_header() {

@@ -4,6 +4,7 @@
 //!   its own process, supervises them, stops them cleanly and writes the run
 //!   summary into `runs/<run-id>/` (with `runs/latest` pointing at it).
 //! - `skywatch eval mot --gt GT.txt --res RES.txt [--json]`
+//! - `skywatch eval mtmc --gt GT_DIR --res RES_DIR [--json]` (multi-camera IDF1)
 //! - `skywatch eval halmstad --data DIR [--json]`
 //!
 //! `launch/skywatch` is the script users call; it builds what is missing and runs
@@ -13,6 +14,7 @@ mod albl;
 mod bench;
 mod classeval;
 mod evalcmd;
+mod matcheval;
 mod soak;
 mod summary;
 mod supervisor;

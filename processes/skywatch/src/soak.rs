@@ -76,6 +76,8 @@ pub fn run(
     };
     cfg.pipeline.seconds = minutes * 60.0;
     cfg.pipeline.name = "soak".into();
+    // Half an hour of recorded track batches is ~200 MB nobody replays.
+    cfg.pipeline.record_tracks = false;
     cfg.validate("soak")?;
     let run_dir = cfg.runs_dir().join(crate::run_id("soak"));
     let started = std::time::SystemTime::now();

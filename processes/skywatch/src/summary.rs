@@ -160,7 +160,7 @@ fn read_classes(root: &Path) -> serde_json::Value {
 }
 
 /// For each result id, the ground-truth id it overlaps (IoU ≥ 0.5) most often.
-fn majority_truth(gt: &[MotRow], res: &[MotRow]) -> HashMap<u64, u64> {
+pub(crate) fn majority_truth(gt: &[MotRow], res: &[MotRow]) -> HashMap<u64, u64> {
     let mut by_frame: HashMap<u64, Vec<&MotRow>> = HashMap::new();
     for g in gt {
         by_frame.entry(g.frame).or_default().push(g);

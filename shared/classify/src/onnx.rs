@@ -97,6 +97,15 @@ impl OnnxClassifier {
         let session = Session::builder(env)
             .and_then(|b| Ok(b.with_intra_threads(threads.max(1))?))
             .and_then(|b| Ok(b.with_inter_threads(1)?))
+            // No CPU arena and no memory pattern: the batch size varies per call and
+            // an arena keeps every high-water mark for the life of the process (RSS
+            // stepped up over a 30-minute soak); plain allocations are returned.
+            .and_then(|b| Ok(b.with_memory_pattern(false)?))
+            .and_then(|b| {
+                Ok(b.with_execution_providers([ort::ep::CPU::default()
+                    .with_arena_allocator(false)
+                    .build()])?)
+            })
             .and_then(|mut b| b.commit_from_file(model))
             .map_err(|e| contract(format!("cannot load: {e}")))?;
         let json = session

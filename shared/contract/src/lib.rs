@@ -24,10 +24,12 @@
 //! assert!(validate_frame(&header, &payload[..7]).is_err());
 //! ```
 
+pub mod records;
 pub mod services;
 
 use iceoryx2::prelude::ZeroCopySend;
 
+pub use records::{parse_track_record, write_track_record, TrackRecord, TRACK_RECORD_HEADER};
 pub use services::*;
 
 /// Largest frame dimension a consumer accepts (pixels).

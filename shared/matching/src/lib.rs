@@ -46,6 +46,22 @@ pub enum Mode {
     AppF,
 }
 
+impl Mode {
+    /// Every mode, in the column order of seed 000's Table 1.
+    pub const ALL: [Mode; 5] = [Mode::App, Mode::H, Mode::F, Mode::AppH, Mode::AppF];
+
+    /// The configuration name (`app`, `h`, `f`, `app_h`, `app_f`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::App => "app",
+            Mode::H => "h",
+            Mode::F => "f",
+            Mode::AppH => "app_h",
+            Mode::AppF => "app_f",
+        }
+    }
+}
+
 /// Matcher parameters.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -92,7 +108,7 @@ impl Default for MatcherParams {
         Self {
             reference_camera: 0,
             // The best of the five modes measured on the default demo.
-            mode: Mode::AppH,
+            mode: Mode::AppF,
             window_frames: 300,
             every_frames: 15,
             lambda_box: 60.0,
@@ -293,6 +309,10 @@ pub struct PairGeometry {
     /// median Sampson error of their correspondences.
     pub learned_pairs: HashMap<u32, usize>,
     pub learned_error: HashMap<u32, f64>,
+    /// Learned time offsets per other camera and the pairs each learning
+    /// explained at it (summed): static cameras keep one offset, so the offset
+    /// used is the one most learnings agree on.
+    pub offset_votes: HashMap<u32, BTreeMap<i64, usize>>,
     /// Association rounds run.
     pub rounds: u64,
     /// Correspondences of accepted matches per other camera (at the learned time
@@ -431,6 +451,83 @@ fn psi_app(a: &TrackHistory, b: &TrackHistory) -> Option<f64> {
     Some((d / 2.0).min(1.0))
 }
 
+/// How well a pair geometry (fundamental matrix `f`, time offset `shift_ns` of the
+/// other camera) explains a window: the number of track pairs it explains under a
+/// one-to-one assignment (median Sampson error of their co-occurring centres below
+/// twice `f_threshold_px`), how many of those pairs' centres lie within
+/// `f_threshold_px`, and their median error.
+pub fn explain(
+    refs: &[&TrackHistory],
+    others: &[&TrackHistory],
+    params: &MatcherParams,
+    f: &Matrix3<f64>,
+    shift_ns: i64,
+) -> Explained {
+    const BIG: f64 = 1e6;
+    let none = Explained {
+        pairs: 0,
+        inliers: 0,
+        median_px: f64::INFINITY,
+    };
+    let tol_ns = (params.sync_tolerance_ms * 1e6) as u64;
+    let (n, m) = (refs.len(), others.len());
+    if n == 0 || m == 0 {
+        return none;
+    }
+    let mut cost = vec![BIG; n * m];
+    let mut errs: Vec<Vec<f64>> = vec![Vec::new(); n * m];
+    for (i, a) in refs.iter().enumerate() {
+        for (j, b) in others.iter().enumerate() {
+            let (pa, pb) = co_occurring_shifted(a, b, shift_ns, tol_ns, params.max_points_per_pair);
+            if pa.len() < 2 * params.min_overlap {
+                continue;
+            }
+            let e: Vec<f64> = pa
+                .iter()
+                .zip(&pb)
+                .map(|(a, b)| sampson_error(f, a, b))
+                .collect();
+            cost[i * m + j] = median(e.clone()).min(BIG);
+            errs[i * m + j] = e;
+        }
+    }
+    let mut lap = Assignment::default();
+    if lap.solve(&cost, n, m).is_err() {
+        return none;
+    }
+    let thr = params.f_threshold_px * 2.0;
+    let mut good = 0;
+    let mut all = Vec::new();
+    for (i, c) in lap.row_to_col().iter().enumerate() {
+        if let Some(j) = *c {
+            if cost[i * m + j] < thr {
+                good += 1;
+                all.extend_from_slice(&errs[i * m + j]);
+            }
+        }
+    }
+    Explained {
+        pairs: good,
+        inliers: all.iter().filter(|e| **e < params.f_threshold_px).count(),
+        median_px: median(all),
+    }
+}
+
+/// What [`explain`] found.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Explained {
+    pub pairs: usize,
+    pub inliers: usize,
+    pub median_px: f64,
+}
+
+impl Explained {
+    /// More pairs explained, then more centres within the threshold.
+    fn better_than(&self, other: &Explained) -> bool {
+        (self.pairs, self.inliers) > (other.pairs, other.inliers)
+    }
+}
+
 /// Learns the geometry of a camera pair from the tracks themselves, with no
 /// matches known: RANSAC over *pairs of tracks*. Each hypothesis fits a
 /// fundamental matrix to the co-occurring centres of two candidate track pairs and
@@ -446,7 +543,7 @@ pub fn learn_geometry(
     frame_ns: u64,
     max_offset_frames: i64,
     seed: u64,
-) -> Option<(Matrix3<f64>, i64, usize, f64)> {
+) -> Option<(Matrix3<f64>, i64, Explained)> {
     let tol_ns = (params.sync_tolerance_ms * 1e6) as u64;
     let mut cands: Vec<(usize, usize, Correspondences)> = Vec::new();
     for (i, a) in refs.iter().enumerate() {
@@ -582,13 +679,8 @@ pub fn learn_geometry(
         seed,
     )
     .ok()?;
-    let err = median(
-        pa.iter()
-            .zip(&pb)
-            .map(|(a, b)| sampson_error(&fit.model, a, b))
-            .collect(),
-    );
-    Some((fit.model, shift, good.len(), err))
+    let e = explain(refs, others, params, &fit.model, shift);
+    Some((fit.model, shift, e))
 }
 
 /// Association of one window (seed 000, Alg. 1) between the reference camera and
@@ -611,6 +703,8 @@ pub fn associate(
         .get(&params.reference_camera)
         .cloned()
         .unwrap_or_default();
+    let newest = window.iter().map(|h| h.last_seen_ns).max().unwrap_or(0);
+    let is_live = |h: &TrackHistory| newest.saturating_sub(h.last_seen_ns) < LIVE_NS;
     let mut out = Vec::new();
     let mut lap = Assignment::default();
     const BIG: f64 = 1e6;
@@ -624,7 +718,7 @@ pub fn associate(
             && (!geometry.fundamental.contains_key(&cam) || geometry.rounds.is_multiple_of(8))
         {
             let need = 3.min(n.min(m)).max(2);
-            if let Some((f, shift, k, err)) = learn_geometry(
+            if let Some((f, shift, found)) = learn_geometry(
                 &refs,
                 others,
                 params,
@@ -632,20 +726,35 @@ pub fn associate(
                 params.max_offset_frames as i64,
                 cam as u64 ^ geometry.rounds,
             ) {
-                let known = geometry.learned_pairs.get(&cam).copied().unwrap_or(0);
-                let known_err = geometry
-                    .learned_error
+                // The current geometry is judged on the same window.
+                let current = match (geometry.fundamental.get(&cam), geometry.offset_ns.get(&cam)) {
+                    (Some(f0), Some(&s0)) => Some(explain(&refs, others, params, f0, s0)),
+                    _ => None,
+                };
+                let votes = geometry.offset_votes.entry(cam).or_default();
+                if found.pairs >= need {
+                    *votes.entry(shift).or_default() += found.pairs;
+                }
+                let modal = votes
+                    .iter()
+                    .max_by_key(|(s, n)| (**n, std::cmp::Reverse(s.abs())))
+                    .map(|(s, _)| *s);
+                let at_modal = modal == Some(shift);
+                let modal_moved = geometry
+                    .offset_ns
                     .get(&cam)
-                    .copied()
-                    .unwrap_or(f64::INFINITY);
-                if k >= need && (k > known || (k == known && err < known_err)) {
+                    .is_some_and(|o| Some(*o) != modal);
+                if found.pairs >= need
+                    && at_modal
+                    && (modal_moved || current.is_none_or(|c| found.better_than(&c)))
+                {
                     if geometry.offset_ns.get(&cam).is_some_and(|o| *o != shift) {
                         geometry.reservoir.remove(&cam);
                     }
-                    geometry.learned_error.insert(cam, err);
+                    geometry.learned_error.insert(cam, found.median_px);
                     geometry.fundamental.insert(cam, f);
                     geometry.offset_ns.insert(cam, shift);
-                    geometry.learned_pairs.insert(cam, k);
+                    geometry.learned_pairs.insert(cam, found.pairs);
                 }
             }
         }
@@ -653,11 +762,21 @@ pub fn associate(
             // No geometry yet: matching on per-pair fits would only guess.
             continue;
         }
+        // Only tracks still live at the end of the window are matched: tracks that
+        // ended keep the ids they have, and matching them again would compete with
+        // the live fragments of the same objects. (Learning above uses them all.)
+        let live_refs: Vec<&TrackHistory> = refs.iter().copied().filter(|h| is_live(h)).collect();
+        let live_others: Vec<&TrackHistory> =
+            others.iter().copied().filter(|h| is_live(h)).collect();
+        let (n, m) = (live_refs.len(), live_others.len());
+        if n == 0 || m == 0 {
+            continue;
+        }
         let shift = geometry.offset_ns.get(&cam).copied().unwrap_or(0);
         let mut pair_cost = vec![BIG; n * m];
         let mut pair_points: Vec<Option<Correspondences>> = vec![None; n * m];
-        for (i, a) in refs.iter().enumerate() {
-            for (j, b) in others.iter().enumerate() {
+        for (i, a) in live_refs.iter().enumerate() {
+            for (j, b) in live_others.iter().enumerate() {
                 let (pa, pb) =
                     co_occurring_shifted(a, b, shift, tol_ns, params.max_points_per_pair);
                 if pa.len() < params.min_overlap {
@@ -705,8 +824,8 @@ pub fn associate(
             if let Some(j) = lap.row_to_col()[i] {
                 if j < m && pair_cost[i * m + j] < params.dustbin_cost {
                     out.push(PairMatch {
-                        reference: refs[i].key,
-                        other: others[j].key,
+                        reference: live_refs[i].key,
+                        other: live_others[j].key,
                         cost: pair_cost[i * m + j],
                     });
                     if let Some((pa, pb)) = &pair_points[i * m + j] {
@@ -728,7 +847,9 @@ pub fn associate(
                 res.0.drain(..drop);
                 res.1.drain(..drop);
             }
-            if res.0.len() >= params.min_points_geometry {
+            // Refitted every fourth round: the geometry of static cameras changes
+            // slowly and a refit over the reservoir is the costly part of a round.
+            if res.0.len() >= params.min_points_geometry && geometry.rounds.is_multiple_of(4) {
                 if let Ok(fit) = fit_fundamental(
                     &res.0,
                     &res.1,
@@ -738,8 +859,16 @@ pub fn associate(
                 ) {
                     let share = fit.inliers.len() as f64 / res.0.len() as f64;
                     // Keep a new model only when it explains most of the accepted
-                    // correspondences (wrong matches must not rewrite the geometry).
-                    if share >= 0.6 {
+                    // correspondences (wrong matches must not rewrite the geometry)
+                    // and at least as many of them as the current one.
+                    let current = geometry.fundamental.get(&cam).map_or(0, |f| {
+                        res.0
+                            .iter()
+                            .zip(&res.1)
+                            .filter(|(a, b)| sampson_error(f, a, b) < params.f_threshold_px)
+                            .count()
+                    });
+                    if share >= 0.6 && fit.inliers.len() >= current {
                         geometry.fundamental.insert(cam, fit.model);
                         geometry.inlier_share.insert(cam, share);
                     }
@@ -747,17 +876,39 @@ pub fn associate(
             }
         }
     }
+    geometry.rounds += 1;
     out
 }
 
+/// Share of the evidence of a track pair renewed by each round that sees both.
+const EVIDENCE_RATE: f64 = 0.5;
+/// Evidence a pair needs to be linked.
+const EVIDENCE_LINK: f64 = 0.5;
+/// Evidence below this is forgotten.
+const EVIDENCE_FORGET: f64 = 0.05;
+/// A track seen this recently counts as live when ids are handed on, ns.
+const LIVE_NS: u64 = 500_000_000;
+
 /// Global ids of local tracks, carried forward across association rounds.
+///
+/// Each round's matches are evidence, not decisions: a pair (reference track,
+/// other track) gains evidence in every round that matches it and loses it in every
+/// round that sees both tracks without matching them. Each other track is linked
+/// to the reference track it has most evidence with (at least [`EVIDENCE_LINK`]);
+/// a reference track and the tracks linked to it form one object. Ids are then
+/// handed on: every object takes, one to one, the id its live members have carried
+/// longest (weighted by their observations), so an id follows the object through
+/// fragmented local tracks in any camera, an early wrong match is undone as soon as
+/// the evidence turns, and two objects never share an id. A track whose id changes
+/// is counted in `relabels` (the metrics count it as an id switch).
 #[derive(Debug, Default)]
 pub struct IdBook {
     gid_of: HashMap<TrackKey, u64>,
-    members: HashMap<u64, HashSet<TrackKey>>,
+    evidence: HashMap<(TrackKey, TrackKey), f64>,
     next: u64,
-    /// Local tracks that changed their global id (a lone track joining its object).
-    pub merges: u64,
+    /// Local tracks whose global id changed (a lone track joining its object, or
+    /// a wrong link undone).
+    pub relabels: u64,
 }
 
 impl IdBook {
@@ -778,65 +929,141 @@ impl IdBook {
         g
     }
 
-    fn set(&mut self, key: TrackKey, gid: u64) {
-        if let Some(old) = self.gid_of.insert(key, gid) {
-            if let Some(m) = self.members.get_mut(&old) {
-                m.remove(&key);
-                if m.is_empty() {
-                    self.members.remove(&old);
-                }
+    /// Evidence of the pair (reference track, other track), 0 when none.
+    pub fn evidence(&self, reference: &TrackKey, other: &TrackKey) -> f64 {
+        self.evidence
+            .get(&(*reference, *other))
+            .copied()
+            .unwrap_or(0.0)
+    }
+
+    /// Applies the matches of a round over the tracks of `window` (the keys the
+    /// round saw); `tracks`: every track the matcher holds; `now_ns`: the newest
+    /// capture time; a lone track first seen before `deadline_ns` gets an id of
+    /// its own.
+    pub fn apply(
+        &mut self,
+        matches: &[PairMatch],
+        window: &HashSet<TrackKey>,
+        tracks: &HashMap<TrackKey, TrackHistory>,
+        now_ns: u64,
+        deadline_ns: u64,
+    ) {
+        // Evidence.
+        let matched: HashSet<(TrackKey, TrackKey)> =
+            matches.iter().map(|m| (m.reference, m.other)).collect();
+        for (pair, e) in self.evidence.iter_mut() {
+            if window.contains(&pair.0) && window.contains(&pair.1) && !matched.contains(pair) {
+                *e *= 1.0 - EVIDENCE_RATE;
             }
         }
-        self.members.entry(gid).or_default().insert(key);
-    }
-
-    /// Does `gid` hold a live track of `camera` other than `key`?
-    fn camera_taken(&self, gid: u64, key: &TrackKey, live: &HashSet<TrackKey>) -> bool {
-        self.members.get(&gid).is_some_and(|m| {
-            m.iter()
-                .any(|k| k.camera == key.camera && k != key && live.contains(k))
-        })
-    }
-
-    fn is_alone(&self, key: &TrackKey) -> bool {
-        self.gid(key)
-            .and_then(|g| self.members.get(&g))
-            .is_some_and(|m| m.len() == 1)
-    }
-
-    /// Applies the matches of a round. `live`: tracks currently alive.
-    pub fn apply(&mut self, matches: &[PairMatch], live: &HashSet<TrackKey>) {
-        for m in matches {
-            let (r, o) = (m.reference, m.other);
-            if !live.contains(&r) || !live.contains(&o) {
+        for p in &matched {
+            let e = self.evidence.entry(*p).or_insert(0.0);
+            *e = *e * (1.0 - EVIDENCE_RATE) + EVIDENCE_RATE;
+        }
+        self.evidence.retain(|(r, o), e| {
+            *e >= EVIDENCE_FORGET && tracks.contains_key(r) && tracks.contains_key(o)
+        });
+        let live = |k: &TrackKey| {
+            tracks
+                .get(k)
+                .is_some_and(|h| now_ns.saturating_sub(h.last_seen_ns) < LIVE_NS)
+        };
+        // Each other track's best reference track.
+        let mut best: HashMap<TrackKey, (TrackKey, f64)> = HashMap::new();
+        for (&(r, o), &e) in &self.evidence {
+            if e < EVIDENCE_LINK {
                 continue;
             }
-            match (self.gid(&r), self.gid(&o)) {
-                (None, None) => {
-                    let g = self.fresh();
-                    self.set(r, g);
-                    self.set(o, g);
+            // A live reference track before one that ended, then the evidence.
+            let better = best.get(&o).is_none_or(|&(br, be)| {
+                (live(&r), e, std::cmp::Reverse(r)) > (live(&br), be, std::cmp::Reverse(br))
+            });
+            if better {
+                best.insert(o, (r, e));
+            }
+        }
+        // Objects: a reference track with at most one linked track per other
+        // camera (live first, then most evidence); everything else alone.
+        let mut objects: BTreeMap<TrackKey, Vec<TrackKey>> = BTreeMap::new();
+        let mut per_camera: HashMap<(TrackKey, u32), (TrackKey, bool, f64)> = HashMap::new();
+        for (&o, &(r, e)) in &best {
+            let cand = (o, live(&o), e);
+            let slot = per_camera.entry((r, o.camera)).or_insert(cand);
+            if (cand.1, cand.2, std::cmp::Reverse(cand.0))
+                > (slot.1, slot.2, std::cmp::Reverse(slot.0))
+            {
+                *slot = cand;
+            }
+        }
+        let mut linked: HashSet<TrackKey> = HashSet::new();
+        for (&(r, _), &(o, _, _)) in &per_camera {
+            objects.entry(r).or_default().push(o);
+            linked.insert(o);
+        }
+        let mut groups: Vec<Vec<TrackKey>> = Vec::new();
+        for k in tracks.keys() {
+            if linked.contains(k) {
+                continue;
+            }
+            let mut g = vec![*k];
+            if let Some(os) = objects.get(k) {
+                g.extend(os.iter().copied());
+            }
+            g.sort();
+            groups.push(g);
+        }
+        groups.sort();
+        // Hand the ids on, one to one, by the weight of the members carrying them.
+        let mut claims: Vec<(f64, usize, u64)> = Vec::new();
+        for (gi, g) in groups.iter().enumerate() {
+            let mut w: BTreeMap<u64, f64> = BTreeMap::new();
+            for k in g {
+                if let Some(id) = self.gid_of.get(k) {
+                    let n = tracks.get(k).map_or(0, |h| h.obs.len()) as f64 + 1.0;
+                    *w.entry(*id).or_default() += if live(k) { n } else { 1e-3 * n };
                 }
-                (Some(g), None) if !self.camera_taken(g, &o, live) => self.set(o, g),
-                (None, Some(g)) if !self.camera_taken(g, &r, live) => self.set(r, g),
-                (Some(gr), Some(go)) if gr != go => {
-                    // A lone track may join the object it turns out to be; tracks
-                    // that already share an id with others keep it.
-                    if self.is_alone(&o) && !self.camera_taken(gr, &o, live) {
-                        self.set(o, gr);
-                        self.merges += 1;
-                    } else if self.is_alone(&r) && !self.camera_taken(go, &r, live) {
-                        self.set(r, go);
-                        self.merges += 1;
+            }
+            claims.extend(w.into_iter().map(|(id, w)| (w, gi, id)));
+        }
+        claims.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
+        let mut label: Vec<Option<u64>> = vec![None; groups.len()];
+        let mut taken: HashSet<u64> = HashSet::new();
+        for (_, gi, id) in claims {
+            if label[gi].is_none() && !taken.contains(&id) {
+                label[gi] = Some(id);
+                taken.insert(id);
+            }
+        }
+        for (gi, g) in groups.iter().enumerate() {
+            let id = match label[gi] {
+                Some(id) => id,
+                None => {
+                    let due = g.len() >= 2
+                        || g.iter().any(|k| {
+                            self.gid_of.contains_key(k)
+                                || tracks
+                                    .get(k)
+                                    .is_some_and(|h| h.first_seen_ns <= deadline_ns)
+                        });
+                    if !due {
+                        continue;
+                    }
+                    self.fresh()
+                }
+            };
+            for k in g {
+                if let Some(old) = self.gid_of.insert(*k, id) {
+                    if old != id {
+                        self.relabels += 1;
                     }
                 }
-                _ => {}
             }
         }
     }
 
-    /// Gives an id of its own to every live track still without one after the
-    /// delay (`first_seen` older than `deadline_ns`).
+    /// Gives an id of its own to every track still without one after the delay
+    /// (`first_seen` older than `deadline_ns`).
     pub fn assign_lonely(&mut self, tracks: &HashMap<TrackKey, TrackHistory>, deadline_ns: u64) {
         let mut keys: Vec<TrackKey> = tracks
             .values()
@@ -846,22 +1073,19 @@ impl IdBook {
         keys.sort();
         for k in keys {
             let g = self.fresh();
-            self.set(k, g);
+            self.gid_of.insert(k, g);
         }
     }
 
-    /// Forgets tracks that aged out (their ids stay retired).
+    /// Forgets tracks that aged out (their ids stay retired unless a live member
+    /// of their object carries them on).
     pub fn forget(&mut self, keys: &[TrackKey]) {
+        let gone: HashSet<&TrackKey> = keys.iter().collect();
         for k in keys {
-            if let Some(g) = self.gid_of.remove(k) {
-                if let Some(m) = self.members.get_mut(&g) {
-                    m.remove(k);
-                    if m.is_empty() {
-                        self.members.remove(&g);
-                    }
-                }
-            }
+            self.gid_of.remove(k);
         }
+        self.evidence
+            .retain(|(r, o), _| !gone.contains(r) && !gone.contains(o));
     }
 
     /// Live members per global id.
@@ -1020,83 +1244,166 @@ mod tests {
         }
     }
 
-    #[test]
-    fn global_ids_are_kept_and_a_lone_track_joins_its_object() {
-        let live: HashSet<TrackKey> = [key(0, 1), key(1, 5), key(2, 9)].into_iter().collect();
-        let mut book = IdBook::new(1);
+    fn pm(r: TrackKey, o: TrackKey) -> PairMatch {
+        PairMatch {
+            reference: r,
+            other: o,
+            cost: 0.1,
+        }
+    }
+
+    /// Tracks seen from `t0` to `t1` (s), one observation per 0.1 s.
+    fn tracks_of(spec: &[(TrackKey, f64, f64)]) -> HashMap<TrackKey, TrackHistory> {
+        spec.iter()
+            .map(|&(k, t0, t1)| {
+                let pts: Vec<(u64, f64, f64)> = (0..=((t1 - t0) * 10.0).round() as u64)
+                    .map(|i| (((10.0 + t0 + i as f64 / 10.0) * 1e9) as u64, 1.0, 1.0))
+                    .collect();
+                (k, hist(k.camera, k.local_id, &pts))
+            })
+            .collect()
+    }
+
+    fn round(
+        book: &mut IdBook,
+        matches: &[PairMatch],
+        tracks: &HashMap<TrackKey, TrackHistory>,
+        now_s: f64,
+    ) {
+        let now = ((10.0 + now_s) * 1e9) as u64;
+        let seen: HashSet<TrackKey> = tracks
+            .values()
+            .filter(|h| now.saturating_sub(h.last_seen_ns) < 500_000_000)
+            .map(|h| h.key)
+            .collect();
         book.apply(
-            &[PairMatch {
-                reference: key(0, 1),
-                other: key(1, 5),
-                cost: 0.1,
-            }],
-            &live,
+            matches,
+            &seen,
+            tracks,
+            now,
+            now.saturating_sub(1_000_000_000),
         );
-        let g = book.gid(&key(0, 1)).unwrap();
-        assert_eq!(book.gid(&key(1, 5)), Some(g));
-        // Camera 2's track waited too long and got an id of its own...
-        let mut tracks = HashMap::new();
-        tracks.insert(key(2, 9), hist(2, 9, &[(0, 1.0, 1.0)]));
-        book.assign_lonely(&tracks, 10);
-        assert_ne!(book.gid(&key(2, 9)), Some(g));
-        // ...and joins the object once matched.
-        book.apply(
-            &[PairMatch {
-                reference: key(0, 1),
-                other: key(2, 9),
-                cost: 0.1,
-            }],
-            &live,
-        );
-        assert_eq!(book.gid(&key(2, 9)), Some(g));
-        assert_eq!(book.merges, 1);
     }
 
     #[test]
-    fn conflicting_match_never_moves_an_id_that_is_shared() {
-        let live: HashSet<TrackKey> = [key(0, 1), key(0, 2), key(1, 5), key(2, 7)]
-            .into_iter()
-            .collect();
+    fn matched_tracks_share_an_id_and_a_lone_track_joins_its_object_later() {
+        let t = tracks_of(&[
+            (key(0, 1), 0.0, 5.0),
+            (key(1, 5), 0.0, 5.0),
+            (key(2, 9), 0.0, 5.0),
+        ]);
         let mut book = IdBook::new(1);
-        book.apply(
-            &[PairMatch {
-                reference: key(0, 1),
-                other: key(1, 5),
-                cost: 0.1,
-            }],
-            &live,
+        round(&mut book, &[pm(key(0, 1), key(1, 5))], &t, 0.5);
+        let g = book.gid(&key(0, 1)).unwrap();
+        assert_eq!(book.gid(&key(1, 5)), Some(g));
+        assert_eq!(book.gid(&key(2, 9)), None, "a young lone track waits");
+        // Camera 2's track waited too long and got an id of its own...
+        round(&mut book, &[pm(key(0, 1), key(1, 5))], &t, 1.5);
+        let own = book.gid(&key(2, 9)).unwrap();
+        assert_ne!(own, g);
+        // ...and joins the object once matched.
+        round(
+            &mut book,
+            &[pm(key(0, 1), key(1, 5)), pm(key(0, 1), key(2, 9))],
+            &t,
+            2.0,
         );
-        book.apply(
-            &[PairMatch {
-                reference: key(0, 2),
-                other: key(2, 7),
-                cost: 0.1,
-            }],
-            &live,
+        assert_eq!(book.gid(&key(2, 9)), Some(g));
+        assert_eq!(book.gid(&key(1, 5)), Some(g));
+        assert_eq!(book.relabels, 1);
+    }
+
+    #[test]
+    fn a_wrong_early_link_is_undone_when_the_evidence_turns() {
+        let t = tracks_of(&[
+            (key(0, 1), 0.0, 9.0),
+            (key(0, 2), 0.0, 9.0),
+            (key(1, 5), 0.0, 9.0),
+            (key(1, 6), 0.0, 9.0),
+        ]);
+        let mut book = IdBook::new(1);
+        // The first window pairs them the wrong way round...
+        round(
+            &mut book,
+            &[pm(key(0, 1), key(1, 6)), pm(key(0, 2), key(1, 5))],
+            &t,
+            0.5,
         );
-        let g1 = book.gid(&key(1, 5)).unwrap();
-        // A later window pairs camera 1's track with the other object: the shared
-        // id is kept.
-        book.apply(
-            &[PairMatch {
-                reference: key(0, 2),
-                other: key(1, 5),
-                cost: 0.2,
-            }],
-            &live,
+        assert_eq!(book.gid(&key(1, 6)), book.gid(&key(0, 1)));
+        // ...every later one the right way.
+        let right = [pm(key(0, 1), key(1, 5)), pm(key(0, 2), key(1, 6))];
+        for k in 0..4 {
+            round(&mut book, &right, &t, 1.0 + k as f64 * 0.5);
+        }
+        assert_eq!(book.gid(&key(1, 5)), book.gid(&key(0, 1)));
+        assert_eq!(book.gid(&key(1, 6)), book.gid(&key(0, 2)));
+        assert_ne!(book.gid(&key(0, 1)), book.gid(&key(0, 2)));
+    }
+
+    #[test]
+    fn an_id_follows_its_object_across_a_broken_reference_track() {
+        // Reference track 1 ends at 3 s, track 2 of the same object starts at 3.5 s;
+        // camera 1 follows the object throughout.
+        let t = tracks_of(&[
+            (key(0, 1), 0.0, 3.0),
+            (key(0, 2), 3.5, 9.0),
+            (key(1, 5), 0.0, 9.0),
+        ]);
+        let mut book = IdBook::new(1);
+        for k in 0..6 {
+            round(
+                &mut book,
+                &[pm(key(0, 1), key(1, 5))],
+                &t,
+                0.5 + k as f64 * 0.5,
+            );
+        }
+        let g = book.gid(&key(1, 5)).unwrap();
+        for k in 0..6 {
+            round(
+                &mut book,
+                &[pm(key(0, 2), key(1, 5))],
+                &t,
+                4.0 + k as f64 * 0.5,
+            );
+        }
+        assert_eq!(
+            book.gid(&key(0, 2)),
+            Some(g),
+            "the new fragment takes the id"
         );
-        assert_eq!(book.gid(&key(1, 5)), Some(g1));
-        assert_eq!(book.gid(&key(0, 1)), Some(g1));
-        // Two live tracks of one camera never share an id.
-        let live2: HashSet<TrackKey> = live.iter().copied().chain([key(1, 6)]).collect();
-        book.apply(
-            &[PairMatch {
-                reference: key(0, 1),
-                other: key(1, 6),
-                cost: 0.1,
-            }],
-            &live2,
+        assert_eq!(
+            book.gid(&key(1, 5)),
+            Some(g),
+            "the continuing track keeps it"
         );
-        assert_eq!(book.gid(&key(1, 6)), None);
+    }
+
+    #[test]
+    fn two_live_tracks_of_one_camera_never_share_an_id() {
+        let t = tracks_of(&[
+            (key(0, 1), 0.0, 5.0),
+            (key(1, 5), 0.0, 5.0),
+            (key(1, 6), 0.0, 5.0),
+        ]);
+        let mut book = IdBook::new(1);
+        for k in 0..4 {
+            round(
+                &mut book,
+                &[pm(key(0, 1), key(1, 5)), pm(key(0, 1), key(1, 6))],
+                &t,
+                0.5 + k as f64 * 0.5,
+            );
+        }
+        let live: HashSet<TrackKey> = t.keys().copied().collect();
+        for (g, members) in book.groups(&live) {
+            let cams: HashSet<u32> = members.iter().map(|k| k.camera).collect();
+            assert_eq!(
+                cams.len(),
+                members.len(),
+                "id {g} shared within a camera: {members:?}"
+            );
+        }
+        assert!(book.gid(&key(1, 5)).is_some() && book.gid(&key(1, 6)).is_some());
     }
 }

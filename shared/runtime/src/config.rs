@@ -96,6 +96,9 @@ pub struct PipelineSection {
     pub lossless: bool,
     /// Number of frames per camera to run, 0 = no limit.
     pub max_frames: u64,
+    /// The monitor writes every track batch to `tracks/cam<N>.csv` (the input of
+    /// `skywatch eval matcher`).
+    pub record_tracks: bool,
 }
 
 impl Default for PipelineSection {
@@ -107,6 +110,7 @@ impl Default for PipelineSection {
             runs_dir: "runs".into(),
             lossless: false,
             max_frames: 0,
+            record_tracks: false,
         }
     }
 }

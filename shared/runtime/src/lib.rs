@@ -175,6 +175,22 @@ pub fn subscribe_all_tracks(
     Ok((subs, listeners))
 }
 
+/// Hands the heap's free pages back to the system (glibc `malloc_trim`). Stages
+/// that create and drop many small maps per track (matcher, monitor) call it now
+/// and then, so their resident size follows what they hold rather than the
+/// allocator's high-water mark. Returns true when memory was released.
+pub fn release_free_heap() -> bool {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        // SAFETY: malloc_trim only walks the allocator's own free lists.
+        unsafe { libc::malloc_trim(0) == 1 }
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    {
+        false
+    }
+}
+
 /// Reads one byte of every page of this process's iceoryx2 shared-memory
 /// mappings, so they are resident before the hot path first touches them: no page
 /// fault on a frame sample used for the first time (a latency spike), and a
