@@ -174,3 +174,30 @@ pub fn finished_run(out: Output, runs: &Path) -> (PathBuf, serde_json::Value) {
     let s = read_summary(&run_dir);
     (run_dir, s)
 }
+
+/// Counter `key` of every instance of `stage` in a run, summed.
+pub fn stage_counter(run_dir: &Path, stage: &str, key: &str) -> u64 {
+    let mut total = 0;
+    let Ok(dir) = std::fs::read_dir(run_dir.join("stats")) else {
+        return 0;
+    };
+    for e in dir.flatten() {
+        let name = e.file_name().to_string_lossy().to_string();
+        if name.starts_with(&format!("{stage}.")) {
+            let Ok(text) = std::fs::read_to_string(e.path()) else {
+                continue;
+            };
+            let v: serde_json::Value = serde_json::from_str(&text).expect("stats file is JSON");
+            total += v["counters"][key].as_u64().unwrap_or(0);
+        }
+    }
+    total
+}
+
+/// A TCP port free on loopback right now.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free loopback port")
+}

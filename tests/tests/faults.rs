@@ -101,6 +101,68 @@ fn capture_matcher_monitor_and_classifier_killed_mid_run_are_restarted_and_outpu
         skywatch_eval::read_mot(&run_dir.join(format!("mot_global/cam{cam}.txt")), false)
             .expect("global results parse");
     }
+    // The restarted matcher took over the global ids of the tracks it knew: the
+    // local tracks alive across its restart keep their ids (ids of the new
+    // instance would start at 10^6).
+    assert!(
+        stage_counter(&run_dir, "matcher", "ids_taken_over") > 0,
+        "the restarted matcher took over no ids"
+    );
+    let restarted_ns = ev
+        .iter()
+        .find(|e| e["event"] == "stage_restarted" && e["stage"] == "matcher")
+        .and_then(|e| e["wall_ns"].as_u64())
+        .expect("matcher restart event");
+    let (mut kept, mut lost) = (0, Vec::new());
+    for cam in 0..2u64 {
+        // Frame of camera `cam` at the restart, from the confirmed-track events.
+        let restart_frame = ev
+            .iter()
+            .filter(|e| e["event"] == "track_confirmed" && e["camera"].as_u64() == Some(cam))
+            .filter_map(|e| Some((e["wall_ns"].as_u64()?, e["frame"].as_u64()?)))
+            .min_by_key(|(w, _)| w.abs_diff(restarted_ns))
+            .map(|(w, f)| {
+                let d = (restarted_ns as f64 - w as f64) / 1e9 * 30.0;
+                (f as f64 + d).max(0.0) as u64
+            })
+            .expect("confirmed tracks in every camera");
+        let local =
+            skywatch_eval::read_mot(&run_dir.join(format!("mot/cam{cam}.txt")), false).unwrap();
+        let global =
+            skywatch_eval::read_mot(&run_dir.join(format!("mot_global/cam{cam}.txt")), false)
+                .unwrap();
+        let key = |r: &skywatch_eval::MotRow| (r.frame, (r.x * 100.0) as i64, (r.y * 100.0) as i64);
+        let local_of: std::collections::HashMap<_, u64> =
+            local.iter().map(|r| (key(r), r.id)).collect();
+        // Per local track: its global id just before the restart and 1 s after.
+        let mut before = std::collections::HashMap::new();
+        let mut after = std::collections::HashMap::new();
+        for g in &global {
+            let Some(&l) = local_of.get(&key(g)) else {
+                continue;
+            };
+            if g.frame < restart_frame {
+                before.insert(l, g.id);
+            } else if g.frame >= restart_frame + 30 {
+                after.entry(l).or_insert(g.id);
+            }
+        }
+        for (l, b) in &before {
+            match after.get(l) {
+                Some(a) if a == b => kept += 1,
+                Some(a) if *a >= 1_000_000 => lost.push((cam, *l, *b, *a)),
+                _ => {}
+            }
+        }
+    }
+    assert!(
+        kept >= 3,
+        "only {kept} local tracks kept their global id across the restart"
+    );
+    assert!(
+        lost.len() * 4 <= kept,
+        "local tracks that lost their global id to the restart: {lost:?} ({kept} kept)"
+    );
     assert_eq!(s["stale_nodes_after"].as_u64(), Some(0));
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -206,19 +268,6 @@ fn children_of(pid: u32) -> Vec<u32> {
     out
 }
 
-fn counter(run_dir: &Path, stage: &str, key: &str) -> u64 {
-    let mut total = 0;
-    for e in std::fs::read_dir(run_dir.join("stats")).unwrap().flatten() {
-        let name = e.file_name().to_string_lossy().to_string();
-        if name.starts_with(&format!("{stage}.")) {
-            let v: serde_json::Value =
-                serde_json::from_str(&std::fs::read_to_string(e.path()).unwrap()).unwrap();
-            total += v["counters"][key].as_u64().unwrap_or(0);
-        }
-    }
-    total
-}
-
 #[test]
 fn a_lost_stream_is_reopened_and_a_stalled_one_is_restarted_by_the_watchdog() {
     if !have_ffmpeg() {
@@ -278,7 +327,7 @@ reopen = true
     kill(ff[0], libc::SIGKILL);
     std::thread::sleep(Duration::from_secs(3));
     assert!(
-        counter(&run_dir, "capture-0", "reopens") >= 1,
+        stage_counter(&run_dir, "capture-0", "reopens") >= 1,
         "stream was not reopened"
     );
     assert_eq!(
@@ -311,7 +360,7 @@ reopen = true
         .iter()
         .any(|e| e["event"] == "stage_hung" && e["stage"] == "capture-0"));
     // The tracker reset on the discontinuities instead of tracking across them.
-    assert!(counter(&run_dir, "tracker-0", "resets") >= 1);
+    assert!(stage_counter(&run_dir, "tracker-0", "resets") >= 1);
     let s = read_summary(&run_dir);
     assert!(s["cameras"][0]["frames_processed"].as_u64().unwrap() > 200);
     let _ = std::fs::remove_dir_all(&dir);

@@ -96,8 +96,10 @@ fn launcher_runs_two_synthetic_cameras_and_reports_accuracy_and_latency() {
         "--json",
     ]);
     let again = r["overall"]["idf1"].as_f64().unwrap();
+    // Equal up to the rounding of the ground-truth boxes written to gt/ (the
+    // summary scores the boxes it computed).
     assert!(
-        (again - idf1).abs() < 1e-9,
+        (again - idf1).abs() < 0.005,
         "eval mtmc {again} vs summary {idf1}"
     );
     // The recorded track batches replay through the association: it joins the

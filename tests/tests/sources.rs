@@ -173,3 +173,99 @@ fn eval_mot_scores_hand_made_files() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("res.txt:1"));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Starts the test RTSP server (GStreamer) and waits until it listens.
+fn start_rtsp_server(port: u16) -> std::process::Child {
+    use std::io::BufRead;
+    let script = repo_root().join("tests/tools/rtsp_server.py");
+    let mut child = Command::new("/usr/bin/python3")
+        .arg(&script)
+        .arg(port.to_string())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::inherit())
+        .spawn()
+        .expect("the RTSP server starts (./launch/skywatch test installs GStreamer)");
+    let mut line = String::new();
+    std::io::BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    assert_eq!(line.trim(), "ready", "RTSP server did not start");
+    child
+}
+
+#[test]
+fn an_rtsp_camera_is_read_live_and_reconnected_when_its_server_comes_back() {
+    let _g = serial();
+    let dir = temp_dir("rtsp");
+    let port = free_port();
+    let url = format!("rtsp://127.0.0.1:{port}/cam");
+    let mut server = start_rtsp_server(port);
+    let runs = dir.join("runs");
+    let cfg = write_config(
+        &dir,
+        &format!(
+            r#"
+[pipeline]
+name = "rtsp"
+seconds = 14
+runs_dir = "{}"
+
+[capture]
+reopen_backoff_ms = 200
+reopen_backoff_max_ms = 800
+
+[detector]
+dilate_iterations = 4
+
+[[camera]]
+id = 0
+source = "video"
+path = "{url}"
+reopen = true
+"#,
+            runs.display()
+        ),
+    );
+    let child = spawn_launcher(&["run", cfg.to_str().unwrap()]);
+    let run_dir = find_run_dir(&runs, Duration::from_secs(10)).expect("run folder");
+    stage_pid(&run_dir, "capture-0", Duration::from_secs(10)).expect("capture runs");
+    std::thread::sleep(Duration::from_secs(4));
+    // The camera goes away (server killed) and comes back 1.5 s later.
+    let _ = server.kill();
+    let _ = server.wait();
+    std::thread::sleep(Duration::from_millis(1500));
+    let mut server = start_rtsp_server(port);
+    let out = child.wait_with_output().unwrap();
+    let _ = server.kill();
+    let _ = server.wait();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stage_counter(&run_dir, "capture-0", "reopens") >= 1,
+        "the stream was not reopened"
+    );
+    // One capture process did it all: never restarted.
+    let instances = std::fs::read_dir(run_dir.join("stats"))
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with("capture-0."))
+        .count();
+    assert_eq!(
+        instances, 1,
+        "the capture was restarted instead of reconnecting"
+    );
+    let events = std::fs::read_to_string(run_dir.join("events.jsonl")).unwrap();
+    assert!(!events.contains("stage_died"), "{events}");
+    let s = read_summary(&run_dir);
+    let cam = &s["cameras"][0];
+    let processed = cam["frames_processed"].as_u64().unwrap();
+    assert!(processed > 250, "only {processed} frames processed");
+    assert_eq!(cam["bad_frames"].as_u64(), Some(0));
+    // The tracker reset on the gap, and the moving ball was tracked on both sides.
+    assert!(stage_counter(&run_dir, "tracker-0", "resets") >= 1);
+    assert!(longest_track_len(&run_dir) > 60, "the ball was not tracked");
+    let _ = std::fs::remove_dir_all(&dir);
+}

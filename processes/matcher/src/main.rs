@@ -9,9 +9,11 @@
 //! delays it. Results come back over a crossbeam channel and are applied to the id
 //! book, which carries ids forward.
 //!
-//! A restarted matcher rebuilds its state from what it receives: histories fill up
-//! again within one window and ids are re-derived (global ids of a restarted
-//! matcher start in a fresh range, so they never collide with earlier ones).
+//! Every 0.5 s the matcher saves the global id and links of every local track it
+//! holds (`state/matcher_ids.json`); a restarted matcher takes them over, so the
+//! tracks it knew keep their ids, and rebuilds histories and geometry from what it
+//! receives. Ids it hands out itself start in a fresh range (generation × 10⁶ + 1),
+//! so they never collide with earlier ones.
 
 use std::collections::HashSet;
 use std::time::Duration;
@@ -26,7 +28,8 @@ use skywatch_contract::{
     MAX_GLOBAL_TRACKS,
 };
 use skywatch_matching::{
-    associate, IdBook, PairGeometry, PairMatch, TrackHistory, TrackKey, TrackStore,
+    associate, IdBook, PairGeometry, PairKey, PairMatch, SavedId, TrackHistory, TrackKey,
+    TrackStore,
 };
 use skywatch_runtime::{
     create_node, die_with_parent, init_logging, mono_ns, release_free_heap, subscribe_all_tracks,
@@ -58,6 +61,14 @@ struct Round {
     window: Vec<TrackHistory>,
 }
 
+/// What an association round sends back.
+struct Outcome {
+    matches: Vec<PairMatch>,
+    seen: HashSet<TrackKey>,
+    evaluated: Vec<PairKey>,
+    ns: u64,
+}
+
 fn run(cli: &Cli) -> Result<()> {
     let cfg = cli.stage.load_config()?;
     let params = cfg.matcher;
@@ -80,7 +91,7 @@ fn run(cli: &Cli) -> Result<()> {
 
     // Worker thread: association rounds.
     let (round_tx, round_rx) = bounded::<Round>(1);
-    let (result_tx, result_rx) = bounded::<(Vec<PairMatch>, HashSet<TrackKey>, u64)>(2);
+    let (result_tx, result_rx) = bounded::<Outcome>(2);
     let frame_ns_worker = (1e9 / cfg.scene.fps) as u64;
     let worker = std::thread::Builder::new()
         .name("association".into())
@@ -90,7 +101,13 @@ fn run(cli: &Cli) -> Result<()> {
                 let t0 = mono_ns();
                 let m = associate(&round.window, &params, &mut geometry, frame_ns_worker);
                 let seen: HashSet<TrackKey> = round.window.iter().map(|h| h.key).collect();
-                if result_tx.send((m, seen, mono_ns() - t0)).is_err() {
+                let outcome = Outcome {
+                    matches: m,
+                    seen,
+                    evaluated: geometry.evaluated.clone(),
+                    ns: mono_ns() - t0,
+                };
+                if result_tx.send(outcome).is_err() {
                     break;
                 }
             }
@@ -103,8 +120,25 @@ fn run(cli: &Cli) -> Result<()> {
     let timeout_ns = (params.track_timeout_s * 1e9) as u64;
     let delay_ns = (params.assign_delay_s * 1e9) as u64;
     let mut store = TrackStore::new(params.history_len);
-    let mut book = IdBook::new(cli.stage.generation as u64 * ID_RANGE + 1);
     let mut stats = StatsFile::new("matcher", cli.stage.generation);
+    let mut book = IdBook::new(cli.stage.generation as u64 * ID_RANGE + 1);
+    // A restarted matcher takes over the ids its predecessor gave (saved every
+    // 0.5 s); ids it hands out itself come from its own range.
+    let state_path = run_dir.root.join("state").join("matcher_ids.json");
+    match load_ids(&state_path) {
+        Ok((ids, links)) if !ids.is_empty() => {
+            info!(
+                "matcher: took over {} global ids and {} links from {}",
+                ids.len(),
+                links.len(),
+                state_path.display()
+            );
+            book.restore(&ids, &links);
+            stats.set("ids_taken_over", ids.len() as u64);
+        }
+        Ok(_) => {}
+        Err(e) => warn!("matcher: ignoring {}: {e}", state_path.display()),
+    }
     let mut proc_hist = LatencyHistogram::new("matcher_processing");
     let mut e2e = LatencyHistogram::new("capture_to_global");
     let mut assoc_hist = LatencyHistogram::new("association");
@@ -173,10 +207,16 @@ fn run(cli: &Cli) -> Result<()> {
                 newest_capture = newest_capture.max(batch.capture_mono_ns);
                 // Results of a finished round.
                 match result_rx.try_recv() {
-                    Ok((matches, seen, ns)) => {
+                    Ok(Outcome {
+                        matches,
+                        seen,
+                        evaluated,
+                        ns,
+                    }) => {
                         book.apply(
                             &matches,
                             &seen,
+                            &evaluated,
                             &store.tracks,
                             newest_capture,
                             newest_capture.saturating_sub(delay_ns),
@@ -208,6 +248,10 @@ fn run(cli: &Cli) -> Result<()> {
             if ticks.is_multiple_of(20) {
                 release_free_heap();
             }
+            let (ids, links) = (book.export(&store.tracks), book.export_links(&store.tracks));
+            if let Err(e) = save_ids(&state_path, &ids, &links) {
+                warn!("matcher: cannot save ids: {e}");
+            }
             stats.set("batches", batches);
             stats.set("bad_batches", bad);
             stats.set("rounds", rounds);
@@ -237,6 +281,63 @@ fn run(cli: &Cli) -> Result<()> {
     }
     info!("matcher: {batches} batches, {rounds} association rounds, {published} global batches");
     Ok(())
+}
+
+/// Global ids and links of the known local tracks:
+/// `{"ids": [[camera, local_id, global_id, observations], ...], "links": [[camera,
+/// local_id, camera, local_id, evidence], ...]}`.
+fn save_ids(
+    path: &std::path::Path,
+    ids: &[SavedId],
+    links: &[(TrackKey, TrackKey, f64)],
+) -> std::io::Result<()> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    let ids: Vec<(u32, u64, u64, u32)> = ids
+        .iter()
+        .map(|s| (s.key.camera, s.key.local_id, s.gid, s.seen))
+        .collect();
+    let links: Vec<(u32, u64, u32, u64, f64)> = links
+        .iter()
+        .map(|(a, b, e)| (a.camera, a.local_id, b.camera, b.local_id, *e))
+        .collect();
+    let text = serde_json::to_vec(&serde_json::json!({"ids": ids, "links": links}))
+        .map_err(std::io::Error::other)?;
+    skywatch_runtime::write_atomic(path, &text)
+}
+
+type Saved = (Vec<SavedId>, Vec<(TrackKey, TrackKey, f64)>);
+
+/// Reads what [`save_ids`] wrote; no file is nothing saved. A damaged file is an
+/// error (the caller goes on without it).
+fn load_ids(path: &std::path::Path) -> Result<Saved> {
+    #[derive(serde::Deserialize)]
+    struct File {
+        ids: Vec<(u32, u64, u64, u32)>,
+        links: Vec<(u32, u64, u32, u64, f64)>,
+    }
+    let text = match std::fs::read(path) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok((Vec::new(), Vec::new())),
+        Err(e) => return Err(e.into()),
+    };
+    let f: File = serde_json::from_slice(&text).context("not a saved id book")?;
+    let key = |camera, local_id| TrackKey { camera, local_id };
+    Ok((
+        f.ids
+            .into_iter()
+            .map(|(c, l, gid, seen)| SavedId {
+                key: key(c, l),
+                gid,
+                seen,
+            })
+            .collect(),
+        f.links
+            .into_iter()
+            .map(|(c1, l1, c2, l2, e)| (key(c1, l1), key(c2, l2), e))
+            .collect(),
+    ))
 }
 
 /// Publishes the current global tracks; false when no sample could be loaned.

@@ -342,7 +342,7 @@ pub fn run(data: &Path, copies: usize, shift_s: f64, config: Option<&Path>) -> R
                 // Cameras whose learned geometry does not explain its own
                 // correspondences are left out from here on.
                 for c in cams.iter().skip(1) {
-                    let err = geometry.learned_error.get(&c.id).copied();
+                    let err = geometry.learned_error.get(&(cams[0].id, c.id)).copied();
                     if err.is_none_or(|e| e > 3.0 * params.f_threshold_px) {
                         excluded.insert(c.id);
                     }
@@ -353,7 +353,14 @@ pub fn run(data: &Path, copies: usize, shift_s: f64, config: Option<&Path>) -> R
             let matches = associate(&window, &params, &mut geometry, frame_ns);
             let seen: HashSet<TrackKey> = window.iter().map(|h| h.key).collect();
             let deadline = f.t_ns.saturating_sub(delay_ns);
-            book.apply(&matches, &seen, &store.tracks, f.t_ns, deadline);
+            book.apply(
+                &matches,
+                &seen,
+                &geometry.evaluated,
+                &store.tracks,
+                f.t_ns,
+                deadline,
+            );
             book.assign_lonely(&store.tracks, deadline);
         }
         for s in &states {
@@ -415,6 +422,12 @@ pub fn run(data: &Path, copies: usize, shift_s: f64, config: Option<&Path>) -> R
                 &format!("local{}.txt", c.id),
                 local.get(&c.id).map(Vec::as_slice).unwrap_or(&[]),
             );
+            let r: Vec<MotRow> = results
+                .iter()
+                .filter(|r| (r.frame >> 32) as u32 == c.id)
+                .copied()
+                .collect();
+            dump(&format!("global{}.txt", c.id), &r);
         }
     }
     let mut sct = BTreeMap::new();
@@ -431,7 +444,7 @@ pub fn run(data: &Path, copies: usize, shift_s: f64, config: Option<&Path>) -> R
     let ref_cam = &cams[0];
     let mut pairs = Vec::new();
     for c in cams.iter().skip(1) {
-        let f = geometry.fundamental.get(&c.id);
+        let f = geometry.fundamental.get(&(ref_cam.id, c.id));
         // Ground-truth correspondences, split into the learning half and the
         // held-out half.
         let (mut fit_a, mut fit_b, mut held) = (Vec::new(), Vec::new(), Vec::new());
@@ -476,7 +489,10 @@ pub fn run(data: &Path, copies: usize, shift_s: f64, config: Option<&Path>) -> R
             sampson_median_px: pick(0.5),
             sampson_p90_px: pick(0.9),
             consistent: !excluded.contains(&c.id),
-            estimated_offset_ms: geometry.offset_ns.get(&c.id).map(|o| *o as f64 / 1e6),
+            estimated_offset_ms: geometry
+                .offset_ns
+                .get(&(ref_cam.id, c.id))
+                .map(|o| *o as f64 / 1e6),
             oracle_median_px: pick_of(&oracle, 0.5),
             oracle_p90_px: pick_of(&oracle, 0.9),
         });

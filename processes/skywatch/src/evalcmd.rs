@@ -59,6 +59,10 @@ pub enum EvalCmd {
         /// Modes: all, or a comma-separated list of app, h, f, app_h, app_f.
         #[arg(long, default_value = "all")]
         modes: String,
+        /// Match every pair of cameras, not only the reference camera against the
+        /// others (overrides matcher.all_pairs of the run).
+        #[arg(long)]
+        all_pairs: Option<bool>,
         /// Also write each mode's global-id results to OUT/<mode>/cam<N>.txt
         /// (MOTChallenge, for `eval mtmc` or a look).
         #[arg(long)]
@@ -283,11 +287,12 @@ pub fn eval(cmd: EvalCmd) -> Result<i32> {
         EvalCmd::Matcher {
             run,
             modes,
+            all_pairs,
             write,
             json,
         } => {
             let modes = parse_modes(&modes)?;
-            let r = crate::matcheval::run(&run, &modes, write.as_deref())?;
+            let r = crate::matcheval::run(&run, &modes, all_pairs, write.as_deref())?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&r)?);
             } else {

@@ -150,6 +150,7 @@ fn replay(
             book.apply(
                 &matches,
                 &seen,
+                &geometry.evaluated,
                 &store.tracks,
                 newest,
                 newest.saturating_sub(delay_ns),
@@ -204,7 +205,7 @@ fn check_geometry(
             continue;
         }
         let mut errs = Vec::new();
-        if let Some(f) = geometry.fundamental.get(&(ci as u32)) {
+        if let Some(f) = geometry.fundamental.get(&(reference, ci as u32)) {
             for k in 0..(seconds * 10.0) as usize {
                 for tg in &scene.targets {
                     let Some((p, _)) = tg.state(k as f64 / 10.0) else {
@@ -226,7 +227,7 @@ fn check_geometry(
             camera: ci as u32,
             offset_ms: geometry
                 .offset_ns
-                .get(&(ci as u32))
+                .get(&(reference, ci as u32))
                 .map(|o| *o as f64 / 1e6),
             true_offset_ms: match (base_ns.get(&reference), base_ns.get(&(ci as u32))) {
                 (Some(b0), Some(bc)) => Some(
@@ -244,7 +245,12 @@ fn check_geometry(
     out
 }
 
-pub fn run(run_dir: &Path, modes: &[Mode], write: Option<&Path>) -> Result<MatcherReport> {
+pub fn run(
+    run_dir: &Path,
+    modes: &[Mode],
+    all_pairs: Option<bool>,
+    write: Option<&Path>,
+) -> Result<MatcherReport> {
     let rd = RunDir::new(run_dir);
     let cfg = PipelineConfig::load(&rd.config())
         .with_context(|| format!("{}: not a run folder", run_dir.display()))?;
@@ -324,6 +330,7 @@ pub fn run(run_dir: &Path, modes: &[Mode], write: Option<&Path>) -> Result<Match
     for &mode in modes {
         let params = MatcherParams {
             mode,
+            all_pairs: all_pairs.unwrap_or(cfg.matcher.all_pairs),
             ..cfg.matcher
         };
         let (res, mut ms, geometry) = replay(&all, &params, cfg.scene.fps);

@@ -57,6 +57,7 @@ pub enum Kind {
     Matcher,
     Monitor,
     Classifier,
+    Metrics,
 }
 
 /// One supervised stage.
@@ -152,6 +153,7 @@ impl Supervisor<'_> {
             Kind::Matcher => "matcher",
             Kind::Monitor => "monitor",
             Kind::Classifier => "classifier",
+            Kind::Metrics => "metrics",
         });
         let log_path = self.run_dir.logs_dir().join(format!("{}.log", stage.name));
         let log = OpenOptions::new()
@@ -300,6 +302,9 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
     let base = Duration::from_millis(cfg.supervisor.restart_backoff_ms);
     let cameras = cfg.cameras();
     let mut stages = vec![new_stage("monitor".into(), Kind::Monitor, None, base)];
+    if cfg.metrics.enabled {
+        stages.push(new_stage("metrics".into(), Kind::Metrics, None, base));
+    }
     if cfg.classifier.enabled {
         stages.push(new_stage("classifier".into(), Kind::Classifier, None, base));
     }
@@ -334,6 +339,7 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
     // Start in dependency order, each kind awaited before the next.
     for kind in [
         Kind::Monitor,
+        Kind::Metrics,
         Kind::Classifier,
         Kind::Matcher,
         Kind::Tracker,
@@ -464,13 +470,17 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
                             continue;
                         }
                         if status.code() == Some(EXIT_SOURCE_FAILED)
-                            && matches!(s.kind, Kind::Capture | Kind::Classifier)
+                            && matches!(s.kind, Kind::Capture | Kind::Classifier | Kind::Metrics)
                         {
                             s.done = true;
                             s.failed = Some(match s.kind {
                                 Kind::Capture => format!(
                                     "source of camera {} cannot be opened (see logs/{}.log)",
                                     s.camera.unwrap_or(0),
+                                    s.name
+                                ),
+                                Kind::Metrics => format!(
+                                    "cannot listen on metrics.listen (see logs/{}.log); running without metrics",
                                     s.name
                                 ),
                                 _ => format!(
@@ -561,6 +571,7 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
     stop_kind(&mut stages, Kind::Matcher, grace);
     stop_kind(&mut stages, Kind::Classifier, grace);
     stop_kind(&mut stages, Kind::Monitor, grace);
+    stop_kind(&mut stages, Kind::Metrics, grace);
     // Restart caches of the stages (the synthetic renderer's precomputation).
     let _ = std::fs::remove_dir_all(run_dir.root.join("cache"));
     let _ = cleanup_dead_nodes();

@@ -68,6 +68,8 @@ impl Mode {
 pub struct MatcherParams {
     /// Camera every other camera is matched against.
     pub reference_camera: u32,
+    /// Also match every pair of non-reference cameras.
+    pub all_pairs: bool,
     pub mode: Mode,
     /// Length of the trailing window, frames.
     pub window_frames: u32,
@@ -107,6 +109,7 @@ impl Default for MatcherParams {
     fn default() -> Self {
         Self {
             reference_camera: 0,
+            all_pairs: true,
             // The best of the five modes measured on the default demo.
             mode: Mode::AppF,
             window_frames: 300,
@@ -295,29 +298,36 @@ pub struct PairMatch {
 /// Accepted correspondences kept per camera pair for refitting.
 const RESERVOIR: usize = 3000;
 
-/// Geometry learned per camera pair (reference → other).
+/// A camera pair: (first camera, second camera); with a reference camera it is
+/// always first.
+pub type PairKey = (u32, u32);
+
+/// Geometry learned per camera pair (first → second).
 #[derive(Debug, Default, Clone)]
 pub struct PairGeometry {
-    /// `f_other_ref` per other camera.
-    pub fundamental: HashMap<u32, Matrix3<f64>>,
+    /// `f_other_ref` per camera pair (first camera, second camera).
+    pub fundamental: HashMap<PairKey, Matrix3<f64>>,
     /// Inlier share of the last fit per other camera.
-    pub inlier_share: HashMap<u32, f64>,
+    pub inlier_share: HashMap<PairKey, f64>,
     /// Estimated capture-time offset of each other camera against the reference,
     /// ns (added to the other camera's times before pairing detections).
-    pub offset_ns: HashMap<u32, i64>,
+    pub offset_ns: HashMap<PairKey, i64>,
     /// Track pairs the learned geometry explained when it was learned, and the
     /// median Sampson error of their correspondences.
-    pub learned_pairs: HashMap<u32, usize>,
-    pub learned_error: HashMap<u32, f64>,
+    pub learned_pairs: HashMap<PairKey, usize>,
+    pub learned_error: HashMap<PairKey, f64>,
     /// Learned time offsets per other camera and the pairs each learning
     /// explained at it (summed): static cameras keep one offset, so the offset
     /// used is the one most learnings agree on.
-    pub offset_votes: HashMap<u32, BTreeMap<i64, usize>>,
+    pub offset_votes: HashMap<PairKey, BTreeMap<i64, usize>>,
     /// Association rounds run.
     pub rounds: u64,
+    /// Camera pairs the last round built a cost matrix for (pairs without
+    /// geometry yet, or without live tracks on both sides, are not in it).
+    pub evaluated: Vec<PairKey>,
     /// Correspondences of accepted matches per other camera (at the learned time
     /// offset), the newest last.
-    pub reservoir: HashMap<u32, Correspondences>,
+    pub reservoir: HashMap<PairKey, Correspondences>,
 }
 
 /// Corresponding centres in two images.
@@ -388,7 +398,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 fn psi_geo(
     params: &MatcherParams,
     geometry: &PairGeometry,
-    other_cam: u32,
+    pair: PairKey,
     pa: &[Point2<f64>],
     pb: &[Point2<f64>],
     seed: u64,
@@ -412,7 +422,7 @@ fn psi_geo(
             )
         }
         Mode::F | Mode::AppF => {
-            if let Some(f) = geometry.fundamental.get(&other_cam) {
+            if let Some(f) = geometry.fundamental.get(&pair) {
                 median(
                     pa.iter()
                         .zip(pb)
@@ -699,19 +709,34 @@ pub fn associate(
     for v in by_cam.values_mut() {
         v.sort_by_key(|h| h.key.local_id);
     }
-    let refs = by_cam
-        .get(&params.reference_camera)
-        .cloned()
-        .unwrap_or_default();
+    // Camera pairs: the reference camera against every other (seed 000), or
+    // every pair (`all_pairs`: objects the reference camera does not see, or sees
+    // with gaps, are still joined across the others).
+    let cams: Vec<u32> = by_cam.keys().copied().collect();
+    let mut pairs: Vec<PairKey> = Vec::new();
+    for (i, &a) in cams.iter().enumerate() {
+        for &b in &cams[i + 1..] {
+            if params.all_pairs || a == params.reference_camera || b == params.reference_camera {
+                // The reference camera is always the first of its pairs.
+                pairs.push(if b == params.reference_camera {
+                    (b, a)
+                } else {
+                    (a, b)
+                });
+            }
+        }
+    }
     let newest = window.iter().map(|h| h.last_seen_ns).max().unwrap_or(0);
     let is_live = |h: &TrackHistory| newest.saturating_sub(h.last_seen_ns) < LIVE_NS;
     let mut out = Vec::new();
     let mut lap = Assignment::default();
     const BIG: f64 = 1e6;
-    for (&cam, others) in &by_cam {
-        if cam == params.reference_camera || refs.is_empty() || others.is_empty() {
+    geometry.evaluated.clear();
+    for &cam in &pairs {
+        let (Some(refs), Some(others)) = (by_cam.get(&cam.0), by_cam.get(&cam.1)) else {
             continue;
-        }
+        };
+        let seed_of = |extra: u64| ((cam.0 as u64) << 8 | cam.1 as u64) ^ extra;
         let (n, m) = (refs.len(), others.len());
         let learning = params.learn_geometry && matches!(params.mode, Mode::F | Mode::AppF);
         if learning
@@ -719,16 +744,16 @@ pub fn associate(
         {
             let need = 3.min(n.min(m)).max(2);
             if let Some((f, shift, found)) = learn_geometry(
-                &refs,
+                refs,
                 others,
                 params,
                 frame_ns,
                 params.max_offset_frames as i64,
-                cam as u64 ^ geometry.rounds,
+                seed_of(geometry.rounds),
             ) {
                 // The current geometry is judged on the same window.
                 let current = match (geometry.fundamental.get(&cam), geometry.offset_ns.get(&cam)) {
-                    (Some(f0), Some(&s0)) => Some(explain(&refs, others, params, f0, s0)),
+                    (Some(f0), Some(&s0)) => Some(explain(refs, others, params, f0, s0)),
                     _ => None,
                 };
                 let votes = geometry.offset_votes.entry(cam).or_default();
@@ -772,6 +797,7 @@ pub fn associate(
         if n == 0 || m == 0 {
             continue;
         }
+        geometry.evaluated.push(cam);
         let shift = geometry.offset_ns.get(&cam).copied().unwrap_or(0);
         let mut pair_cost = vec![BIG; n * m];
         let mut pair_points: Vec<Option<Correspondences>> = vec![None; n * m];
@@ -784,7 +810,7 @@ pub fn associate(
                 }
                 let size = 0.5 * (a.mean_size() + b.mean_size());
                 let app = psi_app(a, b);
-                let seed = a.key.local_id ^ (b.key.local_id << 20) ^ ((cam as u64) << 50);
+                let seed = seed_of((a.key.local_id ^ (b.key.local_id << 20)) << 16);
                 let geo = psi_geo(params, geometry, cam, &pa, &pb, seed);
                 let w_app = match params.mode {
                     Mode::App => 1.0,
@@ -855,7 +881,7 @@ pub fn associate(
                     &res.1,
                     params.f_threshold_px,
                     params.ransac_iterations * 4,
-                    cam as u64 ^ geometry.rounds,
+                    seed_of(geometry.rounds),
                 ) {
                     let share = fit.inliers.len() as f64 / res.0.len() as f64;
                     // Keep a new model only when it explains most of the accepted
@@ -878,6 +904,15 @@ pub fn associate(
     }
     geometry.rounds += 1;
     out
+}
+
+/// A track's global id as a matcher saves it for its successor, with the
+/// observations it had of the track.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub struct SavedId {
+    pub key: TrackKey,
+    pub gid: u64,
+    pub seen: u32,
 }
 
 /// Share of the evidence of a track pair renewed by each round that sees both.
@@ -905,6 +940,9 @@ const LIVE_NS: u64 = 500_000_000;
 pub struct IdBook {
     gid_of: HashMap<TrackKey, u64>,
     evidence: HashMap<(TrackKey, TrackKey), f64>,
+    /// Observations a previous matcher had of a track (taken over with its id),
+    /// so its weight does not start from zero.
+    prior: HashMap<TrackKey, f64>,
     next: u64,
     /// Local tracks whose global id changed (a lone track joining its object, or
     /// a wrong link undone).
@@ -938,13 +976,15 @@ impl IdBook {
     }
 
     /// Applies the matches of a round over the tracks of `window` (the keys the
-    /// round saw); `tracks`: every track the matcher holds; `now_ns`: the newest
-    /// capture time; a lone track first seen before `deadline_ns` gets an id of
-    /// its own.
+    /// round saw) and the camera pairs it `evaluated` (only those can count
+    /// against a pair: a camera pair without geometry yet matches nothing);
+    /// `tracks`: every track the matcher holds; `now_ns`: the newest capture time;
+    /// a lone track first seen before `deadline_ns` gets an id of its own.
     pub fn apply(
         &mut self,
         matches: &[PairMatch],
         window: &HashSet<TrackKey>,
+        evaluated: &[PairKey],
         tracks: &HashMap<TrackKey, TrackHistory>,
         now_ns: u64,
         deadline_ns: u64,
@@ -952,8 +992,17 @@ impl IdBook {
         // Evidence.
         let matched: HashSet<(TrackKey, TrackKey)> =
             matches.iter().map(|m| (m.reference, m.other)).collect();
+        let seen_pair = |a: &TrackKey, b: &TrackKey| {
+            evaluated
+                .iter()
+                .any(|&(x, y)| (x, y) == (a.camera, b.camera) || (y, x) == (a.camera, b.camera))
+        };
         for (pair, e) in self.evidence.iter_mut() {
-            if window.contains(&pair.0) && window.contains(&pair.1) && !matched.contains(pair) {
+            if window.contains(&pair.0)
+                && window.contains(&pair.1)
+                && seen_pair(&pair.0, &pair.1)
+                && !matched.contains(pair)
+            {
                 *e *= 1.0 - EVIDENCE_RATE;
             }
         }
@@ -961,66 +1010,71 @@ impl IdBook {
             let e = self.evidence.entry(*p).or_insert(0.0);
             *e = *e * (1.0 - EVIDENCE_RATE) + EVIDENCE_RATE;
         }
-        self.evidence.retain(|(r, o), e| {
-            *e >= EVIDENCE_FORGET && tracks.contains_key(r) && tracks.contains_key(o)
-        });
+        // Links of tracks that aged out go with `forget`; a track merely not seen
+        // in this round keeps its links.
+        self.evidence.retain(|_, e| *e >= EVIDENCE_FORGET);
         let live = |k: &TrackKey| {
             tracks
                 .get(k)
                 .is_some_and(|h| now_ns.saturating_sub(h.last_seen_ns) < LIVE_NS)
         };
-        // Each other track's best reference track.
-        let mut best: HashMap<TrackKey, (TrackKey, f64)> = HashMap::new();
-        for (&(r, o), &e) in &self.evidence {
-            if e < EVIDENCE_LINK {
+        // Objects: track pairs with enough evidence, strongest first (pairs of
+        // live tracks before pairs with a track that ended), joined as long as
+        // the object never holds two live tracks of one camera.
+        let mut edges: Vec<(bool, f64, TrackKey, TrackKey)> = self
+            .evidence
+            .iter()
+            .filter(|(_, e)| **e >= EVIDENCE_LINK)
+            .map(|(&(a, b), &e)| (live(&a) && live(&b), e, a, b))
+            .collect();
+        edges.sort_by(|x, y| {
+            y.0.cmp(&x.0)
+                .then(y.1.total_cmp(&x.1))
+                .then(x.2.cmp(&y.2))
+                .then(x.3.cmp(&y.3))
+        });
+        let mut keys: Vec<TrackKey> = tracks.keys().copied().collect();
+        keys.sort();
+        let index: HashMap<TrackKey, usize> =
+            keys.iter().enumerate().map(|(i, k)| (*k, i)).collect();
+        let mut parent: Vec<usize> = (0..keys.len()).collect();
+        let mut live_cams: Vec<HashSet<u32>> = keys
+            .iter()
+            .map(|k| live(k).then_some(k.camera).into_iter().collect())
+            .collect();
+        fn root(parent: &mut [usize], mut i: usize) -> usize {
+            while parent[i] != i {
+                parent[i] = parent[parent[i]];
+                i = parent[i];
+            }
+            i
+        }
+        for (_, _, a, b) in edges {
+            let (Some(&ia), Some(&ib)) = (index.get(&a), index.get(&b)) else {
+                continue;
+            };
+            let (ra, rb) = (root(&mut parent, ia), root(&mut parent, ib));
+            if ra == rb || !live_cams[ra].is_disjoint(&live_cams[rb]) {
                 continue;
             }
-            // A live reference track before one that ended, then the evidence.
-            let better = best.get(&o).is_none_or(|&(br, be)| {
-                (live(&r), e, std::cmp::Reverse(r)) > (live(&br), be, std::cmp::Reverse(br))
-            });
-            if better {
-                best.insert(o, (r, e));
-            }
+            parent[rb] = ra;
+            let moved = std::mem::take(&mut live_cams[rb]);
+            live_cams[ra].extend(moved);
         }
-        // Objects: a reference track with at most one linked track per other
-        // camera (live first, then most evidence); everything else alone.
-        let mut objects: BTreeMap<TrackKey, Vec<TrackKey>> = BTreeMap::new();
-        let mut per_camera: HashMap<(TrackKey, u32), (TrackKey, bool, f64)> = HashMap::new();
-        for (&o, &(r, e)) in &best {
-            let cand = (o, live(&o), e);
-            let slot = per_camera.entry((r, o.camera)).or_insert(cand);
-            if (cand.1, cand.2, std::cmp::Reverse(cand.0))
-                > (slot.1, slot.2, std::cmp::Reverse(slot.0))
-            {
-                *slot = cand;
-            }
+        let mut by_root: BTreeMap<usize, Vec<TrackKey>> = BTreeMap::new();
+        for (i, k) in keys.iter().enumerate() {
+            let r = root(&mut parent, i);
+            by_root.entry(r).or_default().push(*k);
         }
-        let mut linked: HashSet<TrackKey> = HashSet::new();
-        for (&(r, _), &(o, _, _)) in &per_camera {
-            objects.entry(r).or_default().push(o);
-            linked.insert(o);
-        }
-        let mut groups: Vec<Vec<TrackKey>> = Vec::new();
-        for k in tracks.keys() {
-            if linked.contains(k) {
-                continue;
-            }
-            let mut g = vec![*k];
-            if let Some(os) = objects.get(k) {
-                g.extend(os.iter().copied());
-            }
-            g.sort();
-            groups.push(g);
-        }
-        groups.sort();
+        let groups: Vec<Vec<TrackKey>> = by_root.into_values().collect();
         // Hand the ids on, one to one, by the weight of the members carrying them.
         let mut claims: Vec<(f64, usize, u64)> = Vec::new();
         for (gi, g) in groups.iter().enumerate() {
             let mut w: BTreeMap<u64, f64> = BTreeMap::new();
             for k in g {
                 if let Some(id) = self.gid_of.get(k) {
-                    let n = tracks.get(k).map_or(0, |h| h.obs.len()) as f64 + 1.0;
+                    let seen = tracks.get(k).map_or(0, |h| h.obs.len()) as f64;
+                    let n = seen.max(self.prior.get(k).copied().unwrap_or(0.0)) + 1.0;
                     *w.entry(*id).or_default() += if live(k) { n } else { 1e-3 * n };
                 }
             }
@@ -1083,9 +1137,60 @@ impl IdBook {
         let gone: HashSet<&TrackKey> = keys.iter().collect();
         for k in keys {
             self.gid_of.remove(k);
+            self.prior.remove(k);
         }
         self.evidence
             .retain(|(r, o), _| !gone.contains(r) && !gone.contains(o));
+    }
+
+    /// The ids of the tracks in `tracks` (what a restarted matcher needs to keep
+    /// them), sorted.
+    pub fn export(&self, tracks: &HashMap<TrackKey, TrackHistory>) -> Vec<SavedId> {
+        let mut v: Vec<SavedId> = self
+            .gid_of
+            .iter()
+            .filter_map(|(k, g)| {
+                let h = tracks.get(k)?;
+                let seen = (h.obs.len() as f64).max(self.prior.get(k).copied().unwrap_or(0.0));
+                Some(SavedId {
+                    key: *k,
+                    gid: *g,
+                    seen: seen as u32,
+                })
+            })
+            .collect();
+        v.sort();
+        v
+    }
+
+    /// The links of the tracks in `tracks`: (track, track, evidence), sorted.
+    pub fn export_links(
+        &self,
+        tracks: &HashMap<TrackKey, TrackHistory>,
+    ) -> Vec<(TrackKey, TrackKey, f64)> {
+        let mut v: Vec<(TrackKey, TrackKey, f64)> = self
+            .evidence
+            .iter()
+            .filter(|((a, b), _)| tracks.contains_key(a) && tracks.contains_key(b))
+            .map(|((a, b), e)| (*a, *b, *e))
+            .collect();
+        v.sort_by_key(|x| (x.0, x.1));
+        v
+    }
+
+    /// Takes over the ids and links a previous matcher had (see
+    /// [`IdBook::export`], [`IdBook::export_links`]); new ids still come from this
+    /// book's own range.
+    pub fn restore(&mut self, ids: &[SavedId], links: &[(TrackKey, TrackKey, f64)]) {
+        for s in ids {
+            self.gid_of.insert(s.key, s.gid);
+            self.prior.insert(s.key, s.seen as f64);
+        }
+        for (a, b, e) in links {
+            if e.is_finite() {
+                self.evidence.insert((*a, *b), e.clamp(0.0, 1.0));
+            }
+        }
     }
 
     /// Live members per global id.
@@ -1191,7 +1296,55 @@ mod tests {
             assert_eq!(pairs, vec![(10, 20), (11, 21), (12, 22)], "round {round}");
         }
         // The accepted matches taught the pair's fundamental matrix.
-        assert!(geo.fundamental.contains_key(&1));
+        assert!(geo.fundamental.contains_key(&(0, 1)));
+    }
+
+    #[test]
+    fn an_object_the_reference_camera_never_sees_is_matched_between_the_others() {
+        // Cameras 1 and 2 see four objects, the reference camera three of them.
+        let mut w = scene();
+        for obj in 0..4u64 {
+            let pts: Vec<(u64, f64, f64)> = (0..200u64)
+                .map(|k| {
+                    let t = k as f64 / 30.0;
+                    let o = obj as f64;
+                    let p = [
+                        40.0 * (0.3 * t + o).sin() + 10.0 * o + 30.0,
+                        -20.0 - 15.0 * (0.5 * t + 2.0 * o).cos() - 5.0,
+                        30.0 * (0.2 * t + 3.0 * o).sin() - 20.0,
+                    ];
+                    let (a, _) = views(p);
+                    (k * 33_333_333 + 2_000_000, a.0, a.1)
+                })
+                .collect();
+            w.push(hist(2, 30 + obj, &pts));
+        }
+        let pairs_of = |all_pairs: bool| {
+            let params = MatcherParams {
+                mode: Mode::F,
+                min_points_geometry: 60,
+                all_pairs,
+                ..Default::default()
+            };
+            let mut geo = PairGeometry::default();
+            let mut m = Vec::new();
+            for _ in 0..2 {
+                m = associate(&w, &params, &mut geo, 33_333_333);
+            }
+            m.iter()
+                .map(|p| {
+                    (
+                        (p.reference.camera, p.reference.local_id),
+                        (p.other.camera, p.other.local_id),
+                    )
+                })
+                .collect::<HashSet<_>>()
+        };
+        let all = pairs_of(true);
+        assert!(all.contains(&((1, 23), (2, 33))), "{all:?}");
+        assert!(all.contains(&((0, 10), (2, 30))), "{all:?}");
+        let star = pairs_of(false);
+        assert!(!star.iter().any(|(a, _)| a.0 == 1), "{star:?}");
     }
 
     #[test]
@@ -1276,9 +1429,17 @@ mod tests {
             .filter(|h| now.saturating_sub(h.last_seen_ns) < 500_000_000)
             .map(|h| h.key)
             .collect();
+        let mut cams: Vec<u32> = tracks.keys().map(|k| k.camera).collect();
+        cams.sort();
+        cams.dedup();
+        let evaluated: Vec<PairKey> = cams
+            .iter()
+            .flat_map(|&a| cams.iter().filter(move |&&b| b > a).map(move |&b| (a, b)))
+            .collect();
         book.apply(
             matches,
             &seen,
+            &evaluated,
             tracks,
             now,
             now.saturating_sub(1_000_000_000),
@@ -1377,6 +1538,52 @@ mod tests {
             Some(g),
             "the continuing track keeps it"
         );
+    }
+
+    #[test]
+    fn tracks_matched_only_between_non_reference_cameras_share_an_id() {
+        let t = tracks_of(&[
+            (key(0, 1), 0.0, 5.0),
+            (key(1, 5), 0.0, 5.0),
+            (key(2, 9), 0.0, 5.0),
+        ]);
+        let mut book = IdBook::new(1);
+        round(&mut book, &[pm(key(1, 5), key(2, 9))], &t, 0.5);
+        assert!(book.gid(&key(1, 5)).is_some());
+        assert_eq!(book.gid(&key(1, 5)), book.gid(&key(2, 9)));
+        assert_eq!(
+            book.gid(&key(0, 1)),
+            None,
+            "the unmatched young track waits"
+        );
+    }
+
+    #[test]
+    fn a_restored_book_keeps_the_ids_it_is_given_and_hands_out_new_ones_elsewhere() {
+        let t = tracks_of(&[
+            (key(0, 1), 0.0, 5.0),
+            (key(1, 5), 0.0, 5.0),
+            (key(2, 9), 0.0, 5.0),
+        ]);
+        let mut old = IdBook::new(1);
+        round(&mut old, &[pm(key(0, 1), key(1, 5))], &t, 0.5);
+        let saved = old.export(&t);
+        assert_eq!(saved.len(), 2);
+        let mut book = IdBook::new(1_000_001);
+        book.restore(&saved, &old.export_links(&t));
+        // Its first rounds match nothing yet (no geometry): the links it took over
+        // hold the objects together meanwhile.
+        let none = |book: &mut IdBook, now: u64| {
+            let seen: HashSet<TrackKey> = t.keys().copied().collect();
+            book.apply(&[], &seen, &[], &t, now, now - 1_000_000_000);
+        };
+        none(&mut book, 11_500_000_000);
+        none(&mut book, 12_000_000_000);
+        assert_eq!(book.gid(&key(1, 5)), old.gid(&key(0, 1)));
+        round(&mut book, &[pm(key(0, 1), key(1, 5))], &t, 2.0);
+        assert_eq!(book.gid(&key(0, 1)), old.gid(&key(0, 1)));
+        assert_eq!(book.gid(&key(1, 5)), old.gid(&key(0, 1)));
+        assert!(book.gid(&key(2, 9)).unwrap() > 1_000_000);
     }
 
     #[test]

@@ -232,6 +232,25 @@ impl Default for ClassifierSection {
     }
 }
 
+/// The metrics stage: counters and latency percentiles over HTTP.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MetricsSection {
+    /// Run the metrics stage (no network listener otherwise).
+    pub enabled: bool,
+    /// Address it listens on; loopback unless set otherwise.
+    pub listen: String,
+}
+
+impl Default for MetricsSection {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            listen: "127.0.0.1:9464".into(),
+        }
+    }
+}
+
 /// The whole pipeline configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
@@ -251,6 +270,8 @@ pub struct PipelineConfig {
     pub classifier: ClassifierSection,
     /// When a global track raises an alert.
     pub alerts: AlertRule,
+    /// The opt-in metrics endpoint.
+    pub metrics: MetricsSection,
     /// Cameras; when empty, `scene.cameras` synthetic cameras 0..N.
     pub camera: Vec<CameraConfig>,
 }
@@ -412,6 +433,12 @@ impl PipelineConfig {
         }
         if c.max_batch == 0 || c.max_batch > 256 {
             return Err(bad("classifier.max_batch", "must be 1..=256"));
+        }
+        if self.metrics.listen.parse::<std::net::SocketAddr>().is_err() {
+            return Err(bad(
+                "metrics.listen",
+                "must be an address and port such as 127.0.0.1:9464",
+            ));
         }
         if c.enabled && (c.model.is_empty() || c.onnxruntime.is_empty()) {
             return Err(bad(

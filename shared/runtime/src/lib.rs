@@ -28,7 +28,9 @@ use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use skywatch_contract::Ipc;
 
-pub use config::{CameraConfig, ClassifierSection, ConfigError, Pace, PipelineConfig, SourceKind};
+pub use config::{
+    CameraConfig, ClassifierSection, ConfigError, MetricsSection, Pace, PipelineConfig, SourceKind,
+};
 pub use stats::{LatencyHistogram, StatsFile};
 
 /// CLOCK_MONOTONIC now, ns (the clock every message's capture time uses).
