@@ -208,7 +208,13 @@ pub struct AlblReport {
 }
 
 /// Runs the evaluation.
-pub fn run(data: &Path, copies: usize, shift_s: f64, config: Option<&Path>) -> Result<AlblReport> {
+pub fn run(
+    data: &Path,
+    copies: usize,
+    shift_s: f64,
+    config: Option<&Path>,
+    quiet: bool,
+) -> Result<AlblReport> {
     if copies == 0 || copies > 20 {
         bail!("--copies must be 1..=20");
     }
@@ -289,7 +295,15 @@ pub fn run(data: &Path, copies: usize, shift_s: f64, config: Option<&Path>) -> R
     let mut frozen = false;
     let mut meas = Vec::new();
     let mut states = Vec::new();
-    for f in &frames {
+    let bar = crate::progress::bar(
+        frames.len(),
+        "{bar:40} {pos}/{len} camera frames  {elapsed} (eta {eta})",
+        quiet,
+    );
+    for (n, f) in frames.iter().enumerate() {
+        if n % 1000 == 0 {
+            bar.set_position(n as u64);
+        }
         let cam = &cams[f.cam];
         meas.clear();
         for &(_, x, y) in &f.dets {
@@ -382,6 +396,7 @@ pub fn run(data: &Path, copies: usize, shift_s: f64, config: Option<&Path>) -> R
             }
         }
     }
+    bar.finish_and_clear();
     let m = mot_metrics(&gt, &results, 0.5);
     let consistent_gt: Vec<MotRow> = gt
         .iter()

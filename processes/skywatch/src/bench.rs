@@ -13,7 +13,6 @@ use std::path::Path;
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
-use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use skywatch_runtime::stats::Percentiles;
 use skywatch_runtime::{PipelineConfig, RunDir};
@@ -81,10 +80,10 @@ pub fn pipeline(
     let cores = std::thread::available_parallelism()
         .map(|n| n.get())
         .unwrap_or(1) as f64;
-    let bar = ProgressBar::new(cameras.len() as u64);
-    bar.set_style(
-        ProgressStyle::with_template("{bar:40} {pos}/{len} runs  {elapsed}  {msg}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    let bar = crate::progress::bar(
+        cameras.len(),
+        "{bar:40} {pos}/{len} runs  {elapsed}  {msg}",
+        json,
     );
     let mut runs = Vec::new();
     for &n in cameras {

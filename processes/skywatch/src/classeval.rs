@@ -12,7 +12,6 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
-use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use skywatch_classify::onnx::OnnxClassifier;
 use skywatch_classify::{class_of_mot, copy_crop, crop_rect};
@@ -197,18 +196,7 @@ fn video_crops(
     Ok(())
 }
 
-/// A progress bar of `len` steps (hidden when `quiet`: JSON output).
-fn progress(len: usize, template: &str, quiet: bool) -> ProgressBar {
-    let bar = if quiet {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(len as u64)
-    };
-    bar.set_style(
-        ProgressStyle::with_template(template).unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
-    bar
-}
+use crate::progress::bar as progress;
 
 /// The crops of every video of the split, with a progress bar.
 pub fn extract(

@@ -6,7 +6,6 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
 use clap::Subcommand;
-use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use skywatch_eval::{
     mot_metrics, pack_frame, pack_id, read_mot, track_metrics, MotMetrics, MotRow, TrackMetrics,
@@ -292,7 +291,7 @@ pub fn eval(cmd: EvalCmd) -> Result<i32> {
             json,
         } => {
             let modes = parse_modes(&modes)?;
-            let r = crate::matcheval::run(&run, &modes, all_pairs, write.as_deref())?;
+            let r = crate::matcheval::run(&run, &modes, all_pairs, write.as_deref(), json)?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&r)?);
             } else {
@@ -307,7 +306,7 @@ pub fn eval(cmd: EvalCmd) -> Result<i32> {
             config,
             json,
         } => {
-            let r = crate::albl::run(&data, copies, shift_s, config.as_deref())?;
+            let r = crate::albl::run(&data, copies, shift_s, config.as_deref(), json)?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&r)?);
             } else {
@@ -544,10 +543,10 @@ fn halmstad(
     std::fs::create_dir_all(&eval_dir)
         .with_context(|| format!("creating {}", eval_dir.display()))?;
     let bin_dir = crate::bin_dir()?;
-    let bar = ProgressBar::new(selected.len() as u64);
-    bar.set_style(
-        ProgressStyle::with_template("{bar:40} {pos}/{len} videos  {elapsed} (eta {eta})  {msg}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    let bar = crate::progress::bar(
+        selected.len(),
+        "{bar:40} {pos}/{len} videos  {elapsed} (eta {eta})  {msg}",
+        json,
     );
     let mut results = Vec::new();
     let mut pooled_gt: BTreeMap<String, Vec<MotRow>> = BTreeMap::new();

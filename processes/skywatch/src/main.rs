@@ -15,6 +15,7 @@ mod bench;
 mod classeval;
 mod evalcmd;
 mod matcheval;
+mod progress;
 mod soak;
 mod summary;
 mod supervisor;

@@ -250,6 +250,7 @@ pub fn run(
     modes: &[Mode],
     all_pairs: Option<bool>,
     write: Option<&Path>,
+    quiet: bool,
 ) -> Result<MatcherReport> {
     let rd = RunDir::new(run_dir);
     let cfg = PipelineConfig::load(&rd.config())
@@ -327,7 +328,13 @@ pub fn run(
     let upper = mot_metrics(&gt, &oracle_rows, 0.5);
 
     let mut results = Vec::new();
+    let bar = crate::progress::bar(
+        modes.len(),
+        "{bar:40} {pos}/{len} modes  {elapsed}  {msg}",
+        quiet,
+    );
     for &mode in modes {
+        bar.set_message(mode.name());
         let params = MatcherParams {
             mode,
             all_pairs: all_pairs.unwrap_or(cfg.matcher.all_pairs),
@@ -369,7 +376,9 @@ pub fn run(
             round_ms_max: ms.last().copied().unwrap_or(0.0),
             geometry: geometry_check,
         });
+        bar.inc(1);
     }
+    bar.finish_and_clear();
     Ok(MatcherReport {
         run: run_dir.display().to_string(),
         cameras: per_camera.len(),
