@@ -254,14 +254,7 @@ pub fn bin_dir() -> Result<PathBuf> {
         .parent()
         .context("executable has no folder")?
         .to_path_buf();
-    for b in [
-        "capture",
-        "tracker",
-        "matcher",
-        "monitor",
-        "classifier",
-        "metrics",
-    ] {
+    for b in skywatch_runtime::STAGE_BINARIES {
         if !dir.join(b).exists() {
             bail!(
                 "stage binary {} is missing (build with `cargo build --release` or run ./launch/skywatch)",

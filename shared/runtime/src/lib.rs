@@ -28,6 +28,16 @@ use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use skywatch_contract::Ipc;
 
+/// The binaries of the pipeline's stages, next to the `skywatch` supervisor.
+pub const STAGE_BINARIES: [&str; 6] = [
+    "capture",
+    "tracker",
+    "matcher",
+    "monitor",
+    "classifier",
+    "metrics",
+];
+
 pub use config::{
     CameraConfig, ClassifierSection, ConfigError, MetricsSection, Pace, PipelineConfig, SourceKind,
 };
