@@ -4,24 +4,24 @@
 //! Alg. 1), online:
 //! - [`TrackStore`] keeps a bounded history per local track (time-stamped centres,
 //!   sizes, mean appearance, fused class) and ages tracks out.
-//! - [`associate`] matches the tracks of a reference camera with those of every
-//!   other camera over a trailing window: a cost matrix between tracks that overlap
-//!   in time, dustbin rows and columns for objects seen by one camera only, and
-//!   the Jonker–Volgenant solver. Affinity Ψ = w_app·Ψ_app + (1 − w_app)·Ψ_geo with
+//! - [`associate`] matches the live tracks of each camera pair (the reference
+//!   camera against every other, or every pair with `all_pairs`) over a trailing
+//!   window: a cost matrix between tracks that overlap in time, dustbin rows and
+//!   columns for objects seen by one camera only, and the Jonker–Volgenant
+//!   solver. Affinity Ψ = w_app·Ψ_app + (1 − w_app)·Ψ_geo with
 //!   w_app = min(box size / λ_box, 1); Ψ_app is the distance of mean appearance
 //!   vectors, Ψ_geo the error of the co-occurring centres under a homography
 //!   (transfer error) or a fundamental matrix (Sampson error). Co-occurring means
-//!   captured within `sync_tolerance_ms` of each other.
-//! - Static cameras keep their geometry: once matches are accepted, a fundamental
-//!   matrix per camera pair is fitted by RANSAC on all their correspondences and
-//!   used for the following windows ([`PairGeometry`]), instead of refitting a
-//!   model to every candidate pair.
-//! - [`IdBook`] turns the pairwise matches into global ids and carries them
-//!   forward: a local track keeps its global id once it has one (a track that was
-//!   alone may join the object it turns out to be), two live tracks of one camera
-//!   never share an id, and a confirmed track unmatched after `assign_delay_s`
-//!   gets an id of its own.
-
+//!   captured within `sync_tolerance_ms` of each other, after the pair's learned
+//!   time offset.
+//! - Static cameras keep their geometry ([`PairGeometry`]): a fundamental matrix
+//!   and time offset per camera pair, learned from the tracks themselves
+//!   ([`learn_geometry`], judged with [`explain`]), the offset chosen by a vote
+//!   over learnings, the model refitted from the accepted matches of the run.
+//! - [`IdBook`] turns the matches of every round into evidence per track pair,
+//!   joins tracks into objects by their strongest links and hands global ids on
+//!   one to one (ids follow objects across fragments; wrong early links are
+//!   undone); it can be saved and taken over by a restarted matcher.
 use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
 
 use nalgebra::{Matrix3, Point2};
