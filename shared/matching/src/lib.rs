@@ -926,11 +926,12 @@ const LIVE_NS: u64 = 500_000_000;
 
 /// Global ids of local tracks, carried forward across association rounds.
 ///
-/// Each round's matches are evidence, not decisions: a pair (reference track,
-/// other track) gains evidence in every round that matches it and loses it in every
-/// round that sees both tracks without matching them. Each other track is linked
-/// to the reference track it has most evidence with (at least [`EVIDENCE_LINK`]);
-/// a reference track and the tracks linked to it form one object. Ids are then
+/// Each round's matches are evidence, not decisions: a pair of tracks of two
+/// cameras gains evidence in every round that matches it and loses half of it in
+/// every round that evaluated their camera pair and saw both without matching
+/// them. Pairs with evidence of at least 0.5 join their tracks into objects,
+/// strongest first (live pairs before pairs with an ended track), as long as an
+/// object never holds two live tracks of one camera. Ids are then
 /// handed on: every object takes, one to one, the id its live members have carried
 /// longest (weighted by their observations), so an id follows the object through
 /// fragmented local tracks in any camera, an early wrong match is undone as soon as
