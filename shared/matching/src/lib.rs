@@ -473,54 +473,85 @@ pub fn explain(
     f: &Matrix3<f64>,
     shift_ns: i64,
 ) -> Explained {
-    const BIG: f64 = 1e6;
-    let none = Explained {
-        pairs: 0,
-        inliers: 0,
-        median_px: f64::INFINITY,
-    };
-    let tol_ns = (params.sync_tolerance_ms * 1e6) as u64;
-    let (n, m) = (refs.len(), others.len());
-    if n == 0 || m == 0 {
-        return none;
+    let cands = candidates(refs, others, params, shift_ns);
+    let mut lap = Assignment::default();
+    let good = explained_pairs(f, &cands, refs.len(), others.len(), params, &mut lap);
+    let errs: Vec<f64> = good
+        .iter()
+        .flat_map(|&(k, _)| {
+            let (pa, pb) = &cands[k].2;
+            pa.iter().zip(pb).map(|(a, b)| sampson_error(f, a, b))
+        })
+        .collect();
+    Explained {
+        pairs: good.len(),
+        inliers: errs.iter().filter(|e| **e < params.f_threshold_px).count(),
+        median_px: median(errs),
     }
-    let mut cost = vec![BIG; n * m];
-    let mut errs: Vec<Vec<f64>> = vec![Vec::new(); n * m];
+}
+
+/// A track pair (index of the first camera's track, of the second camera's) and
+/// its co-occurring centres.
+type Candidate = (usize, usize, Correspondences);
+
+/// The track pairs of two cameras with enough co-occurring centres (at `shift_ns`
+/// added to the second camera's times) to judge a geometry by: twice
+/// `min_overlap`, since learning needs longer overlaps than matching does.
+fn candidates(
+    refs: &[&TrackHistory],
+    others: &[&TrackHistory],
+    params: &MatcherParams,
+    shift_ns: i64,
+) -> Vec<Candidate> {
+    let tol_ns = (params.sync_tolerance_ms * 1e6) as u64;
+    let mut out = Vec::new();
     for (i, a) in refs.iter().enumerate() {
         for (j, b) in others.iter().enumerate() {
-            let (pa, pb) = co_occurring_shifted(a, b, shift_ns, tol_ns, params.max_points_per_pair);
-            if pa.len() < 2 * params.min_overlap {
-                continue;
+            let c = co_occurring_shifted(a, b, shift_ns, tol_ns, params.max_points_per_pair);
+            if c.0.len() >= 2 * params.min_overlap {
+                out.push((i, j, c));
             }
-            let e: Vec<f64> = pa
-                .iter()
-                .zip(&pb)
-                .map(|(a, b)| sampson_error(f, a, b))
-                .collect();
-            cost[i * m + j] = median(e.clone()).min(BIG);
-            errs[i * m + j] = e;
         }
     }
-    let mut lap = Assignment::default();
-    if lap.solve(&cost, n, m).is_err() {
-        return none;
+    out
+}
+
+/// The candidates (index into `cands`, median Sampson error) that `f` explains
+/// under the one-to-one assignment of an `n` x `m` cost matrix of median Sampson
+/// errors: those below twice `f_threshold_px`.
+fn explained_pairs(
+    f: &Matrix3<f64>,
+    cands: &[Candidate],
+    n: usize,
+    m: usize,
+    params: &MatcherParams,
+    lap: &mut Assignment,
+) -> Vec<(usize, f64)> {
+    const BIG: f64 = 1e6;
+    let mut cost = vec![BIG; n * m];
+    let mut index = vec![usize::MAX; n * m];
+    for (k, (i, j, (pa, pb))) in cands.iter().enumerate() {
+        let e = median(
+            pa.iter()
+                .zip(pb)
+                .map(|(a, b)| sampson_error(f, a, b))
+                .collect(),
+        );
+        cost[i * m + j] = e.min(BIG);
+        index[i * m + j] = k;
     }
     let thr = params.f_threshold_px * 2.0;
-    let mut good = 0;
-    let mut all = Vec::new();
-    for (i, c) in lap.row_to_col().iter().enumerate() {
-        if let Some(j) = *c {
-            if cost[i * m + j] < thr {
-                good += 1;
-                all.extend_from_slice(&errs[i * m + j]);
+    let mut good = Vec::new();
+    if n > 0 && m > 0 && lap.solve(&cost, n, m).is_ok() {
+        for (i, c) in lap.row_to_col().iter().enumerate() {
+            if let Some(j) = *c {
+                if cost[i * m + j] < thr {
+                    good.push((index[i * m + j], cost[i * m + j]));
+                }
             }
         }
     }
-    Explained {
-        pairs: good,
-        inliers: all.iter().filter(|e| **e < params.f_threshold_px).count(),
-        median_px: median(all),
-    }
+    good
 }
 
 /// What [`explain`] found.
@@ -555,49 +586,21 @@ pub fn learn_geometry(
     seed: u64,
 ) -> Option<(Matrix3<f64>, i64, Explained)> {
     let tol_ns = (params.sync_tolerance_ms * 1e6) as u64;
-    let mut cands: Vec<(usize, usize, Correspondences)> = Vec::new();
-    for (i, a) in refs.iter().enumerate() {
-        for (j, b) in others.iter().enumerate() {
-            let c = co_occurring(a, b, tol_ns, params.max_points_per_pair);
-            // Learning needs longer overlaps than matching does.
-            if c.0.len() >= 2 * params.min_overlap {
-                cands.push((i, j, c));
-            }
-        }
-    }
+    let cands = candidates(refs, others, params, 0);
     if cands.len() < 2 {
         return None;
     }
     let (n, m) = (refs.len(), others.len());
-    let thr = params.f_threshold_px * 2.0;
     let mut lap = Assignment::default();
-    let score =
-        |f: &Matrix3<f64>, cands: &[(usize, usize, Correspondences)], lap: &mut Assignment| {
-            const BIG: f64 = 1e6;
-            let mut cost = vec![BIG; n * m];
-            for (i, j, (pa, pb)) in cands {
-                let e = median(
-                    pa.iter()
-                        .zip(pb)
-                        .map(|(a, b)| sampson_error(f, a, b))
-                        .collect(),
-                );
-                cost[i * m + j] = e.min(BIG);
-            }
-            let mut good = Vec::new();
-            let mut total = 0.0;
-            if lap.solve(&cost, n, m).is_ok() {
-                for (i, c) in lap.row_to_col().iter().enumerate() {
-                    if let Some(j) = *c {
-                        if cost[i * m + j] < thr {
-                            good.push((i, j));
-                            total += cost[i * m + j];
-                        }
-                    }
-                }
-            }
-            (good, total)
-        };
+    let mut score = |f: &Matrix3<f64>| {
+        let good = explained_pairs(f, &cands, n, m, params, &mut lap);
+        let total: f64 = good.iter().map(|g| g.1).sum();
+        let pairs: Vec<(usize, usize)> = good
+            .iter()
+            .map(|&(k, _)| (cands[k].0, cands[k].1))
+            .collect();
+        (pairs, total)
+    };
     let mut rng = seed
         .wrapping_mul(6364136223846793005)
         .wrapping_add(1442695040888963407);
@@ -626,7 +629,7 @@ pub fn learn_geometry(
         let Some(f) = skywatch_geometry::fundamental_8point(&pa, &pb) else {
             continue;
         };
-        let (good, total) = score(&f, &cands, &mut lap);
+        let (good, total) = score(&f);
         if best
             .as_ref()
             .is_none_or(|b| good.len() > b.0.len() || (good.len() == b.0.len() && total < b.1))
@@ -638,15 +641,11 @@ pub fn learn_geometry(
     if good.len() < 2 {
         return None;
     }
-    let find = |i: usize, j: usize| cands.iter().find(|c| c.0 == i && c.1 == j);
     // The time offset: least-squares fits of every explained pair at each
     // candidate shift; then one robust fit at the best shift.
     let points_at = |shift: i64| {
         let (mut pa, mut pb) = (Vec::new(), Vec::new());
         for &(i, j) in &good {
-            if find(i, j).is_none() {
-                continue;
-            }
             let (a, b) = co_occurring_shifted(
                 refs[i],
                 others[j],
