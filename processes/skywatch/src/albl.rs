@@ -26,9 +26,7 @@ use serde::Serialize;
 use skywatch_contract::{TrackLifecycle, TrackState};
 use skywatch_eval::{mot_metrics, pack_frame, MotRow};
 use skywatch_geometry::sampson_error;
-use skywatch_matching::{
-    associate, IdBook, MatcherParams, Mode, PairGeometry, TrackKey, TrackStore,
-};
+use skywatch_matching::{MatcherParams, Mode, SyncMatcher, TrackKey};
 use skywatch_runtime::PipelineConfig;
 use skywatch_vision::{Measurement, Phase, Tracker};
 
@@ -282,16 +280,12 @@ pub fn run(
     let learn_until_ns = (t_end * 0.5 * 1e9) as u64;
 
     let mut trackers: Vec<Tracker> = cams.iter().map(|_| Tracker::new(cfg.tracker, 1)).collect();
-    let mut store = TrackStore::new(params.history_len);
-    let mut book = IdBook::new(1);
-    let mut geometry = PairGeometry::default();
+    let mut sm = SyncMatcher::new(params, frame_ns);
     let mut excluded: HashSet<u32> = HashSet::new();
     let mut results: Vec<MotRow> = Vec::new();
     let mut local: BTreeMap<u32, Vec<MotRow>> = BTreeMap::new();
     let mut next_round = 0u64;
     let round_ns = params.every_frames as u64 * frame_ns;
-    let window_ns = params.window_frames as u64 * frame_ns;
-    let delay_ns = (params.assign_delay_s * 1e9) as u64;
     let mut frozen = false;
     let mut meas = Vec::new();
     let mut states = Vec::new();
@@ -344,45 +338,31 @@ pub fn run(
             });
         }
         if !excluded.contains(&cam.id) {
-            store.add_batch(cam.id, f.t_ns, &states);
+            sm.store.add_batch(cam.id, f.t_ns, &states);
         }
         if f.t_ns >= next_round {
             next_round = f.t_ns + round_ns;
-            let gone = store.age_out(f.t_ns, (params.track_timeout_s * 1e9) as u64);
-            book.forget(&gone);
             if !frozen && f.t_ns > learn_until_ns {
                 frozen = true;
-                params.learn_geometry = false;
+                sm.params.learn_geometry = false;
                 // Cameras whose learned geometry does not explain its own
                 // correspondences are left out from here on.
                 for c in cams.iter().skip(1) {
-                    let err = geometry.learned_error.get(&(cams[0].id, c.id)).copied();
-                    if err.is_none_or(|e| e > 3.0 * params.f_threshold_px) {
+                    let err = sm.geometry.learned_error.get(&(cams[0].id, c.id)).copied();
+                    if err.is_none_or(|e| e > 3.0 * sm.params.f_threshold_px) {
                         excluded.insert(c.id);
                     }
                 }
-                store.tracks.retain(|k, _| !excluded.contains(&k.camera));
+                sm.store.tracks.retain(|k, _| !excluded.contains(&k.camera));
             }
-            let window = store.window(f.t_ns.saturating_sub(window_ns));
-            let matches = associate(&window, &params, &mut geometry, frame_ns);
-            let seen: HashSet<TrackKey> = window.iter().map(|h| h.key).collect();
-            let deadline = f.t_ns.saturating_sub(delay_ns);
-            book.apply(
-                &matches,
-                &seen,
-                &geometry.evaluated,
-                &store.tracks,
-                f.t_ns,
-                deadline,
-            );
-            book.assign_lonely(&store.tracks, deadline);
+            sm.round(f.t_ns);
         }
         for s in &states {
             let key = TrackKey {
                 camera: cam.id,
                 local_id: s.local_id,
             };
-            if let Some(g) = book.gid(&key) {
+            if let Some(g) = sm.book.gid(&key) {
                 results.push(MotRow {
                     frame: pack_frame(cam.id, f.frame as u64 + 1),
                     id: g,
@@ -459,7 +439,7 @@ pub fn run(
     let ref_cam = &cams[0];
     let mut pairs = Vec::new();
     for c in cams.iter().skip(1) {
-        let f = geometry.fundamental.get(&(ref_cam.id, c.id));
+        let f = sm.geometry.fundamental.get(&(ref_cam.id, c.id));
         // Ground-truth correspondences, split into the learning half and the
         // held-out half.
         let (mut fit_a, mut fit_b, mut held) = (Vec::new(), Vec::new(), Vec::new());
@@ -504,7 +484,8 @@ pub fn run(
             sampson_median_px: pick(0.5),
             sampson_p90_px: pick(0.9),
             consistent: !excluded.contains(&c.id),
-            estimated_offset_ms: geometry
+            estimated_offset_ms: sm
+                .geometry
                 .offset_ns
                 .get(&(ref_cam.id, c.id))
                 .map(|o| *o as f64 / 1e6),

@@ -15,10 +15,8 @@ use anyhow::{bail, Context, Result};
 use serde::Serialize;
 use skywatch_contract::{parse_track_record, TrackLifecycle, TrackState};
 use skywatch_eval::{mot_metrics, pack_frame, read_mot, MotRow};
-use skywatch_matching::{
-    associate, IdBook, MatcherParams, Mode, PairGeometry, TrackKey, TrackStore,
-};
-use skywatch_runtime::{mono_ns, PipelineConfig, RunDir};
+use skywatch_matching::{MatcherParams, Mode, PairGeometry, SyncMatcher, TrackKey};
+use skywatch_runtime::{PipelineConfig, RunDir};
 
 /// One recorded batch: camera, sequence, capture time, its tracks.
 struct Batch {
@@ -121,50 +119,33 @@ fn replay(
     fps: f64,
 ) -> (Vec<MotRow>, Vec<f64>, PairGeometry) {
     let frame_ns = (1e9 / fps) as u64;
-    let window_ns = params.window_frames as u64 * frame_ns;
     let round_ns = params.every_frames.max(1) as u64 * frame_ns;
-    let timeout_ns = (params.track_timeout_s * 1e9) as u64;
-    let delay_ns = (params.assign_delay_s * 1e9) as u64;
-    let mut store = TrackStore::new(params.history_len);
-    let mut book = IdBook::new(1);
-    let mut geometry = PairGeometry::default();
+    let mut m = SyncMatcher::new(*params, frame_ns);
     let mut newest = 0u64;
     let mut next_round = 0u64;
     let mut round_ms = Vec::new();
     let mut out = Vec::new();
     for b in batches {
-        store.add_batch(b.camera, b.capture_ns, &b.tracks);
+        m.store.add_batch(b.camera, b.capture_ns, &b.tracks);
         newest = newest.max(b.capture_ns);
         if next_round == 0 {
             next_round = newest + round_ns;
         }
         if newest >= next_round {
             next_round = newest + round_ns;
-            let gone = store.age_out(newest, timeout_ns);
-            book.forget(&gone);
-            let window = store.window(newest.saturating_sub(window_ns));
-            let t0 = mono_ns();
-            let matches = associate(&window, params, &mut geometry, frame_ns);
-            round_ms.push((mono_ns() - t0) as f64 / 1e6);
-            let seen: HashSet<TrackKey> = window.iter().map(|h| h.key).collect();
-            book.apply(
-                &matches,
-                &seen,
-                &geometry.evaluated,
-                &store.tracks,
-                newest,
-                newest.saturating_sub(delay_ns),
-            );
+            round_ms.push(m.round(newest) as f64 / 1e6);
         }
-        book.assign_lonely(&store.tracks, newest.saturating_sub(delay_ns));
+        // The matcher process gives lone tracks their ids on every batch.
+        let deadline = m.lonely_deadline(newest);
+        m.book.assign_lonely(&m.store.tracks, deadline);
         out.extend(rows(std::slice::from_ref(*b), &mut |b, t| {
-            book.gid(&TrackKey {
+            m.book.gid(&TrackKey {
                 camera: b.camera,
                 local_id: t.local_id,
             })
         }));
     }
-    (out, round_ms, geometry)
+    (out, round_ms, m.geometry)
 }
 
 /// The learned geometry of one camera pair checked against the synthetic scene.
