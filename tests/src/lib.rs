@@ -1,6 +1,8 @@
 //! Helpers of the end-to-end tests: run the launcher (`launch/skywatch`) with the
 //! release binaries, find run folders, read summaries.
 
+pub mod webdriver;
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::sync::{Mutex, MutexGuard};

@@ -103,3 +103,381 @@ listen = "127.0.0.1:{port}"
     assert!(std::net::TcpStream::connect(("127.0.0.1", port)).is_err());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Ground-truth boxes (x, y, w, h) of frame `frame` (1-based) in a MOTChallenge file.
+fn truth_boxes(path: &std::path::Path, frame: u64) -> Vec<[f64; 4]> {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    text.lines()
+        .filter_map(|l| {
+            let f: Vec<f64> = l.split(',').filter_map(|v| v.trim().parse().ok()).collect();
+            (f.len() >= 6 && f[0] as u64 == frame).then(|| [f[2], f[3], f[4], f[5]])
+        })
+        .collect()
+}
+
+#[test]
+fn the_web_view_shows_every_camera_in_a_headless_browser_with_boxes_on_the_synthetic_targets() {
+    use skywatch_e2e::webdriver::{have_chromium, Browser};
+    assert!(
+        have_chromium(),
+        "chromium and chromium-driver are missing (./launch/skywatch test installs them)"
+    );
+    let _g = serial();
+    let dir = temp_dir("webview");
+    let port = free_port();
+    let runs = dir.join("runs");
+    let cfg = write_config(
+        &dir,
+        &synthetic_config(
+            "webview",
+            16,
+            2,
+            &runs,
+            &format!(
+                "[classifier]\nenabled = false\n\n[webview]\nenabled = true\nlisten = \"127.0.0.1:{port}\"\nfps = 8\n"
+            ),
+        ),
+    );
+    let child = spawn_launcher(&["run", cfg.to_str().unwrap()]);
+    let run_dir = find_run_dir(&runs, Duration::from_secs(10)).expect("run folder");
+    stage_pid(&run_dir, "capture-1", Duration::from_secs(15)).expect("pipeline runs");
+    // Until the trackers have confirmed tracks in both cameras.
+    let t0 = std::time::Instant::now();
+    loop {
+        let (head, body) = get(port, "/state.json");
+        assert!(head.starts_with("HTTP/1.1 200"), "{head}");
+        let v: serde_json::Value = serde_json::from_str(&body).expect("state is JSON");
+        let cams = v["cameras"].as_array().expect("cameras").clone();
+        assert_eq!(cams.len(), 2);
+        if cams
+            .iter()
+            .all(|c| !c["tracks"].as_array().unwrap().is_empty())
+        {
+            break;
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(8),
+            "no tracks in every camera: {v}"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+
+    let browser = Browser::start(1100, 900);
+    browser.goto(&format!("http://127.0.0.1:{port}/"));
+    let tiles = browser
+        .wait_for(
+            "const imgs = [...document.querySelectorAll('figure.cam img')];
+             return imgs.length > 0 && imgs.every(i => i.dataset.seq && i.naturalWidth > 0) ? imgs.length : null;",
+            Duration::from_secs(10),
+        )
+        .expect("every camera picture loads in the browser");
+    assert_eq!(tiles, 2, "one picture per camera");
+    // Let the global tracks and latency tables fill, then hold the pictures.
+    std::thread::sleep(Duration::from_secs(2));
+    browser.exec("document.getElementById('pause').click(); return true;");
+    std::thread::sleep(Duration::from_millis(600));
+    let shown = browser.exec(
+        "return [...document.querySelectorAll('figure.cam')].map(f => {
+           const i = f.querySelector('img'); const r = i.getBoundingClientRect();
+           return {camera: +f.dataset.camera, seq: +i.dataset.seq, size: i.dataset.frameSize,
+                   x: r.left, y: r.top, w: r.width, h: r.height};
+         });",
+    );
+    let global_rows = browser.exec("return document.querySelectorAll('#global tbody tr').length;");
+    let latency_rows =
+        browser.exec("return document.querySelectorAll('#latency tbody tr').length;");
+    let png = browser.screenshot();
+    drop(browser);
+    let artefacts = repo_root().join("target").join("test-artifacts");
+    std::fs::create_dir_all(&artefacts).unwrap();
+    std::fs::write(artefacts.join("webview.png"), &png).unwrap();
+    let shot = image::load_from_memory(&png)
+        .expect("the screenshot is a PNG")
+        .to_rgb8();
+
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        global_rows.as_u64().unwrap_or(0) >= 1,
+        "no global track listed"
+    );
+    assert!(latency_rows.as_u64().unwrap_or(0) >= 3, "no latency listed");
+    let overlay = |x: i64, y: i64| {
+        if x < 0 || y < 0 || x >= shot.width() as i64 || y >= shot.height() as i64 {
+            return false;
+        }
+        let p = shot.get_pixel(x as u32, y as u32).0;
+        let (max, min) = (
+            *p.iter().max().unwrap() as i32,
+            *p.iter().min().unwrap() as i32,
+        );
+        max - min >= 100
+    };
+    for cam in shown.as_array().expect("tiles") {
+        let c = cam["camera"].as_u64().unwrap();
+        let seq = cam["seq"].as_u64().unwrap();
+        let (fw, fh) = cam["size"]
+            .as_str()
+            .and_then(|s| s.split_once('x'))
+            .map(|(a, b)| (a.parse::<f64>().unwrap(), b.parse::<f64>().unwrap()))
+            .expect("frame size");
+        let (x0, y0) = (cam["x"].as_f64().unwrap(), cam["y"].as_f64().unwrap());
+        let (sx, sy) = (
+            cam["w"].as_f64().unwrap() / fw,
+            cam["h"].as_f64().unwrap() / fh,
+        );
+        // The drawn overlays are a small part of the picture.
+        let (mut lit, mut all) = (0u64, 0u64);
+        for y in (y0 as i64..(y0 + cam["h"].as_f64().unwrap()) as i64).step_by(2) {
+            for x in (x0 as i64..(x0 + cam["w"].as_f64().unwrap()) as i64).step_by(2) {
+                all += 1;
+                lit += overlay(x, y) as u64;
+            }
+        }
+        assert!(
+            all > 1000 && lit * 5 < all,
+            "camera {c}: {lit} of {all} pixels coloured"
+        );
+        let truth = truth_boxes(&run_dir.join("gt").join(format!("cam{c}.txt")), seq + 1);
+        assert!(
+            !truth.is_empty(),
+            "camera {c}: no ground truth at frame {seq}"
+        );
+        // A box is drawn around a target: coloured pixels within 10 px of its centre.
+        let boxed = truth
+            .iter()
+            .filter(|b| {
+                let cx = x0 + (b[0] + b[2] / 2.0) * sx;
+                let cy = y0 + (b[1] + b[3] / 2.0) * sy;
+                (-10..=10).any(|dy| (-10..=10).any(|dx| overlay(cx as i64 + dx, cy as i64 + dy)))
+            })
+            .count();
+        assert!(
+            boxed >= 1,
+            "camera {c}: no drawn box at any of the {} targets of frame {seq} (screenshot in {})",
+            truth.len(),
+            artefacts.join("webview.png").display()
+        );
+        eprintln!(
+            "camera {c}: frame {seq}, {boxed} of {} targets boxed, {lit}/{all} coloured",
+            truth.len()
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+const MOSQUITTO: &str = "/usr/sbin/mosquitto";
+const MOSQUITTO_SUB: &str = "/usr/bin/mosquitto_sub";
+
+/// A Mosquitto broker on loopback `port` (anonymous, no persistence).
+fn start_broker(dir: &std::path::Path, port: u16) -> std::process::Child {
+    let conf = dir.join("mosquitto.conf");
+    std::fs::write(
+        &conf,
+        format!("listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n"),
+    )
+    .unwrap();
+    let child = std::process::Command::new(MOSQUITTO)
+        .arg("-c")
+        .arg(&conf)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("mosquitto starts");
+    let t0 = std::time::Instant::now();
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "mosquitto did not listen"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    child
+}
+
+/// `mosquitto_sub -v` on every skywatch and discovery topic, into `out`.
+fn start_subscriber(port: u16, out: &std::path::Path) -> std::process::Child {
+    let child = std::process::Command::new(MOSQUITTO_SUB)
+        .args(["-h", "127.0.0.1", "-p", &port.to_string(), "-v", "-q", "1"])
+        .args(["-t", "skywatch/#", "-t", "homeassistant/#"])
+        .stdout(std::fs::File::create(out).unwrap())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("mosquitto_sub starts");
+    std::thread::sleep(Duration::from_millis(300));
+    child
+}
+
+/// (topic, payload) lines a subscriber received.
+fn received(path: &std::path::Path) -> Vec<(String, String)> {
+    std::fs::read_to_string(path)
+        .unwrap_or_default()
+        .lines()
+        .filter_map(|l| l.split_once(' '))
+        .map(|(t, p)| (t.to_string(), p.to_string()))
+        .collect()
+}
+
+#[test]
+fn object_events_and_alerts_reach_a_real_mqtt_broker_and_the_stage_reconnects_after_it_restarts() {
+    assert!(
+        std::path::Path::new(MOSQUITTO).exists() && std::path::Path::new(MOSQUITTO_SUB).exists(),
+        "mosquitto and mosquitto-clients are missing (./launch/skywatch test installs them)"
+    );
+    let _g = serial();
+    let dir = temp_dir("mqtt");
+    let port = free_port();
+    let runs = dir.join("runs");
+    let mut broker = start_broker(&dir, port);
+    let first = dir.join("sub1.txt");
+    let mut sub1 = start_subscriber(port, &first);
+    // Alerts on aircraft at a low bar, so that a short run raises some.
+    let cfg = write_config(
+        &dir,
+        &synthetic_config(
+            "mqtt",
+            18,
+            2,
+            &runs,
+            &format!(
+                "[alerts]\nclass = \"aircraft\"\nmin_prob = 0.3\nmin_votes = 1\n\n[mqtt]\nenabled = true\nbroker = \"127.0.0.1:{port}\"\nsite = \"fence\"\nupdate_every_s = 1.0\n"
+            ),
+        ),
+    );
+    let child = spawn_launcher(&["run", cfg.to_str().unwrap()]);
+    let run_dir = find_run_dir(&runs, Duration::from_secs(10)).expect("run folder");
+    stage_pid(&run_dir, "capture-1", Duration::from_secs(20)).expect("pipeline runs");
+    std::thread::sleep(Duration::from_secs(6));
+    // The broker goes away for 1.5 s and comes back empty (no persistence).
+    kill(broker.id(), libc::SIGTERM);
+    let _ = broker.wait();
+    let _ = sub1.kill();
+    let _ = sub1.wait();
+    std::thread::sleep(Duration::from_millis(1500));
+    let mut broker = start_broker(&dir, port);
+    let second = dir.join("sub2.txt");
+    let mut sub2 = start_subscriber(port, &second);
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    let _ = sub2.kill();
+    let _ = sub2.wait();
+    kill(broker.id(), libc::SIGTERM);
+    let _ = broker.wait();
+
+    let (a, b) = (received(&first), received(&second));
+    let base = "skywatch/fence";
+    let on = |msgs: &[(String, String)], topic: &str| -> Vec<String> {
+        msgs.iter()
+            .filter(|(t, _)| t == topic)
+            .map(|(_, p)| p.clone())
+            .collect()
+    };
+    // Before the outage: online, discovery, lifecycle events with global ids.
+    assert_eq!(
+        on(&a, &format!("{base}/available"))
+            .first()
+            .map(|s| s.as_str()),
+        Some("online")
+    );
+    for class in ["aircraft", "drone", "bird", "cloud", "unknown", "all"] {
+        let cfg = on(
+            &a,
+            &format!("homeassistant/sensor/skywatch_fence_{class}/config"),
+        );
+        let v: serde_json::Value = serde_json::from_str(cfg.first().expect("discovery config"))
+            .expect("discovery config is JSON");
+        assert_eq!(v["state_topic"], format!("{base}/objects/{class}"));
+        assert_eq!(v["availability_topic"], format!("{base}/available"));
+    }
+    let events = |msgs: &[(String, String)]| -> Vec<serde_json::Value> {
+        on(msgs, &format!("{base}/events"))
+            .iter()
+            .map(|p| serde_json::from_str(p).expect("event is JSON"))
+            .collect()
+    };
+    let (ev1, ev2) = (events(&a), events(&b));
+    let new: std::collections::HashSet<String> = ev1
+        .iter()
+        .chain(&ev2)
+        .filter(|e| e["type"] == "new")
+        .map(|e| e["id"].as_str().unwrap().to_string())
+        .collect();
+    assert!(new.len() >= 3, "only {} new objects: {ev1:?}", new.len());
+    assert!(ev1
+        .iter()
+        .all(|e| e["global_id"].as_u64().is_some() && e["site"] == "fence"));
+    assert!(ev1.iter().any(|e| e["type"] == "update"), "no update event");
+    // After the broker came back: the stage reconnected and announced itself again.
+    let avail2 = on(&b, &format!("{base}/available"));
+    assert_eq!(
+        avail2.first().map(|s| s.as_str()),
+        Some("online"),
+        "{avail2:?}"
+    );
+    assert_eq!(
+        avail2.last().map(|s| s.as_str()),
+        Some("offline"),
+        "{avail2:?}"
+    );
+    assert!(
+        !on(&b, "homeassistant/sensor/skywatch_fence_all/config").is_empty(),
+        "discovery not published again after the reconnect"
+    );
+    assert!(ev2
+        .iter()
+        .any(|e| e["type"] == "new" || e["type"] == "update"));
+    // Every object still live at the stop ends, and the counts fall to zero.
+    let ended: std::collections::HashSet<&str> = ev1
+        .iter()
+        .chain(&ev2)
+        .filter(|e| e["type"] == "end")
+        .map(|e| e["id"].as_str().unwrap())
+        .collect();
+    assert!(!ended.is_empty());
+    assert_eq!(
+        on(&b, &format!("{base}/objects/all"))
+            .last()
+            .map(|s| s.as_str()),
+        Some("0")
+    );
+    assert!(stage_counter(&run_dir, "mqtt", "connects") >= 2);
+    // Alerts: each one the monitor raised and no other.
+    let alerts: Vec<serde_json::Value> = on(&a, &format!("{base}/alerts"))
+        .iter()
+        .chain(on(&b, &format!("{base}/alerts")).iter())
+        .map(|p| serde_json::from_str(p).expect("alert is JSON"))
+        .collect();
+    assert!(!alerts.is_empty(), "no alert reached the broker");
+    let log = std::fs::read_to_string(run_dir.join("events.jsonl")).unwrap();
+    let raised: std::collections::HashSet<u64> = log
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v["event"] == "alert")
+        .filter_map(|v| v["global_id"].as_u64())
+        .collect();
+    for a in &alerts {
+        assert_eq!(a["class"], "aircraft");
+        let g = a["global_id"].as_u64().expect("a global id");
+        assert!(
+            raised.contains(&g),
+            "alert for G{g} the monitor did not raise"
+        );
+    }
+    eprintln!(
+        "mqtt: {} messages before the outage, {} after; {} objects, {} alerts",
+        a.len(),
+        b.len(),
+        new.len(),
+        alerts.len()
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -6,7 +6,7 @@
 //!
 //! It also raises alerts: when a global track (or, in a one-camera pipeline, a
 //! local track) becomes a confident member of the `[alerts]` class, one `alert`
-//! line goes into the event log. The fused class of every track is kept in
+//! line goes into the event log and one [`Alert`] onto `skywatch/<ns>/alerts`. The fused class of every track is kept in
 //! `classes.json` (the live tracks, rewritten every second); a track that has not
 //! been seen for `TRACK_GONE_NS` is appended to `classes.jsonl` and forgotten, so
 //! the monitor's memory stays bounded however long it runs.
@@ -24,8 +24,8 @@ use clap::Parser;
 use iceoryx2::prelude::*;
 use skywatch_classify::{AlertRule, ClassBelief};
 use skywatch_contract::{
-    open_event, open_global, validate_global, validate_tracks, GlobalTrackBatch, Ipc, Names,
-    TrackLifecycle,
+    open_alerts, open_event, open_global, validate_global, validate_tracks, Alert,
+    GlobalTrackBatch, Ipc, Names, TrackLifecycle,
 };
 use skywatch_runtime::{
     create_node, die_with_parent, init_logging, mono_ns, release_free_heap, subscribe_all_tracks,
@@ -95,6 +95,16 @@ fn run(cli: &Cli) -> Result<()> {
         .listener_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("monitor: global listener: {e:?}"))?;
+    let alert_svc = open_alerts(&node, &names)?;
+    let alert_pub = alert_svc
+        .publisher_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("monitor: alert publisher: {e:?}"))?;
+    let alert_ev = open_event(&node, &names.alerts())?;
+    let alert_notifier = alert_ev
+        .notifier_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("monitor: alert notifier: {e:?}"))?;
     std::fs::create_dir_all(run_dir.root.join("mot_global"))?;
     let mut out = Outputs {
         line: String::with_capacity(256),
@@ -120,6 +130,7 @@ fn run(cli: &Cli) -> Result<()> {
         alerted_global: HashSet::new(),
         alerted_local: HashSet::new(),
         alerts: 0,
+        raised: Vec::new(),
         local_class: HashMap::new(),
         global_class: HashMap::new(),
         classes_path: run_dir.root.join("classes.json"),
@@ -156,6 +167,17 @@ fn run(cli: &Cli) -> Result<()> {
     let mut io_error: Option<std::io::Error> = None;
     let mut ticks = 0u64;
 
+    let publish_alerts = |raised: &mut Vec<Alert>| {
+        if raised.is_empty() {
+            return;
+        }
+        for a in raised.drain(..) {
+            if let Err(e) = alert_pub.send_copy(a) {
+                warn!("monitor: alert send: {e:?}");
+            }
+        }
+        let _ = alert_notifier.notify();
+    };
     let on_event = |id: WaitSetAttachmentId<Ipc>| {
         for (k, g) in guards.iter().enumerate() {
             if id.has_event_from(g) {
@@ -173,6 +195,7 @@ fn run(cli: &Cli) -> Result<()> {
                 return CallbackProgression::Stop;
             }
         }
+        publish_alerts(&mut out.raised);
         if id.has_event_from(&tick) {
             out.checkpoint(&mut stats, &run_dir);
             ticks += 1;
@@ -209,6 +232,21 @@ fn run(cli: &Cli) -> Result<()> {
     let (lines, bad) = (out.lines, out.bad);
     info!("monitor: {lines} result lines, {bad} rejected batches");
     Ok(())
+}
+
+/// The alert message of a fired belief; `fill` names the object.
+fn alert_of(b: &ClassBelief, capture_mono_ns: u64, fill: impl FnOnce(&mut Alert)) -> Alert {
+    let (class, prob) = b.best().map(|(c, p)| (c as u32, p)).unwrap_or((0, 0.0));
+    let mut a = Alert {
+        class,
+        prob: prob.clamp(0.0, 1.0),
+        votes: b.votes,
+        wall_ns: wall_ns(),
+        capture_mono_ns,
+        ..Alert::default()
+    };
+    fill(&mut a);
+    a
 }
 
 /// One row of `classes.json`.
@@ -343,6 +381,8 @@ struct Outputs {
     alerted_global: HashSet<u64>,
     alerted_local: HashSet<(u32, u64)>,
     alerts: u64,
+    /// Alerts raised and not yet published.
+    raised: Vec<Alert>,
     /// Newest fused class of each local track with snapshots (camera, id) and the
     /// capture time it was seen at.
     local_class: HashMap<(u32, u64), (ClassBelief, u64)>,
@@ -410,6 +450,10 @@ impl Outputs {
                         && self.alerted_local.insert((camera, t.local_id))
                     {
                         self.alerts += 1;
+                        self.raised.push(alert_of(&b, batch.capture_mono_ns, |a| {
+                            a.camera = camera;
+                            a.local_id = t.local_id;
+                        }));
                         put_line(&mut self.events, &mut self.line, format_args!("{{\"wall_ns\":{},\"event\":\"alert\",\"class\":\"{}\",\"prob\":{:.3},\"votes\":{},\"camera\":{},\"local_id\":{}}}",
                             wall_ns(),
                             self.rule.class,
@@ -504,6 +548,11 @@ impl Outputs {
                 }
                 if self.rule.fires(&b) && self.alerted_global.insert(g.global_id) {
                     self.alerts += 1;
+                    self.raised.push(alert_of(&b, capture_ns, |a| {
+                        a.global_id = g.global_id;
+                        a.member_count = g.member_count;
+                        a.members = g.members;
+                    }));
                     let members: Vec<String> = g.members[..g.member_count as usize]
                         .iter()
                         .map(|m| format!("[{},{}]", m.camera, m.local_id))

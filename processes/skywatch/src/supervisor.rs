@@ -58,6 +58,35 @@ pub enum Kind {
     Monitor,
     Classifier,
     Metrics,
+    Webview,
+    Mqtt,
+    Bridge,
+}
+
+impl Kind {
+    /// The built-in binary of the stage.
+    fn binary(self) -> &'static str {
+        match self {
+            Kind::Capture => "capture",
+            Kind::Tracker => "tracker",
+            Kind::Matcher => "matcher",
+            Kind::Monitor => "monitor",
+            Kind::Classifier => "classifier",
+            Kind::Metrics => "metrics",
+            Kind::Webview => "webview",
+            Kind::Mqtt => "mqtt",
+            Kind::Bridge => "bridge",
+        }
+    }
+
+    /// Side stages serve operators and other systems; one that cannot start
+    /// (exit code 3: address in use, broker refused) is not restarted.
+    fn is_side(self) -> bool {
+        matches!(
+            self,
+            Kind::Metrics | Kind::Webview | Kind::Mqtt | Kind::Bridge
+        )
+    }
 }
 
 /// One supervised stage.
@@ -143,18 +172,15 @@ struct Supervisor<'a> {
     run_dir: RunDir,
     config_path: PathBuf,
     start_mono_ns: u64,
+    programs: skywatch_runtime::config::StagePrograms,
 }
 
 impl Supervisor<'_> {
     fn spawn(&self, stage: &mut Stage) -> Result<()> {
-        let bin = self.opts.bin_dir.join(match stage.kind {
-            Kind::Capture => "capture",
-            Kind::Tracker => "tracker",
-            Kind::Matcher => "matcher",
-            Kind::Monitor => "monitor",
-            Kind::Classifier => "classifier",
-            Kind::Metrics => "metrics",
-        });
+        let bin = match self.program(stage.kind) {
+            Some(p) => p,
+            None => self.opts.bin_dir.join(stage.kind.binary()),
+        };
         let log_path = self.run_dir.logs_dir().join(format!("{}.log", stage.name));
         let log = OpenOptions::new()
             .create(true)
@@ -190,6 +216,24 @@ impl Supervisor<'_> {
         stage.child = Some(child);
         stage.started = Instant::now();
         Ok(())
+    }
+
+    /// The program configured in `[stages]` for a kind, if any (a relative path
+    /// is looked up in the working folder, then in the project folder).
+    fn program(&self, kind: Kind) -> Option<PathBuf> {
+        let p = &self.programs;
+        let path = match kind {
+            Kind::Capture => &p.capture,
+            Kind::Tracker => &p.tracker,
+            Kind::Matcher => &p.matcher,
+            Kind::Classifier => &p.classifier,
+            Kind::Monitor => &p.monitor,
+            _ => return None,
+        };
+        if path.is_empty() {
+            return None;
+        }
+        Some(skywatch_runtime::repo_file(path).unwrap_or_else(|| PathBuf::from(path)))
     }
 
     /// Waits until the stage has written its first counters (ports are up).
@@ -298,12 +342,20 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
         run_dir: run_dir.clone(),
         config_path: std::fs::canonicalize(run_dir.config())?,
         start_mono_ns,
+        programs: cfg.stages.clone(),
     };
     let base = Duration::from_millis(cfg.supervisor.restart_backoff_ms);
     let cameras = cfg.cameras();
     let mut stages = vec![new_stage("monitor".into(), Kind::Monitor, None, base)];
-    if cfg.metrics.enabled {
-        stages.push(new_stage("metrics".into(), Kind::Metrics, None, base));
+    for (on, kind) in [
+        (cfg.metrics.enabled, Kind::Metrics),
+        (cfg.webview.enabled, Kind::Webview),
+        (cfg.mqtt.enabled, Kind::Mqtt),
+        (cfg.bridge.enabled, Kind::Bridge),
+    ] {
+        if on {
+            stages.push(new_stage(kind.binary().into(), kind, None, base));
+        }
     }
     if cfg.classifier.enabled {
         stages.push(new_stage("classifier".into(), Kind::Classifier, None, base));
@@ -340,6 +392,9 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
     for kind in [
         Kind::Monitor,
         Kind::Metrics,
+        Kind::Webview,
+        Kind::Mqtt,
+        Kind::Bridge,
         Kind::Classifier,
         Kind::Matcher,
         Kind::Tracker,
@@ -470,7 +525,8 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
                             continue;
                         }
                         if status.code() == Some(EXIT_SOURCE_FAILED)
-                            && matches!(s.kind, Kind::Capture | Kind::Classifier | Kind::Metrics)
+                            && (matches!(s.kind, Kind::Capture | Kind::Classifier)
+                                || s.kind.is_side())
                         {
                             s.done = true;
                             s.failed = Some(match s.kind {
@@ -479,9 +535,9 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
                                     s.camera.unwrap_or(0),
                                     s.name
                                 ),
-                                Kind::Metrics => format!(
-                                    "cannot listen on metrics.listen (see logs/{}.log); running without metrics",
-                                    s.name
+                                Kind::Metrics | Kind::Webview | Kind::Mqtt | Kind::Bridge => format!(
+                                    "{} cannot start (see logs/{}.log); running without it",
+                                    s.name, s.name
                                 ),
                                 _ => format!(
                                     "model or ONNX Runtime library cannot be loaded (see logs/{}.log); running without classes",
@@ -572,6 +628,9 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
     stop_kind(&mut stages, Kind::Classifier, grace);
     stop_kind(&mut stages, Kind::Monitor, grace);
     stop_kind(&mut stages, Kind::Metrics, grace);
+    stop_kind(&mut stages, Kind::Webview, grace);
+    stop_kind(&mut stages, Kind::Mqtt, grace);
+    stop_kind(&mut stages, Kind::Bridge, grace);
     // Restart caches of the stages (the synthetic renderer's precomputation).
     let _ = std::fs::remove_dir_all(run_dir.root.join("cache"));
     let _ = cleanup_dead_nodes();

@@ -241,6 +241,23 @@ impl ObjectClass {
     pub fn from_index(i: usize) -> Option<Self> {
         Self::ALL.get(i).copied()
     }
+    /// Name of the class at index `i`; `unknown` out of range.
+    pub fn name_of(i: usize) -> &'static str {
+        Self::from_index(i).map(|c| c.name()).unwrap_or("unknown")
+    }
+}
+
+/// The most likely class (index) and its probability of fused class
+/// probabilities; `None` when no snapshot was fused (`votes == 0`).
+pub fn best_class(probs: &[f32; NUM_CLASSES], votes: u32) -> Option<(usize, f32)> {
+    if votes == 0 {
+        return None;
+    }
+    probs
+        .iter()
+        .copied()
+        .enumerate()
+        .max_by(|a, b| a.1.total_cmp(&b.1))
 }
 
 /// Lifecycle state of a local track.
@@ -517,6 +534,50 @@ pub fn validate_global(batch: &GlobalTrackBatch) -> Result<&[GlobalTrack], Contr
     Ok(tracks)
 }
 
+/// An alert: an object became a confident member of the alerting class
+/// (`[alerts]` of the pipeline). Raised once per object by the monitor: per
+/// global track in a multi-camera pipeline, per local track with one camera.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[type_name("skywatch::Alert")]
+pub struct Alert {
+    /// Global id of the object; 0 in a one-camera pipeline (then `camera` and
+    /// `local_id` name it).
+    pub global_id: u64,
+    pub camera: u32,
+    /// [`ObjectClass`] as `u32`.
+    pub class: u32,
+    pub local_id: u64,
+    /// Wall-clock (UNIX) time the alert was raised, ns.
+    pub wall_ns: u64,
+    /// Capture time (CLOCK_MONOTONIC ns) of the newest frame behind it.
+    pub capture_mono_ns: u64,
+    /// Fused probability of the class and the snapshots it rests on.
+    pub prob: f32,
+    pub votes: u32,
+    /// Number of valid entries in `members` (0 in a one-camera pipeline).
+    pub member_count: u32,
+    pub _reserved: u32,
+    pub members: [LocalRef; MAX_CAMERAS],
+}
+
+/// Checks an alert.
+pub fn validate_alert(a: &Alert) -> Result<&[LocalRef], ContractError> {
+    if a.member_count as usize > MAX_CAMERAS {
+        return Err(ContractError::CountAboveCapacity {
+            count: a.member_count,
+            capacity: MAX_CAMERAS,
+        });
+    }
+    if a.camera as usize >= MAX_CAMERAS {
+        return Err(ContractError::BadCamera(a.camera));
+    }
+    if ObjectClass::from_index(a.class as usize).is_none() || !(0.0..=1.0).contains(&a.prob) {
+        return Err(ContractError::BadProbabilities { index: 0 });
+    }
+    Ok(&a.members[..a.member_count as usize])
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -587,6 +648,25 @@ mod tests {
             validate_tracks(&b).unwrap_err(),
             ContractError::BadProbabilities { index: 0 }
         );
+    }
+
+    #[test]
+    fn alert_with_unknown_class_or_too_many_members_is_rejected() {
+        let mut a = Alert {
+            class: 1,
+            prob: 0.9,
+            member_count: 2,
+            ..Default::default()
+        };
+        assert_eq!(validate_alert(&a).unwrap().len(), 2);
+        a.class = 9;
+        assert!(validate_alert(&a).is_err());
+        a.class = 1;
+        a.member_count = MAX_CAMERAS as u32 + 1;
+        assert!(matches!(
+            validate_alert(&a),
+            Err(ContractError::CountAboveCapacity { .. })
+        ));
     }
 
     #[test]

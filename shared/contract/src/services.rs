@@ -11,7 +11,7 @@
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, publish_subscribe};
 
-use crate::{ClassResult, FrameHeader, GlobalTrackBatch, SnapshotHeader, TrackBatch};
+use crate::{Alert, ClassResult, FrameHeader, GlobalTrackBatch, SnapshotHeader, TrackBatch};
 
 /// The iceoryx2 service flavour every stage uses (inter-process).
 pub type Ipc = ipc::Service;
@@ -25,6 +25,8 @@ pub type SnapshotService = publish_subscribe::PortFactory<Ipc, [u8], SnapshotHea
 pub type ClassService = publish_subscribe::PortFactory<Ipc, ClassResult, ()>;
 /// Port factory of the global-track service.
 pub type GlobalService = publish_subscribe::PortFactory<Ipc, GlobalTrackBatch, ()>;
+/// Port factory of the alert service.
+pub type AlertService = publish_subscribe::PortFactory<Ipc, Alert, ()>;
 /// Port factory of the event service paired with a stream.
 pub type EventService = event::PortFactory<Ipc>;
 
@@ -109,6 +111,15 @@ pub fn results_qos() -> Qos {
     }
 }
 
+/// Alerts: like results, plus a short history for consumers that start late.
+pub fn alerts_qos() -> Qos {
+    Qos {
+        history: 8,
+        subscriber_buffer: 64,
+        ..results_qos()
+    }
+}
+
 /// Error opening or creating a service, naming it.
 #[derive(Debug, thiserror::Error)]
 #[error("service {service}: {reason}")]
@@ -166,6 +177,9 @@ impl Names {
     }
     pub fn global(&self) -> String {
         format!("skywatch/{}/global", self.namespace)
+    }
+    pub fn alerts(&self) -> String {
+        format!("skywatch/{}/alerts", self.namespace)
     }
 }
 
@@ -257,6 +271,21 @@ pub fn open_global(node: &Node<Ipc>, names: &Names) -> Result<GlobalService, Ser
     apply_qos!(
         node.service_builder(&service_name(&name)?)
             .publish_subscribe::<GlobalTrackBatch>(),
+        qos
+    )
+    .open_or_create()
+    .map_err(|e| err(&name, e))
+}
+
+/// Opens (or creates) the alert service. Alerts are rare and each one matters
+/// to its consumers (web view, MQTT, bridge): a late subscriber gets the last
+/// few on connect.
+pub fn open_alerts(node: &Node<Ipc>, names: &Names) -> Result<AlertService, ServiceError> {
+    let name = names.alerts();
+    let qos = alerts_qos();
+    apply_qos!(
+        node.service_builder(&service_name(&name)?)
+            .publish_subscribe::<Alert>(),
         qos
     )
     .open_or_create()

@@ -251,6 +251,134 @@ impl Default for MetricsSection {
     }
 }
 
+/// The live web view stage.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct WebviewSection {
+    /// Run the web view stage (no listener otherwise).
+    pub enabled: bool,
+    /// Address it listens on; loopback unless set otherwise.
+    pub listen: String,
+    /// Width of the served camera pictures, pixels (the height keeps the aspect).
+    pub width: u32,
+    /// Pictures per second and camera it prepares at most.
+    pub fps: f64,
+    /// JPEG quality 1..=100.
+    pub jpeg_quality: u8,
+    /// Scheduling niceness (0..=19): it yields the CPU to the frame path.
+    pub nice: i32,
+}
+
+impl Default for WebviewSection {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            listen: "127.0.0.1:8090".into(),
+            width: 480,
+            fps: 5.0,
+            jpeg_quality: 75,
+            nice: 10,
+        }
+    }
+}
+
+/// The MQTT publisher stage: alerts and global-track events to a broker.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MqttSection {
+    /// Run the MQTT stage.
+    pub enabled: bool,
+    /// Broker `host:port` (MQTT 3.1.1 over TCP).
+    pub broker: String,
+    /// Client id; empty: `skywatch-<site>`.
+    pub client_id: String,
+    /// First topic level: topics are `<topic_prefix>/<site>/...`.
+    pub topic_prefix: String,
+    /// Site name in topics and ids; empty: `pipeline.name`.
+    pub site: String,
+    /// User name and password; empty: none.
+    pub username: String,
+    pub password: String,
+    /// QoS of event and alert messages (0 or 1).
+    pub qos: u8,
+    /// Keep-alive interval, seconds.
+    pub keep_alive_s: u64,
+    /// Seconds between two `update` events of one object (0: none).
+    pub update_every_s: f64,
+    /// Publish Home Assistant discovery configs (retained) under `discovery_prefix`.
+    pub discovery: bool,
+    pub discovery_prefix: String,
+}
+
+impl Default for MqttSection {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            broker: "127.0.0.1:1883".into(),
+            client_id: String::new(),
+            topic_prefix: "skywatch".into(),
+            site: String::new(),
+            username: String::new(),
+            password: String::new(),
+            qos: 1,
+            keep_alive_s: 30,
+            update_every_s: 1.0,
+            discovery: true,
+            discovery_prefix: "homeassistant".into(),
+        }
+    }
+}
+
+/// The bridge stage: global tracks and alerts (never frames) to Zenoh.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BridgeSection {
+    /// Run the bridge stage.
+    pub enabled: bool,
+    /// Zenoh mode: `peer` or `client`.
+    pub mode: String,
+    /// Endpoints to connect to, e.g. `tcp/10.0.0.5:7447`.
+    pub connect: Vec<String>,
+    /// Endpoints to listen on, e.g. `tcp/0.0.0.0:7447`; empty: Zenoh's default.
+    pub listen: Vec<String>,
+    /// Multicast scouting of other peers on the network.
+    pub scouting: bool,
+    /// First key level: keys are `<key_prefix>/<site>/...`.
+    pub key_prefix: String,
+    /// Site name in keys; empty: `pipeline.name`.
+    pub site: String,
+    /// Seconds between two `update` events of one object (0: none).
+    pub update_every_s: f64,
+}
+
+impl Default for BridgeSection {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            mode: "peer".into(),
+            connect: Vec::new(),
+            listen: Vec::new(),
+            scouting: false,
+            key_prefix: "skywatch".into(),
+            site: String::new(),
+            update_every_s: 1.0,
+        }
+    }
+}
+
+/// Programs run in place of the built-in stages: each gets the same arguments
+/// as the built-in one and must speak the contract (`skywatch-contract`) and
+/// write its counters like it. Empty: the built-in stage.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct StagePrograms {
+    pub capture: String,
+    pub tracker: String,
+    pub matcher: String,
+    pub classifier: String,
+    pub monitor: String,
+}
+
 /// The whole pipeline configuration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
@@ -272,6 +400,14 @@ pub struct PipelineConfig {
     pub alerts: AlertRule,
     /// The opt-in metrics endpoint.
     pub metrics: MetricsSection,
+    /// The opt-in live web view.
+    pub webview: WebviewSection,
+    /// The opt-in MQTT publisher.
+    pub mqtt: MqttSection,
+    /// The opt-in Zenoh bridge.
+    pub bridge: BridgeSection,
+    /// Stages replaced by other programs.
+    pub stages: StagePrograms,
     /// Cameras; when empty, `scene.cameras` synthetic cameras 0..N.
     pub camera: Vec<CameraConfig>,
 }
@@ -295,6 +431,15 @@ impl PipelineConfig {
             source,
         })?;
         Self::from_toml(&text, &name)
+    }
+
+    /// Site name of the MQTT and bridge stages: their own, else `pipeline.name`.
+    pub fn site<'a>(&'a self, own: &'a str) -> &'a str {
+        if own.is_empty() {
+            &self.pipeline.name
+        } else {
+            own
+        }
     }
 
     /// TOML of the effective configuration.
@@ -439,6 +584,111 @@ impl PipelineConfig {
                 "metrics.listen",
                 "must be an address and port such as 127.0.0.1:9464",
             ));
+        }
+        let w = &self.webview;
+        if w.listen.parse::<std::net::SocketAddr>().is_err() {
+            return Err(bad(
+                "webview.listen",
+                "must be an address and port such as 127.0.0.1:8090",
+            ));
+        }
+        if !(16..=4096).contains(&w.width) {
+            return Err(bad("webview.width", "must be 16..=4096"));
+        }
+        if !(w.fps.is_finite() && w.fps > 0.0 && w.fps <= 60.0) {
+            return Err(bad("webview.fps", "must be in (0, 60]"));
+        }
+        if !(1..=100).contains(&w.jpeg_quality) {
+            return Err(bad("webview.jpeg_quality", "must be 1..=100"));
+        }
+        if !(0..=19).contains(&w.nice) {
+            return Err(bad("webview.nice", "must be 0..=19"));
+        }
+        if w.enabled && p.lossless {
+            return Err(bad(
+                "webview.enabled",
+                "the web view watches live pipelines only (pipeline.lossless = false)",
+            ));
+        }
+        let q = &self.mqtt;
+        if q.broker
+            .rsplit_once(':')
+            .and_then(|(_, port)| port.parse::<u16>().ok())
+            .is_none()
+        {
+            return Err(bad(
+                "mqtt.broker",
+                "must be host:port such as 127.0.0.1:1883",
+            ));
+        }
+        if q.qos > 1 {
+            return Err(bad("mqtt.qos", "must be 0 or 1"));
+        }
+        if q.keep_alive_s < 5 {
+            return Err(bad("mqtt.keep_alive_s", "must be >= 5"));
+        }
+        for (key, v) in [
+            ("mqtt.update_every_s", q.update_every_s),
+            ("bridge.update_every_s", self.bridge.update_every_s),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(bad(key, "must be a number >= 0"));
+            }
+        }
+        let topic_ok = |t: &str| {
+            !t.is_empty()
+                && !t.contains(['+', '#', '*', '$', '?'])
+                && !t.starts_with('/')
+                && !t.ends_with('/')
+        };
+        for (key, v) in [
+            ("mqtt.topic_prefix", q.topic_prefix.as_str()),
+            ("mqtt.discovery_prefix", q.discovery_prefix.as_str()),
+            ("bridge.key_prefix", self.bridge.key_prefix.as_str()),
+        ] {
+            if !topic_ok(v) {
+                return Err(bad(
+                    key,
+                    "must be a topic without wildcards or leading/trailing '/'",
+                ));
+            }
+        }
+        for (key, v) in [
+            ("mqtt.site", q.site.as_str()),
+            ("bridge.site", self.bridge.site.as_str()),
+        ] {
+            if !v
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+            {
+                return Err(bad(key, "characters of [A-Za-z0-9_-] only"));
+            }
+        }
+        if !matches!(self.bridge.mode.as_str(), "peer" | "client") {
+            return Err(bad("bridge.mode", "must be 'peer' or 'client'"));
+        }
+        if self.bridge.mode == "client" && self.bridge.connect.is_empty() {
+            return Err(bad(
+                "bridge.connect",
+                "a Zenoh client needs an endpoint to connect to",
+            ));
+        }
+        for (i, e) in self
+            .bridge
+            .connect
+            .iter()
+            .chain(&self.bridge.listen)
+            .enumerate()
+        {
+            let ok = e
+                .split_once('/')
+                .is_some_and(|(proto, addr)| !proto.is_empty() && !addr.is_empty());
+            if !ok {
+                return Err(bad(
+                    "bridge.connect",
+                    &format!("endpoint {i} '{e}' must look like tcp/127.0.0.1:7447"),
+                ));
+            }
         }
         if c.enabled && (c.model.is_empty() || c.onnxruntime.is_empty()) {
             return Err(bad(

@@ -17,6 +17,7 @@
 //! ```
 
 pub mod config;
+pub mod http;
 pub mod stats;
 pub mod video;
 
@@ -29,13 +30,15 @@ use iceoryx2::prelude::*;
 use skywatch_contract::Ipc;
 
 /// The binaries of the pipeline's stages, next to the `skywatch` supervisor.
-pub const STAGE_BINARIES: [&str; 6] = [
+pub const STAGE_BINARIES: [&str; 8] = [
     "capture",
     "tracker",
     "matcher",
     "monitor",
     "classifier",
     "metrics",
+    "webview",
+    "mqtt",
 ];
 
 pub use config::{
@@ -185,6 +188,84 @@ pub fn subscribe_all_tracks(
         );
     }
     Ok((subs, listeners))
+}
+
+/// Subscriber of the global tracks.
+pub type GlobalSubscriber =
+    iceoryx2::port::subscriber::Subscriber<Ipc, skywatch_contract::GlobalTrackBatch, ()>;
+/// Subscriber of the alerts.
+pub type AlertSubscriber =
+    iceoryx2::port::subscriber::Subscriber<Ipc, skywatch_contract::Alert, ()>;
+
+/// A subscriber and a listener of the global tracks.
+pub fn subscribe_global(
+    node: &Node<Ipc>,
+    names: &skywatch_contract::Names,
+    stage: &str,
+) -> anyhow::Result<(GlobalSubscriber, EventListener)> {
+    let svc = skywatch_contract::open_global(node, names)?;
+    let sub = svc
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("{stage}: global subscriber: {e:?}"))?;
+    let ev = skywatch_contract::open_event(node, &names.global())?;
+    let l = ev
+        .listener_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("{stage}: global listener: {e:?}"))?;
+    Ok((sub, l))
+}
+
+/// A subscriber and a listener of the alerts.
+pub fn subscribe_alerts(
+    node: &Node<Ipc>,
+    names: &skywatch_contract::Names,
+    stage: &str,
+) -> anyhow::Result<(AlertSubscriber, EventListener)> {
+    let svc = skywatch_contract::open_alerts(node, names)?;
+    let sub = svc
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("{stage}: alert subscriber: {e:?}"))?;
+    let ev = skywatch_contract::open_event(node, &names.alerts())?;
+    let l = ev
+        .listener_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("{stage}: alert listener: {e:?}"))?;
+    Ok((sub, l))
+}
+
+static STOP_REQUESTED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+extern "C" fn on_stop_signal(_: libc::c_int) {
+    STOP_REQUESTED.store(true, std::sync::atomic::Ordering::SeqCst);
+}
+
+/// Turns SIGINT and SIGTERM into a flag the stage polls (for stages whose loop
+/// is not an iceoryx2 WaitSet, or that must finish their own work first).
+pub fn stop_on_signals() -> &'static std::sync::atomic::AtomicBool {
+    // SAFETY: the handler only stores into an atomic, which is async-signal-safe.
+    unsafe {
+        libc::signal(
+            libc::SIGINT,
+            on_stop_signal as *const () as libc::sighandler_t,
+        );
+        libc::signal(
+            libc::SIGTERM,
+            on_stop_signal as *const () as libc::sighandler_t,
+        );
+    }
+    &STOP_REQUESTED
+}
+
+/// Lowers the scheduling priority of this process (0..=19) so that it yields
+/// the CPU to the frame path; threads created later inherit it.
+pub fn set_niceness(nice: i32) -> bool {
+    if nice <= 0 {
+        return true;
+    }
+    // SAFETY: setpriority on this process only.
+    unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, nice) == 0 }
 }
 
 /// Hands the heap's free pages back to the system (glibc `malloc_trim`). Stages

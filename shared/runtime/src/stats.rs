@@ -247,9 +247,96 @@ pub fn read_stats(dir: &Path, stage_prefix: &str) -> Vec<serde_json::Value> {
     out
 }
 
+/// Counters and latencies of every stage of the run.
+#[derive(Debug, Default)]
+pub struct RunSnapshot {
+    /// Stage → (instances, summed counters).
+    pub stages: BTreeMap<String, (u64, BTreeMap<String, u64>)>,
+    /// (stage, metric) → percentiles over every instance.
+    pub latency: BTreeMap<(String, String), Percentiles>,
+}
+
+/// `<stage>.<pid>.json` / `<stage>.<pid>.<metric>.hdr` → stage (and metric).
+pub fn split_name(name: &str) -> Option<(&str, &str)> {
+    let (stage, rest) = name.split_once('.')?;
+    let (_pid, rest) = rest.split_once('.')?;
+    Some((stage, rest))
+}
+
+/// Reads the counters (`stats/`) and latency histograms (`hist/`) of every
+/// stage instance of a run, summed and merged per stage.
+pub fn collect_run(run_dir: &crate::RunDir) -> RunSnapshot {
+    let mut snap = RunSnapshot::default();
+    for path in files(&run_dir.stats_dir()) {
+        let Some(name) = path.file_name().and_then(|n| n.to_str()) else {
+            continue;
+        };
+        let Some((stage, "json")) = split_name(name) else {
+            continue;
+        };
+        let Ok(text) = std::fs::read_to_string(&path) else {
+            continue;
+        };
+        let Ok(v) = serde_json::from_str::<serde_json::Value>(&text) else {
+            continue;
+        };
+        let entry = snap.stages.entry(stage.to_string()).or_default();
+        entry.0 += 1;
+        if let Some(c) = v["counters"].as_object() {
+            for (k, n) in c {
+                *entry.1.entry(k.clone()).or_default() += n.as_u64().unwrap_or(0);
+            }
+        }
+    }
+    let mut merged: BTreeMap<(String, String), Histogram<u64>> = BTreeMap::new();
+    for path in files(&run_dir.hist_dir()) {
+        let Some(name) = path.file_name().and_then(|n| n.to_str()) else {
+            continue;
+        };
+        let Some((stage, rest)) = split_name(name) else {
+            continue;
+        };
+        let Some(metric) = rest.strip_suffix(".hdr") else {
+            continue;
+        };
+        let Ok(h) = load_histogram(&path) else {
+            continue;
+        };
+        let m = merged
+            .entry((stage.to_string(), metric.to_string()))
+            .or_insert_with(new_histogram);
+        let _ = m.add(&h);
+    }
+    for (k, h) in merged {
+        snap.latency.insert(k, Percentiles::of(&h));
+    }
+    snap
+}
+
+fn files(dir: &Path) -> Vec<std::path::PathBuf> {
+    let mut v: Vec<_> = std::fs::read_dir(dir)
+        .map(|d| d.flatten().map(|e| e.path()).collect())
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn file_names_split_into_stage_and_rest() {
+        assert_eq!(
+            split_name("tracker-10.123.json"),
+            Some(("tracker-10", "json"))
+        );
+        assert_eq!(
+            split_name("tracker-1.9.capture_to_tracks.hdr"),
+            Some(("tracker-1", "capture_to_tracks.hdr"))
+        );
+        assert_eq!(split_name("junk"), None);
+    }
 
     #[test]
     fn histograms_of_two_instances_merge_into_one() {

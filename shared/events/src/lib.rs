@@ -1,0 +1,573 @@
+//! What a skywatch pipeline tells other systems, as JSON: the lifecycle of every
+//! object it follows (`new`, `update`, `end`) and its alerts. The MQTT stage and
+//! the Zenoh bridge publish exactly these payloads, so a consumer reads the same
+//! messages from either.
+//!
+//! An object is a global track in a multi-camera pipeline and a confirmed local
+//! track with one camera. [`Objects`] turns the stream of track batches into
+//! events; [`Feed`] subscribes to the right streams of a running pipeline.
+//!
+//! Payloads (one JSON object each):
+//!
+//! ```text
+//! event: {"type":"new"|"update"|"end","site":"demo","id":"demo-g12","global_id":12,
+//!         "camera":null,"local_id":null,"class":"drone"|null,"prob":0.93,"votes":5,
+//!         "cameras":[0,1],"members":[[0,3],[1,5]],"first_wall_ns":…,"wall_ns":…}
+//! alert: {"type":"alert","site":"demo","id":"demo-g12","global_id":12,"camera":null,
+//!         "local_id":null,"class":"drone","prob":0.91,"votes":4,"members":[[0,3]],
+//!         "wall_ns":…}
+//! ```
+
+use std::collections::HashMap;
+
+use serde_json::{json, Value};
+use skywatch_contract::{
+    best_class, validate_alert, validate_global, validate_tracks, Alert, GlobalTrack, Names,
+    ObjectClass, TrackLifecycle, TrackState, NUM_CLASSES,
+};
+use skywatch_runtime::{
+    subscribe_alerts, subscribe_all_tracks, subscribe_global, AlertSubscriber, EventListener,
+    GlobalSubscriber, PipelineConfig, TrackSubscriber,
+};
+use tracing::warn;
+
+/// An object not in the batches for this long has ended.
+pub const GONE_NS: u64 = 1_000_000_000;
+
+/// Which object.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ObjectKey {
+    Global(u64),
+    Local { camera: u32, local_id: u64 },
+}
+
+/// Lifecycle step.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Step {
+    New,
+    Update,
+    End,
+}
+
+impl Step {
+    pub fn name(self) -> &'static str {
+        match self {
+            Step::New => "new",
+            Step::Update => "update",
+            Step::End => "end",
+        }
+    }
+}
+
+/// One lifecycle event with its payload.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Event {
+    pub step: Step,
+    pub key: ObjectKey,
+    pub payload: Value,
+}
+
+#[derive(Debug, Clone)]
+struct Object {
+    class: Option<(usize, f32)>,
+    votes: u32,
+    members: Vec<(u32, u64)>,
+    first_wall_ns: u64,
+    last_seen_ns: u64,
+    last_sent_ns: u64,
+    sent_class: Option<usize>,
+    sent_members: Vec<(u32, u64)>,
+}
+
+fn round3(v: f32) -> f64 {
+    (v as f64 * 1000.0).round() / 1000.0
+}
+
+/// The id of an object in payloads and topics: `<site>-g<global>` or
+/// `<site>-c<camera>-l<local>`.
+pub fn object_id(site: &str, key: ObjectKey) -> String {
+    match key {
+        ObjectKey::Global(g) => format!("{site}-g{g}"),
+        ObjectKey::Local { camera, local_id } => format!("{site}-c{camera}-l{local_id}"),
+    }
+}
+
+fn key_fields(key: ObjectKey) -> (Value, Value, Value) {
+    match key {
+        ObjectKey::Global(g) => (json!(g), Value::Null, Value::Null),
+        ObjectKey::Local { camera, local_id } => (Value::Null, json!(camera), json!(local_id)),
+    }
+}
+
+/// The objects of a pipeline and the events they give.
+#[derive(Debug)]
+pub struct Objects {
+    site: String,
+    update_every_ns: u64,
+    live: HashMap<ObjectKey, Object>,
+}
+
+impl Objects {
+    /// `update_every_s`: least seconds between two `update` events of an object
+    /// whose class and members did not change (0: only on change).
+    pub fn new(site: &str, update_every_s: f64) -> Self {
+        Self {
+            site: site.to_string(),
+            update_every_ns: (update_every_s.max(0.0) * 1e9) as u64,
+            live: HashMap::new(),
+        }
+    }
+
+    pub fn site(&self) -> &str {
+        &self.site
+    }
+
+    /// Objects alive now.
+    pub fn len(&self) -> usize {
+        self.live.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.live.is_empty()
+    }
+
+    /// Live objects per class (in [`ObjectClass`] order) and without a class.
+    pub fn counts(&self) -> ([u32; NUM_CLASSES], u32) {
+        let mut c = [0u32; NUM_CLASSES];
+        let mut unknown = 0;
+        for o in self.live.values() {
+            match o.class {
+                Some((k, _)) if k < NUM_CLASSES => c[k] += 1,
+                _ => unknown += 1,
+            }
+        }
+        (c, unknown)
+    }
+
+    fn payload(&self, step: Step, key: ObjectKey, o: &Object, wall_ns: u64) -> Value {
+        let (global_id, camera, local_id) = key_fields(key);
+        let mut cameras: Vec<u32> = o.members.iter().map(|m| m.0).collect();
+        cameras.sort_unstable();
+        cameras.dedup();
+        json!({
+            "type": step.name(),
+            "site": self.site,
+            "id": object_id(&self.site, key),
+            "global_id": global_id,
+            "camera": camera,
+            "local_id": local_id,
+            "class": o.class.map(|(k, _)| ObjectClass::name_of(k)),
+            "prob": o.class.map(|(_, p)| round3(p)),
+            "votes": o.votes,
+            "cameras": cameras,
+            "members": o.members.iter().map(|m| [m.0 as u64, m.1]).collect::<Vec<_>>(),
+            "first_wall_ns": o.first_wall_ns,
+            "wall_ns": wall_ns,
+        })
+    }
+
+    /// Takes in one sighting of an object (`class` and `votes`, its members)
+    /// at `(monotonic, wall)` time; pushes its `new` or `update` event.
+    fn see(
+        &mut self,
+        key: ObjectKey,
+        (class, votes): (Option<(usize, f32)>, u32),
+        members: &[(u32, u64)],
+        (now_ns, wall_ns): (u64, u64),
+        out: &mut Vec<Event>,
+    ) {
+        let every = self.update_every_ns;
+        let step = match self.live.get_mut(&key) {
+            None => {
+                self.live.insert(
+                    key,
+                    Object {
+                        class,
+                        votes,
+                        members: members.to_vec(),
+                        first_wall_ns: wall_ns,
+                        last_seen_ns: now_ns,
+                        last_sent_ns: now_ns,
+                        sent_class: class.map(|c| c.0),
+                        sent_members: members.to_vec(),
+                    },
+                );
+                Step::New
+            }
+            Some(o) => {
+                o.class = class;
+                o.votes = votes;
+                o.members.clear();
+                o.members.extend_from_slice(members);
+                o.last_seen_ns = now_ns;
+                let changed = o.sent_class != class.map(|c| c.0) || o.sent_members != o.members;
+                let due = every > 0 && now_ns.saturating_sub(o.last_sent_ns) >= every;
+                if !(changed || due) {
+                    return;
+                }
+                o.last_sent_ns = now_ns;
+                o.sent_class = class.map(|c| c.0);
+                o.sent_members.clone_from(&o.members);
+                Step::Update
+            }
+        };
+        let o = &self.live[&key];
+        let payload = self.payload(step, key, o, wall_ns);
+        out.push(Event { step, key, payload });
+    }
+
+    /// Takes in one batch of global tracks.
+    pub fn on_global(
+        &mut self,
+        tracks: &[GlobalTrack],
+        now_ns: u64,
+        wall_ns: u64,
+        out: &mut Vec<Event>,
+    ) {
+        let mut members = Vec::with_capacity(skywatch_contract::MAX_CAMERAS);
+        for g in tracks {
+            members.clear();
+            members.extend(
+                g.members[..(g.member_count as usize).min(skywatch_contract::MAX_CAMERAS)]
+                    .iter()
+                    .map(|m| (m.camera, m.local_id)),
+            );
+            self.see(
+                ObjectKey::Global(g.global_id),
+                (best_class(&g.class_probs, g.class_votes), g.class_votes),
+                &members,
+                (now_ns, wall_ns),
+                out,
+            );
+        }
+    }
+
+    /// Takes in one camera's track batch (one-camera pipelines): confirmed
+    /// tracks are the objects.
+    pub fn on_local(
+        &mut self,
+        camera: u32,
+        tracks: &[TrackState],
+        now_ns: u64,
+        wall_ns: u64,
+        out: &mut Vec<Event>,
+    ) {
+        for t in tracks {
+            if t.state == TrackLifecycle::Tentative as u32 {
+                continue;
+            }
+            let key = ObjectKey::Local {
+                camera,
+                local_id: t.local_id,
+            };
+            self.see(
+                key,
+                (best_class(&t.class_probs, t.class_votes), t.class_votes),
+                &[(camera, t.local_id)],
+                (now_ns, wall_ns),
+                out,
+            );
+        }
+    }
+
+    /// Ends the objects not seen for [`GONE_NS`].
+    pub fn expire(&mut self, now_ns: u64, wall_ns: u64, out: &mut Vec<Event>) {
+        let gone: Vec<ObjectKey> = self
+            .live
+            .iter()
+            .filter(|(_, o)| now_ns.saturating_sub(o.last_seen_ns) >= GONE_NS)
+            .map(|(k, _)| *k)
+            .collect();
+        for key in gone {
+            if let Some(o) = self.live.remove(&key) {
+                let payload = self.payload(Step::End, key, &o, wall_ns);
+                out.push(Event {
+                    step: Step::End,
+                    key,
+                    payload,
+                });
+            }
+        }
+    }
+
+    /// Ends every live object (the stage stops).
+    pub fn end_all(&mut self, wall_ns: u64, out: &mut Vec<Event>) {
+        self.expire(u64::MAX, wall_ns, out);
+    }
+}
+
+/// The payload of an alert.
+pub fn alert_payload(site: &str, a: &Alert) -> Value {
+    let key = if a.global_id != 0 {
+        ObjectKey::Global(a.global_id)
+    } else {
+        ObjectKey::Local {
+            camera: a.camera,
+            local_id: a.local_id,
+        }
+    };
+    let (global_id, camera, local_id) = key_fields(key);
+    let members: Vec<[u64; 2]> = a.members[..(a.member_count as usize).min(a.members.len())]
+        .iter()
+        .map(|m| [m.camera as u64, m.local_id])
+        .collect();
+    json!({
+        "type": "alert",
+        "site": site,
+        "id": object_id(site, key),
+        "global_id": global_id,
+        "camera": camera,
+        "local_id": local_id,
+        "class": ObjectClass::name_of(a.class as usize),
+        "prob": round3(a.prob),
+        "votes": a.votes,
+        "members": members,
+        "wall_ns": a.wall_ns,
+    })
+}
+
+/// The streams of a running pipeline that events come from: the global tracks
+/// (several cameras) or every camera's tracks (one camera), and the alerts.
+pub struct Feed {
+    global: Option<(GlobalSubscriber, EventListener)>,
+    local: Vec<(u32, TrackSubscriber, EventListener)>,
+    alerts: (AlertSubscriber, EventListener),
+    rejected: std::cell::Cell<u64>,
+}
+
+impl Feed {
+    /// Subscribes on `node` for the stage named `stage`.
+    pub fn open(
+        node: &iceoryx2::node::Node<skywatch_contract::Ipc>,
+        names: &Names,
+        cfg: &PipelineConfig,
+        stage: &str,
+    ) -> anyhow::Result<Self> {
+        let cameras: Vec<u32> = cfg.cameras().iter().map(|c| c.id).collect();
+        let (global, local) = if cameras.len() >= 2 {
+            (Some(subscribe_global(node, names, stage)?), Vec::new())
+        } else {
+            let (subs, listeners) =
+                subscribe_all_tracks(node, names, &cameras, cfg.delivery(), stage)?;
+            let local = cameras
+                .iter()
+                .zip(subs)
+                .zip(listeners)
+                .map(|((c, s), l)| (*c, s, l))
+                .collect();
+            (None, local)
+        };
+        Ok(Self {
+            global,
+            local,
+            alerts: subscribe_alerts(node, names, stage)?,
+            rejected: std::cell::Cell::new(0),
+        })
+    }
+
+    /// Messages that failed validation so far.
+    pub fn rejected(&self) -> u64 {
+        self.rejected.get()
+    }
+
+    fn reject(&self) {
+        self.rejected.set(self.rejected.get() + 1);
+    }
+
+    /// The listeners to wait on.
+    pub fn listeners(&self) -> Vec<&EventListener> {
+        let mut v: Vec<&EventListener> = Vec::new();
+        if let Some((_, l)) = &self.global {
+            v.push(l);
+        }
+        v.extend(self.local.iter().map(|(_, _, l)| l));
+        v.push(&self.alerts.1);
+        v
+    }
+
+    /// Takes in everything pending: lifecycle events into `events`, alert
+    /// payloads into `alerts`.
+    pub fn drain(
+        &self,
+        objects: &mut Objects,
+        now_ns: u64,
+        wall_ns: u64,
+        events: &mut Vec<Event>,
+        alerts: &mut Vec<Value>,
+    ) {
+        if let Some((sub, l)) = &self.global {
+            let _ = l.try_wait(|_| {});
+            loop {
+                match sub.receive() {
+                    Ok(Some(s)) => match validate_global(s.payload()) {
+                        Ok(g) => objects.on_global(g, now_ns, wall_ns, events),
+                        Err(e) => {
+                            self.reject();
+                            warn!("global batch rejected: {e}");
+                        }
+                    },
+                    Ok(None) => break,
+                    Err(e) => {
+                        warn!("receive global: {e:?}");
+                        break;
+                    }
+                }
+            }
+        }
+        for (camera, sub, l) in &self.local {
+            let _ = l.try_wait(|_| {});
+            loop {
+                match sub.receive() {
+                    Ok(Some(s)) => {
+                        let b = s.payload();
+                        match validate_tracks(b) {
+                            Ok(t) if b.camera == *camera => {
+                                objects.on_local(*camera, t, now_ns, wall_ns, events)
+                            }
+                            Ok(_) => self.reject(),
+                            Err(e) => {
+                                self.reject();
+                                warn!("track batch of camera {camera} rejected: {e}");
+                            }
+                        }
+                    }
+                    Ok(None) => break,
+                    Err(e) => {
+                        warn!("receive tracks: {e:?}");
+                        break;
+                    }
+                }
+            }
+        }
+        let (sub, l) = &self.alerts;
+        let _ = l.try_wait(|_| {});
+        loop {
+            match sub.receive() {
+                Ok(Some(s)) => match validate_alert(s.payload()) {
+                    Ok(_) => alerts.push(alert_payload(objects.site(), s.payload())),
+                    Err(e) => {
+                        self.reject();
+                        warn!("alert rejected: {e}");
+                    }
+                },
+                Ok(None) => break,
+                Err(e) => {
+                    warn!("receive alert: {e:?}");
+                    break;
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use skywatch_contract::LocalRef;
+
+    fn global(id: u64, members: &[(u32, u64)], probs: [f32; 4], votes: u32) -> GlobalTrack {
+        let mut g = GlobalTrack {
+            global_id: id,
+            member_count: members.len() as u32,
+            class_votes: votes,
+            class_probs: probs,
+            ..GlobalTrack::default()
+        };
+        for (i, m) in members.iter().enumerate() {
+            g.members[i] = LocalRef {
+                camera: m.0,
+                _reserved: 0,
+                local_id: m.1,
+            };
+        }
+        g
+    }
+
+    #[test]
+    fn an_object_is_new_once_updated_on_change_and_ended_when_it_stops_appearing() {
+        let mut o = Objects::new("site", 0.0);
+        let mut ev = Vec::new();
+        let g = global(7, &[(0, 3)], [0.0; 4], 0);
+        o.on_global(&[g], 0, 10, &mut ev);
+        o.on_global(&[g], 100, 11, &mut ev);
+        assert_eq!(ev.len(), 1);
+        assert_eq!(ev[0].step, Step::New);
+        assert_eq!(ev[0].payload["id"], "site-g7");
+        assert_eq!(ev[0].payload["class"], Value::Null);
+        // A second camera joins and the class becomes known: one update each.
+        let g2 = global(7, &[(0, 3), (1, 5)], [0.0; 4], 0);
+        o.on_global(&[g2], 200, 12, &mut ev);
+        let g3 = global(7, &[(0, 3), (1, 5)], [0.1, 0.8, 0.1, 0.0], 3);
+        o.on_global(&[g3], 300, 13, &mut ev);
+        o.on_global(&[g3], 400, 14, &mut ev);
+        assert_eq!(ev.len(), 3);
+        assert_eq!(ev[1].payload["cameras"], json!([0, 1]));
+        assert_eq!(ev[2].payload["class"], "drone");
+        assert_eq!(ev[2].payload["prob"], 0.8);
+        assert_eq!(o.counts(), ([0, 1, 0, 0], 0));
+        o.expire(400 + GONE_NS - 1, 15, &mut ev);
+        assert_eq!(ev.len(), 3, "not gone yet");
+        o.expire(400 + GONE_NS, 16, &mut ev);
+        assert_eq!(ev.len(), 4);
+        assert_eq!(ev[3].step, Step::End);
+        assert_eq!(ev[3].payload["type"], "end");
+        assert_eq!(ev[3].payload["first_wall_ns"], 10);
+        assert!(o.is_empty());
+    }
+
+    #[test]
+    fn an_unchanged_object_is_updated_at_the_configured_rate() {
+        let mut o = Objects::new("s", 1.0);
+        let mut ev = Vec::new();
+        let g = global(1, &[(0, 1)], [0.0; 4], 0);
+        for k in 0..31u64 {
+            o.on_global(&[g], k * 100_000_000, k, &mut ev);
+        }
+        // New at 0 s, updates at 1, 2 and 3 s.
+        let steps: Vec<Step> = ev.iter().map(|e| e.step).collect();
+        assert_eq!(steps, [Step::New, Step::Update, Step::Update, Step::Update]);
+    }
+
+    #[test]
+    fn with_one_camera_confirmed_local_tracks_are_the_objects() {
+        let mut o = Objects::new("s", 0.0);
+        let mut ev = Vec::new();
+        let tentative = TrackState {
+            local_id: 1,
+            state: TrackLifecycle::Tentative as u32,
+            ..TrackState::default()
+        };
+        let confirmed = TrackState {
+            local_id: 2,
+            state: TrackLifecycle::Confirmed as u32,
+            ..TrackState::default()
+        };
+        o.on_local(4, &[tentative, confirmed], 0, 0, &mut ev);
+        assert_eq!(ev.len(), 1);
+        assert_eq!(ev[0].payload["id"], "s-c4-l2");
+        assert_eq!(ev[0].payload["camera"], 4);
+        assert_eq!(ev[0].payload["global_id"], Value::Null);
+    }
+
+    #[test]
+    fn an_alert_payload_names_the_object_and_its_class() {
+        let mut a = Alert {
+            global_id: 12,
+            class: 1,
+            prob: 0.91,
+            votes: 4,
+            member_count: 1,
+            wall_ns: 5,
+            ..Alert::default()
+        };
+        a.members[0].local_id = 3;
+        let p = alert_payload("demo", &a);
+        assert_eq!(p["id"], "demo-g12");
+        assert_eq!(p["class"], "drone");
+        assert_eq!(p["members"], json!([[0, 3]]));
+        a.global_id = 0;
+        a.camera = 2;
+        a.local_id = 9;
+        assert_eq!(alert_payload("demo", &a)["id"], "demo-c2-l9");
+    }
+}
