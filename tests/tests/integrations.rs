@@ -481,3 +481,119 @@ fn object_events_and_alerts_reach_a_real_mqtt_broker_and_the_stage_reconnects_af
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_central_zenoh_peer_receives_the_object_events_and_alerts_of_an_edge_bridge_and_can_query_its_objects(
+) {
+    use zenoh::Wait;
+    let _g = serial();
+    let dir = temp_dir("bridge");
+    let port = free_port();
+    let runs = dir.join("runs");
+    // The central site: a Zenoh peer listening on loopback, no scouting.
+    let mut zc = zenoh::Config::default();
+    zc.insert_json5("mode", "\"peer\"").unwrap();
+    zc.insert_json5("listen/endpoints", &format!("[\"tcp/127.0.0.1:{port}\"]"))
+        .unwrap();
+    zc.insert_json5("scouting/multicast/enabled", "false")
+        .unwrap();
+    let central = zenoh::open(zc).wait().expect("central Zenoh peer opens");
+    let sub = central
+        .declare_subscriber("skywatch/**")
+        .wait()
+        .expect("subscriber");
+    let cfg = write_config(
+        &dir,
+        &synthetic_config(
+            "bridge",
+            14,
+            2,
+            &runs,
+            &format!(
+                "[alerts]\nclass = \"aircraft\"\nmin_prob = 0.3\nmin_votes = 1\n\n[bridge]\nenabled = true\nconnect = [\"tcp/127.0.0.1:{port}\"]\nsite = \"yard\"\n"
+            ),
+        ),
+    );
+    let child = spawn_launcher(&["run", cfg.to_str().unwrap()]);
+    let run_dir = find_run_dir(&runs, Duration::from_secs(10)).expect("run folder");
+    stage_pid(&run_dir, "capture-1", Duration::from_secs(20)).expect("pipeline runs");
+    std::thread::sleep(Duration::from_secs(7));
+    // A late joiner asks for the live objects.
+    let replies = central
+        .get("skywatch/yard/objects")
+        .timeout(Duration::from_secs(5))
+        .wait()
+        .expect("query sent");
+    let mut state: Vec<serde_json::Value> = Vec::new();
+    while let Ok(r) = replies.recv() {
+        let sample = r.result().expect("a reply, not an error");
+        let text = sample.payload().try_to_string().unwrap().to_string();
+        state = serde_json::from_str(&text).expect("state is a JSON array");
+    }
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    let mut got: Vec<(String, serde_json::Value)> = Vec::new();
+    while let Ok(Some(s)) = sub.try_recv() {
+        let text = s.payload().try_to_string().unwrap().to_string();
+        got.push((
+            s.key_expr().as_str().to_string(),
+            serde_json::from_str(&text).expect("payload is JSON"),
+        ));
+    }
+    let _ = central.close().wait();
+    assert!(!state.is_empty(), "the objects query answered nothing");
+    assert!(state
+        .iter()
+        .all(|o| o["type"] == "state" && o["site"] == "yard"));
+    let events: Vec<&serde_json::Value> = got
+        .iter()
+        .filter(|(k, _)| k == "skywatch/yard/events")
+        .map(|(_, v)| v)
+        .collect();
+    let alerts: Vec<&serde_json::Value> = got
+        .iter()
+        .filter(|(k, _)| k == "skywatch/yard/alerts")
+        .map(|(_, v)| v)
+        .collect();
+    assert!(
+        got.iter().all(|(k, _)| k.starts_with("skywatch/yard/")),
+        "unexpected keys"
+    );
+    let ids = |step: &str| -> std::collections::HashSet<String> {
+        events
+            .iter()
+            .filter(|e| e["type"] == step)
+            .map(|e| e["id"].as_str().unwrap().to_string())
+            .collect()
+    };
+    let (new, ended) = (ids("new"), ids("end"));
+    assert!(new.len() >= 3, "only {} new objects", new.len());
+    // Every object that began also ended (at the latest when the stage stopped).
+    assert_eq!(new, ended, "objects that began and ended differ");
+    // The queried objects are among those announced.
+    for o in &state {
+        assert!(
+            new.contains(o["id"].as_str().unwrap()),
+            "unknown object {o}"
+        );
+    }
+    assert!(!alerts.is_empty(), "no alert crossed the bridge");
+    assert_eq!(
+        alerts.len() as u64,
+        stage_counter(&run_dir, "monitor", "alerts"),
+        "alerts forwarded differ from those raised"
+    );
+    eprintln!(
+        "bridge: {} events ({} objects), {} alerts, {} objects in the query",
+        events.len(),
+        new.len(),
+        alerts.len(),
+        state.len()
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -21,10 +21,9 @@ use std::time::Duration;
 
 use anyhow::Result;
 use clap::Parser;
-use iceoryx2::prelude::*;
 use rumqttc::{Client, Event, LastWill, MqttOptions, Packet, QoS};
 use serde_json::{json, Value};
-use skywatch_contract::{Ipc, Names};
+use skywatch_contract::Names;
 use skywatch_events::{Feed, Objects};
 use skywatch_runtime::{
     create_node, die_with_parent, init_logging, mono_ns, wall_ns, RunDir, StageArgs, StatsFile,
@@ -296,40 +295,16 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
     };
     save(&mut stats, &out);
 
-    let waitset = WaitSetBuilder::new()
-        .create::<Ipc>()
-        .map_err(|e| anyhow::anyhow!("mqtt: waitset: {e:?}"))?;
-    let guards = feed
-        .listeners()
-        .into_iter()
-        .map(|l| waitset.attach_notification(l))
-        .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| anyhow::anyhow!("mqtt: attach: {e:?}"))?;
-    let tick = waitset
-        .attach_interval(Duration::from_millis(200))
-        .map_err(|e| anyhow::anyhow!("mqtt: interval: {e:?}"))?;
     let mut ticks = 0u64;
-    let on_event = |id: WaitSetAttachmentId<Ipc>| {
-        if stop.load(Ordering::SeqCst) {
-            return CallbackProgression::Stop;
-        }
-        let from_feed = guards.iter().any(|g| id.has_event_from(g));
-        let from_tick = id.has_event_from(&tick);
-        if from_feed || from_tick {
-            out.step(&feed, &mut objects, &announce, from_tick);
-        }
+    feed.wait_loop(Duration::from_millis(200), stop, |from_tick| {
+        out.step(&feed, &mut objects, &announce, from_tick);
         if from_tick {
             ticks += 1;
             if ticks.is_multiple_of(3) {
                 save(&mut stats, &out);
             }
         }
-        CallbackProgression::Continue
-    };
-    let result = waitset.wait_and_process(on_event);
-    if let Err(e) = result {
-        warn!("mqtt: waitset ended: {e:?}");
-    }
+    })?;
     // Objects end with the stage; the site says it is going.
     objects.end_all(wall_ns(), &mut out.events);
     out.flush(&objects);

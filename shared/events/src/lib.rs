@@ -270,6 +270,25 @@ impl Objects {
         }
     }
 
+    /// The current state of every live object (payloads of type `state`), for a
+    /// consumer that joins late.
+    pub fn snapshot(&self, wall_ns: u64) -> Vec<Value> {
+        let mut v: Vec<(ObjectKey, Value)> = self
+            .live
+            .iter()
+            .map(|(k, o)| {
+                let mut p = self.payload(Step::Update, *k, o, wall_ns);
+                p["type"] = "state".into();
+                (*k, p)
+            })
+            .collect();
+        v.sort_by_key(|(k, _)| match k {
+            ObjectKey::Global(g) => (0, *g, 0),
+            ObjectKey::Local { camera, local_id } => (1, *local_id, *camera),
+        });
+        v.into_iter().map(|(_, p)| p).collect()
+    }
+
     /// Ends the objects not seen for [`GONE_NS`].
     pub fn expire(&mut self, now_ns: u64, wall_ns: u64, out: &mut Vec<Event>) {
         let gone: Vec<ObjectKey> = self
@@ -372,6 +391,45 @@ impl Feed {
 
     fn reject(&self) {
         self.rejected.set(self.rejected.get() + 1);
+    }
+
+    /// Waits on the feed's streams and on a `tick` interval until `stop` is
+    /// set (or a termination signal): `on(from_tick)` runs when a stream has
+    /// news (`false`) or the interval elapsed (`true`); it drains with
+    /// [`Feed::drain`].
+    pub fn wait_loop(
+        &self,
+        tick: std::time::Duration,
+        stop: &std::sync::atomic::AtomicBool,
+        mut on: impl FnMut(bool),
+    ) -> anyhow::Result<()> {
+        use iceoryx2::prelude::*;
+        let waitset = WaitSetBuilder::new()
+            .create::<skywatch_contract::Ipc>()
+            .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
+        let guards = self
+            .listeners()
+            .into_iter()
+            .map(|l| waitset.attach_notification(l))
+            .collect::<Result<Vec<_>, _>>()
+            .map_err(|e| anyhow::anyhow!("attach: {e:?}"))?;
+        let tick = waitset
+            .attach_interval(tick)
+            .map_err(|e| anyhow::anyhow!("interval: {e:?}"))?;
+        let result = waitset.wait_and_process(|id| {
+            if stop.load(std::sync::atomic::Ordering::SeqCst) {
+                return CallbackProgression::Stop;
+            }
+            let from_tick = id.has_event_from(&tick);
+            if from_tick || guards.iter().any(|g| id.has_event_from(g)) {
+                on(from_tick);
+            }
+            CallbackProgression::Continue
+        });
+        if let Err(e) = result {
+            warn!("waitset ended: {e:?}");
+        }
+        Ok(())
     }
 
     /// The listeners to wait on.
@@ -505,6 +563,10 @@ mod tests {
         assert_eq!(ev[2].payload["class"], "drone");
         assert_eq!(ev[2].payload["prob"], 0.8);
         assert_eq!(o.counts(), ([0, 1, 0, 0], 0));
+        let snap = o.snapshot(20);
+        assert_eq!(snap.len(), 1);
+        assert_eq!(snap[0]["type"], "state");
+        assert_eq!(snap[0]["class"], "drone");
         o.expire(400 + GONE_NS - 1, 15, &mut ev);
         assert_eq!(ev.len(), 3, "not gone yet");
         o.expire(400 + GONE_NS, 16, &mut ev);

@@ -30,7 +30,7 @@ use iceoryx2::prelude::*;
 use skywatch_contract::Ipc;
 
 /// The binaries of the pipeline's stages, next to the `skywatch` supervisor.
-pub const STAGE_BINARIES: [&str; 8] = [
+pub const STAGE_BINARIES: [&str; 9] = [
     "capture",
     "tracker",
     "matcher",
@@ -39,10 +39,12 @@ pub const STAGE_BINARIES: [&str; 8] = [
     "metrics",
     "webview",
     "mqtt",
+    "bridge",
 ];
 
 pub use config::{
-    CameraConfig, ClassifierSection, ConfigError, MetricsSection, Pace, PipelineConfig, SourceKind,
+    BridgeSection, CameraConfig, ClassifierSection, ConfigError, MetricsSection, MqttSection, Pace,
+    PipelineConfig, SourceKind, StagePrograms, WebviewSection,
 };
 pub use stats::{LatencyHistogram, StatsFile};
 
