@@ -597,3 +597,91 @@ fn a_central_zenoh_peer_receives_the_object_events_and_alerts_of_an_edge_bridge_
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn render_writes_an_annotated_video_per_camera_with_boxes_on_the_tracks_and_a_paths_picture() {
+    let _g = serial();
+    let dir = temp_dir("render");
+    let runs = dir.join("runs");
+    let cfg = write_config(
+        &dir,
+        &synthetic_config("render", 6, 2, &runs, "[classifier]\nenabled = false\n"),
+    );
+    let (run_dir, _) = finished_run(run_launcher(&["run", cfg.to_str().unwrap()]), &runs);
+    let v = launcher_json(&[
+        "render",
+        run_dir.to_str().unwrap(),
+        "--width",
+        "640",
+        "--json",
+    ]);
+    let cams = v.as_array().expect("one entry per camera");
+    assert_eq!(cams.len(), 2);
+    for c in cams {
+        let cam = c["camera"].as_u64().unwrap();
+        let frames = c["frames"].as_u64().unwrap();
+        assert!(frames >= 150, "camera {cam}: {frames} frames");
+        assert!(c["tracks"].as_u64().unwrap() >= 2);
+        let video = c["video"].as_str().expect("a video");
+        let probe = std::process::Command::new("ffprobe")
+            .args(["-v", "error", "-count_frames", "-select_streams", "v:0"])
+            .args([
+                "-show_entries",
+                "stream=width,height,nb_read_frames,codec_name",
+                "-of",
+                "csv=p=0",
+            ])
+            .arg(video)
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&probe.stdout).trim().to_string();
+        assert_eq!(text, format!("h264,640,360,{frames}"), "camera {cam}");
+        // A frame of the video carries a box where the result file has a track.
+        let mot =
+            std::fs::read_to_string(run_dir.join("mot").join(format!("cam{cam}.txt"))).unwrap();
+        let row: Vec<f64> = mot
+            .lines()
+            .map(|l| {
+                l.split(',')
+                    .filter_map(|x| x.parse().ok())
+                    .collect::<Vec<f64>>()
+            })
+            .find(|r| r[0] >= 60.0)
+            .expect("a track after two seconds");
+        let png = dir.join(format!("f{cam}.png"));
+        let st = std::process::Command::new("ffmpeg")
+            .args(["-loglevel", "error", "-y", "-i", video, "-vf"])
+            .arg(format!("select=eq(n\\,{})", row[0] as u64 - 1))
+            .args(["-frames:v", "1"])
+            .arg(&png)
+            .status()
+            .unwrap();
+        assert!(st.success());
+        let img = image::open(&png).unwrap().to_rgb8();
+        let s = 640.0 / 1280.0;
+        let (cx, cy) = (
+            ((row[2] + row[4] / 2.0) * s) as i64,
+            ((row[3] + row[5] / 2.0) * s) as i64,
+        );
+        let coloured = (-8..=8)
+            .flat_map(|dy| (-8..=8).map(move |dx| (cx + dx, cy + dy)))
+            .filter(|&(x, y)| x >= 0 && y >= 0 && x < 640 && y < 360)
+            .filter(|&(x, y)| {
+                let p = img.get_pixel(x as u32, y as u32).0;
+                let (mx, mn) = (
+                    *p.iter().max().unwrap() as i32,
+                    *p.iter().min().unwrap() as i32,
+                );
+                mx - mn >= 80
+            })
+            .count();
+        assert!(
+            coloured > 0,
+            "camera {cam}: no box drawn around the track of frame {}",
+            row[0]
+        );
+        let paths = image::open(c["paths"].as_str().unwrap()).unwrap().to_rgb8();
+        assert_eq!((paths.width(), paths.height()), (640, 360));
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -16,6 +16,7 @@ mod classeval;
 mod evalcmd;
 mod matcheval;
 mod progress;
+mod render;
 mod soak;
 mod summary;
 mod supervisor;
@@ -44,6 +45,13 @@ enum Cmd {
     /// Evaluate tracking results.
     #[command(subcommand)]
     Eval(evalcmd::EvalCmd),
+    /// Annotated videos (mp4 per camera) and track-path pictures of a finished run.
+    Render {
+        #[command(flatten)]
+        args: render::RenderArgs,
+        #[arg(long)]
+        json: bool,
+    },
     /// Benchmark the pipeline per camera count, or the detection chain.
     Bench(BenchArgs),
     /// Write the snapshots of labelled videos as a classifier training folder
@@ -172,6 +180,7 @@ fn main() {
     let result = match cli.cmd {
         Cmd::Run(a) => run(a),
         Cmd::Eval(e) => evalcmd::eval(e),
+        Cmd::Render { args, json } => render_cmd(&args, json),
         Cmd::Crops {
             videos,
             gt,
@@ -244,6 +253,29 @@ fn crops(
         println!("{c:<10} {n:>7}");
     }
     println!("written to {}", out.display());
+    Ok(0)
+}
+
+fn render_cmd(args: &render::RenderArgs, json: bool) -> Result<i32> {
+    let done = render::render(args)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&done)?);
+        return Ok(0);
+    }
+    println!("camera  frames  tracks  video / paths");
+    for r in &done {
+        println!(
+            "{:>6}  {:>6}  {:>6}  {} / {}",
+            r.camera,
+            r.frames,
+            r.tracks,
+            r.video
+                .as_ref()
+                .map(|p| p.display().to_string())
+                .unwrap_or_else(|| "-".into()),
+            r.paths.display()
+        );
+    }
     Ok(0)
 }
 

@@ -126,6 +126,14 @@ impl Canvas {
         Ok(())
     }
 
+    /// Scales every channel by `num / den` (dims the picture for drawing on).
+    pub fn dim(&mut self, num: u32, den: u32) {
+        let den = den.max(1);
+        for v in &mut self.pixels {
+            *v = (*v as u32 * num / den).min(255) as u8;
+        }
+    }
+
     #[inline]
     fn put(&mut self, x: i64, y: i64, c: Rgb) {
         if x < 0 || y < 0 || x >= self.width as i64 || y >= self.height as i64 {
