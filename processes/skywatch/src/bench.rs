@@ -444,13 +444,20 @@ pub fn detect(
         boxes.push(bx);
     }
     let reps = 20;
+    let bar = crate::progress::bar(
+        reps,
+        "detection chain {bar:40} {pos}/{len} repetitions",
+        json,
+    );
     let t0 = Instant::now();
     for _ in 0..reps {
         for (a, b) in &pairs {
             det.detect(GrayRef::new(a, w, h, w), GrayRef::new(b, w, h, w), &mut out)?;
         }
+        bar.inc(1);
     }
     let ours = t0.elapsed().as_secs_f64() * 1e3 / (reps * pairs.len()) as f64;
+    bar.finish_and_clear();
     let floor = memory_floor_ms(w * h);
     let mut report = DetectReport {
         width: w,
