@@ -51,7 +51,7 @@ log() { printf 'install.sh: %s\n' "$*" >&2; }
 
 install -d "$PREFIX/bin" "$PREFIX/processes/classifier/model" "$PREFIX/.skywatch/onnxruntime" \
     "$ETC/skywatch" "$ETC/systemd/system" "$STATE/runs"
-for b in skywatch capture tracker matcher monitor classifier metrics; do
+for b in skywatch capture tracker matcher monitor classifier metrics webview mqtt bridge; do
     install -m 0755 "$BIN/$b" "$PREFIX/bin/$b"
 done
 install -m 0644 "$ROOT/processes/classifier/model/skywatch-cls.onnx" \
