@@ -133,6 +133,15 @@ pub fn read_summary(run_dir: &Path) -> serde_json::Value {
     serde_json::from_str(&text).expect("summary.json parses")
 }
 
+/// The entry of process `name` in a run summary's `processes`.
+pub fn summary_process(summary: &serde_json::Value, name: &str) -> serde_json::Value {
+    summary["processes"]
+        .as_array()
+        .and_then(|ps| ps.iter().find(|p| p["name"] == name))
+        .unwrap_or_else(|| panic!("no process {name} in the summary: {summary}"))
+        .clone()
+}
+
 /// Writes a pipeline configuration into `dir` and returns its path.
 pub fn write_config(dir: &Path, text: &str) -> PathBuf {
     let p = dir.join("pipeline.toml");

@@ -685,3 +685,85 @@ fn render_writes_an_annotated_video_per_camera_with_boxes_on_the_tracks_and_a_pa
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_killed_web_view_is_restarted_and_serves_again_and_one_whose_port_is_taken_leaves_the_pipeline_running(
+) {
+    let _g = serial();
+    let dir = temp_dir("webview-faults");
+    let runs = dir.join("runs");
+    let port = free_port();
+    let cfg = write_config(
+        &dir,
+        &synthetic_config(
+            "wvfault",
+            10,
+            2,
+            &runs,
+            &format!("[classifier]\nenabled = false\n\n[webview]\nenabled = true\nlisten = \"127.0.0.1:{port}\"\n"),
+        ),
+    );
+    let child = spawn_launcher(&["run", cfg.to_str().unwrap()]);
+    let run_dir = find_run_dir(&runs, Duration::from_secs(10)).expect("run folder");
+    let first = stage_pid(&run_dir, "webview", Duration::from_secs(15)).expect("web view runs");
+    stage_pid(&run_dir, "capture-1", Duration::from_secs(15)).expect("pipeline runs");
+    std::thread::sleep(Duration::from_secs(2));
+    assert!(get(port, "/state.json").0.starts_with("HTTP/1.1 200"));
+    kill(first, libc::SIGKILL);
+    // A new instance binds the same port and serves live pictures again.
+    let t0 = std::time::Instant::now();
+    let served = loop {
+        // Connections that race the killed instance's end are refused or reset.
+        let ok = skywatch_runtime::http::get(&format!("127.0.0.1:{port}"), "/frame/0.jpg")
+            .is_ok_and(|(code, body)| code == 200 && body.starts_with(&[0xff, 0xd8]));
+        if ok || t0.elapsed() > Duration::from_secs(5) {
+            break ok;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert!(served, "the restarted web view did not serve within 5 s");
+    let second = stage_pid(&run_dir, "webview", Duration::from_secs(1)).expect("a new instance");
+    assert_ne!(first, second);
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s = read_summary(&run_dir);
+    let wv = summary_process(&s, "webview");
+    assert_eq!(wv["restarts"], 1, "{wv}");
+    assert!(s["cameras"][0]["idf1"].as_f64().unwrap_or(0.0) > 0.5, "{s}");
+
+    // A port another program holds: the stage says so and is not restarted;
+    // the pipeline runs on.
+    let holder = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let taken = holder.local_addr().unwrap().port();
+    let runs2 = dir.join("runs2");
+    let cfg2 = write_config(
+        &dir,
+        &synthetic_config(
+            "wvtaken",
+            5,
+            1,
+            &runs2,
+            &format!("[classifier]\nenabled = false\n\n[webview]\nenabled = true\nlisten = \"127.0.0.1:{taken}\"\n"),
+        ),
+    );
+    let (_, s2) = finished_run(run_launcher(&["run", cfg2.to_str().unwrap()]), &runs2);
+    let wv2 = summary_process(&s2, "webview");
+    assert_eq!(wv2["restarts"], 0, "{wv2}");
+    assert!(
+        wv2["failed"]
+            .as_str()
+            .unwrap_or("")
+            .contains("cannot start"),
+        "{wv2}"
+    );
+    assert!(
+        s2["cameras"][0]["frames_processed"].as_u64().unwrap_or(0) > 100,
+        "{s2}"
+    );
+    drop(holder);
+    let _ = std::fs::remove_dir_all(&dir);
+}

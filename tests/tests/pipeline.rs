@@ -156,12 +156,7 @@ fn tracker_killed_mid_run_is_restarted_and_the_run_completes() {
         String::from_utf8_lossy(&out.stderr)
     );
     let s = read_summary(&run_dir);
-    let p = s["processes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|p| p["name"] == "tracker-1")
-        .unwrap();
+    let p = summary_process(&s, "tracker-1");
     assert!(p["restarts"].as_u64().unwrap() >= 1, "{p}");
     // Both cameras kept producing tracks; the killed camera resumed.
     for c in s["cameras"].as_array().unwrap() {

@@ -826,6 +826,39 @@ mod tests {
     }
 
     #[test]
+    fn bad_web_view_mqtt_and_bridge_settings_name_their_key() {
+        for (text, key) in [
+            ("[webview]\nlisten = \"localhost\"\n", "webview.listen"),
+            ("[webview]\nfps = 0\n", "webview.fps"),
+            (
+                "[pipeline]\nlossless = true\n[webview]\nenabled = true\n",
+                "webview.enabled",
+            ),
+            ("[mqtt]\nbroker = \"broker.local\"\n", "mqtt.broker"),
+            ("[mqtt]\nqos = 2\n", "mqtt.qos"),
+            ("[mqtt]\ntopic_prefix = \"sky/#\"\n", "mqtt.topic_prefix"),
+            ("[mqtt]\nsite = \"a b\"\n", "mqtt.site"),
+            ("[bridge]\nmode = \"router\"\n", "bridge.mode"),
+            ("[bridge]\nmode = \"client\"\n", "bridge.connect"),
+            (
+                "[bridge]\nconnect = [\"10.0.0.5:7447\"]\n",
+                "bridge.connect",
+            ),
+            ("[stages]\nclassifer = \"x\"\n", "classifer"),
+        ] {
+            let e = PipelineConfig::from_toml(text, "p.toml")
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(key), "{text:?} gave {e}");
+        }
+        let c =
+            PipelineConfig::from_toml("[mqtt]\nsite = \"\"\n[bridge]\nsite = \"yard\"\n", "p.toml")
+                .unwrap();
+        assert_eq!(c.site(&c.mqtt.site), "run", "pipeline.name");
+        assert_eq!(c.site(&c.bridge.site), "yard");
+    }
+
+    #[test]
     fn effective_config_round_trips_through_toml() {
         let mut c = PipelineConfig::default();
         c.scene.cameras = 2;
