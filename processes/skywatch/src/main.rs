@@ -49,6 +49,7 @@ enum Cmd {
     Render {
         #[command(flatten)]
         args: render::RenderArgs,
+        /// Print what was written as JSON instead of a table.
         #[arg(long)]
         json: bool,
     },
