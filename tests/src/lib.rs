@@ -174,13 +174,19 @@ pub fn synthetic_config(
     )
 }
 
-/// Waits for a launcher run to succeed; returns its run folder and summary.
-pub fn finished_run(out: Output, runs: &Path) -> (PathBuf, serde_json::Value) {
+/// Requires a finished launcher to have succeeded (its stderr in the failure).
+pub fn succeeded(out: Output) -> Output {
     assert!(
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    out
+}
+
+/// Waits for a launcher run to succeed; returns its run folder and summary.
+pub fn finished_run(out: Output, runs: &Path) -> (PathBuf, serde_json::Value) {
+    succeeded(out);
     let run_dir = find_run_dir(runs, Duration::from_secs(1)).expect("run folder");
     let s = read_summary(&run_dir);
     (run_dir, s)

@@ -71,12 +71,7 @@ fn capture_matcher_monitor_and_classifier_killed_mid_run_are_restarted_and_outpu
         assert!(new.is_some(), "{stage} was not restarted within 2 s");
         std::thread::sleep(Duration::from_secs(2));
     }
-    let out = child.wait_with_output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    succeeded(child.wait_with_output().unwrap());
     let s = read_summary(&run_dir);
     for stage in ["capture-0", "matcher", "monitor", "classifier"] {
         assert!(restarts(&s, stage) >= 1, "{stage}: {s}");
@@ -182,12 +177,7 @@ fn a_hung_stage_is_detected_by_the_watchdog_and_restarted() {
     // Let the stopped process go (it was killed already when the watchdog fired).
     kill(pid, libc::SIGCONT);
     assert!(new.is_some(), "the hung tracker was not replaced");
-    let out = child.wait_with_output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    succeeded(child.wait_with_output().unwrap());
     let ev = events(&run_dir);
     let hung: Vec<_> = ev.iter().filter(|e| e["event"] == "stage_hung").collect();
     assert!(hung.iter().any(|e| e["stage"] == "tracker-0"), "{hung:?}");
@@ -349,12 +339,7 @@ reopen = true
                 .map(|s| s.contains(") Z"))
                 .unwrap_or(true)
     );
-    let out = child.wait_with_output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    succeeded(child.wait_with_output().unwrap());
     let ev = events(&run_dir);
     assert!(ev
         .iter()

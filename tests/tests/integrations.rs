@@ -93,12 +93,7 @@ listen = "127.0.0.1:{port}"
         .any(|l| l["metric"] == "capture_to_tracks"));
     let (head, _) = get(port, "/secret");
     assert!(head.starts_with("HTTP/1.1 404"), "{head}");
-    let out = child.wait_with_output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    succeeded(child.wait_with_output().unwrap());
     // The endpoint went away with the pipeline.
     assert!(std::net::TcpStream::connect(("127.0.0.1", port)).is_err());
     let _ = std::fs::remove_dir_all(&dir);
@@ -195,12 +190,7 @@ fn the_web_view_shows_every_camera_in_a_headless_browser_with_boxes_on_the_synth
         .expect("the screenshot is a PNG")
         .to_rgb8();
 
-    let out = child.wait_with_output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    succeeded(child.wait_with_output().unwrap());
     assert!(
         global_rows.as_u64().unwrap_or(0) >= 1,
         "no global track listed"
@@ -361,12 +351,7 @@ fn object_events_and_alerts_reach_a_real_mqtt_broker_and_the_stage_reconnects_af
     let mut broker = start_broker(&dir, port);
     let second = dir.join("sub2.txt");
     let mut sub2 = start_subscriber(port, &second);
-    let out = child.wait_with_output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    succeeded(child.wait_with_output().unwrap());
     std::thread::sleep(Duration::from_millis(500));
     let _ = sub2.kill();
     let _ = sub2.wait();
@@ -530,12 +515,7 @@ fn a_central_zenoh_peer_receives_the_object_events_and_alerts_of_an_edge_bridge_
         let text = sample.payload().try_to_string().unwrap().to_string();
         state = serde_json::from_str(&text).expect("state is a JSON array");
     }
-    let out = child.wait_with_output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    succeeded(child.wait_with_output().unwrap());
     std::thread::sleep(Duration::from_millis(300));
     let mut got: Vec<(String, serde_json::Value)> = Vec::new();
     while let Ok(Some(s)) = sub.try_recv() {
@@ -724,12 +704,7 @@ fn a_killed_web_view_is_restarted_and_serves_again_and_one_whose_port_is_taken_l
     assert!(served, "the restarted web view did not serve within 5 s");
     let second = stage_pid(&run_dir, "webview", Duration::from_secs(1)).expect("a new instance");
     assert_ne!(first, second);
-    let out = child.wait_with_output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    succeeded(child.wait_with_output().unwrap());
     let s = read_summary(&run_dir);
     let wv = summary_process(&s, "webview");
     assert_eq!(wv["restarts"], 1, "{wv}");

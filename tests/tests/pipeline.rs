@@ -149,12 +149,7 @@ fn tracker_killed_mid_run_is_restarted_and_the_run_completes() {
         std::thread::sleep(Duration::from_millis(20));
     };
     assert!(new_pid.is_some(), "tracker-1 was not restarted");
-    let out = child.wait_with_output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    succeeded(child.wait_with_output().unwrap());
     let s = read_summary(&run_dir);
     let p = summary_process(&s, "tracker-1");
     assert!(p["restarts"].as_u64().unwrap() >= 1, "{p}");
@@ -336,7 +331,6 @@ fn shared_memory_of_a_running_pipeline_is_private_to_its_user() {
         let mode = std::fs::metadata(d).unwrap().permissions().mode() & 0o777;
         assert_eq!(mode & 0o007, 0, "{d} is open to others: {mode:o}");
     }
-    let out = child.wait_with_output().unwrap();
-    assert!(out.status.success());
+    succeeded(child.wait_with_output().unwrap());
     let _ = std::fs::remove_dir_all(&dir);
 }

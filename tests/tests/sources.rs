@@ -238,11 +238,7 @@ reopen = true
     let out = child.wait_with_output().unwrap();
     let _ = server.kill();
     let _ = server.wait();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    succeeded(out);
     assert!(
         stage_counter(&run_dir, "capture-0", "reopens") >= 1,
         "the stream was not reopened"

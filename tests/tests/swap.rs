@@ -118,8 +118,10 @@ fn a_pipeline_with_its_classifier_swapped_for_the_python_stage_classifies_every_
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(stats.path()).unwrap()).unwrap();
     assert_eq!(v["notes"]["implementation"], "python");
-    let sent = stage_counter(&run_dir, "tracker-0", "snapshots_sent")
-        + stage_counter(&run_dir, "tracker-1", "snapshots_sent");
+    let sent = skywatch_runtime::stats::sum_counters(&run_dir.join("stats"), "tracker")
+        .get("snapshots_sent")
+        .copied()
+        .unwrap_or(0);
     let classified = v["counters"]["snapshots_classified"].as_u64().unwrap();
     assert!(sent >= 20, "only {sent} snapshots sent");
     // Live delivery may drop the newest few at the stop; none in the run.

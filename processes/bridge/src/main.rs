@@ -24,7 +24,7 @@ use clap::Parser;
 use skywatch_contract::Names;
 use skywatch_events::{Feed, Objects};
 use skywatch_runtime::{
-    create_node, die_with_parent, init_logging, mono_ns, wall_ns, BridgeSection, RunDir, StageArgs,
+    create_node, die_with_parent, init_logging, wall_ns, BridgeSection, RunDir, StageArgs,
     StatsFile,
 };
 use tracing::{error, info, warn};
@@ -124,12 +124,10 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
     let mut events = Vec::new();
     let mut alerts = Vec::new();
     let mut ticks = 0u64;
-    let mut publish = |objects: &mut Objects, counts: &mut Counts, expire: bool| {
-        let (now, wall) = (mono_ns(), wall_ns());
-        feed.drain(objects, now, wall, &mut events, &mut alerts);
-        if expire {
-            objects.expire(now, wall, &mut events);
-        }
+    // Puts what is pending; the session never blocks on a missing peer.
+    let put_all = |events: &mut Vec<skywatch_events::Event>,
+                   alerts: &mut Vec<serde_json::Value>,
+                   counts: &mut Counts| {
         for e in events.drain(..) {
             match events_pub.put(e.payload.to_string()).wait() {
                 Ok(()) => counts.events += 1,
@@ -150,7 +148,8 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
         }
     };
     feed.wait_loop(Duration::from_millis(100), stop, |from_tick| {
-        publish(&mut objects, &mut counts, from_tick);
+        feed.take(&mut objects, from_tick, &mut events, &mut alerts);
+        put_all(&mut events, &mut alerts, &mut counts);
         if from_tick {
             // Late joiners ask for the current state.
             while let Ok(Some(q)) = queryable.try_recv() {
@@ -167,13 +166,8 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
         }
     })?;
     // The objects end with the stage.
-    let mut last = Vec::new();
-    objects.end_all(wall_ns(), &mut last);
-    for e in last {
-        if events_pub.put(e.payload.to_string()).wait().is_ok() {
-            counts.events += 1;
-        }
-    }
+    objects.end_all(wall_ns(), &mut events);
+    put_all(&mut events, &mut alerts, &mut counts);
     save(&mut stats, &counts);
     drop(queryable);
     if let Err(e) = session.close().wait() {

@@ -20,8 +20,8 @@ use skywatch_contract::{
     MAX_SNAPSHOT_DIM,
 };
 use skywatch_runtime::{
-    create_node, die_with_parent, init_logging, mono_ns, repo_file, LatencyHistogram, RunDir,
-    StageArgs, StatsFile,
+    create_node, die_with_parent, init_logging, mono_ns, repo_file, set_niceness, LatencyHistogram,
+    RunDir, StageArgs, StatsFile,
 };
 use tracing::{error, info, warn};
 
@@ -61,13 +61,9 @@ fn run(cli: &Cli) -> Result<()> {
     let c = &cfg.classifier;
     let resolve = |p: &str| repo_file(p).unwrap_or_else(|| PathBuf::from(p));
     let (model, lib) = (resolve(&c.model), resolve(&c.onnxruntime));
-    if c.nice > 0 {
-        // SAFETY: setpriority on this process only; ONNX Runtime's threads,
-        // created later, inherit it.
-        let rc = unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, c.nice) };
-        if rc != 0 {
-            warn!("classifier: cannot set niceness {}", c.nice);
-        }
+    // Before ONNX Runtime starts its threads: they inherit it.
+    if !set_niceness(c.nice) {
+        warn!("classifier: cannot set niceness {}", c.nice);
     }
     let t_load = mono_ns();
     let mut cls = OnnxClassifier::load(&lib, &model, c.threads, c.max_batch)?;

@@ -6,8 +6,8 @@
 //!
 //! It also raises alerts: when a global track (or, in a one-camera pipeline, a
 //! local track) becomes a confident member of the `[alerts]` class, one `alert`
-//! line goes into the event log and one [`Alert`] onto `skywatch/<ns>/alerts`. The fused class of every track is kept in
-//! `classes.json` (the live tracks, rewritten every second); a track that has not
+//! line goes into the event log and one [`Alert`] onto `skywatch/<ns>/alerts`.
+//! The fused class of every track is kept in `classes.json` (the live tracks, rewritten every second); a track that has not
 //! been seen for `TRACK_GONE_NS` is appended to `classes.jsonl` and forgotten, so
 //! the monitor's memory stays bounded however long it runs.
 //!
@@ -24,12 +24,12 @@ use clap::Parser;
 use iceoryx2::prelude::*;
 use skywatch_classify::{AlertRule, ClassBelief};
 use skywatch_contract::{
-    open_alerts, open_event, open_global, validate_global, validate_tracks, Alert,
-    GlobalTrackBatch, Ipc, Names, TrackLifecycle,
+    open_alerts, open_event, validate_global, validate_tracks, Alert, Ipc, Names, TrackLifecycle,
 };
 use skywatch_runtime::{
     create_node, die_with_parent, init_logging, mono_ns, release_free_heap, subscribe_all_tracks,
-    wall_ns, LatencyHistogram, RunDir, StageArgs, StatsFile, TrackSubscriber,
+    subscribe_global, wall_ns, GlobalSubscriber, LatencyHistogram, RunDir, StageArgs, StatsFile,
+    TrackSubscriber,
 };
 use tracing::{error, info, warn};
 
@@ -85,16 +85,7 @@ fn run(cli: &Cli) -> Result<()> {
     let cameras: Vec<u32> = cfg.cameras().iter().map(|c| c.id).collect();
     let node = create_node(&format!("skywatch-{}-monitor", names.namespace()))?;
     let (subs, listeners) = subscribe_all_tracks(&node, &names, &cameras, delivery, "monitor")?;
-    let global_svc = open_global(&node, &names)?;
-    let global_sub = global_svc
-        .subscriber_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("monitor: global subscriber: {e:?}"))?;
-    let global_ev = open_event(&node, &names.global())?;
-    let global_listener = global_ev
-        .listener_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("monitor: global listener: {e:?}"))?;
+    let (global_sub, global_listener) = subscribe_global(&node, &names, "monitor")?;
     let alert_svc = open_alerts(&node, &names)?;
     let alert_pub = alert_svc
         .publisher_builder()
@@ -340,8 +331,6 @@ impl Outputs {
         }
     }
 }
-
-type GlobalSubscriber = iceoryx2::port::subscriber::Subscriber<Ipc, GlobalTrackBatch, ()>;
 
 /// Writes one whole line: it is formatted first and handed to the buffer in one
 /// piece, so the buffer never writes half a line to the file (a killed monitor

@@ -26,7 +26,7 @@ use serde_json::{json, Value};
 use skywatch_contract::Names;
 use skywatch_events::{Feed, Objects};
 use skywatch_runtime::{
-    create_node, die_with_parent, init_logging, mono_ns, wall_ns, RunDir, StageArgs, StatsFile,
+    create_node, die_with_parent, init_logging, wall_ns, RunDir, StageArgs, StatsFile,
 };
 use tracing::{error, info, warn};
 
@@ -132,11 +132,7 @@ impl Publisher {
     /// Takes in what is pending on the feed (and ends objects gone when
     /// `expire`), then publishes it.
     fn step(&mut self, feed: &Feed, objects: &mut Objects, announce: &AtomicBool, expire: bool) {
-        let (now, wall) = (mono_ns(), wall_ns());
-        feed.drain(objects, now, wall, &mut self.events, &mut self.alerts);
-        if expire {
-            objects.expire(now, wall, &mut self.events);
-        }
+        feed.take(objects, expire, &mut self.events, &mut self.alerts);
         if announce.swap(false, Ordering::SeqCst) {
             // A (re)connected session: the retained state again.
             self.broker

@@ -131,7 +131,8 @@ impl Frames {
         }
     }
 
-    /// Frame `sequence` (0-based) into `out`; `false` when there is none.
+    /// Frame `sequence` (0-based) into `out`; `false` when there is none. A
+    /// video yields its next frame: ask in order from 0.
     fn frame(&mut self, sequence: u64, out: &mut [u8]) -> Result<bool> {
         match self {
             Frames::Sim(r) => {

@@ -535,7 +535,7 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
                                     s.camera.unwrap_or(0),
                                     s.name
                                 ),
-                                Kind::Metrics | Kind::Webview | Kind::Mqtt | Kind::Bridge => format!(
+                                k if k.is_side() => format!(
                                     "{} cannot start (see logs/{}.log); running without it",
                                     s.name, s.name
                                 ),

@@ -29,6 +29,7 @@ use skywatch_contract::{
     validate_tracks, Ipc, Names, ObjectClass, TrackLifecycle,
 };
 use skywatch_draw::{annotate, Canvas, Overlay};
+use skywatch_events::{alert_payload, round3};
 use skywatch_runtime::http::{self, Request, Response};
 use skywatch_runtime::stats::collect_run;
 use skywatch_runtime::{
@@ -112,7 +113,9 @@ struct View {
     /// (camera, local id) → global id.
     gid: HashMap<(u32, u64), u64>,
     globals: Vec<GlobalRow>,
+    /// Newest alerts first, as `skywatch-events` payloads of `site`.
     alerts: VecDeque<serde_json::Value>,
+    site: String,
     bad_messages: u64,
 }
 
@@ -161,6 +164,7 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
                 ..CamView::default()
             })
             .collect(),
+        site: cfg.pipeline.name.clone(),
         ..View::default()
     }));
     let keep_every_ns = (1e9 / w.fps) as u64;
@@ -427,28 +431,16 @@ fn take_alerts(v: &mut View, sub: &skywatch_runtime::AlertSubscriber) {
                 break;
             }
         };
-        let a = *sample.payload();
-        let Ok(members) = validate_alert(&a) else {
+        let a = sample.payload();
+        if validate_alert(a).is_err() {
             v.bad_messages += 1;
             continue;
-        };
-        let members: Vec<[u64; 2]> = members
-            .iter()
-            .map(|m| [m.camera as u64, m.local_id])
-            .collect();
+        }
         if v.alerts.len() >= ALERTS_KEPT {
             v.alerts.pop_back();
         }
-        v.alerts.push_front(json!({
-            "wall_ns": a.wall_ns,
-            "class": ObjectClass::name_of(a.class as usize),
-            "prob": (a.prob * 1000.0).round() / 1000.0,
-            "votes": a.votes,
-            "global_id": a.global_id,
-            "camera": a.camera,
-            "local_id": a.local_id,
-            "members": members,
-        }));
+        let payload = alert_payload(&v.site, a);
+        v.alerts.push_front(payload);
     }
 }
 
@@ -547,7 +539,7 @@ fn state(v: &View, latency: &serde_json::Value) -> serde_json::Value {
                                 "local_id": it.local_id,
                                 "global_id": v.gid.get(&(c.camera, it.local_id)),
                                 "class": it.class.map(|(k, _)| ObjectClass::name_of(k)),
-                                "prob": it.class.map(|(_, p)| (p * 1000.0).round() / 1000.0),
+                                "prob": it.class.map(|(_, p)| round3(p)),
                                 "box": [it.x, it.y, it.w, it.h],
                             })
                         })
@@ -571,7 +563,7 @@ fn state(v: &View, latency: &serde_json::Value) -> serde_json::Value {
             json!({
                 "global_id": g.global_id,
                 "class": g.class.map(|(k, _)| ObjectClass::name_of(k)),
-                "prob": g.class.map(|(_, p)| (p * 1000.0).round() / 1000.0),
+                "prob": g.class.map(|(_, p)| round3(p)),
                 "votes": g.votes,
                 "members": g.members.iter().map(|m| [m.0 as u64, m.1]).collect::<Vec<_>>(),
             })

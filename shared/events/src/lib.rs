@@ -79,7 +79,8 @@ struct Object {
     sent_members: Vec<(u32, u64)>,
 }
 
-fn round3(v: f32) -> f64 {
+/// A probability rounded to 3 decimals, as payloads carry it.
+pub fn round3(v: f32) -> f64 {
     (v as f64 * 1000.0).round() / 1000.0
 }
 
@@ -396,7 +397,7 @@ impl Feed {
     /// Waits on the feed's streams and on a `tick` interval until `stop` is
     /// set (or a termination signal): `on(from_tick)` runs when a stream has
     /// news (`false`) or the interval elapsed (`true`); it drains with
-    /// [`Feed::drain`].
+    /// [`Feed::take`].
     pub fn wait_loop(
         &self,
         tick: std::time::Duration,
@@ -443,9 +444,24 @@ impl Feed {
         v
     }
 
-    /// Takes in everything pending: lifecycle events into `events`, alert
-    /// payloads into `alerts`.
-    pub fn drain(
+    /// Takes in everything pending now (and, when `expire`, ends the objects
+    /// gone): lifecycle events into `events`, alert payloads into `alerts`.
+    pub fn take(
+        &self,
+        objects: &mut Objects,
+        expire: bool,
+        events: &mut Vec<Event>,
+        alerts: &mut Vec<Value>,
+    ) {
+        let (now, wall) = (skywatch_runtime::mono_ns(), skywatch_runtime::wall_ns());
+        self.drain(objects, now, wall, events, alerts);
+        if expire {
+            objects.expire(now, wall, events);
+        }
+    }
+
+    /// Takes in everything pending at `(now_ns, wall_ns)`.
+    fn drain(
         &self,
         objects: &mut Objects,
         now_ns: u64,
