@@ -101,3 +101,161 @@ fn eval_matcher_refuses_a_run_without_recorded_tracks_saying_how_to_record() {
     assert!(err.contains("record_tracks"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Grey level of the scene at scene point (x, y): a smooth sky above y = 170, a
+/// textured field below, a bright mast at x = 260 rising from the field.
+fn scene_pixel(x: i32, y: i32) -> u8 {
+    if (258..264).contains(&x) && (110..170).contains(&y) {
+        return 235;
+    }
+    if y >= 170 {
+        let h = (x.wrapping_mul(73_856_093) ^ y.wrapping_mul(19_349_663)) as u32;
+        return (70 + (h >> 8) % 50) as u8;
+    }
+    (150 + (y / 8) + (x / 40) % 3) as u8
+}
+
+/// A camera panning over [`scene_pixel`] (a known, changing offset per frame) with
+/// two dark 10x10 targets flying in the sky: writes `videos/V_DRONE_004.mp4`
+/// (lossless H.264, 320x256, 30 fps) and its ground truth `gt/V_DRONE_004.txt`.
+fn write_panning_video(dir: &std::path::Path, frames: usize) {
+    use std::io::Write;
+    let (w, h) = (320usize, 256usize);
+    std::fs::create_dir_all(dir.join("videos")).unwrap();
+    std::fs::create_dir_all(dir.join("gt")).unwrap();
+    let video = dir.join("videos/V_DRONE_004.mp4");
+    let mut ff = std::process::Command::new("ffmpeg")
+        .args([
+            "-loglevel",
+            "error",
+            "-y",
+            "-f",
+            "rawvideo",
+            "-pix_fmt",
+            "gray",
+        ])
+        .args(["-s", &format!("{w}x{h}"), "-r", "30", "-i", "-"])
+        .args(["-c:v", "libx264", "-qp", "0", "-pix_fmt", "yuv420p"])
+        .arg(&video)
+        .stdin(std::process::Stdio::piped())
+        .spawn()
+        .expect("ffmpeg starts");
+    let mut stdin = ff.stdin.take().unwrap();
+    let mut gt = String::new();
+    let mut frame = vec![0u8; w * h];
+    for f in 0..frames {
+        let t = f as f64;
+        // Camera offset in the scene: a pan right with a slow tilt.
+        let (ox, oy) = ((3.0 * t) as i32, (8.0 * (t / 15.0).sin()) as i32);
+        // Targets in scene coordinates: one follows the pan closely (almost
+        // still in the image), one crosses against it.
+        let targets = [
+            (1u64, 120.0 + 3.4 * t, 60.0 + 0.3 * t),
+            (2, 420.0 + 1.0 * t, 120.0 - 0.5 * t),
+        ];
+        for y in 0..h {
+            for x in 0..w {
+                frame[y * w + x] = scene_pixel(x as i32 + ox, y as i32 + oy);
+            }
+        }
+        for (id, sx, sy) in targets {
+            let (x0, y0) = (sx as i32 - ox, sy as i32 - oy);
+            if x0 < 0 || y0 < 0 || x0 + 10 > w as i32 || y0 + 10 > h as i32 {
+                continue;
+            }
+            for y in y0..y0 + 10 {
+                for x in x0..x0 + 10 {
+                    frame[y as usize * w + x as usize] = 40;
+                }
+            }
+            gt.push_str(&format!("{},{id},{x0},{y0},10,10,1,3,1\n", f + 1));
+        }
+        stdin.write_all(&frame).unwrap();
+    }
+    drop(stdin);
+    assert!(ff.wait().unwrap().success(), "ffmpeg encoded the video");
+    std::fs::write(dir.join("gt/V_DRONE_004.txt"), gt).unwrap();
+}
+
+fn halmstad_json(
+    data: &std::path::Path,
+    config: &std::path::Path,
+    in_process: bool,
+) -> serde_json::Value {
+    let runs = data.join("runs");
+    let mut args = vec![
+        "eval",
+        "halmstad",
+        "--data",
+        data.to_str().unwrap(),
+        "--config",
+        config.to_str().unwrap(),
+        "--runs-dir",
+        runs.to_str().unwrap(),
+        "--json",
+    ];
+    if in_process {
+        args.push("--in-process");
+    }
+    launcher_json(&args)
+}
+
+#[test]
+fn a_panning_camera_is_compensated_so_the_targets_are_tracked_and_the_field_and_mast_make_no_track()
+{
+    if !have_ffmpeg() {
+        panic!("ffmpeg is missing: ./launch/skywatch setup installs it");
+    }
+    let _g = serial();
+    let dir = temp_dir("panning");
+    write_panning_video(&dir, 150);
+    let config = |mc: bool| {
+        write_config(
+            &dir.join(if mc { "mc" } else { "plain" }),
+            &format!(
+                "[pipeline]\nname = \"panning\"\n\n[tracker]\nconfirm_hits = 10\ngate_px = 30\n\n\
+                 [tracker_stage]\nmotion_compensation = {mc}\nclutter_texture = 1.8\n"
+            ),
+        )
+    };
+    std::fs::create_dir_all(dir.join("mc")).unwrap();
+    std::fs::create_dir_all(dir.join("plain")).unwrap();
+    let with = halmstad_json(&dir, &config(true), true);
+    let all = &with["pooled"]["all"];
+    let idf1 = all["idf1"].as_f64().unwrap();
+    assert!(idf1 >= 0.8, "IDF1 {idf1} with motion compensation: {all}");
+    assert_eq!(all["false_tracks"].as_u64(), Some(0), "{all}");
+    assert_eq!(all["gt_tracks"].as_u64(), Some(2), "{all}");
+    assert_eq!(all["detected_tracks"].as_u64(), Some(2), "{all}");
+
+    // The same video through the real capture and tracker processes gives the
+    // same figures as the in-process replay.
+    let piped = halmstad_json(&dir, &config(true), false);
+    for key in [
+        "idf1",
+        "mota",
+        "fp",
+        "fn_",
+        "idsw",
+        "num_hyp",
+        "false_tracks",
+    ] {
+        assert_eq!(
+            piped["pooled"]["all"][key], all[key],
+            "{key}: {piped} vs {with}"
+        );
+    }
+
+    // Without compensation the panning field and mast fire the detector.
+    let without = halmstad_json(&dir, &config(false), true);
+    let plain = &without["pooled"]["all"];
+    eprintln!(
+        "panning scene: IDF1 {idf1:.3} with compensation ({} false tracks), {:.3} without ({} false tracks)",
+        all["false_tracks"], plain["idf1"].as_f64().unwrap_or(f64::NAN), plain["false_tracks"]
+    );
+    assert!(
+        plain["idf1"].as_f64().unwrap() < idf1,
+        "IDF1 without compensation {plain} vs with {all}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -307,6 +307,7 @@ pub fn run(
                 w: BOX as f32,
                 h: BOX as f32,
                 score: 1.0,
+                clutter: false,
             });
         }
         let tr = &mut trackers[f.cam];

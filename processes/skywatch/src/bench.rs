@@ -583,6 +583,122 @@ pub fn detect(
 }
 
 /// Parses `1,2,4,8`.
+#[derive(Debug, Serialize)]
+struct ChainTiming {
+    name: &'static str,
+    mean_ms: f64,
+    p50_ms: f64,
+    p99_ms: f64,
+    max_ms: f64,
+}
+
+fn chain_timing(name: &'static str, ns: &mut [u64]) -> ChainTiming {
+    ns.sort_unstable();
+    let q = |f: f64| ns[((ns.len() - 1) as f64 * f) as usize] as f64 / 1e6;
+    ChainTiming {
+        name,
+        mean_ms: ns.iter().sum::<u64>() as f64 / ns.len().max(1) as f64 / 1e6,
+        p50_ms: q(0.5),
+        p99_ms: q(0.99),
+        max_ms: q(1.0),
+    }
+}
+
+/// `skywatch bench camera VIDEO`: the tracker stage's per-frame chain
+/// ([`skywatch_vision::CameraTracker`]) over the decoded frames of a video, timed
+/// per frame on this thread: as configured with motion compensation, the same
+/// without it, and the motion estimate alone.
+pub fn camera(video: &Path, config: Option<&Path>, passes: usize, json: bool) -> Result<i32> {
+    use skywatch_runtime::video::GrayVideo;
+    use skywatch_vision::motion::MotionEstimator;
+    use skywatch_vision::CameraTracker;
+    let cfg = crate::evalcmd::halmstad_config(config)?;
+    let path = video.display().to_string();
+    let mut v = GrayVideo::open(&cfg.capture.ffmpeg, &cfg.capture.ffprobe, &path)?;
+    let (w, h) = (v.width, v.height);
+    let mut frames = Vec::new();
+    loop {
+        let mut f = vec![0u8; w * h];
+        if !v.next_frame(&mut f)? {
+            break;
+        }
+        frames.push(f);
+    }
+    if frames.len() < 2 {
+        bail!("{path}: fewer than two frames");
+    }
+    let passes = passes.max(1);
+    let mut with = cfg.camera_params();
+    with.motion_compensation = true;
+    let without = skywatch_vision::CameraParams {
+        motion_compensation: false,
+        ..with
+    };
+    fn gray(f: &[u8], w: usize, h: usize) -> GrayRef<'_> {
+        GrayRef::new(f, w, h, w)
+    }
+    let mut results = Vec::new();
+    for (name, params) in [("with motion compensation", with), ("without", without)] {
+        let mut ns = Vec::with_capacity(frames.len() * passes);
+        for _ in 0..passes {
+            let mut cam = CameraTracker::new(params, 1);
+            for (i, pair) in frames.windows(2).enumerate() {
+                let t = Instant::now();
+                cam.step(
+                    Some(gray(&pair[0], w, h)),
+                    gray(&pair[1], w, h),
+                    i as u64 + 1,
+                )?;
+                ns.push(t.elapsed().as_nanos() as u64);
+            }
+        }
+        results.push(chain_timing(name, &mut ns));
+    }
+    let mut est = MotionEstimator::default();
+    let mut ns = Vec::new();
+    for _ in 0..passes {
+        for pair in frames.windows(2) {
+            let t = Instant::now();
+            std::hint::black_box(est.estimate(
+                gray(&pair[0], w, h),
+                gray(&pair[1], w, h),
+                cfg.tracker_stage.max_shift_px as i32,
+            ));
+            ns.push(t.elapsed().as_nanos() as u64);
+        }
+    }
+    results.push(chain_timing("motion estimate alone", &mut ns));
+    if json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&serde_json::json!({
+                "video": path, "width": w, "height": h, "frames": frames.len(),
+                "passes": passes, "timings": results,
+            }))?
+        );
+        return Ok(0);
+    }
+    println!(
+        "{path}: {w}x{h}, {} frames x {passes} passes, one thread",
+        frames.len()
+    );
+    println!(
+        "{:<26} {:>8} {:>8} {:>8} {:>8}",
+        "per frame (ms)", "mean", "p50", "p99", "max"
+    );
+    for r in &results {
+        println!(
+            "{:<26} {:>8.3} {:>8.3} {:>8.3} {:>8.3}",
+            r.name, r.mean_ms, r.p50_ms, r.p99_ms, r.max_ms
+        );
+    }
+    println!(
+        "motion compensation costs {:.2}x the chain without it",
+        results[0].mean_ms / results[1].mean_ms.max(1e-9)
+    );
+    Ok(0)
+}
+
 pub fn parse_counts(s: &str) -> Result<Vec<usize>> {
     s.split(',')
         .map(|p| {

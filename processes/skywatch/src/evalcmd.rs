@@ -153,6 +153,12 @@ pub enum EvalCmd {
         /// Print one row per video.
         #[arg(long)]
         per_video: bool,
+        /// Replay each video through the tracker stage's detection and tracking
+        /// code in this process (one video per core, no capture/tracker processes
+        /// or shared memory): the same tracks, several times faster. Without it
+        /// every video runs through the real capture and tracker processes.
+        #[arg(long)]
+        in_process: bool,
         #[arg(long)]
         json: bool,
     },
@@ -322,16 +328,20 @@ pub fn eval(cmd: EvalCmd) -> Result<i32> {
             limit,
             runs_dir,
             per_video,
+            in_process,
             json,
         } => halmstad(
             &data,
             config.as_deref(),
-            filter.as_deref(),
-            &split,
-            limit,
-            &runs_dir,
-            per_video,
-            json,
+            HalmstadRun {
+                filter: filter.as_deref(),
+                split: &split,
+                limit,
+                runs_dir: &runs_dir,
+                per_video,
+                in_process,
+                json,
+            },
         ),
     }
 }
@@ -488,17 +498,24 @@ struct VideoResult {
     figures: Figures,
 }
 
-#[allow(clippy::too_many_arguments)]
-fn halmstad(
+/// How `eval halmstad` runs.
+struct HalmstadRun<'a> {
+    filter: Option<&'a str>,
+    split: &'a str,
+    limit: Option<usize>,
+    runs_dir: &'a Path,
+    per_video: bool,
+    in_process: bool,
+    json: bool,
+}
+
+/// The videos of a Halmstad-style folder in the selection: (stem, video, gt).
+fn halmstad_videos(
     data: &Path,
-    config: Option<&Path>,
     filter: Option<&str>,
     split: &str,
     limit: Option<usize>,
-    runs_dir: &Path,
-    per_video: bool,
-    json: bool,
-) -> Result<i32> {
+) -> Result<Vec<(String, PathBuf, PathBuf)>> {
     let videos_dir = data.join("videos");
     let gt_dir = data.join("gt");
     let mut videos: Vec<PathBuf> = std::fs::read_dir(&videos_dir)
@@ -535,6 +552,159 @@ fn halmstad(
     if selected.is_empty() {
         bail!("{}: no video with ground truth selected", data.display());
     }
+    Ok(selected)
+}
+
+/// The tracks of one video as a pipeline run gives them: (frames, dropped, rows).
+type VideoTracks = (u64, u64, Vec<MotRow>);
+
+/// One video through the real capture and tracker processes.
+fn pipeline_tracks(
+    base: &PipelineConfig,
+    video: &Path,
+    gt: &Path,
+    run_dir: &Path,
+    bin_dir: &Path,
+) -> Result<VideoTracks> {
+    let mut cfg = base.clone();
+    cfg.pipeline.name = "halmstad".into();
+    cfg.pipeline.seconds = 0.0;
+    cfg.pipeline.lossless = true;
+    cfg.pipeline.max_frames = 0;
+    cfg.camera = vec![CameraConfig {
+        id: 0,
+        source: SourceKind::Video,
+        path: Some(video.display().to_string()),
+        pace: Pace::Fast,
+        fps: 30.0,
+        reopen: false,
+        gt: Some(gt.display().to_string()),
+    }];
+    cfg.validate("halmstad evaluation")?;
+    let opts = supervisor::RunOptions {
+        run_dir: run_dir.to_path_buf(),
+        namespace: supervisor::namespace_for("eval"),
+        bin_dir: bin_dir.to_path_buf(),
+        quiet: true,
+        chaos_kill_every_s: None,
+        rss_sample_s: None,
+    };
+    let outcome = supervisor::run_pipeline(&cfg, &opts)?;
+    let s = crate::summary::summarise(&cfg, &RunDir::new(run_dir), &outcome)?;
+    let res = read_mot(&RunDir::new(run_dir).mot(0), false).unwrap_or_default();
+    let cam = &s.cameras[0];
+    Ok((cam.frames_processed, cam.frames_dropped, res))
+}
+
+/// One video through the tracker stage's per-frame code ([`CameraTracker`]) in
+/// this process: every frame in order, confirmed tracks seen in the frame as
+/// results (what the monitor writes from the tracker's batches).
+pub fn replay_tracks(cfg: &PipelineConfig, video: &Path) -> Result<VideoTracks> {
+    use skywatch_runtime::video::GrayVideo;
+    use skywatch_vision::{CameraTracker, GrayRef, Phase};
+    let path = video.display().to_string();
+    let mut v = GrayVideo::open(&cfg.capture.ffmpeg, &cfg.capture.ffprobe, &path)?;
+    let (w, h) = (v.width, v.height);
+    let mut prev = vec![0u8; w * h];
+    let mut curr = vec![0u8; w * h];
+    let mut cam = CameraTracker::new(cfg.camera_params(), 1);
+    let mut rows = Vec::new();
+    let mut seq = 0u64;
+    while v.next_frame(&mut curr)? {
+        let p = (seq > 0).then(|| GrayRef::new(&prev, w, h, w));
+        cam.step(p, GrayRef::new(&curr, w, h, w), seq)
+            .with_context(|| format!("{path}: frame {seq}"))?;
+        for t in cam.tracker().tracks() {
+            if t.phase != Phase::Confirmed || t.missed != 0 {
+                continue;
+            }
+            let (x, y, bw, bh) = cam.report_box(t);
+            rows.push(MotRow {
+                frame: seq + 1,
+                id: t.id,
+                x: x as f64,
+                y: y as f64,
+                w: bw as f64,
+                h: bh as f64,
+                conf: t.score as f64,
+                class: -1,
+            });
+        }
+        std::mem::swap(&mut prev, &mut curr);
+        seq += 1;
+    }
+    Ok((seq, 0, rows))
+}
+
+fn write_results(path: &Path, rows: &[MotRow]) -> Result<()> {
+    use std::io::Write;
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let f = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let mut w = std::io::BufWriter::new(f);
+    for r in rows {
+        skywatch_eval::mot::write_result_line(&mut w, r)?;
+    }
+    w.flush()
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+/// [`replay_tracks`] of every video, one worker thread per core; results in the
+/// order of `videos`.
+fn replay_all(
+    cfg: &PipelineConfig,
+    videos: &[(String, PathBuf, PathBuf)],
+    bar: &indicatif::ProgressBar,
+) -> Result<Vec<VideoTracks>> {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    use std::sync::Mutex;
+    let next = AtomicUsize::new(0);
+    let out: Mutex<Vec<Option<Result<VideoTracks>>>> =
+        Mutex::new((0..videos.len()).map(|_| None).collect());
+    let workers = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1)
+        .min(videos.len());
+    std::thread::scope(|s| {
+        for _ in 0..workers {
+            s.spawn(|| loop {
+                let i = next.fetch_add(1, Ordering::Relaxed);
+                if i >= videos.len() || supervisor::stop_requested() {
+                    break;
+                }
+                let r = replay_tracks(cfg, &videos[i].1);
+                if let Ok(mut o) = out.lock() {
+                    o[i] = Some(r);
+                }
+                bar.inc(1);
+            });
+        }
+    });
+    let out = out
+        .into_inner()
+        .map_err(|_| anyhow::anyhow!("a replay worker panicked"))?;
+    let mut all = Vec::with_capacity(videos.len());
+    for (r, (stem, _, _)) in out.into_iter().zip(videos) {
+        match r {
+            Some(r) => all.push(r.with_context(|| format!("replaying {stem}"))?),
+            None => bail!("interrupted before {stem}"),
+        }
+    }
+    Ok(all)
+}
+
+fn halmstad(data: &Path, config: Option<&Path>, run: HalmstadRun<'_>) -> Result<i32> {
+    let HalmstadRun {
+        filter,
+        split,
+        limit,
+        runs_dir,
+        per_video,
+        in_process,
+        json,
+    } = run;
+    let selected = halmstad_videos(data, filter, split, limit)?;
     let base = match config {
         Some(p) => PipelineConfig::load(p)?,
         None => PipelineConfig::default(),
@@ -542,48 +712,46 @@ fn halmstad(
     let eval_dir = runs_dir.join(crate::run_id("eval-halmstad"));
     std::fs::create_dir_all(&eval_dir)
         .with_context(|| format!("creating {}", eval_dir.display()))?;
-    let bin_dir = crate::bin_dir()?;
     let bar = crate::progress::bar(
         selected.len(),
         "{bar:40} {pos}/{len} videos  {elapsed} (eta {eta})  {msg}",
         json,
     );
+    let tracks: Vec<VideoTracks> = if in_process {
+        bar.set_message("in process");
+        let all = replay_all(&base, &selected, &bar)?;
+        // The results as a pipeline run leaves them: <eval>/<video>/mot/cam0.txt.
+        for ((stem, _, _), (_, _, rows)) in selected.iter().zip(&all) {
+            let path = RunDir::new(eval_dir.join(stem)).mot(0);
+            write_results(&path, rows)?;
+        }
+        all
+    } else {
+        let bin_dir = crate::bin_dir()?;
+        let mut all = Vec::new();
+        for (stem, video, gt_path) in &selected {
+            if supervisor::stop_requested() {
+                break;
+            }
+            bar.set_message(stem.clone());
+            all.push(pipeline_tracks(
+                &base,
+                video,
+                gt_path,
+                &eval_dir.join(stem),
+                &bin_dir,
+            )?);
+            bar.inc(1);
+        }
+        all
+    };
     let mut results = Vec::new();
     let mut pooled_gt: BTreeMap<String, Vec<MotRow>> = BTreeMap::new();
     let mut pooled_res: BTreeMap<String, Vec<MotRow>> = BTreeMap::new();
-    for (i, (stem, video, gt_path)) in selected.iter().enumerate() {
-        if supervisor::stop_requested() {
-            break;
-        }
-        bar.set_message(stem.clone());
-        let mut cfg = base.clone();
-        cfg.pipeline.name = "halmstad".into();
-        cfg.pipeline.seconds = 0.0;
-        cfg.pipeline.lossless = true;
-        cfg.pipeline.max_frames = 0;
-        cfg.camera = vec![CameraConfig {
-            id: 0,
-            source: SourceKind::Video,
-            path: Some(video.display().to_string()),
-            pace: Pace::Fast,
-            fps: 30.0,
-            reopen: false,
-            gt: Some(gt_path.display().to_string()),
-        }];
-        cfg.validate("halmstad evaluation")?;
-        let run_dir = eval_dir.join(stem);
-        let opts = supervisor::RunOptions {
-            run_dir: run_dir.clone(),
-            namespace: supervisor::namespace_for("eval"),
-            bin_dir: bin_dir.clone(),
-            quiet: true,
-            chaos_kill_every_s: None,
-            rss_sample_s: None,
-        };
-        let outcome = supervisor::run_pipeline(&cfg, &opts)?;
-        let s = crate::summary::summarise(&cfg, &RunDir::new(&run_dir), &outcome)?;
+    for (i, ((stem, _, gt_path), (frames, dropped, res))) in
+        selected.iter().zip(&tracks).enumerate()
+    {
         let gt = read_mot(gt_path, true)?;
-        let res = read_mot(&RunDir::new(&run_dir).mot(0), false).unwrap_or_default();
         let class = class_of(stem);
         for key in [class.clone(), "all".to_string()] {
             pooled_gt
@@ -603,15 +771,13 @@ fn halmstad(
                     ..*r
                 }));
         }
-        let cam = &s.cameras[0];
         results.push(VideoResult {
             video: stem.clone(),
             class,
-            frames: cam.frames_processed,
-            frames_dropped: cam.frames_dropped,
-            figures: figures(&gt, &res, 0.5),
+            frames: *frames,
+            frames_dropped: *dropped,
+            figures: figures(&gt, res, 0.5),
         });
-        bar.inc(1);
     }
     bar.finish_and_clear();
     let mut pooled = BTreeMap::new();

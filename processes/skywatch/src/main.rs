@@ -151,6 +151,21 @@ enum BenchCmd {
         #[arg(long)]
         json: bool,
     },
+    /// One camera's per-frame chain (motion estimate, detection, tracking) on the
+    /// frames of a real video, on one core: with and without motion compensation,
+    /// and the motion estimate alone, in the same run.
+    Camera {
+        /// Video file (e.g. ../shared/data/halmstad/videos/V_DRONE_001.mp4).
+        video: PathBuf,
+        /// Detector and tracker settings (default: launch/configs/halmstad.toml).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Passes over the video's frames.
+        #[arg(long, default_value_t = 3)]
+        passes: usize,
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 #[derive(Debug, clap::Args)]
@@ -220,6 +235,12 @@ fn main() {
                 python,
                 json,
             }) => bench::detect(vs_opencv, frames, dilate, json, python.as_deref()),
+            Some(BenchCmd::Camera {
+                video,
+                config,
+                passes,
+                json,
+            }) => bench::camera(&video, config.as_deref(), passes, json),
             None => bench::pipeline(
                 &bench::parse_counts(&b.cameras).unwrap_or_default(),
                 b.seconds,

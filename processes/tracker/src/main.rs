@@ -34,10 +34,8 @@ use skywatch_runtime::{
     StageArgs, StatsFile,
 };
 use skywatch_vision::appearance::describe;
-use skywatch_vision::detector::find_object_near;
-use skywatch_vision::motion::MotionEstimator;
 use skywatch_vision::tracker::TrackEvent;
-use skywatch_vision::{Detection, Detector, GrayRef, Measurement, Phase, PixelBox, Tracker};
+use skywatch_vision::{CameraTracker, GrayRef, Phase, Tracker};
 use tracing::{error, info, warn};
 
 #[derive(Debug, Parser)]
@@ -98,12 +96,8 @@ fn main() {
 struct State {
     cfg: PipelineConfig,
     camera: u32,
-    detector: Option<Detector>,
-    motion: MotionEstimator,
-    tracker: Tracker,
+    cam: CameraTracker,
     prev: Option<FrameSample>,
-    dets: Vec<Detection>,
-    meas: Vec<Measurement>,
     age_hist: LatencyHistogram,
     proc_hist: LatencyHistogram,
     detect_hist: LatencyHistogram,
@@ -194,14 +188,10 @@ fn run(cli: &Cli) -> Result<()> {
         cam.fps
     };
     let mut st = State {
-        tracker: Tracker::new(cfg.tracker, first_id),
+        cam: CameraTracker::new(cfg.camera_params(), first_id),
         cfg,
         camera: cam.id,
-        detector: None,
-        motion: MotionEstimator::default(),
         prev: None,
-        dets: Vec::with_capacity(256),
-        meas: Vec::with_capacity(256),
         age_hist: LatencyHistogram::new("capture_to_tracks"),
         proc_hist: LatencyHistogram::new("tracker_processing"),
         detect_hist: LatencyHistogram::new("detect"),
@@ -364,85 +354,36 @@ fn process(
         }
     }
     if reset && st.prev.is_some() {
-        st.tracker.reset();
+        st.cam.reset();
         if let Some(sn) = st.snaps.as_mut() {
             sn.clear();
         }
         st.resets += 1;
         st.prev = None;
     }
-    if st
-        .detector
-        .as_ref()
-        .is_none_or(|d| d.width() != w || d.height() != h)
-    {
-        st.detector = Some(Detector::new(st.cfg.detector, w, h)?);
-    }
     st.first_seq.get_or_insert(header.sequence);
     st.last_seq = header.sequence;
     st.frames += 1;
     let curr = GrayRef::new(frame.data, w, h, stride);
-    st.dets.clear();
-    st.meas.clear();
-    if let (Some(prev), Some(det)) = (&st.prev, st.detector.as_mut()) {
-        let pv = validate_frame(prev.user_header(), prev.payload())?;
-        let p = GrayRef::new(pv.data, pv.width(), pv.height(), pv.stride());
-        let td = mono_ns();
-        let shift = if st.cfg.tracker_stage.motion_compensation {
-            st.motion
-                .estimate(p, curr, st.cfg.tracker_stage.max_shift_px.min(256) as i32)
-        } else {
-            (0, 0)
-        };
-        det.detect_shifted(p, curr, shift, &mut st.dets)?;
+    let prev = match &st.prev {
+        Some(prev) => {
+            let pv = validate_frame(prev.user_header(), prev.payload())?;
+            Some(GrayRef::new(pv.data, pv.width(), pv.height(), pv.stride()))
+        }
+        None => None,
+    };
+    let td = mono_ns();
+    st.cam.step(prev, curr, header.sequence)?;
+    if prev.is_some() {
         st.detect_hist.record_ns(mono_ns() - td);
-        if shift != (0, 0) {
-            st.tracker.shift_all(shift.0 as f64, shift.1 as f64);
-        }
-        for d in &st.dets {
-            let b = d.tight;
-            let area = (b.width() * b.height()).max(1) as f32;
-            st.meas.push(Measurement {
-                x: b.x0 as f32,
-                y: b.y0 as f32,
-                w: b.width() as f32,
-                h: b.height() as f32,
-                score: (d.pixels as f32 / area).min(1.0),
-            });
-        }
-        let params = *det.params();
-        let rescue = st.cfg.tracker_stage.rescue_search;
-        st.tracker.step_with_rescue(header.sequence, &st.meas, |t| {
-            if !rescue {
-                return None;
-            }
-            let (x, y, bw, bh) = t.bbox();
-            if !(x.is_finite() && y.is_finite()) {
-                return None;
-            }
-            let expected = PixelBox {
-                x0: x.max(0.0) as u32,
-                y0: y.max(0.0) as u32,
-                x1: (x + bw).max(0.0).ceil() as u32,
-                y1: (y + bh).max(0.0).ceil() as u32,
-            };
-            let margin = (bw.max(bh) * 0.5).clamp(3.0, 12.0) as u32;
-            find_object_near(curr, expected, margin, params.thresh_min).map(|b| Measurement {
-                x: b.x0 as f32,
-                y: b.y0 as f32,
-                w: b.width() as f32,
-                h: b.height() as f32,
-                score: 0.5,
-            })
-        });
     }
-    for ev in st.tracker.events() {
+    for ev in st.cam.tracker().events() {
         if matches!(ev, TrackEvent::Confirmed { .. }) {
             st.confirmed += 1;
         }
     }
     if let Some(sn) = st.snaps.as_mut() {
-        receive_classes(sn, st.camera, &st.tracker);
+        receive_classes(sn, st.camera, st.cam.tracker());
     }
     // Publish this frame's tracks.
     let mut out = publisher
@@ -455,11 +396,11 @@ fn process(
     batch.wall_ns = header.wall_ns;
     batch.frame_width = header.width;
     batch.frame_height = header.height;
-    batch.detections = st.dets.len() as u32;
+    batch.detections = st.cam.detections().len() as u32;
     batch.frames_missed = st.missed.min(u32::MAX as u64) as u32;
     let publish_tentative = st.cfg.tracker_stage.publish_tentative;
     let mut n = 0;
-    for t in st.tracker.tracks() {
+    for t in st.cam.tracker().tracks() {
         if n == MAX_TRACKS {
             break;
         }
@@ -469,7 +410,7 @@ fn process(
             Phase::Tentative if publish_tentative => TrackLifecycle::Tentative,
             Phase::Tentative => continue,
         };
-        let (x, y, bw, bh) = t.bbox();
+        let (x, y, bw, bh) = st.cam.report_box(t);
         let (vx, vy) = t.kf.velocity();
         let ts = &mut batch.tracks[n];
         *ts = TrackState {
@@ -488,7 +429,8 @@ fn process(
             ..TrackState::default()
         };
         if t.phase == Phase::Confirmed {
-            describe(curr, x, y, bw, bh, &mut ts.appearance);
+            let (ox, oy, ow, oh) = t.bbox();
+            describe(curr, ox, oy, ow, oh, &mut ts.appearance);
         }
         if let Some(sn) = &st.snaps {
             let b = sn.belief(t.id);
@@ -506,7 +448,7 @@ fn process(
     st.age_hist
         .record_ns_corrected(now.saturating_sub(header.capture_mono_ns), st.period_ns);
     if let Some(sn) = st.snaps.as_mut() {
-        take_snapshots(sn, &st.cfg, &st.tracker, &header, frame.data, stride);
+        take_snapshots(sn, &st.cfg, st.cam.tracker(), &header, frame.data, stride);
     }
     // Once connected to a (new) frame publisher, make its samples resident.
     if st.frames == 1 || header.flags & FrameHeader::FLAG_DISCONTINUITY != 0 {

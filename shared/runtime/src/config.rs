@@ -7,7 +7,7 @@ use serde::{Deserialize, Serialize};
 use skywatch_classify::{AlertRule, SnapshotPolicy};
 use skywatch_matching::MatcherParams;
 use skywatch_sim::SceneConfig;
-use skywatch_vision::{DetectorParams, TrackerParams};
+use skywatch_vision::{BoxConvention, CameraParams, DetectorParams, TrackerParams};
 
 /// Errors of a pipeline configuration.
 #[derive(Debug, thiserror::Error)]
@@ -185,6 +185,13 @@ pub struct TrackerStage {
     pub motion_compensation: bool,
     /// Largest frame-to-frame camera motion searched, px.
     pub max_shift_px: u32,
+    /// Published (and written) boxes: `w' = scale·w + pad_px` about the object's
+    /// centre, to meet the margin a labelling convention draws around objects.
+    pub boxes: BoxConvention,
+    /// Detections whose background (an 8-px ring around them) has a mean
+    /// neighbour difference above this many grey levels are clutter: they keep
+    /// tracks going but do not confirm new ones. 0 turns it off.
+    pub clutter_texture: f32,
 }
 
 impl Default for TrackerStage {
@@ -195,6 +202,8 @@ impl Default for TrackerStage {
             rescue_search: true,
             motion_compensation: false,
             max_shift_px: 48,
+            boxes: BoxConvention::default(),
+            clutter_texture: 0.0,
         }
     }
 }
@@ -466,6 +475,20 @@ impl PipelineConfig {
     }
 
     /// Checks every value; errors name the key.
+    /// The detection and tracking settings of one camera.
+    pub fn camera_params(&self) -> CameraParams {
+        let s = &self.tracker_stage;
+        CameraParams {
+            detector: self.detector,
+            tracker: self.tracker,
+            motion_compensation: s.motion_compensation,
+            max_shift_px: s.max_shift_px,
+            rescue_search: s.rescue_search,
+            boxes: s.boxes,
+            clutter_texture: s.clutter_texture,
+        }
+    }
+
     pub fn validate(&self, path: &str) -> Result<(), ConfigError> {
         let bad = |key: &str, reason: &str| ConfigError::Invalid {
             path: path.to_string(),
@@ -528,11 +551,31 @@ impl PipelineConfig {
         if t.confirm_hits == 0 {
             return Err(bad("tracker.confirm_hits", "must be >= 1"));
         }
+        if !(t.confirm_min_travel_px.is_finite() && t.confirm_min_travel_px >= 0.0) {
+            return Err(bad(
+                "tracker.confirm_min_travel_px",
+                "must be a number >= 0",
+            ));
+        }
         if t.max_tracks == 0 || t.max_tracks > skywatch_contract::MAX_TRACKS {
             return Err(bad("tracker.max_tracks", "must be 1..=64"));
         }
         if !(0.0..=1.0).contains(&t.size_smoothing) {
             return Err(bad("tracker.size_smoothing", "must be 0..=1"));
+        }
+        let b = &self.tracker_stage.boxes;
+        if !(b.scale.is_finite() && (0.1..=10.0).contains(&b.scale)) {
+            return Err(bad("tracker_stage.boxes.scale", "must be 0.1..=10"));
+        }
+        if !(b.pad_px.is_finite() && (-64.0..=256.0).contains(&b.pad_px)) {
+            return Err(bad("tracker_stage.boxes.pad_px", "must be -64..=256"));
+        }
+        let ct = self.tracker_stage.clutter_texture;
+        if !(ct.is_finite() && ct >= 0.0) {
+            return Err(bad(
+                "tracker_stage.clutter_texture",
+                "must be a number >= 0",
+            ));
         }
         let m = &self.matcher;
         for (key, v) in [
@@ -817,6 +860,22 @@ mod tests {
                 "camera[0].path",
             ),
             ("[[camera]]\nid = 1\n[[camera]]\nid = 1\n", "camera[1].id"),
+            (
+                "[tracker]\nconfirm_min_travel_px = -2\n",
+                "tracker.confirm_min_travel_px",
+            ),
+            (
+                "[tracker_stage]\nclutter_texture = -1\n",
+                "tracker_stage.clutter_texture",
+            ),
+            (
+                "[tracker_stage.boxes]\nscale = 0\n",
+                "tracker_stage.boxes.scale",
+            ),
+            (
+                "[tracker_stage.boxes]\npad_px = 1000\n",
+                "tracker_stage.boxes.pad_px",
+            ),
         ] {
             let e = PipelineConfig::from_toml(text, "p.toml")
                 .unwrap_err()

@@ -654,6 +654,37 @@ pub fn find_object_near(
     Some(out)
 }
 
+/// Texture of the background around an object: the mean absolute difference of
+/// horizontally and vertically neighbouring pixels of `img` in the ring between
+/// `object` grown by 2 px and grown by `2 + margin` px, in grey levels. Open sky
+/// and plain cloud give about 0–2; grass, foliage, buildings and tree lines 5–20.
+/// 0 when the ring is empty (an object filling the frame).
+pub fn surround_texture(img: GrayRef<'_>, object: &PixelBox, margin: u32) -> f32 {
+    let (w, h) = (img.width as i64, img.height as i64);
+    let inner = grow_box(object, 2, w, h);
+    let outer = grow_box(object, 2 + margin as i64, w, h);
+    let mut sum = 0u64;
+    let mut n = 0u64;
+    for y in outer.y0..outer.y1.saturating_sub(1) {
+        let row = img.row(y as usize);
+        let below = img.row(y as usize + 1);
+        let in_rows = y >= inner.y0 && y < inner.y1;
+        for x in outer.x0..outer.x1.saturating_sub(1) {
+            if in_rows && x >= inner.x0 && x < inner.x1 {
+                continue;
+            }
+            let (x, v) = (x as usize, row[x as usize] as i32);
+            sum += ((row[x + 1] as i32 - v).abs() + (below[x] as i32 - v).abs()) as u64;
+            n += 2;
+        }
+    }
+    if n == 0 {
+        0.0
+    } else {
+        sum as f32 / n as f32
+    }
+}
+
 /// The extent of the object in `img` around `tight`: the background is the median
 /// of a ring 3 px outside the box grown by 2 px; object pixels deviate from it by at
 /// least `fraction` of the strongest deviation inside and by at least `floor`.
@@ -1027,6 +1058,47 @@ mod tests {
         det.detect_shifted(p, c, (6, -2), &mut out).unwrap();
         assert_eq!(out.len(), 1, "{out:?}");
         assert_eq!((out[0].tight.x0, out[0].tight.y0), (60, 40));
+    }
+
+    #[test]
+    fn the_background_of_an_object_on_plain_sky_is_smooth_and_on_a_field_is_textured() {
+        let (w, h) = (120usize, 80usize);
+        let mut img = vec![0u8; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                img[y * w + x] = if y < 40 {
+                    (150 + y / 10) as u8
+                } else {
+                    (60 + (x * 37 + y * 91) % 40) as u8
+                };
+            }
+        }
+        let object = |x0: u32, y0: u32| PixelBox {
+            x0,
+            y0,
+            x1: x0 + 6,
+            y1: y0 + 6,
+        };
+        for b in [object(30, 12), object(80, 55)] {
+            for y in b.y0..b.y1 {
+                for x in b.x0..b.x1 {
+                    img[y as usize * w + x as usize] = 20;
+                }
+            }
+        }
+        let g = GrayRef::new(&img, w, h, w);
+        let sky = surround_texture(g, &object(30, 12), 8);
+        let field = surround_texture(g, &object(80, 55), 8);
+        assert!(sky < 1.0, "sky {sky}");
+        assert!(field > 5.0, "field {field}");
+        // An object filling the frame has no background.
+        let all = PixelBox {
+            x0: 0,
+            y0: 0,
+            x1: w as u32,
+            y1: h as u32,
+        };
+        assert_eq!(surround_texture(g, &all, 8), 0.0);
     }
 
     #[test]

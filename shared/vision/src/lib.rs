@@ -6,17 +6,20 @@
 //! - [`jv`]: Jonker–Volgenant linear assignment;
 //! - [`tracker`]: the multi-object tracker with online tracklet linking;
 //! - [`appearance`]: the short appearance descriptor carried per track;
-//! - [`motion`]: global motion of a panning camera between frames.
+//! - [`motion`]: global motion of a panning camera between frames;
+//! - [`camera`]: all of the above, frame after frame, for one camera.
 //!
 //! All of them keep their buffers between calls: a caller builds one per camera and
 //! feeds it frame after frame without allocation.
 
 pub mod appearance;
+pub mod camera;
 pub mod detector;
 pub mod jv;
 pub mod kalman;
 pub mod motion;
 pub mod tracker;
 
+pub use camera::{BoxConvention, CameraParams, CameraTracker};
 pub use detector::{Detection, Detector, DetectorParams, GrayRef, PixelBox};
 pub use tracker::{Measurement, Phase, Track, Tracker, TrackerParams};

@@ -1,10 +1,12 @@
 //! Global image motion between consecutive frames of a panning camera, as a
 //! translation: `curr(x, y) ≈ prev(x − dx, y − dy)`.
 //!
-//! Coarse to fine: both frames are box-averaged 4x4, the shift minimising the mean
-//! absolute difference over the overlap is searched exhaustively at that scale,
-//! then refined at full resolution within ±3 px on a 2x2-subsampled grid. Buffers
-//! are kept between calls.
+//! Coarse to fine: both frames are box-averaged 4x4 and that again 2x2 (8x8 in
+//! all); the shift minimising the mean absolute difference over the overlap is
+//! searched exhaustively at 1/8 scale, refined within ±1 at 1/4 scale, then within
+//! ±2 px at full resolution on every fourth row: about 3 M absolute differences
+//! for a 640x512 frame and ±48 px, most of them in vectorised row loops (an
+//! exhaustive search at 1/4 scale alone needs 13 M). Buffers are kept between calls.
 
 use crate::detector::GrayRef;
 
@@ -13,9 +15,54 @@ use crate::detector::GrayRef;
 pub struct MotionEstimator {
     small_prev: Vec<u16>,
     small_curr: Vec<u16>,
+    tiny_prev: Vec<u16>,
+    tiny_curr: Vec<u16>,
 }
 
 const SCALE: usize = 4;
+
+/// 2x2 sums of a `w x h` image of sums (values stay below 2^16 for 8x8 blocks of
+/// u8).
+fn halve(src: &[u16], w: usize, h: usize, out: &mut Vec<u16>) -> (usize, usize) {
+    let (tw, th) = (w / 2, h / 2);
+    out.clear();
+    out.resize(tw * th, 0);
+    for ty in 0..th {
+        let (r0, r1) = (&src[2 * ty * w..], &src[(2 * ty + 1) * w..]);
+        for (tx, v) in out[ty * tw..(ty + 1) * tw].iter_mut().enumerate() {
+            *v = r0[2 * tx] + r0[2 * tx + 1] + r1[2 * tx] + r1[2 * tx + 1];
+        }
+    }
+    (tw, th)
+}
+
+/// The shift within `cx ± r`, `cy ± r` with the smallest mean absolute difference
+/// of two `w x h` images (ties go to the smaller shift: a still camera).
+#[allow(clippy::too_many_arguments)]
+fn search<'a, T: Copy + Into<i32> + 'a>(
+    prev_row: impl Fn(usize) -> &'a [T] + Copy,
+    curr_row: impl Fn(usize) -> &'a [T] + Copy,
+    w: usize,
+    h: usize,
+    (cx, cy): (i32, i32),
+    r: i32,
+    step: usize,
+) -> (i32, i32) {
+    let mut best = (cx, cy);
+    let mut best_v = f64::INFINITY;
+    for dy in cy - r..=cy + r {
+        for dx in cx - r..=cx + r {
+            if let Some(v) = mad(prev_row, curr_row, w, h, dx, dy, step) {
+                let v = v + 1e-6 * (dx * dx + dy * dy) as f64;
+                if v < best_v {
+                    best_v = v;
+                    best = (dx, dy);
+                }
+            }
+        }
+    }
+    best
+}
 
 fn downscale(img: GrayRef<'_>, out: &mut Vec<u16>) -> (usize, usize) {
     let (sw, sh) = (img.width / SCALE, img.height / SCALE);
@@ -35,12 +82,12 @@ fn downscale(img: GrayRef<'_>, out: &mut Vec<u16>) -> (usize, usize) {
 }
 
 /// Mean absolute difference of `curr(x, y)` and `prev(x − dx, y − dy)` over the
-/// overlap of two `w x h` images given by their rows, sampling every `step`
-/// pixels; None when the overlap is too small.
+/// overlap of two `w x h` images given by their rows, every `step`-th row (all
+/// columns: the inner loop vectorises); None when the overlap is too small.
 #[allow(clippy::too_many_arguments)]
 fn mad<'a, T: Copy + Into<i32> + 'a>(
-    prev_row: impl Fn(usize) -> &'a [T],
-    curr_row: impl Fn(usize) -> &'a [T],
+    prev_row: impl Fn(usize) -> &'a [T] + Copy,
+    curr_row: impl Fn(usize) -> &'a [T] + Copy,
     w: usize,
     h: usize,
     dx: i32,
@@ -54,15 +101,19 @@ fn mad<'a, T: Copy + Into<i32> + 'a>(
     if x1 <= x0 + w / 4 || y1 <= y0 + h / 4 {
         return None;
     }
-    let mut sum = 0i64;
-    let mut n = 0i64;
+    let mut sum = 0u64;
+    let mut n = 0u64;
+    let (px0, px1) = ((x0 as i32 - dx) as usize, (x1 as i32 - dx) as usize);
     for y in (y0..y1).step_by(step) {
-        let c = curr_row(y);
-        let p = prev_row((y as i32 - dy) as usize);
-        for x in (x0..x1).step_by(step) {
-            sum += (c[x].into() - p[(x as i32 - dx) as usize].into()).abs() as i64;
-            n += 1;
-        }
+        let c = &curr_row(y)[x0..x1];
+        let p = &prev_row((y as i32 - dy) as usize)[px0..px1];
+        let row: u32 = c
+            .iter()
+            .zip(p)
+            .map(|(&a, &b)| (a.into() - b.into()).unsigned_abs())
+            .sum();
+        sum += row as u64;
+        n += c.len() as u64;
     }
     (n > 0).then(|| sum as f64 / n as f64)
 }
@@ -80,46 +131,37 @@ impl MotionEstimator {
         }
         let (sw, sh) = downscale(prev, &mut self.small_prev);
         downscale(curr, &mut self.small_curr);
-        let r = (max_shift / SCALE as i32).max(1);
-        let mut best = (0, 0);
-        let mut best_v = f64::INFINITY;
-        for dy in -r..=r {
-            for dx in -r..=r {
-                let (sp, sc) = (self.small_prev.as_slice(), self.small_curr.as_slice());
-                if let Some(v) = mad(
-                    |y| &sp[y * sw..(y + 1) * sw],
-                    |y| &sc[y * sw..(y + 1) * sw],
-                    sw,
-                    sh,
-                    dx,
-                    dy,
-                    1,
-                ) {
-                    // Prefer the smaller shift on ties (a still camera).
-                    let v = v + 1e-6 * (dx * dx + dy * dy) as f64;
-                    if v < best_v {
-                        best_v = v;
-                        best = (dx, dy);
-                    }
-                }
-            }
-        }
-        // Refine at full resolution.
-        let (w, h) = (curr.width, curr.height);
-        let (cx, cy) = (best.0 * SCALE as i32, best.1 * SCALE as i32);
-        let mut fine = (cx, cy);
-        let mut fine_v = f64::INFINITY;
-        for dy in cy - 3..=cy + 3 {
-            for dx in cx - 3..=cx + 3 {
-                if let Some(v) = mad(|y| prev.row(y), |y| curr.row(y), w, h, dx, dy, 2) {
-                    let v = v + 1e-6 * (dx * dx + dy * dy) as f64;
-                    if v < fine_v {
-                        fine_v = v;
-                        fine = (dx, dy);
-                    }
-                }
-            }
-        }
+        let (tw, th) = halve(&self.small_prev, sw, sh, &mut self.tiny_prev);
+        halve(&self.small_curr, sw, sh, &mut self.tiny_curr);
+        let (tp, tc) = (self.tiny_prev.as_slice(), self.tiny_curr.as_slice());
+        let coarse = search(
+            |y| &tp[y * tw..(y + 1) * tw],
+            |y| &tc[y * tw..(y + 1) * tw],
+            tw,
+            th,
+            (0, 0),
+            (max_shift / (2 * SCALE) as i32).max(1),
+            1,
+        );
+        let (sp, sc) = (self.small_prev.as_slice(), self.small_curr.as_slice());
+        let mid = search(
+            |y| &sp[y * sw..(y + 1) * sw],
+            |y| &sc[y * sw..(y + 1) * sw],
+            sw,
+            sh,
+            (coarse.0 * 2, coarse.1 * 2),
+            1,
+            1,
+        );
+        let fine = search(
+            |y| prev.row(y),
+            |y| curr.row(y),
+            curr.width,
+            curr.height,
+            (mid.0 * SCALE as i32, mid.1 * SCALE as i32),
+            2,
+            4,
+        );
         fine
     }
 }

@@ -32,8 +32,13 @@ pub struct TrackerParams {
     pub gate_px: f64,
     /// Frames a track may go without a detection before removal (`F_S`).
     pub max_idle_frames: u32,
-    /// Hits that confirm a track.
+    /// Hits that confirm a track (hits of clutter measurements do not count).
     pub confirm_hits: u32,
+    /// Distance a tentative track must have moved since its first detection before
+    /// it is confirmed, px (0: no such condition). With camera-motion compensation
+    /// positions are relative to the background, so clutter that only moves with
+    /// the panning image (masts, lamps, tree tops) never qualifies.
+    pub confirm_min_travel_px: f64,
     /// Consecutive misses after which a tentative track is dropped.
     pub tentative_max_missed: u32,
     /// Frames a removed confirmed track can still be linked to a new one.
@@ -57,6 +62,7 @@ impl Default for TrackerParams {
             gate_px: 75.0,
             max_idle_frames: 20,
             confirm_hits: 3,
+            confirm_min_travel_px: 0.0,
             tentative_max_missed: 1,
             link_window_frames: 60,
             link_gate_px: 40.0,
@@ -77,6 +83,9 @@ pub struct Measurement {
     pub h: f32,
     /// Quality in 0..=1.
     pub score: f32,
+    /// Seen against a textured background (ground, trees, buildings): it may
+    /// update a track but does not count towards confirming one.
+    pub clutter: bool,
 }
 
 impl Measurement {
@@ -109,6 +118,8 @@ pub struct Track {
     pub h: f32,
     pub age: u32,
     pub hits: u32,
+    /// Hits by measurements that are not clutter (what confirms a track).
+    pub clean_hits: u32,
     pub missed: u32,
     pub score: f32,
     /// Index of the measurement matched this frame, if any.
@@ -317,6 +328,7 @@ impl Tracker {
                 t.w = alpha * t.w + (1.0 - alpha) * d.w;
                 t.h = alpha * t.h + (1.0 - alpha) * d.h;
                 t.hits += 1;
+                t.clean_hits += u32::from(!d.clutter);
                 t.missed = 0;
                 t.score = d.score;
                 t.last_frame = frame;
@@ -354,10 +366,15 @@ impl Tracker {
         }
         self.dormant
             .retain(|d| frame.saturating_sub(d.last_frame) <= p.link_window_frames as u64);
+        let travelled = |t: &Track| {
+            let (x, y) = t.kf.position();
+            let d2 = (x - t.first_pos.0).powi(2) + (y - t.first_pos.1).powi(2);
+            d2 >= p.confirm_min_travel_px.powi(2)
+        };
         for i in 0..self.tracks.len() {
             let t = &self.tracks[i];
             if t.matched.is_some() {
-                if !t.ever_confirmed && t.hits >= p.confirm_hits {
+                if !t.ever_confirmed && t.clean_hits >= p.confirm_hits && travelled(t) {
                     let id = self.link_or_new_id(i);
                     let t = &mut self.tracks[i];
                     t.id = id;
@@ -392,6 +409,7 @@ impl Tracker {
                 h: d.h,
                 age: 1,
                 hits: 1,
+                clean_hits: u32::from(!d.clutter),
                 missed: 0,
                 score: d.score,
                 matched: Some(j),
@@ -500,6 +518,7 @@ mod tests {
             w: 4.0,
             h: 4.0,
             score: 1.0,
+            clutter: false,
         }
     }
 
@@ -527,6 +546,52 @@ mod tests {
         assert_eq!(ids_a.len(), 1, "target a changed id: {ids_a:?}");
         let confirmed: Vec<_> = tr.tracks().iter().filter(|t| t.id != 0).collect();
         assert_eq!(confirmed.len(), 2);
+    }
+
+    #[test]
+    fn detections_marked_as_clutter_keep_a_track_going_but_never_confirm_one() {
+        let p = TrackerParams {
+            confirm_hits: 5,
+            ..Default::default()
+        };
+        let clutter = |x: f32| Measurement {
+            clutter: true,
+            ..det(x, 300.0)
+        };
+        let mut tr = Tracker::new(p, 1);
+        for f in 0..30u64 {
+            tr.step(f, &[clutter(100.0 + f as f32)]);
+        }
+        assert!(tr.tracks().iter().all(|t| t.id == 0), "clutter confirmed");
+        // A clean object is confirmed after five hits and then followed over
+        // clutter-marked detections (a target crossing a tree line).
+        let mut tr = Tracker::new(p, 1);
+        for f in 0..30u64 {
+            let x = 100.0 + 2.0 * f as f32;
+            let m = if f < 5 { det(x, 300.0) } else { clutter(x) };
+            tr.step(f, &[m]);
+        }
+        let ids: Vec<_> = tr.tracks().iter().map(|t| t.id).collect();
+        assert_eq!(ids, vec![1], "{ids:?}");
+        assert_eq!(tr.tracks()[0].phase, Phase::Confirmed);
+        assert_eq!(tr.tracks()[0].hits, 30);
+    }
+
+    #[test]
+    fn a_track_that_has_not_travelled_far_enough_stays_tentative() {
+        let p = TrackerParams {
+            confirm_hits: 3,
+            confirm_min_travel_px: 10.0,
+            ..Default::default()
+        };
+        let mut still = Tracker::new(p, 1);
+        let mut moving = Tracker::new(p, 1);
+        for f in 0..20u64 {
+            still.step(f, &[det(200.0 + 0.1 * f as f32, 100.0)]);
+            moving.step(f, &[det(200.0 + 1.5 * f as f32, 100.0)]);
+        }
+        assert!(still.tracks().iter().all(|t| t.id == 0));
+        assert!(moving.tracks().iter().any(|t| t.id != 0));
     }
 
     #[test]
