@@ -134,7 +134,9 @@ pub enum EvalCmd {
         #[arg(long)]
         data: PathBuf,
         /// Pipeline configuration for detector and tracker settings (the camera
-        /// list is replaced by each video).
+        /// list is replaced by each video). Default: the built-in seed-001
+        /// settings; launch/configs/halmstad.toml holds the ones tuned for these
+        /// pan/tilt videos.
         #[arg(long)]
         config: Option<PathBuf>,
         /// Only videos whose name contains this (e.g. DRONE).
