@@ -19,8 +19,7 @@ use skywatch_contract::{ObjectClass, MAX_SNAPSHOT_DIM, NUM_CLASSES};
 use skywatch_eval::{read_mot, MotRow};
 use skywatch_runtime::video::GrayVideo;
 use skywatch_runtime::PipelineConfig;
-use skywatch_vision::motion::MotionEstimator;
-use skywatch_vision::{Detection, Detector, GrayRef};
+use skywatch_vision::{CameraTracker, Detection, GrayRef};
 
 use crate::evalcmd::in_split;
 
@@ -113,8 +112,8 @@ fn video_crops(
     let (w, h) = (v.width, v.height);
     let mut prev = vec![0u8; w * h];
     let mut curr = vec![0u8; w * h];
-    let mut det = Detector::new(cfg.detector, w, h)?;
-    let mut motion = MotionEstimator::default();
+    // The tracker stage's detection (motion compensation when configured).
+    let mut cam = CameraTracker::new(cfg.camera_params(), 1);
     let mut dets: Vec<Detection> = Vec::new();
     let pol = &cfg.snapshots;
     let mut buf = vec![0u8; (MAX_SNAPSHOT_DIM * MAX_SNAPSHOT_DIM) as usize];
@@ -160,12 +159,8 @@ fn video_crops(
         if sampled && have_prev && clutter < s.clutter_per_video {
             let p = GrayRef::new(&prev, w, h, w);
             let c = GrayRef::new(&curr, w, h, w);
-            let shift = if cfg.tracker_stage.motion_compensation {
-                motion.estimate(p, c, cfg.tracker_stage.max_shift_px.min(256) as i32)
-            } else {
-                (0, 0)
-            };
-            det.detect_shifted(p, c, shift, &mut dets)?;
+            dets.clear();
+            dets.extend_from_slice(cam.detect(p, c)?);
             // The largest detections away from every label: the clutter the
             // tracker would otherwise send to the classifier.
             dets.sort_by_key(|d| std::cmp::Reverse(d.pixels));

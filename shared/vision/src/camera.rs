@@ -69,6 +69,24 @@ pub struct CameraParams {
 /// Width of the background ring of [`surround_texture`], px.
 const SURROUND_PX: u32 = 8;
 
+/// The detector in `slot`, (re)built for frames of `curr`'s size.
+fn sized_detector<'a>(
+    slot: &'a mut Option<Detector>,
+    params: DetectorParams,
+    curr: GrayRef<'_>,
+) -> Result<&'a mut Detector, DetectError> {
+    let fits = slot
+        .as_ref()
+        .is_some_and(|d| d.width() == curr.width && d.height() == curr.height);
+    if !fits {
+        *slot = None;
+    }
+    match slot {
+        Some(d) => Ok(d),
+        None => Ok(slot.insert(Detector::new(params, curr.width, curr.height)?)),
+    }
+}
+
 /// Detection and tracking state of one camera.
 pub struct CameraTracker {
     params: CameraParams,
@@ -122,6 +140,29 @@ impl CameraTracker {
         self.tracker.reset();
     }
 
+    /// The detections of `curr` against `prev` (the first half of
+    /// [`CameraTracker::step`], without tracking): the camera motion between them
+    /// when compensation is on, then the frame difference at that offset. Kept
+    /// until the next call ([`CameraTracker::detections`], [`CameraTracker::shift`]).
+    pub fn detect(
+        &mut self,
+        prev: GrayRef<'_>,
+        curr: GrayRef<'_>,
+    ) -> Result<&[Detection], DetectError> {
+        self.dets.clear();
+        self.shift = (0, 0);
+        let det = sized_detector(&mut self.detector, self.params.detector, curr)?;
+        let shift = if self.params.motion_compensation {
+            let max_shift = i32::try_from(self.params.max_shift_px).unwrap_or(i32::MAX);
+            self.motion.estimate(prev, curr, max_shift)
+        } else {
+            (0, 0)
+        };
+        det.detect_shifted(prev, curr, shift, &mut self.dets)?;
+        self.shift = shift;
+        Ok(&self.dets)
+    }
+
     /// Processes frame `sequence`. With no previous frame (the first of a stream)
     /// nothing is detected and the tracks only age. A frame of another size than
     /// the last one rebuilds the detector (the caller resets the tracks).
@@ -131,32 +172,15 @@ impl CameraTracker {
         curr: GrayRef<'_>,
         sequence: u64,
     ) -> Result<(), DetectError> {
-        self.dets.clear();
         self.meas.clear();
-        self.shift = (0, 0);
-        if self
-            .detector
-            .as_ref()
-            .is_none_or(|d| d.width() != curr.width || d.height() != curr.height)
-        {
-            self.detector = Some(Detector::new(
-                self.params.detector,
-                curr.width,
-                curr.height,
-            )?);
-        }
         let Some(prev) = prev else {
+            self.dets.clear();
+            self.shift = (0, 0);
+            sized_detector(&mut self.detector, self.params.detector, curr)?;
             return Ok(());
         };
-        let Some(det) = self.detector.as_mut() else {
-            return Ok(());
-        };
-        if self.params.motion_compensation {
-            self.shift = self
-                .motion
-                .estimate(prev, curr, self.params.max_shift_px.min(256) as i32);
-        }
-        det.detect_shifted(prev, curr, self.shift, &mut self.dets)?;
+        self.detect(prev, curr)?;
+        let thresh = self.params.detector.thresh_min;
         if self.shift != (0, 0) {
             self.tracker
                 .shift_all(self.shift.0 as f64, self.shift.1 as f64);
@@ -175,7 +199,6 @@ impl CameraTracker {
                     && surround_texture(curr, &b, SURROUND_PX) > clutter_texture,
             });
         }
-        let thresh = det.params().thresh_min;
         let rescue = self.params.rescue_search;
         self.tracker.step_with_rescue(sequence, &self.meas, |t| {
             if !rescue {

@@ -21,6 +21,9 @@ pub struct MotionEstimator {
 
 const SCALE: usize = 4;
 
+/// Largest shift searched, px.
+pub const MAX_SHIFT: i32 = 256;
+
 /// 2x2 sums of a `w x h` image of sums (values stay below 2^16 for 8x8 blocks of
 /// u8).
 fn halve(src: &[u16], w: usize, h: usize, out: &mut Vec<u16>) -> (usize, usize) {
@@ -119,8 +122,9 @@ fn mad<'a, T: Copy + Into<i32> + 'a>(
 }
 
 impl MotionEstimator {
-    /// Estimates the translation of `curr` against `prev` within ±`max_shift` px.
-    /// Frames must have the same size; returns (0, 0) for frames too small.
+    /// Estimates the translation of `curr` against `prev` within ±`max_shift` px
+    /// (at most ±[`MAX_SHIFT`]). Frames must have the same size; returns (0, 0)
+    /// for frames too small.
     pub fn estimate(&mut self, prev: GrayRef<'_>, curr: GrayRef<'_>, max_shift: i32) -> (i32, i32) {
         if prev.width != curr.width
             || prev.height != curr.height
@@ -129,6 +133,7 @@ impl MotionEstimator {
         {
             return (0, 0);
         }
+        let max_shift = max_shift.clamp(0, MAX_SHIFT);
         let (sw, sh) = downscale(prev, &mut self.small_prev);
         downscale(curr, &mut self.small_curr);
         let (tw, th) = halve(&self.small_prev, sw, sh, &mut self.tiny_prev);
