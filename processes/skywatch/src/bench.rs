@@ -15,6 +15,7 @@ use std::time::Instant;
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
 use skywatch_runtime::stats::Percentiles;
+use skywatch_runtime::LatencyHistogram;
 use skywatch_runtime::{PipelineConfig, RunDir};
 use skywatch_sim::{CameraRenderer, Scene, SceneConfig};
 use skywatch_vision::{Detector, DetectorParams, GrayRef, PixelBox};
@@ -582,25 +583,19 @@ pub fn detect(
     Ok(0)
 }
 
-/// Parses `1,2,4,8`.
 #[derive(Debug, Serialize)]
 struct ChainTiming {
     name: &'static str,
     mean_ms: f64,
-    p50_ms: f64,
-    p99_ms: f64,
-    max_ms: f64,
+    #[serde(flatten)]
+    percentiles: Percentiles,
 }
 
-fn chain_timing(name: &'static str, ns: &mut [u64]) -> ChainTiming {
-    ns.sort_unstable();
-    let q = |f: f64| ns[((ns.len() - 1) as f64 * f) as usize] as f64 / 1e6;
+fn chain_timing(name: &'static str, h: &LatencyHistogram) -> ChainTiming {
     ChainTiming {
         name,
-        mean_ms: ns.iter().sum::<u64>() as f64 / ns.len().max(1) as f64 / 1e6,
-        p50_ms: q(0.5),
-        p99_ms: q(0.99),
-        max_ms: q(1.0),
+        mean_ms: h.histogram().mean() / 1000.0,
+        percentiles: Percentiles::of(h.histogram()),
     }
 }
 
@@ -639,7 +634,7 @@ pub fn camera(video: &Path, config: Option<&Path>, passes: usize, json: bool) ->
     }
     let mut results = Vec::new();
     for (name, params) in [("with motion compensation", with), ("without", without)] {
-        let mut ns = Vec::with_capacity(frames.len() * passes);
+        let mut hist = LatencyHistogram::new(name);
         for _ in 0..passes {
             let mut cam = CameraTracker::new(params, 1);
             for (i, pair) in frames.windows(2).enumerate() {
@@ -649,25 +644,26 @@ pub fn camera(video: &Path, config: Option<&Path>, passes: usize, json: bool) ->
                     gray(&pair[1], w, h),
                     i as u64 + 1,
                 )?;
-                ns.push(t.elapsed().as_nanos() as u64);
+                hist.record_ns(t.elapsed().as_nanos() as u64);
             }
         }
-        results.push(chain_timing(name, &mut ns));
+        results.push(chain_timing(name, &hist));
     }
     let mut est = MotionEstimator::default();
-    let mut ns = Vec::new();
+    let mut hist = LatencyHistogram::new("motion");
+    let max_shift = i32::try_from(with.max_shift_px).unwrap_or(i32::MAX);
     for _ in 0..passes {
         for pair in frames.windows(2) {
             let t = Instant::now();
             std::hint::black_box(est.estimate(
                 gray(&pair[0], w, h),
                 gray(&pair[1], w, h),
-                cfg.tracker_stage.max_shift_px as i32,
+                max_shift,
             ));
-            ns.push(t.elapsed().as_nanos() as u64);
+            hist.record_ns(t.elapsed().as_nanos() as u64);
         }
     }
-    results.push(chain_timing("motion estimate alone", &mut ns));
+    results.push(chain_timing("motion estimate alone", &hist));
     if json {
         println!(
             "{}",
@@ -689,7 +685,7 @@ pub fn camera(video: &Path, config: Option<&Path>, passes: usize, json: bool) ->
     for r in &results {
         println!(
             "{:<26} {:>8.3} {:>8.3} {:>8.3} {:>8.3}",
-            r.name, r.mean_ms, r.p50_ms, r.p99_ms, r.max_ms
+            r.name, r.mean_ms, r.percentiles.p50, r.percentiles.p99, r.percentiles.max
         );
     }
     println!(
@@ -699,6 +695,7 @@ pub fn camera(video: &Path, config: Option<&Path>, passes: usize, json: bool) ->
     Ok(0)
 }
 
+/// Parses `1,2,4,8`.
 pub fn parse_counts(s: &str) -> Result<Vec<usize>> {
     s.split(',')
         .map(|p| {
