@@ -28,7 +28,7 @@ use skywatch_contract::{
     MAX_GLOBAL_TRACKS,
 };
 use skywatch_matching::{
-    associate, IdBook, PairGeometry, PairKey, PairMatch, SavedId, TrackHistory, TrackKey,
+    associate, IdBook, PairGeometry, PairKey, PairMatch, Reid, SavedId, TrackHistory, TrackKey,
     TrackStore,
 };
 use skywatch_runtime::{
@@ -121,7 +121,8 @@ fn run(cli: &Cli) -> Result<()> {
     let delay_ns = (params.assign_delay_s * 1e9) as u64;
     let mut store = TrackStore::new(params.history_len);
     let mut stats = StatsFile::new("matcher", cli.stage.generation);
-    let mut book = IdBook::new(cli.stage.generation as u64 * ID_RANGE + 1);
+    let mut book = IdBook::new(cli.stage.generation as u64 * ID_RANGE + 1)
+        .with_reid(Reid::from_params(&params));
     // A restarted matcher takes over the ids its predecessor gave (saved every
     // 0.5 s); ids it hands out itself come from its own range.
     let state_path = run_dir.root.join("state").join("matcher_ids.json");
@@ -226,7 +227,11 @@ fn run(cli: &Cli) -> Result<()> {
                     }
                     Err(TryRecvError::Empty) | Err(TryRecvError::Disconnected) => {}
                 }
-                book.assign_lonely(&store.tracks, newest_capture.saturating_sub(delay_ns));
+                book.assign_lonely(
+                    &store.tracks,
+                    newest_capture.saturating_sub(delay_ns),
+                    newest_capture,
+                );
                 if publish(&publisher, &store, &book, batch.capture_mono_ns) {
                     published += 1;
                     let _ = notifier.notify();

@@ -325,6 +325,7 @@ pub fn run(
                 y,
                 w,
                 h,
+                missed: t.missed,
                 ..TrackState::default()
             });
             local.entry(cam.id).or_default().push(MotRow {

@@ -137,7 +137,7 @@ fn replay(
         }
         // The matcher process gives lone tracks their ids on every batch.
         let deadline = m.lonely_deadline(newest);
-        m.book.assign_lonely(&m.store.tracks, deadline);
+        m.book.assign_lonely(&m.store.tracks, deadline, newest);
         out.extend(rows(std::slice::from_ref(*b), &mut |b, t| {
             m.book.gid(&TrackKey {
                 camera: b.camera,

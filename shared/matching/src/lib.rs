@@ -103,6 +103,13 @@ pub struct MatcherParams {
     pub history_len: usize,
     /// Largest time offset between cameras searched when learning geometry, frames.
     pub max_offset_frames: u32,
+    /// An object that was out of every view for at most this long gets its id
+    /// back when it reappears close to where a camera last saw it, s (0: off).
+    pub reid_window_s: f64,
+    /// Distance from that last position a reappearing object may have, px, plus
+    /// `reid_gate_px_per_s` for every second it was away.
+    pub reid_gate_px: f64,
+    pub reid_gate_px_per_s: f64,
 }
 
 impl Default for MatcherParams {
@@ -129,6 +136,11 @@ impl Default for MatcherParams {
             track_timeout_s: 2.0,
             history_len: 600,
             max_offset_frames: 6,
+            // Off: in a scene where objects leave for good and new ones enter
+            // (the demo), a newcomer near an exit would take a gone object's id.
+            reid_window_s: 0.0,
+            reid_gate_px: 60.0,
+            reid_gate_px_per_s: 60.0,
         }
     }
 }
@@ -154,6 +166,8 @@ pub struct Obs {
 pub struct TrackHistory {
     pub key: TrackKey,
     pub obs: VecDeque<Obs>,
+    /// Observations over the track's whole life (`obs` keeps the newest only).
+    pub seen: u64,
     app_sum: [f64; APPEARANCE_DIM],
     app_n: u32,
     pub first_seen_ns: u64,
@@ -171,6 +185,7 @@ impl TrackHistory {
                 local_id: 0,
             },
             obs: VecDeque::new(),
+            seen: 0,
             app_sum: [0.0; APPEARANCE_DIM],
             app_n: 0,
             first_seen_ns: 0,
@@ -226,6 +241,7 @@ impl TrackStore {
             let h = self.tracks.entry(key).or_insert_with(|| TrackHistory {
                 key,
                 obs: VecDeque::with_capacity(64),
+                seen: 0,
                 app_sum: [0.0; APPEARANCE_DIM],
                 app_n: 0,
                 first_seen_ns: capture_ns,
@@ -242,6 +258,7 @@ impl TrackStore {
                 cy: (t.y + t.h / 2.0) as f64,
                 size: t.w.max(t.h) as f64,
             });
+            h.seen += 1;
             h.last_seen_ns = h.last_seen_ns.max(capture_ns);
             if t.appearance.iter().any(|v| *v != 0.0) {
                 for (s, v) in h.app_sum.iter_mut().zip(&t.appearance) {
@@ -918,6 +935,9 @@ pub struct SavedId {
 const EVIDENCE_RATE: f64 = 0.5;
 /// Evidence a pair needs to be linked.
 const EVIDENCE_LINK: f64 = 0.5;
+/// Evidence a pair already joined under one id needs to stay linked (one round
+/// that misses the pair does not split its object).
+const EVIDENCE_KEEP: f64 = 0.2;
 /// Evidence below this is forgotten.
 const EVIDENCE_FORGET: f64 = 0.05;
 /// A track seen this recently counts as live when ids are handed on, ns.
@@ -947,6 +967,32 @@ pub struct IdBook {
     /// Local tracks whose global id changed (a lone track joining its object, or
     /// a wrong link undone).
     pub relabels: u64,
+    reid: Reid,
+    /// Newest observation of each id per camera: (capture ns, centre).
+    last_at: HashMap<u64, BTreeMap<u32, (u64, f64, f64)>>,
+    /// Capture time at which each id was handed out.
+    born: HashMap<u64, u64>,
+    /// Ids an object got back after it was out of every view.
+    pub reidentified: u64,
+}
+
+/// Re-identification of objects that were out of every view (see
+/// [`MatcherParams::reid_window_s`]).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Reid {
+    pub window_ns: u64,
+    pub gate_px: f64,
+    pub gate_px_per_s: f64,
+}
+
+impl Reid {
+    pub fn from_params(p: &MatcherParams) -> Self {
+        Self {
+            window_ns: (p.reid_window_s.max(0.0) * 1e9) as u64,
+            gate_px: p.reid_gate_px.max(0.0),
+            gate_px_per_s: p.reid_gate_px_per_s.max(0.0),
+        }
+    }
 }
 
 impl IdBook {
@@ -957,14 +1003,111 @@ impl IdBook {
         }
     }
 
+    /// Re-identifies objects that were out of every view (off by default).
+    pub fn with_reid(mut self, reid: Reid) -> Self {
+        self.reid = reid;
+        self
+    }
+
     pub fn gid(&self, key: &TrackKey) -> Option<u64> {
         self.gid_of.get(key).copied()
     }
 
-    fn fresh(&mut self) -> u64 {
+    fn fresh(&mut self, now_ns: u64) -> u64 {
         let g = self.next;
         self.next += 1;
+        if self.reid.window_ns > 0 {
+            self.born.insert(g, now_ns);
+        }
         g
+    }
+
+    /// Notes where every id was last seen in each camera, and forgets ids out
+    /// of sight longer than the re-identification window.
+    fn note_positions(&mut self, tracks: &HashMap<TrackKey, TrackHistory>, now_ns: u64) {
+        if self.reid.window_ns == 0 {
+            return;
+        }
+        for (k, g) in &self.gid_of {
+            let Some(o) = tracks.get(k).and_then(|h| h.obs.back()) else {
+                continue;
+            };
+            let at = self.last_at.entry(*g).or_default();
+            let e = at.entry(k.camera).or_insert((o.t_ns, o.cx, o.cy));
+            if o.t_ns >= e.0 {
+                *e = (o.t_ns, o.cx, o.cy);
+            }
+        }
+        let window = self.reid.window_ns;
+        self.last_at.retain(|_, at| {
+            at.values()
+                .any(|(t, _, _)| now_ns.saturating_sub(*t) <= window)
+        });
+        self.born.retain(|_, t| now_ns.saturating_sub(*t) <= window);
+    }
+
+    /// Ids no live track carries that were seen within the re-identification
+    /// window, with the time each was last seen.
+    fn lost_ids(&self, tracks: &HashMap<TrackKey, TrackHistory>, now_ns: u64) -> Vec<(u64, u64)> {
+        if self.reid.window_ns == 0 {
+            return Vec::new();
+        }
+        let held: HashSet<u64> = self
+            .gid_of
+            .iter()
+            .filter(|(k, _)| {
+                tracks
+                    .get(k)
+                    .is_some_and(|h| now_ns.saturating_sub(h.last_seen_ns) < LIVE_NS)
+            })
+            .map(|(_, g)| *g)
+            .collect();
+        let mut v: Vec<(u64, u64)> = self
+            .last_at
+            .iter()
+            .filter(|(g, _)| !held.contains(g))
+            .filter_map(|(g, at)| at.values().map(|(t, _, _)| *t).max().map(|t| (*g, t)))
+            .filter(|(_, t)| now_ns.saturating_sub(*t) <= self.reid.window_ns)
+            .collect();
+        v.sort();
+        v
+    }
+
+    /// How well the live `members` of an object continue the lost id `gid`
+    /// (last seen at `lost_ns`): the smallest gated distance, over the cameras
+    /// that saw both, between where the id was last seen and where a member was
+    /// first seen (1 = at the gate); `None` when no camera passes the gate or a
+    /// member was already seen while the id was.
+    fn reid_cost(
+        &self,
+        gid: u64,
+        lost_ns: u64,
+        members: &[TrackKey],
+        tracks: &HashMap<TrackKey, TrackHistory>,
+    ) -> Option<f64> {
+        let at = self.last_at.get(&gid)?;
+        let mut best: Option<f64> = None;
+        for k in members {
+            let h = tracks.get(k)?;
+            if h.first_seen_ns + LIVE_NS < lost_ns {
+                return None;
+            }
+            // The first observation is known only while the history is whole.
+            let (Some(first), true) = (h.obs.front(), h.seen == h.obs.len() as u64) else {
+                continue;
+            };
+            let Some(&(t0, x0, y0)) = at.get(&k.camera) else {
+                continue;
+            };
+            let dt = first.t_ns.saturating_sub(t0) as f64 * 1e-9;
+            let gate = self.reid.gate_px + self.reid.gate_px_per_s * dt;
+            let d = ((first.cx - x0).powi(2) + (first.cy - y0).powi(2)).sqrt();
+            if gate > 0.0 && d <= gate {
+                let c = d / gate;
+                best = Some(best.map_or(c, |b: f64| b.min(c)));
+            }
+        }
+        best
     }
 
     /// Evidence of the pair (reference track, other track), 0 when none.
@@ -990,6 +1133,11 @@ impl IdBook {
         deadline_ns: u64,
     ) {
         // Evidence.
+        let live = |k: &TrackKey| {
+            tracks
+                .get(k)
+                .is_some_and(|h| now_ns.saturating_sub(h.last_seen_ns) < LIVE_NS)
+        };
         let matched: HashSet<(TrackKey, TrackKey)> =
             matches.iter().map(|m| (m.reference, m.other)).collect();
         let seen_pair = |a: &TrackKey, b: &TrackKey| {
@@ -997,9 +1145,13 @@ impl IdBook {
                 .iter()
                 .any(|&(x, y)| (x, y) == (a.camera, b.camera) || (y, x) == (a.camera, b.camera))
         };
+        // Only pairs the round could have matched (both tracks live: ended
+        // tracks are not in its cost matrices) count against a link.
         for (pair, e) in self.evidence.iter_mut() {
             if window.contains(&pair.0)
                 && window.contains(&pair.1)
+                && live(&pair.0)
+                && live(&pair.1)
                 && seen_pair(&pair.0, &pair.1)
                 && !matched.contains(pair)
             {
@@ -1013,18 +1165,18 @@ impl IdBook {
         // Links of tracks that aged out go with `forget`; a track merely not seen
         // in this round keeps its links.
         self.evidence.retain(|_, e| *e >= EVIDENCE_FORGET);
-        let live = |k: &TrackKey| {
-            tracks
-                .get(k)
-                .is_some_and(|h| now_ns.saturating_sub(h.last_seen_ns) < LIVE_NS)
-        };
         // Objects: track pairs with enough evidence, strongest first (pairs of
         // live tracks before pairs with a track that ended), joined as long as
         // the object never holds two live tracks of one camera.
         let mut edges: Vec<(bool, f64, TrackKey, TrackKey)> = self
             .evidence
             .iter()
-            .filter(|(_, e)| **e >= EVIDENCE_LINK)
+            .filter(|(&(a, b), &e)| {
+                e >= EVIDENCE_LINK
+                    || (e >= EVIDENCE_KEEP
+                        && self.gid_of.contains_key(&a)
+                        && self.gid_of.get(&a) == self.gid_of.get(&b))
+            })
             .map(|(&(a, b), &e)| (live(&a) && live(&b), e, a, b))
             .collect();
         edges.sort_by(|x, y| {
@@ -1073,7 +1225,7 @@ impl IdBook {
             let mut w: BTreeMap<u64, f64> = BTreeMap::new();
             for k in g {
                 if let Some(id) = self.gid_of.get(k) {
-                    let seen = tracks.get(k).map_or(0, |h| h.obs.len()) as f64;
+                    let seen = tracks.get(k).map_or(0, |h| h.seen) as f64;
                     let n = seen.max(self.prior.get(k).copied().unwrap_or(0.0)) + 1.0;
                     *w.entry(*id).or_default() += if live(k) { n } else { 1e-3 * n };
                 }
@@ -1089,21 +1241,70 @@ impl IdBook {
                 taken.insert(id);
             }
         }
+        // Objects with a live member that need an id, or carry one handed out
+        // after another id was lost, may take a lost id back (closest first).
+        let lost = self.lost_ids(tracks, now_ns);
+        let mut live_members: Vec<Vec<TrackKey>> = groups
+            .iter()
+            .map(|g| g.iter().copied().filter(|k| live(k)).collect())
+            .collect();
+        let due = |g: &[TrackKey], book: &Self| {
+            g.len() >= 2
+                || g.iter().any(|k| {
+                    book.gid_of.contains_key(k)
+                        || tracks
+                            .get(k)
+                            .is_some_and(|h| h.first_seen_ns <= deadline_ns)
+                })
+        };
+        if !lost.is_empty() {
+            let mut offers: Vec<(f64, usize, u64)> = Vec::new();
+            for (gi, g) in groups.iter().enumerate() {
+                if live_members[gi].is_empty() {
+                    continue;
+                }
+                let young = label[gi].and_then(|id| self.born.get(&id).copied());
+                if label[gi].is_some() && young.is_none() || !due(g, self) {
+                    continue;
+                }
+                for &(id, lost_ns) in &lost {
+                    if young.is_some_and(|b| b < lost_ns) {
+                        continue;
+                    }
+                    if let Some(c) = self.reid_cost(id, lost_ns, &live_members[gi], tracks) {
+                        offers.push((c, gi, id));
+                    }
+                }
+            }
+            offers.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)).then(a.2.cmp(&b.2)));
+            // A lost id may still label the ended tracks that carried it.
+            let mut taken: HashSet<u64> = (0..groups.len())
+                .filter(|&gi| !live_members[gi].is_empty())
+                .filter_map(|gi| label[gi])
+                .collect();
+            let mut done: HashSet<usize> = HashSet::new();
+            for (_, gi, id) in offers {
+                if done.contains(&gi) || taken.contains(&id) {
+                    continue;
+                }
+                if let Some(old) = label[gi] {
+                    self.born.remove(&old);
+                }
+                label[gi] = Some(id);
+                taken.insert(id);
+                done.insert(gi);
+                self.reidentified += 1;
+            }
+        }
         for (gi, g) in groups.iter().enumerate() {
             let id = match label[gi] {
                 Some(id) => id,
                 None => {
-                    let due = g.len() >= 2
-                        || g.iter().any(|k| {
-                            self.gid_of.contains_key(k)
-                                || tracks
-                                    .get(k)
-                                    .is_some_and(|h| h.first_seen_ns <= deadline_ns)
-                        });
-                    if !due {
+                    // An object with no live member keeps the ids it had.
+                    if std::mem::take(&mut live_members[gi]).is_empty() || !due(g, self) {
                         continue;
                     }
-                    self.fresh()
+                    self.fresh(now_ns)
                 }
             };
             for k in g {
@@ -1114,19 +1315,41 @@ impl IdBook {
                 }
             }
         }
+        self.note_positions(tracks, now_ns);
     }
 
     /// Gives an id of its own to every track still without one after the delay
     /// (`first_seen` older than `deadline_ns`).
-    pub fn assign_lonely(&mut self, tracks: &HashMap<TrackKey, TrackHistory>, deadline_ns: u64) {
+    /// (A lost id it continues, see [`Reid`], before a new one.)
+    pub fn assign_lonely(
+        &mut self,
+        tracks: &HashMap<TrackKey, TrackHistory>,
+        deadline_ns: u64,
+        now_ns: u64,
+    ) {
         let mut keys: Vec<TrackKey> = tracks
             .values()
             .filter(|h| h.first_seen_ns <= deadline_ns && !self.gid_of.contains_key(&h.key))
             .map(|h| h.key)
             .collect();
+        if keys.is_empty() {
+            return;
+        }
         keys.sort();
+        let mut lost = self.lost_ids(tracks, now_ns);
         for k in keys {
-            let g = self.fresh();
+            let best = lost
+                .iter()
+                .enumerate()
+                .filter_map(|(i, &(id, t))| Some((self.reid_cost(id, t, &[k], tracks)?, i)))
+                .min_by(|a, b| a.0.total_cmp(&b.0));
+            let g = match best {
+                Some((_, i)) => {
+                    self.reidentified += 1;
+                    lost.remove(i).0
+                }
+                None => self.fresh(now_ns),
+            };
             self.gid_of.insert(k, g);
         }
     }
@@ -1151,7 +1374,7 @@ impl IdBook {
             .iter()
             .filter_map(|(k, g)| {
                 let h = tracks.get(k)?;
-                let seen = (h.obs.len() as f64).max(self.prior.get(k).copied().unwrap_or(0.0));
+                let seen = (h.seen as f64).max(self.prior.get(k).copied().unwrap_or(0.0));
                 Some(SavedId {
                     key: *k,
                     gid: *g,
@@ -1224,7 +1447,7 @@ impl SyncMatcher {
     pub fn new(params: MatcherParams, frame_ns: u64) -> Self {
         Self {
             store: TrackStore::new(params.history_len),
-            book: IdBook::new(1),
+            book: IdBook::new(1).with_reid(Reid::from_params(&params)),
             geometry: PairGeometry::default(),
             params,
             frame_ns,
@@ -1259,7 +1482,8 @@ impl SyncMatcher {
             now_ns,
             deadline,
         );
-        self.book.assign_lonely(&self.store.tracks, deadline);
+        self.book
+            .assign_lonely(&self.store.tracks, deadline, now_ns);
         took
     }
 }
@@ -1283,6 +1507,7 @@ mod tests {
                     size: 4.0,
                 })
                 .collect(),
+            seen: pts.len() as u64,
             app_sum: [0.0; APPEARANCE_DIM],
             app_n: 0,
             first_seen_ns: pts.first().map(|p| p.0).unwrap_or(0),
@@ -1502,6 +1727,127 @@ mod tests {
         );
     }
 
+    /// Tracks seen from `t0` to `t1` (s) at a fixed centre, one observation per 0.1 s.
+    fn tracks_at(spec: &[(TrackKey, f64, f64, f64, f64)]) -> HashMap<TrackKey, TrackHistory> {
+        spec.iter()
+            .map(|&(k, t0, t1, x, y)| {
+                let pts: Vec<(u64, f64, f64)> = (0..=((t1 - t0) * 10.0).round() as u64)
+                    .map(|i| (((10.0 + t0 + i as f64 / 10.0) * 1e9) as u64, x, y))
+                    .collect();
+                (k, hist(k.camera, k.local_id, &pts))
+            })
+            .collect()
+    }
+
+    fn reid_book() -> IdBook {
+        IdBook::new(1).with_reid(Reid::from_params(&MatcherParams {
+            reid_window_s: 10.0,
+            ..Default::default()
+        }))
+    }
+
+    /// An object seen by cameras 0 and 1 until 3 s, out of every view until 5 s;
+    /// then one new track where camera 0 lost it and one far away.
+    fn reappearing_scene() -> HashMap<TrackKey, TrackHistory> {
+        tracks_at(&[
+            (key(0, 1), 0.0, 3.0, 100.0, 100.0),
+            (key(1, 5), 0.0, 3.0, 400.0, 300.0),
+            (key(0, 2), 5.0, 9.0, 130.0, 100.0),
+            (key(0, 3), 5.0, 9.0, 900.0, 700.0),
+        ])
+    }
+
+    /// Rounds to 3 s, each matching tracks 1 of camera 0 and 5 of camera 1.
+    fn see_object_until_3_s(book: &mut IdBook, t: &HashMap<TrackKey, TrackHistory>) {
+        for k in 0..6 {
+            round(book, &[pm(key(0, 1), key(1, 5))], t, 0.5 + k as f64 * 0.5);
+        }
+    }
+
+    fn play_reappearing_scene(book: &mut IdBook, t: &HashMap<TrackKey, TrackHistory>) {
+        see_object_until_3_s(book, t);
+        for k in 0..8 {
+            round(book, &[], t, 3.5 + k as f64 * 0.5);
+        }
+    }
+
+    #[test]
+    fn an_object_out_of_every_view_gets_its_id_back_where_it_reappears() {
+        let t = reappearing_scene();
+        let mut book = reid_book();
+        play_reappearing_scene(&mut book, &t);
+        let g = book.gid(&key(0, 1)).unwrap();
+        assert_eq!(book.gid(&key(1, 5)), Some(g));
+        assert_eq!(
+            book.gid(&key(0, 2)),
+            Some(g),
+            "the object back near where it was lost"
+        );
+        let far = book.gid(&key(0, 3)).unwrap();
+        assert_ne!(
+            far, g,
+            "a track far from where the object was lost is another object"
+        );
+        assert_eq!(book.reidentified, 1);
+    }
+
+    #[test]
+    fn without_re_identification_a_reappearing_object_gets_a_new_id() {
+        let t = reappearing_scene();
+        let mut book = IdBook::new(1);
+        play_reappearing_scene(&mut book, &t);
+        let g = book.gid(&key(0, 1)).unwrap();
+        assert!(book.gid(&key(0, 2)).is_some_and(|n| n != g));
+        assert_eq!(book.reidentified, 0);
+    }
+
+    #[test]
+    fn a_track_seen_while_the_lost_object_was_still_in_view_does_not_take_its_id() {
+        // Camera 0's second track starts at 1 s near the object and outlives it.
+        let t = tracks_at(&[
+            (key(0, 1), 0.0, 3.0, 100.0, 100.0),
+            (key(1, 5), 0.0, 3.0, 400.0, 300.0),
+            (key(0, 2), 1.0, 9.0, 110.0, 100.0),
+        ]);
+        let mut book = reid_book();
+        see_object_until_3_s(&mut book, &t);
+        let own = book.gid(&key(0, 2)).unwrap();
+        for k in 0..8 {
+            round(&mut book, &[], &t, 3.5 + k as f64 * 0.5);
+        }
+        assert_ne!(own, book.gid(&key(0, 1)).unwrap());
+        assert_eq!(book.gid(&key(0, 2)), Some(own), "it keeps its own id");
+        assert_eq!(book.reidentified, 0);
+    }
+
+    #[test]
+    fn a_lone_track_given_its_id_between_rounds_also_continues_a_lost_object() {
+        let t = reappearing_scene();
+        let mut book = reid_book();
+        see_object_until_3_s(&mut book, &t);
+        let g = book.gid(&key(0, 1)).unwrap();
+        // No round after the object was lost: the per-batch assignment alone.
+        let now = (16.5 * 1e9) as u64;
+        book.assign_lonely(&t, now - 1_000_000_000, now);
+        assert_eq!(book.gid(&key(0, 2)), Some(g));
+        assert!(book.gid(&key(0, 3)).is_some_and(|n| n != g));
+    }
+
+    #[test]
+    fn one_round_that_misses_a_linked_pair_does_not_split_its_object() {
+        let t = tracks_of(&[(key(0, 1), 0.0, 5.0), (key(1, 5), 0.0, 5.0)]);
+        let mut book = IdBook::new(1);
+        round(&mut book, &[pm(key(0, 1), key(1, 5))], &t, 0.5);
+        round(&mut book, &[pm(key(0, 1), key(1, 5))], &t, 1.0);
+        round(&mut book, &[], &t, 1.5);
+        assert_eq!(book.gid(&key(0, 1)), book.gid(&key(1, 5)));
+        assert_eq!(book.relabels, 0);
+        // Rounds that keep rejecting the pair do split it.
+        round(&mut book, &[], &t, 2.0);
+        round(&mut book, &[], &t, 2.5);
+        assert_ne!(book.gid(&key(0, 1)), book.gid(&key(1, 5)));
+    }
+
     #[test]
     fn matched_tracks_share_an_id_and_a_lone_track_joins_its_object_later() {
         let t = tracks_of(&[
@@ -1567,14 +1913,7 @@ mod tests {
             (key(1, 5), 0.0, 9.0),
         ]);
         let mut book = IdBook::new(1);
-        for k in 0..6 {
-            round(
-                &mut book,
-                &[pm(key(0, 1), key(1, 5))],
-                &t,
-                0.5 + k as f64 * 0.5,
-            );
-        }
+        see_object_until_3_s(&mut book, &t);
         let g = book.gid(&key(1, 5)).unwrap();
         for k in 0..6 {
             round(

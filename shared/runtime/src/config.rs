@@ -592,6 +592,15 @@ impl PipelineConfig {
                 return Err(bad(key, "must be a number > 0"));
             }
         }
+        for (key, v) in [
+            ("matcher.reid_window_s", m.reid_window_s),
+            ("matcher.reid_gate_px", m.reid_gate_px),
+            ("matcher.reid_gate_px_per_s", m.reid_gate_px_per_s),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(bad(key, "must be a number >= 0"));
+            }
+        }
         if m.window_frames < 10 || m.every_frames == 0 || m.every_frames > m.window_frames {
             return Err(bad(
                 "matcher.window_frames",
@@ -875,6 +884,11 @@ mod tests {
             (
                 "[tracker_stage.boxes]\npad_px = 1000\n",
                 "tracker_stage.boxes.pad_px",
+            ),
+            ("[matcher]\nreid_window_s = -1\n", "matcher.reid_window_s"),
+            (
+                "[matcher]\nreid_gate_px_per_s = nan\n",
+                "matcher.reid_gate_px_per_s",
             ),
         ] {
             let e = PipelineConfig::from_toml(text, "p.toml")
