@@ -358,7 +358,7 @@ fn publish(
     let live: HashSet<TrackKey> = store
         .tracks
         .values()
-        .filter(|h| capture_ns.saturating_sub(h.last_seen_ns) < 500_000_000)
+        .filter(|h| h.is_live(capture_ns))
         .map(|h| h.key)
         .collect();
     let b = sample.payload_mut();

@@ -17,9 +17,9 @@ use skywatch_classify::onnx::OnnxClassifier;
 use skywatch_classify::{class_of_mot, copy_crop, crop_rect};
 use skywatch_contract::{ObjectClass, MAX_SNAPSHOT_DIM, NUM_CLASSES};
 use skywatch_eval::{read_mot, MotRow};
-use skywatch_runtime::video::GrayVideo;
+use skywatch_runtime::video::{GrayPairs, GrayVideo};
 use skywatch_runtime::PipelineConfig;
-use skywatch_vision::{CameraTracker, Detection, GrayRef};
+use skywatch_vision::{CameraTracker, Detection};
 
 use crate::evalcmd::in_split;
 
@@ -108,10 +108,12 @@ fn video_crops(
         by_frame.entry(r.frame).or_default().push(r);
     }
     let path = video.display().to_string();
-    let mut v = GrayVideo::open(&cfg.capture.ffmpeg, &cfg.capture.ffprobe, &path)?;
-    let (w, h) = (v.width, v.height);
-    let mut prev = vec![0u8; w * h];
-    let mut curr = vec![0u8; w * h];
+    let mut frames = GrayPairs::new(GrayVideo::open(
+        &cfg.capture.ffmpeg,
+        &cfg.capture.ffprobe,
+        &path,
+    )?);
+    let (w, h) = (frames.video.width, frames.video.height);
     // The tracker stage's detection (motion compensation when configured).
     let mut cam = CameraTracker::new(cfg.camera_params(), 1);
     let mut dets: Vec<Detection> = Vec::new();
@@ -119,7 +121,6 @@ fn video_crops(
     let mut buf = vec![0u8; (MAX_SNAPSHOT_DIM * MAX_SNAPSHOT_DIM) as usize];
     let mut frame = 0u64;
     let mut clutter = 0usize;
-    let mut have_prev = false;
     let push =
         |out: &mut Vec<Crop>, buf: &mut [u8], img: &[u8], b: (f32, f32, f32, f32), class, frame| {
             let Some(rect) = crop_rect(
@@ -144,7 +145,7 @@ fn video_crops(
             });
             true
         };
-    while v.next_frame(&mut curr)? {
+    while let Some((prev, curr)) = frames.next_pair()? {
         frame += 1;
         let labelled = by_frame.get(&frame).map(|v| v.as_slice()).unwrap_or(&[]);
         let sampled = frame.is_multiple_of(s.every.max(1));
@@ -152,15 +153,13 @@ fn video_crops(
             for g in labelled {
                 if let Some(class) = class_of_mot(g.class) {
                     let b = (g.x as f32, g.y as f32, g.w as f32, g.h as f32);
-                    push(out, &mut buf, &curr, b, class, frame);
+                    push(out, &mut buf, curr.data, b, class, frame);
                 }
             }
         }
-        if sampled && have_prev && clutter < s.clutter_per_video {
-            let p = GrayRef::new(&prev, w, h, w);
-            let c = GrayRef::new(&curr, w, h, w);
+        if let (true, Some(p)) = (sampled && clutter < s.clutter_per_video, prev) {
             dets.clear();
-            dets.extend_from_slice(cam.detect(p, c)?);
+            dets.extend_from_slice(cam.detect(p, curr)?);
             // The largest detections away from every label: the clutter the
             // tracker would otherwise send to the classifier.
             dets.sort_by_key(|d| std::cmp::Reverse(d.pixels));
@@ -176,7 +175,7 @@ fn video_crops(
                 if near_any(b, labelled) || t.width() < 2 || t.height() < 2 {
                     continue;
                 }
-                if push(out, &mut buf, &curr, b, ObjectClass::Cloud, frame) {
+                if push(out, &mut buf, curr.data, b, ObjectClass::Cloud, frame) {
                     clutter += 1;
                     taken += 1;
                 }
@@ -185,8 +184,6 @@ fn video_crops(
                 }
             }
         }
-        std::mem::swap(&mut prev, &mut curr);
-        have_prev = true;
     }
     Ok(())
 }

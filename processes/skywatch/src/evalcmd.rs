@@ -602,19 +602,19 @@ fn pipeline_tracks(
 /// this process: every frame in order, confirmed tracks seen in the frame as
 /// results (what the monitor writes from the tracker's batches).
 pub fn replay_tracks(cfg: &PipelineConfig, video: &Path) -> Result<VideoTracks> {
-    use skywatch_runtime::video::GrayVideo;
-    use skywatch_vision::{CameraTracker, GrayRef, Phase};
+    use skywatch_runtime::video::{GrayPairs, GrayVideo};
+    use skywatch_vision::{CameraTracker, Phase};
     let path = video.display().to_string();
-    let mut v = GrayVideo::open(&cfg.capture.ffmpeg, &cfg.capture.ffprobe, &path)?;
-    let (w, h) = (v.width, v.height);
-    let mut prev = vec![0u8; w * h];
-    let mut curr = vec![0u8; w * h];
+    let mut frames = GrayPairs::new(GrayVideo::open(
+        &cfg.capture.ffmpeg,
+        &cfg.capture.ffprobe,
+        &path,
+    )?);
     let mut cam = CameraTracker::new(cfg.camera_params(), 1);
     let mut rows = Vec::new();
     let mut seq = 0u64;
-    while v.next_frame(&mut curr)? {
-        let p = (seq > 0).then(|| GrayRef::new(&prev, w, h, w));
-        cam.step(p, GrayRef::new(&curr, w, h, w), seq)
+    while let Some((prev, curr)) = frames.next_pair()? {
+        cam.step(prev, curr, seq)
             .with_context(|| format!("{path}: frame {seq}"))?;
         for t in cam.tracker().tracks() {
             if t.phase != Phase::Confirmed || t.missed != 0 {
@@ -632,7 +632,6 @@ pub fn replay_tracks(cfg: &PipelineConfig, video: &Path) -> Result<VideoTracks> 
                 class: -1,
             });
         }
-        std::mem::swap(&mut prev, &mut curr);
         seq += 1;
     }
     Ok((seq, 0, rows))

@@ -205,6 +205,11 @@ impl TrackHistory {
             m
         })
     }
+    /// Seen within the last 0.5 s before `now_ns`: still followed by its camera.
+    pub fn is_live(&self, now_ns: u64) -> bool {
+        now_ns.saturating_sub(self.last_seen_ns) < LIVE_NS
+    }
+
     pub fn mean_size(&self) -> f64 {
         if self.obs.is_empty() {
             return 0.0;
@@ -743,7 +748,6 @@ pub fn associate(
         }
     }
     let newest = window.iter().map(|h| h.last_seen_ns).max().unwrap_or(0);
-    let is_live = |h: &TrackHistory| newest.saturating_sub(h.last_seen_ns) < LIVE_NS;
     let mut out = Vec::new();
     let mut lap = Assignment::default();
     const BIG: f64 = 1e6;
@@ -806,9 +810,13 @@ pub fn associate(
         // Only tracks still live at the end of the window are matched: tracks that
         // ended keep the ids they have, and matching them again would compete with
         // the live fragments of the same objects. (Learning above uses them all.)
-        let live_refs: Vec<&TrackHistory> = refs.iter().copied().filter(|h| is_live(h)).collect();
-        let live_others: Vec<&TrackHistory> =
-            others.iter().copied().filter(|h| is_live(h)).collect();
+        let live_refs: Vec<&TrackHistory> =
+            refs.iter().copied().filter(|h| h.is_live(newest)).collect();
+        let live_others: Vec<&TrackHistory> = others
+            .iter()
+            .copied()
+            .filter(|h| h.is_live(newest))
+            .collect();
         let (n, m) = (live_refs.len(), live_others.len());
         if n == 0 || m == 0 {
             continue;
@@ -1055,11 +1063,7 @@ impl IdBook {
         let held: HashSet<u64> = self
             .gid_of
             .iter()
-            .filter(|(k, _)| {
-                tracks
-                    .get(k)
-                    .is_some_and(|h| now_ns.saturating_sub(h.last_seen_ns) < LIVE_NS)
-            })
+            .filter(|(k, _)| tracks.get(k).is_some_and(|h| h.is_live(now_ns)))
             .map(|(_, g)| *g)
             .collect();
         let mut v: Vec<(u64, u64)> = self
@@ -1133,11 +1137,7 @@ impl IdBook {
         deadline_ns: u64,
     ) {
         // Evidence.
-        let live = |k: &TrackKey| {
-            tracks
-                .get(k)
-                .is_some_and(|h| now_ns.saturating_sub(h.last_seen_ns) < LIVE_NS)
-        };
+        let live = |k: &TrackKey| tracks.get(k).is_some_and(|h| h.is_live(now_ns));
         let matched: HashSet<(TrackKey, TrackKey)> =
             matches.iter().map(|m| (m.reference, m.other)).collect();
         let seen_pair = |a: &TrackKey, b: &TrackKey| {
@@ -1688,14 +1688,11 @@ mod tests {
 
     /// Tracks seen from `t0` to `t1` (s), one observation per 0.1 s.
     fn tracks_of(spec: &[(TrackKey, f64, f64)]) -> HashMap<TrackKey, TrackHistory> {
-        spec.iter()
-            .map(|&(k, t0, t1)| {
-                let pts: Vec<(u64, f64, f64)> = (0..=((t1 - t0) * 10.0).round() as u64)
-                    .map(|i| (((10.0 + t0 + i as f64 / 10.0) * 1e9) as u64, 1.0, 1.0))
-                    .collect();
-                (k, hist(k.camera, k.local_id, &pts))
-            })
-            .collect()
+        let at: Vec<_> = spec
+            .iter()
+            .map(|&(k, t0, t1)| (k, t0, t1, 1.0, 1.0))
+            .collect();
+        tracks_at(&at)
     }
 
     fn round(
@@ -1707,7 +1704,7 @@ mod tests {
         let now = ((10.0 + now_s) * 1e9) as u64;
         let seen: HashSet<TrackKey> = tracks
             .values()
-            .filter(|h| now.saturating_sub(h.last_seen_ns) < 500_000_000)
+            .filter(|h| h.is_live(now))
             .map(|h| h.key)
             .collect();
         let mut cams: Vec<u32> = tracks.keys().map(|k| k.camera).collect();

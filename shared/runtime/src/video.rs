@@ -7,6 +7,7 @@ use std::os::unix::process::CommandExt;
 use std::process::{Child, ChildStdout, Command, Stdio};
 
 use anyhow::{bail, Context, Result};
+use skywatch_vision::GrayRef;
 
 /// Size and rate of a video as ffprobe reports it.
 pub fn probe_video(ffprobe: &str, path: &str) -> Result<(usize, usize, f64)> {
@@ -182,6 +183,43 @@ impl GrayVideo {
             }
             FrameRead::Error(e) => bail!("{}: read error {e}", self.path),
         }
+    }
+}
+
+/// The frames of a [`GrayVideo`] with the one before each, in two buffers it owns
+/// (the difference detector's input).
+pub struct GrayPairs {
+    pub video: GrayVideo,
+    prev: Vec<u8>,
+    curr: Vec<u8>,
+    /// Frames read so far.
+    pub frames: u64,
+}
+
+impl GrayPairs {
+    pub fn new(video: GrayVideo) -> Self {
+        let n = video.width * video.height;
+        Self {
+            video,
+            prev: vec![0; n],
+            curr: vec![0; n],
+            frames: 0,
+        }
+    }
+
+    /// Reads the next frame: (the previous frame, none for the first; this
+    /// frame), or `None` at the end.
+    pub fn next_pair(&mut self) -> Result<Option<(Option<GrayRef<'_>>, GrayRef<'_>)>> {
+        if self.frames > 0 {
+            std::mem::swap(&mut self.prev, &mut self.curr);
+        }
+        if !self.video.next_frame(&mut self.curr)? {
+            return Ok(None);
+        }
+        self.frames += 1;
+        let (w, h) = (self.video.width, self.video.height);
+        let prev = (self.frames > 1).then(|| GrayRef::new(&self.prev, w, h, w));
+        Ok(Some((prev, GrayRef::new(&self.curr, w, h, w))))
     }
 }
 
