@@ -67,6 +67,8 @@ struct Outcome {
     seen: HashSet<TrackKey>,
     evaluated: Vec<PairKey>,
     ns: u64,
+    /// Camera pairs whose time offset follows a drifting clock.
+    drifting: u64,
 }
 
 fn run(cli: &Cli) -> Result<()> {
@@ -97,15 +99,35 @@ fn run(cli: &Cli) -> Result<()> {
         .name("association".into())
         .spawn(move || {
             let mut geometry = PairGeometry::default();
+            let mut drifting: HashSet<PairKey> = HashSet::new();
             while let Ok(round) = round_rx.recv() {
                 let t0 = mono_ns();
                 let m = associate(&round.window, &params, &mut geometry, frame_ns_worker);
+                let ns = mono_ns() - t0;
+                for (pair, clock) in &geometry.clock {
+                    if clock.drifting() && drifting.insert(*pair) {
+                        warn!(
+                            "matcher: camera {}'s clock drifts against camera {}'s by {:.2} ms/s \
+                             (variable frame rate or unsynchronised clocks); its time offset \
+                             follows the drift",
+                            pair.1,
+                            pair.0,
+                            clock.drift * 1e3
+                        );
+                    } else if !clock.drifting() && drifting.remove(pair) {
+                        info!(
+                            "matcher: camera {} and camera {} keep one time offset again",
+                            pair.0, pair.1
+                        );
+                    }
+                }
                 let seen: HashSet<TrackKey> = round.window.iter().map(|h| h.key).collect();
                 let outcome = Outcome {
                     matches: m,
                     seen,
                     evaluated: geometry.evaluated.clone(),
-                    ns: mono_ns() - t0,
+                    ns,
+                    drifting: drifting.len() as u64,
                 };
                 if result_tx.send(outcome).is_err() {
                     break;
@@ -147,6 +169,7 @@ fn run(cli: &Cli) -> Result<()> {
     let mut batches = 0u64;
     let mut bad = 0u64;
     let mut rounds = 0u64;
+    let mut drifting = 0u64;
     let mut published = 0u64;
     let mut ticks = 0u64;
     let _ = stats.save(&run_dir.stats_dir());
@@ -213,7 +236,9 @@ fn run(cli: &Cli) -> Result<()> {
                         seen,
                         evaluated,
                         ns,
+                        drifting: d,
                     }) => {
+                        drifting = d;
                         book.apply(
                             &matches,
                             &seen,
@@ -262,6 +287,7 @@ fn run(cli: &Cli) -> Result<()> {
             stats.set("rounds", rounds);
             stats.set("published", published);
             stats.set("relabels", book.relabels);
+            stats.set("drifting_clocks", drifting);
             let _ = stats.save(&run_dir.stats_dir());
             for h in [&proc_hist, &e2e, &assoc_hist] {
                 let _ = h.save(&run_dir.hist_dir(), "matcher");
@@ -277,6 +303,7 @@ fn run(cli: &Cli) -> Result<()> {
     stats.set("rounds", rounds);
     stats.set("published", published);
     stats.set("relabels", book.relabels);
+    stats.set("drifting_clocks", drifting);
     stats.save(&run_dir.stats_dir())?;
     for h in [&proc_hist, &e2e, &assoc_hist] {
         h.save(&run_dir.hist_dir(), "matcher")?;

@@ -13,9 +13,11 @@
 //!
 //! The pair geometry is learned during the first half of the flight only and then
 //! frozen; its Sampson error is measured on ground-truth correspondences of the
-//! second half (frames it did not fit on). A camera whose learned geometry does not
-//! explain its own correspondences (variable frame rate breaks the time alignment)
-//! is reported as inconsistent and left out of the association.
+//! second half (frames it did not fit on). A camera whose time offset drifts (a
+//! variable frame rate remapped to a nominal one: frames placed by a constant rate
+//! slip against the other cameras) is reported with the drift the matcher found
+//! and follows; one whose learned geometry does not explain its own
+//! correspondences is reported as inconsistent and left out of the association.
 
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::{Path, PathBuf};
@@ -183,6 +185,12 @@ pub struct PairReport {
     pub sampson_p90_px: Option<f64>,
     pub consistent: bool,
     pub estimated_offset_ms: Option<f64>,
+    /// Whether the matcher follows a drifting time offset for the pair, the
+    /// slope of the line through its learned offsets (ms per s of the run) and
+    /// the standard error of that slope.
+    pub clock_drifts: bool,
+    pub clock_drift_ms_per_s: Option<f64>,
+    pub clock_drift_sigma_ms_per_s: Option<f64>,
     /// Reference: a fundamental matrix fitted by RANSAC to the ground-truth
     /// (sync.txt) correspondences of the first half, on the same held-out frames.
     pub oracle_median_px: Option<f64>,
@@ -442,6 +450,7 @@ pub fn run(
     let mut pairs = Vec::new();
     for c in cams.iter().skip(1) {
         let f = sm.geometry.fundamental.get(&(ref_cam.id, c.id));
+        let clock = sm.geometry.clock.get(&(ref_cam.id, c.id));
         // Ground-truth correspondences, split into the learning half and the
         // held-out half.
         let (mut fit_a, mut fit_b, mut held) = (Vec::new(), Vec::new(), Vec::new());
@@ -491,6 +500,9 @@ pub fn run(
                 .offset_ns
                 .get(&(ref_cam.id, c.id))
                 .map(|o| *o as f64 / 1e6),
+            clock_drifts: clock.is_some_and(|c| c.drifting()),
+            clock_drift_ms_per_s: clock.map(|c| c.fitted_drift * 1e3),
+            clock_drift_sigma_ms_per_s: clock.map(|c| c.drift_sigma * 1e3),
             oracle_median_px: pick_of(&oracle, 0.5),
             oracle_p90_px: pick_of(&oracle, 0.9),
         });
@@ -521,12 +533,12 @@ pub fn print(r: &AlblReport) {
         r.mct_idf1, r.mct_idp, r.mct_idr, r.mct_idsw, r.mct_idf1_consistent
     );
     println!(
-        "pair    model               learned  held-out  Sampson median     p90  offset ms  consistent  GT-fitted median    p90"
+        "pair    model               learned  held-out  Sampson median     p90  offset ms  drift ms/s (±)  consistent  GT-fitted median    p90"
     );
     for p in &r.pairs {
         let f = |v: Option<f64>| v.map(|x| format!("{x:.2}")).unwrap_or_else(|| "-".into());
         println!(
-            "0-{:<4}  {:<18}  {:<7}  {:>8}  {:>14}  {:>6}  {:>9}  {:<10}  {:>16}  {:>6}",
+            "0-{:<4}  {:<18}  {:<7}  {:>8}  {:>14}  {:>6}  {:>9}  {:>14}  {:<10}  {:>16}  {:>6}",
             p.camera,
             p.model,
             p.geometry_learned,
@@ -534,6 +546,11 @@ pub fn print(r: &AlblReport) {
             f(p.sampson_median_px),
             f(p.sampson_p90_px),
             f(p.estimated_offset_ms),
+            match (p.clock_drift_ms_per_s, p.clock_drift_sigma_ms_per_s) {
+                (Some(d), Some(s)) =>
+                    format!("{d:.2} ({s:.2}){}", if p.clock_drifts { "*" } else { "" }),
+                _ => "-".into(),
+            },
             p.consistent,
             f(p.oracle_median_px),
             f(p.oracle_p90_px)

@@ -17,7 +17,8 @@
 //! - Static cameras keep their geometry ([`PairGeometry`]): a fundamental matrix
 //!   and time offset per camera pair, learned from the tracks themselves
 //!   ([`learn_geometry`], judged with [`explain`]), the offset chosen by a vote
-//!   over learnings, the model refitted from the accepted matches of the run.
+//!   over learnings or, when it drifts, following the drift ([`PairClock`]), the
+//!   model refitted from the accepted matches of the run.
 //! - [`IdBook`] turns the matches of every round into evidence per track pair,
 //!   joins tracks into objects by their strongest links and hands global ids on
 //!   one to one (ids follow objects across fragments; wrong early links are
@@ -331,17 +332,21 @@ pub struct PairGeometry {
     pub fundamental: HashMap<PairKey, Matrix3<f64>>,
     /// Inlier share of the last fit per other camera.
     pub inlier_share: HashMap<PairKey, f64>,
-    /// Estimated capture-time offset of each other camera against the reference,
-    /// ns (added to the other camera's times before pairing detections).
+    /// Capture-time offset of each other camera against the reference that the
+    /// last round used, ns (added to the other camera's times before pairing
+    /// detections).
     pub offset_ns: HashMap<PairKey, i64>,
     /// Track pairs the learned geometry explained when it was learned, and the
     /// median Sampson error of their correspondences.
     pub learned_pairs: HashMap<PairKey, usize>,
     pub learned_error: HashMap<PairKey, f64>,
-    /// Learned time offsets per other camera and the pairs each learning
-    /// explained at it (summed): static cameras keep one offset, so the offset
-    /// used is the one most learnings agree on.
-    pub offset_votes: HashMap<PairKey, BTreeMap<i64, usize>>,
+    /// The time offset of each pair as the learnings found it over the run
+    /// ([`PairClock`]): one offset most learnings agree on, or a drifting one.
+    pub clock: HashMap<PairKey, PairClock>,
+    /// When the current fundamental matrix of each pair was accepted (window end,
+    /// ns) and at which offset; a clock model that no longer agrees with it
+    /// replaces the matrix at the next learning.
+    pub learned_at: HashMap<PairKey, (u64, i64)>,
     /// Association rounds run.
     pub rounds: u64,
     /// Camera pairs the last round built a cost matrix for (pairs without
@@ -350,6 +355,148 @@ pub struct PairGeometry {
     /// Correspondences of accepted matches per other camera (at the learned time
     /// offset), the newest last.
     pub reservoir: HashMap<PairKey, Correspondences>,
+}
+
+/// Drift rates below this are not followed (100 ppm: 60 ms in ten minutes, two
+/// frames at 30 fps, which the search step and the sync tolerance absorb).
+const MIN_DRIFT: f64 = 1e-4;
+/// Learnings kept per camera pair for the clock model.
+const CLOCK_VOTES: usize = 512;
+
+/// The capture-time offset of a camera pair over a run.
+///
+/// Every learning of the pair's geometry votes for the offset that explained its
+/// window best. Cameras on one clock keep one offset, and the offset used is the
+/// one most votes agree on (weighted by the track pairs each explained). Cameras
+/// whose clocks run at different rates, or phones whose variable frame rate was
+/// remapped to a nominal one, see the offset drift: when a line through the votes
+/// (least squares, votes further than 2.5 robust deviations from it dropped) has a
+/// slope of at least 100 ppm and four standard errors, the offset follows that
+/// line instead, also past the last learning.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PairClock {
+    /// (window end ns, offset ns, track pairs explained), oldest first.
+    votes: VecDeque<(u64, i64, usize)>,
+    /// The offset, ns, at `t0_ns`.
+    pub offset_ns: i64,
+    pub t0_ns: u64,
+    /// Rate of the offset followed, ns per ns (0: one offset).
+    pub drift: f64,
+    /// Slope of the line through the votes and its standard error, ns per ns
+    /// (0 before a line could be fitted), whether followed or not.
+    pub fitted_drift: f64,
+    pub drift_sigma: f64,
+}
+
+impl PairClock {
+    /// Adds the offset a learning found and refits; `step_ns` is the resolution of
+    /// the offset search (offsets are reported on its grid).
+    pub fn vote(&mut self, t_ns: u64, offset_ns: i64, pairs: usize, step_ns: i64) {
+        self.votes.push_back((t_ns, offset_ns, pairs));
+        if self.votes.len() > CLOCK_VOTES {
+            self.votes.pop_front();
+        }
+        self.fit(step_ns);
+    }
+
+    /// Learnings voted so far.
+    pub fn votes(&self) -> usize {
+        self.votes.len()
+    }
+
+    /// Whether the offset follows a drift.
+    pub fn drifting(&self) -> bool {
+        self.drift != 0.0
+    }
+
+    /// The offset at `t_ns`, ns, on the grid of `step_ns`.
+    pub fn at(&self, t_ns: u64, step_ns: i64) -> i64 {
+        let raw = self.offset_ns as f64 + self.drift * (t_ns as f64 - self.t0_ns as f64);
+        let step = step_ns.max(1) as f64;
+        ((raw / step).round() * step) as i64
+    }
+
+    fn fit(&mut self, step_ns: i64) {
+        let mut tally: BTreeMap<i64, usize> = BTreeMap::new();
+        for &(_, o, n) in &self.votes {
+            *tally.entry(o).or_default() += n;
+        }
+        let modal = tally
+            .iter()
+            .max_by_key(|(o, n)| (**n, std::cmp::Reverse(o.abs())))
+            .map_or(0, |(o, _)| *o);
+        let t_last = self.votes.back().map_or(0, |v| v.0);
+        (self.offset_ns, self.t0_ns, self.drift) = (modal, t_last, 0.0);
+        (self.fitted_drift, self.drift_sigma) = (0.0, 0.0);
+        if let Some((offset, rate, sigma)) = self.line(step_ns, t_last) {
+            (self.fitted_drift, self.drift_sigma) = (rate, sigma);
+            if rate.abs() >= MIN_DRIFT && rate.abs() >= 4.0 * sigma {
+                (self.offset_ns, self.drift) = (offset, rate);
+            }
+        }
+    }
+
+    /// Trimmed least-squares line through the votes: (offset at `t_ref` ns, rate,
+    /// standard error of the rate); `None` with fewer than 12 votes kept or less
+    /// than a minute between the first and the last.
+    fn line(&self, step_ns: i64, t_ref: u64) -> Option<(i64, f64, f64)> {
+        // Seconds from t_ref and offsets in ms keep the sums well conditioned.
+        let pts: Vec<(f64, f64)> = self
+            .votes
+            .iter()
+            .map(|&(t, o, _)| ((t as f64 - t_ref as f64) / 1e9, o as f64 / 1e6))
+            .collect();
+        let floor_ms = step_ns.max(1) as f64 / 1e6;
+        let mut keep = vec![true; pts.len()];
+        let mut fit = None;
+        for _ in 0..5 {
+            let kept: Vec<(f64, f64)> = pts
+                .iter()
+                .zip(&keep)
+                .filter(|(_, k)| **k)
+                .map(|(p, _)| *p)
+                .collect();
+            let n = kept.len() as f64;
+            let (t_min, t_max) = kept
+                .iter()
+                .fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.0), b.max(p.0)));
+            if kept.len() < 12 || t_max - t_min < 60.0 {
+                return None;
+            }
+            let mt = kept.iter().map(|p| p.0).sum::<f64>() / n;
+            let mo = kept.iter().map(|p| p.1).sum::<f64>() / n;
+            let stt: f64 = kept.iter().map(|p| (p.0 - mt).powi(2)).sum();
+            let sto: f64 = kept.iter().map(|p| (p.0 - mt) * (p.1 - mo)).sum();
+            let slope = sto / stt;
+            let icpt = mo - slope * mt;
+            let resid = |p: &(f64, f64)| p.1 - (icpt + slope * p.0);
+            let sse: f64 = kept.iter().map(|p| resid(p).powi(2)).sum();
+            let sigma = (sse / (n - 2.0)).sqrt() / stt.sqrt();
+            fit = Some((icpt, slope, sigma));
+            let mad = 1.4826 * median(kept.iter().map(|p| resid(p).abs()).collect());
+            let gate = 2.5 * mad.max(floor_ms);
+            let next: Vec<bool> = pts.iter().map(|p| resid(p).abs() <= gate).collect();
+            if next == keep {
+                break;
+            }
+            keep = next;
+        }
+        // ms per s is ns per ns · 1e-3.
+        fit.map(|(icpt, slope, sigma)| ((icpt * 1e6) as i64, slope * 1e-3, sigma * 1e-3))
+    }
+}
+
+impl PairGeometry {
+    /// The time offset a round at `t_ns` uses for `pair` (added to the second
+    /// camera's times), ns: the offset its fundamental matrix was learned at, or,
+    /// when the pair's clock drifts, where the drift has taken it by `t_ns`.
+    pub fn offset_at(&self, pair: PairKey, t_ns: u64, step_ns: i64) -> i64 {
+        match (self.clock.get(&pair), self.learned_at.get(&pair)) {
+            (Some(c), _) if c.drifting() => c.at(t_ns, step_ns),
+            (_, Some(&(_, offset))) => offset,
+            _ => 0,
+        }
+    }
 }
 
 /// Corresponding centres in two images.
@@ -598,17 +745,19 @@ impl Explained {
 /// (median Sampson error below the threshold); wrong pairs do not agree on one
 /// geometry, true ones do. The winner is refitted on all the pairs it explains,
 /// then the capture-time offset of the pair of cameras is searched within
-/// ±`max_offset_frames` frames.
+/// ±`max_offset_frames` frames of `centre_ns` (the offset expected now), in
+/// half-frame steps.
 pub fn learn_geometry(
     refs: &[&TrackHistory],
     others: &[&TrackHistory],
     params: &MatcherParams,
     frame_ns: u64,
     max_offset_frames: i64,
+    centre_ns: i64,
     seed: u64,
 ) -> Option<(Matrix3<f64>, i64, Explained)> {
     let tol_ns = (params.sync_tolerance_ms * 1e6) as u64;
-    let cands = candidates(refs, others, params, 0);
+    let cands = candidates(refs, others, params, centre_ns);
     if cands.len() < 2 {
         return None;
     }
@@ -682,7 +831,7 @@ pub fn learn_geometry(
     };
     let mut best_shift: Option<(i64, f64)> = None;
     for half in -2 * max_offset_frames..=2 * max_offset_frames {
-        let shift = half * frame_ns as i64 / 2;
+        let shift = centre_ns + half * (frame_ns as i64 / 2);
         let (pa, pb) = points_at(shift);
         if pa.len() < params.min_points_geometry {
             continue;
@@ -748,6 +897,8 @@ pub fn associate(
         }
     }
     let newest = window.iter().map(|h| h.last_seen_ns).max().unwrap_or(0);
+    // Time offsets are searched and followed in half-frame steps.
+    let step = frame_ns as i64 / 2;
     let mut out = Vec::new();
     let mut lap = Assignment::default();
     const BIG: f64 = 1e6;
@@ -763,42 +914,50 @@ pub fn associate(
             && (!geometry.fundamental.contains_key(&cam) || geometry.rounds.is_multiple_of(8))
         {
             let need = 3.min(n.min(m)).max(2);
+            let drifting = geometry.clock.get(&cam).is_some_and(PairClock::drifting);
+            let expected = geometry.offset_at(cam, newest, step);
+            // Cameras on one clock are searched around zero offset; a drifting
+            // offset around where its line says it is now.
+            let centre = if drifting { expected } else { 0 };
             if let Some((f, shift, found)) = learn_geometry(
                 refs,
                 others,
                 params,
                 frame_ns,
                 params.max_offset_frames as i64,
+                centre,
                 seed_of(geometry.rounds),
             ) {
                 // The current geometry is judged on the same window.
-                let current = match (geometry.fundamental.get(&cam), geometry.offset_ns.get(&cam)) {
-                    (Some(f0), Some(&s0)) => Some(explain(refs, others, params, f0, s0)),
-                    _ => None,
-                };
-                let votes = geometry.offset_votes.entry(cam).or_default();
-                if found.pairs >= need {
-                    *votes.entry(shift).or_default() += found.pairs;
-                }
-                let modal = votes
-                    .iter()
-                    .max_by_key(|(s, n)| (**n, std::cmp::Reverse(s.abs())))
-                    .map(|(s, _)| *s);
-                let at_modal = modal == Some(shift);
-                let modal_moved = geometry
-                    .offset_ns
+                let current = geometry
+                    .fundamental
                     .get(&cam)
-                    .is_some_and(|o| Some(*o) != modal);
+                    .map(|f0| explain(refs, others, params, f0, expected));
+                let clock = geometry.clock.entry(cam).or_default();
+                if found.pairs >= need {
+                    clock.vote(newest, shift, found.pairs, step);
+                }
+                // A drifting offset is known to within one search step; one clock
+                // keeps exactly its modal offset.
+                let tol = if clock.drifting() { step } else { 0 };
+                let on_clock = (shift - clock.at(newest, step)).abs() <= tol;
+                // The current matrix was learned at an offset the clock no longer
+                // gives for its time: it is replaced by the next learning on the
+                // clock, and the correspondences gathered under it are dropped.
+                let moved = geometry
+                    .learned_at
+                    .get(&cam)
+                    .is_some_and(|&(t, o)| (clock.at(t, step) - o).abs() > tol);
                 if found.pairs >= need
-                    && at_modal
-                    && (modal_moved || current.is_none_or(|c| found.better_than(&c)))
+                    && on_clock
+                    && (moved || current.is_none_or(|c| found.better_than(&c)))
                 {
-                    if geometry.offset_ns.get(&cam).is_some_and(|o| *o != shift) {
+                    if moved {
                         geometry.reservoir.remove(&cam);
                     }
                     geometry.learned_error.insert(cam, found.median_px);
                     geometry.fundamental.insert(cam, f);
-                    geometry.offset_ns.insert(cam, shift);
+                    geometry.learned_at.insert(cam, (newest, shift));
                     geometry.learned_pairs.insert(cam, found.pairs);
                 }
             }
@@ -822,7 +981,8 @@ pub fn associate(
             continue;
         }
         geometry.evaluated.push(cam);
-        let shift = geometry.offset_ns.get(&cam).copied().unwrap_or(0);
+        let shift = geometry.offset_at(cam, newest, step);
+        geometry.offset_ns.insert(cam, shift);
         let mut pair_cost = vec![BIG; n * m];
         let mut pair_points: Vec<Option<Correspondences>> = vec![None; n * m];
         for (i, a) in live_refs.iter().enumerate() {
@@ -2004,5 +2164,115 @@ mod tests {
             );
         }
         assert!(book.gid(&key(1, 5)).is_some() && book.gid(&key(1, 6)).is_some());
+    }
+
+    /// Offsets voted every 4 s for 240 s: `offset_ms(t_s)` plus a deterministic
+    /// jitter of up to ±`jitter_ms` (the spread of real learnings).
+    fn voted_clock(offset_ms: impl Fn(f64) -> f64, jitter_ms: f64) -> PairClock {
+        let step = 16_666_666;
+        let mut clock = PairClock::default();
+        for k in 0..60u64 {
+            let t = 4.0 * k as f64;
+            let jitter = jitter_ms * (((k * 7919) % 11) as f64 / 5.0 - 1.0);
+            let raw = (offset_ms(t) + jitter) * 1e6;
+            let on_grid = (raw / step as f64).round() as i64 * step;
+            clock.vote((t * 1e9) as u64, on_grid, 2, step);
+        }
+        clock
+    }
+
+    #[test]
+    fn noisy_offsets_of_cameras_on_one_clock_keep_the_offset_most_learnings_agree_on() {
+        let clock = voted_clock(|_| 50.0, 60.0);
+        assert!(!clock.drifting(), "rate {}", clock.fitted_drift);
+        let modal = clock.at(0, 16_666_666);
+        assert_eq!(modal, clock.at(900_000_000_000, 16_666_666));
+        assert!((modal as f64 / 1e6 - 50.0).abs() < 17.0, "{modal}");
+    }
+
+    #[test]
+    fn a_drifting_offset_is_followed_past_the_last_learning() {
+        // 1.2 ms/s, as a phone whose variable frame rate was remapped to 30 fps.
+        let clock = voted_clock(|t| -100.0 + 1.2 * t, 60.0);
+        assert!(clock.drifting());
+        assert!((clock.drift * 1e3 - 1.2).abs() < 0.2, "{}", clock.drift);
+        // Two minutes after the last learning (236 s) the offset is still tracked.
+        let later = clock.at(356_000_000_000, 16_666_666) as f64 / 1e6;
+        assert!((later - (-100.0 + 1.2 * 356.0)).abs() < 40.0, "{later}");
+        // A few wild learnings do not bend it.
+        let mut wild = clock.clone();
+        for k in 0..4u64 {
+            wild.vote(240_000_000_000 + k, -200_000_000, 2, 16_666_666);
+        }
+        assert!((wild.drift - clock.drift).abs() < 0.2e-3);
+    }
+
+    #[test]
+    fn a_camera_whose_clock_drifts_keeps_its_geometry_and_its_matches() {
+        // Camera 1 stamps its frames 1.5 ms/s fast: 360 ms off after four
+        // minutes, beyond the ±200 ms the offset search covers around zero.
+        let rate = 1.5e-3;
+        let frame = 33_333_333u64;
+        // Per object: (time ns, x, y) in camera 0 and in camera 1.
+        type Seen = Vec<(u64, f64, f64)>;
+        let paths: Vec<(Seen, Seen)> = (0..3u64)
+            .map(|obj| {
+                let o = obj as f64;
+                (0..250 * 30u64)
+                    .map(|k| {
+                        let t = k as f64 / 30.0;
+                        let p = [
+                            40.0 * (0.3 * t + o).sin() + 10.0 * o,
+                            -20.0 - 15.0 * (0.5 * t + 2.0 * o).cos(),
+                            30.0 * (0.2 * t + 3.0 * o).sin(),
+                        ];
+                        let (a, b) = views(p);
+                        let tb = (t * (1.0 + rate) * 1e9) as u64;
+                        ((k * frame, a.0, a.1), (tb, b.0, b.1))
+                    })
+                    .unzip()
+            })
+            .collect();
+        let params = MatcherParams {
+            mode: Mode::F,
+            min_points_geometry: 60,
+            ..Default::default()
+        };
+        let mut geo = PairGeometry::default();
+        let (mut last, mut w) = (Vec::new(), Vec::new());
+        for end_s in 10..=250u64 {
+            let (from, to) = ((end_s - 10) * 1_000_000_000, end_s * 1_000_000_000);
+            w.clear();
+            for (obj, (a, b)) in paths.iter().enumerate() {
+                let cut = |v: &[(u64, f64, f64)]| -> Vec<(u64, f64, f64)> {
+                    v.iter()
+                        .copied()
+                        .filter(|p| p.0 >= from && p.0 <= to)
+                        .collect()
+                };
+                w.push(hist(0, 10 + obj as u64, &cut(a)));
+                w.push(hist(1, 20 + obj as u64, &cut(b)));
+            }
+            last = associate(&w, &params, &mut geo, frame);
+        }
+        let clock = &geo.clock[&(0, 1)];
+        assert!(clock.drifting(), "rate {}", clock.fitted_drift);
+        assert!((clock.drift + rate).abs() < 0.3e-3, "rate {}", clock.drift);
+        // The offset of the last round: camera 1's time at 250 s is 375 ms ahead.
+        let used = geo.offset_ns[&(0, 1)] as f64 / 1e6;
+        assert!((used + 375.0).abs() < 35.0, "offset {used} ms");
+        let mut pairs: Vec<(u64, u64)> = last
+            .iter()
+            .map(|p| (p.reference.local_id, p.other.local_id))
+            .collect();
+        pairs.sort();
+        assert_eq!(pairs, vec![(10, 20), (11, 21), (12, 22)]);
+        // The geometry explains the last window at that offset to a pixel.
+        let refs: Vec<&TrackHistory> = w.iter().filter(|h| h.key.camera == 0).collect();
+        let others: Vec<&TrackHistory> = w.iter().filter(|h| h.key.camera == 1).collect();
+        let f = geo.fundamental[&(0, 1)];
+        let e = explain(&refs, &others, &params, &f, geo.offset_ns[&(0, 1)]);
+        assert_eq!(e.pairs, 3);
+        assert!(e.median_px < 1.0, "{e:?}");
     }
 }
