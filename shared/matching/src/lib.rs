@@ -362,6 +362,8 @@ pub struct PairGeometry {
 const MIN_DRIFT: f64 = 1e-4;
 /// Learnings kept per camera pair for the clock model.
 const CLOCK_VOTES: usize = 512;
+/// Votes another offset needs, relative to the one in use, to replace it.
+const MODAL_SWITCH: f64 = 1.25;
 
 /// The capture-time offset of a camera pair over a run.
 ///
@@ -377,6 +379,9 @@ const CLOCK_VOTES: usize = 512;
 pub struct PairClock {
     /// (window end ns, offset ns, track pairs explained), oldest first.
     votes: VecDeque<(u64, i64, usize)>,
+    /// The offset most votes agreed on when last fitted (kept against close
+    /// contenders).
+    modal_ns: Option<i64>,
     /// The offset, ns, at `t0_ns`.
     pub offset_ns: i64,
     pub t0_ns: u64,
@@ -421,10 +426,18 @@ impl PairClock {
         for &(_, o, n) in &self.votes {
             *tally.entry(o).or_default() += n;
         }
-        let modal = tally
+        let best = tally
             .iter()
             .max_by_key(|(o, n)| (**n, std::cmp::Reverse(o.abs())))
-            .map_or(0, |(o, _)| *o);
+            .map_or((0, 0), |(o, n)| (*o, *n));
+        // The offset in use stays until another has a quarter more votes: two
+        // neighbouring offsets with about as many votes must not take turns (each
+        // change replaces the pair's geometry).
+        let modal = match self.modal_ns.and_then(|m| Some((m, *tally.get(&m)?))) {
+            Some((m, n)) if best.1 as f64 <= MODAL_SWITCH * n as f64 => m,
+            _ => best.0,
+        };
+        self.modal_ns = Some(modal);
         let t_last = self.votes.back().map_or(0, |v| v.0);
         (self.offset_ns, self.t0_ns, self.drift) = (modal, t_last, 0.0);
         (self.fitted_drift, self.drift_sigma) = (0.0, 0.0);
@@ -497,6 +510,59 @@ impl PairGeometry {
             _ => 0,
         }
     }
+}
+
+/// Side of the image cells over which [`thin_reservoir`] spreads what it keeps,
+/// px of the first image.
+const RESERVOIR_CELL_PX: f64 = 96.0;
+
+/// Cuts a pair's accepted correspondences (oldest first) down to `cap` while
+/// keeping the image covered: every cell of the first image keeps its newest
+/// correspondences up to one quota, the largest that fits `cap`. Dropping the
+/// oldest instead would leave only the part of the image the targets crossed
+/// last, and a refit on it explains that part and nothing else.
+pub fn thin_reservoir(res: &mut Correspondences, cap: usize) {
+    if res.0.len() <= cap {
+        return;
+    }
+    let cell = |p: &Point2<f64>| {
+        (
+            (p.x / RESERVOIR_CELL_PX).floor() as i64,
+            (p.y / RESERVOIR_CELL_PX).floor() as i64,
+        )
+    };
+    let mut count: HashMap<(i64, i64), usize> = HashMap::new();
+    for p in &res.0 {
+        *count.entry(cell(p)).or_default() += 1;
+    }
+    // The largest quota q with Σ min(count, q) ≤ cap.
+    let mut counts: Vec<usize> = count.values().copied().collect();
+    counts.sort_unstable();
+    let (mut quota, mut below) = (0usize, 0usize);
+    for (i, &c) in counts.iter().enumerate() {
+        let rest = counts.len() - i;
+        // Cells from i on all hold at least c: a quota q in [prev, c] uses
+        // below + rest·q.
+        let q = ((cap - below) / rest).min(c);
+        quota = q;
+        if q < c {
+            break;
+        }
+        below += c;
+    }
+    let mut kept: HashMap<(i64, i64), usize> = HashMap::new();
+    let mut keep = vec![false; res.0.len()];
+    for i in (0..res.0.len()).rev() {
+        let k = kept.entry(cell(&res.0[i])).or_default();
+        if *k < quota {
+            *k += 1;
+            keep[i] = true;
+        }
+    }
+    let mut i = 0;
+    res.0.retain(|_| (keep[i], i += 1).0);
+    let mut i = 0;
+    res.1.retain(|_| (keep[i], i += 1).0);
 }
 
 /// Corresponding centres in two images.
@@ -1052,10 +1118,10 @@ pub fn associate(
             let res = geometry.reservoir.entry(cam).or_default();
             res.0.extend(accepted_points.0);
             res.1.extend(accepted_points.1);
-            if res.0.len() > RESERVOIR {
-                let drop = res.0.len() - RESERVOIR;
-                res.0.drain(..drop);
-                res.1.drain(..drop);
+            // Thinned once it holds a quarter more than it keeps (the thinning
+            // counts every cell: not every round).
+            if res.0.len() > RESERVOIR + RESERVOIR / 4 {
+                thin_reservoir(res, RESERVOIR);
             }
             // Refitted every fourth round: the geometry of static cameras changes
             // slowly and a refit over the reservoir is the costly part of a round.
@@ -2274,5 +2340,52 @@ mod tests {
         let e = explain(&refs, &others, &params, &f, geo.offset_ns[&(0, 1)]);
         assert_eq!(e.pairs, 3);
         assert!(e.median_px < 1.0, "{e:?}");
+    }
+
+    #[test]
+    fn a_full_reservoir_keeps_the_part_of_the_image_crossed_long_ago() {
+        // 3000 correspondences on the left of the image, then 3000 on the right.
+        let mut res: Correspondences = (Vec::new(), Vec::new());
+        for i in 0..6000 {
+            let x = if i < 3000 { 100.0 } else { 1500.0 } + (i % 300) as f64;
+            let p = Point2::new(x, 200.0 + (i % 500) as f64);
+            res.0.push(p);
+            res.1.push(Point2::new(p.x + i as f64 * 1e-3, p.y));
+        }
+        thin_reservoir(&mut res, 3000);
+        assert!(res.0.len() <= 3000 && res.0.len() > 2500, "{}", res.0.len());
+        assert_eq!(res.0.len(), res.1.len());
+        let left = res.0.iter().filter(|p| p.x < 800.0).count();
+        assert!(
+            left > 1000 && res.0.len() - left > 1000,
+            "left {left} of {}",
+            res.0.len()
+        );
+        // Within a part of the image the newest are kept, in their order.
+        let ages: Vec<f64> = res.1.iter().zip(&res.0).map(|(b, a)| b.x - a.x).collect();
+        assert!(ages.windows(2).all(|w| w[0] < w[1]));
+        let old: Vec<f64> = ages.iter().copied().filter(|&a| a < 3.0).collect();
+        assert!(old.iter().sum::<f64>() / old.len() as f64 > 1.5);
+    }
+
+    #[test]
+    fn two_neighbouring_offsets_with_about_as_many_votes_do_not_take_turns() {
+        // Votes a second apart (too short a run for a drift to be fitted).
+        let step = 16_666_666;
+        let mut clock = PairClock::default();
+        for k in 0..10u64 {
+            clock.vote(k * 1_000_000_000, 0, 2, step);
+        }
+        // One vote more for the neighbouring offset is not enough to move.
+        for k in 10..21u64 {
+            clock.vote(k * 1_000_000_000, step, 2, step);
+            assert_eq!(clock.at(k * 1_000_000_000, step), 0, "vote {k}");
+        }
+        // A quarter more is.
+        for k in 21..24u64 {
+            clock.vote(k * 1_000_000_000, step, 2, step);
+        }
+        assert!(!clock.drifting());
+        assert_eq!(clock.at(24_000_000_000, step), step);
     }
 }
