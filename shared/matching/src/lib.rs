@@ -365,6 +365,13 @@ const CLOCK_VOTES: usize = 512;
 /// Votes another offset needs, relative to the one in use, to replace it.
 const MODAL_SWITCH: f64 = 1.25;
 
+/// Resolution of the time offsets searched and followed: half a frame, ns. One
+/// grid for learning and for the clock, so an offset learned equals one the clock
+/// gives.
+fn offset_step_ns(frame_ns: u64) -> i64 {
+    frame_ns as i64 / 2
+}
+
 /// The capture-time offset of a camera pair over a run.
 ///
 /// Every learning of the pair's geometry votes for the offset that explained its
@@ -402,11 +409,6 @@ impl PairClock {
             self.votes.pop_front();
         }
         self.fit(step_ns);
-    }
-
-    /// Learnings voted so far.
-    pub fn votes(&self) -> usize {
-        self.votes.len()
     }
 
     /// Whether the offset follows a drift.
@@ -897,7 +899,7 @@ pub fn learn_geometry(
     };
     let mut best_shift: Option<(i64, f64)> = None;
     for half in -2 * max_offset_frames..=2 * max_offset_frames {
-        let shift = centre_ns + half * (frame_ns as i64 / 2);
+        let shift = centre_ns + half * offset_step_ns(frame_ns);
         let (pa, pb) = points_at(shift);
         if pa.len() < params.min_points_geometry {
             continue;
@@ -963,8 +965,7 @@ pub fn associate(
         }
     }
     let newest = window.iter().map(|h| h.last_seen_ns).max().unwrap_or(0);
-    // Time offsets are searched and followed in half-frame steps.
-    let step = frame_ns as i64 / 2;
+    let step = offset_step_ns(frame_ns);
     let mut out = Vec::new();
     let mut lap = Assignment::default();
     const BIG: f64 = 1e6;
@@ -1989,6 +1990,11 @@ mod tests {
 
     fn play_reappearing_scene(book: &mut IdBook, t: &HashMap<TrackKey, TrackHistory>) {
         see_object_until_3_s(book, t);
+        rounds_after_the_loss(book, t);
+    }
+
+    /// Rounds without matches every 0.5 s from 3.5 s to 7 s.
+    fn rounds_after_the_loss(book: &mut IdBook, t: &HashMap<TrackKey, TrackHistory>) {
         for k in 0..8 {
             round(book, &[], t, 3.5 + k as f64 * 0.5);
         }
@@ -2035,9 +2041,7 @@ mod tests {
         let mut book = reid_book();
         see_object_until_3_s(&mut book, &t);
         let own = book.gid(&key(0, 2)).unwrap();
-        for k in 0..8 {
-            round(&mut book, &[], &t, 3.5 + k as f64 * 0.5);
-        }
+        rounds_after_the_loss(&mut book, &t);
         assert_ne!(own, book.gid(&key(0, 1)).unwrap());
         assert_eq!(book.gid(&key(0, 2)), Some(own), "it keeps its own id");
         assert_eq!(book.reidentified, 0);
