@@ -364,6 +364,8 @@ const MIN_DRIFT: f64 = 1e-4;
 const CLOCK_VOTES: usize = 512;
 /// Votes another offset needs, relative to the one in use, to replace it.
 const MODAL_SWITCH: f64 = 1.25;
+/// Learnings an offset needs before [`MODAL_SWITCH`] holds it.
+const MODAL_SETTLED: usize = 3;
 
 /// Resolution of the time offsets searched and followed: half a frame, ns. One
 /// grid for learning and for the clock, so an offset learned equals one the clock
@@ -432,11 +434,21 @@ impl PairClock {
             .iter()
             .max_by_key(|(o, n)| (**n, std::cmp::Reverse(o.abs())))
             .map_or((0, 0), |(o, n)| (*o, *n));
-        // The offset in use stays until another has a quarter more votes: two
-        // neighbouring offsets with about as many votes must not take turns (each
-        // change replaces the pair's geometry).
+        // The offset in use, once settled, stays until a neighbouring one has a
+        // quarter more votes: two neighbours with about as many votes explain the
+        // cameras about as well and must not take turns (each change replaces the
+        // pair's geometry). An offset further away with more votes, or one that
+        // outvotes an offset only one or two learnings found (the first seconds
+        // of a run), is a correction and is taken at once.
+        let learnings = |m: i64| self.votes.iter().filter(|v| v.1 == m).count();
         let modal = match self.modal_ns.and_then(|m| Some((m, *tally.get(&m)?))) {
-            Some((m, n)) if best.1 as f64 <= MODAL_SWITCH * n as f64 => m,
+            Some((m, n))
+                if (best.0 - m).abs() <= step_ns.max(1)
+                    && learnings(m) >= MODAL_SETTLED
+                    && best.1 as f64 <= MODAL_SWITCH * n as f64 =>
+            {
+                m
+            }
             _ => best.0,
         };
         self.modal_ns = Some(modal);
@@ -2391,5 +2403,24 @@ mod tests {
         }
         assert!(!clock.drifting());
         assert_eq!(clock.at(24_000_000_000, step), step);
+    }
+
+    #[test]
+    fn an_offset_outvoted_by_the_second_learning_of_a_run_is_corrected_at_once() {
+        let step = 16_666_666;
+        // The first learning, on few tracks, finds a neighbour of the true offset.
+        let mut clock = PairClock::default();
+        clock.vote(1_000_000_000, 3 * step, 4, step);
+        clock.vote(2_000_000_000, 4 * step, 5, step);
+        assert_eq!(clock.at(2_000_000_000, step), 4 * step);
+        // Far from the offset in use, more votes win even once it is settled.
+        let mut clock = PairClock::default();
+        for k in 0..5u64 {
+            clock.vote(k * 1_000_000_000, 0, 2, step);
+        }
+        for k in 5..11u64 {
+            clock.vote(k * 1_000_000_000, 3 * step, 2, step);
+        }
+        assert_eq!(clock.at(11_000_000_000, step), 3 * step);
     }
 }
