@@ -192,6 +192,9 @@ pub struct TrackerStage {
     /// neighbour difference above this many grey levels are clutter: they keep
     /// tracks going but do not confirm new ones. 0 turns it off.
     pub clutter_texture: f32,
+    /// Detections whose difference pixels fill less than this share of their box
+    /// (scattered cloud or ground edges) are clutter too. 0 turns it off.
+    pub clutter_min_fill: f32,
 }
 
 impl Default for TrackerStage {
@@ -204,6 +207,7 @@ impl Default for TrackerStage {
             max_shift_px: 48,
             boxes: BoxConvention::default(),
             clutter_texture: 0.0,
+            clutter_min_fill: 0.0,
         }
     }
 }
@@ -486,6 +490,7 @@ impl PipelineConfig {
             rescue_search: s.rescue_search,
             boxes: s.boxes,
             clutter_texture: s.clutter_texture,
+            clutter_min_fill: s.clutter_min_fill,
         }
     }
 
@@ -576,6 +581,10 @@ impl PipelineConfig {
                 "tracker_stage.clutter_texture",
                 "must be a number >= 0",
             ));
+        }
+        let mf = self.tracker_stage.clutter_min_fill;
+        if !(mf.is_finite() && (0.0..=1.0).contains(&mf)) {
+            return Err(bad("tracker_stage.clutter_min_fill", "must be 0..=1"));
         }
         let m = &self.matcher;
         for (key, v) in [
@@ -876,6 +885,10 @@ mod tests {
             (
                 "[tracker_stage]\nclutter_texture = -1\n",
                 "tracker_stage.clutter_texture",
+            ),
+            (
+                "[tracker_stage]\nclutter_min_fill = 1.5\n",
+                "tracker_stage.clutter_min_fill",
             ),
             (
                 "[tracker_stage.boxes]\nscale = 0\n",

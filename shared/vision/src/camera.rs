@@ -64,6 +64,10 @@ pub struct CameraParams {
     /// exceeds this is clutter: it can keep a track going but not confirm a new
     /// one (0: off, every detection counts).
     pub clutter_texture: f32,
+    /// A detection whose difference pixels fill less than this share of its box
+    /// is clutter too: the scattered edges of a cloud or of textured ground that
+    /// a pan or compression noise moves, not a compact object (0: off).
+    pub clutter_min_fill: f32,
 }
 
 /// Width of the background ring of [`surround_texture`], px.
@@ -185,18 +189,20 @@ impl CameraTracker {
             self.tracker
                 .shift_all(self.shift.0 as f64, self.shift.1 as f64);
         }
-        let clutter_texture = self.params.clutter_texture;
+        let (clutter_texture, min_fill) =
+            (self.params.clutter_texture, self.params.clutter_min_fill);
         for d in &self.dets {
             let b = d.tight;
-            let area = (b.width() * b.height()).max(1) as f32;
+            let fill = d.fill();
             self.meas.push(Measurement {
                 x: b.x0 as f32,
                 y: b.y0 as f32,
                 w: b.width() as f32,
                 h: b.height() as f32,
-                score: (d.pixels as f32 / area).min(1.0),
-                clutter: clutter_texture > 0.0
-                    && surround_texture(curr, &b, SURROUND_PX) > clutter_texture,
+                score: fill,
+                clutter: fill < min_fill
+                    || (clutter_texture > 0.0
+                        && surround_texture(curr, &b, SURROUND_PX) > clutter_texture),
             });
         }
         let rescue = self.params.rescue_search;
@@ -231,6 +237,60 @@ impl CameraTracker {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// 30 frames of 160x120 sky (grey 100) with `draw` painting frame `f` dark.
+    fn run_frames(params: CameraParams, draw: impl Fn(&mut [u8], u64)) -> CameraTracker {
+        let (w, h) = (160, 120);
+        let mut cam = CameraTracker::new(params, 1);
+        let mut prev: Option<Vec<u8>> = None;
+        for f in 0..30u64 {
+            let mut img = vec![100u8; w * h];
+            draw(&mut img, f);
+            let curr = GrayRef::new(&img, w, h, w);
+            cam.step(prev.as_deref().map(|p| GrayRef::new(p, w, h, w)), curr, f)
+                .unwrap();
+            prev = Some(img);
+        }
+        cam
+    }
+
+    fn specks(img: &mut [u8], f: u64) {
+        for j in 0..7 {
+            for i in 0..7 {
+                img[(30 + 6 * j) * 160 + 40 + 2 * f as usize + 6 * i] = 20;
+            }
+        }
+    }
+
+    #[test]
+    fn scattered_difference_pixels_never_confirm_a_track_under_clutter_min_fill() {
+        let mut params = CameraParams {
+            clutter_min_fill: 0.1,
+            ..Default::default()
+        };
+        params.detector.thresh_min = 20;
+        params.detector.dilate_iterations = 4;
+        params.tracker.confirm_hits = 5;
+        // Isolated dots 6 px apart over a 36-px square, drifting 2 px a frame (the
+        // specks of a cloud edge): they fill about 5 % of their box.
+        let speckle = run_frames(params, specks);
+        assert!(speckle.detections().iter().all(|d| d.fill() < 0.1));
+        assert!(!speckle.detections().is_empty());
+        assert!(speckle.tracker().tracks().iter().all(|t| t.id == 0));
+        // A compact 6-px object on the same path is confirmed.
+        let compact = run_frames(params, |img, f| {
+            for y in 50..56 {
+                for x in 40 + 2 * f as usize..46 + 2 * f as usize {
+                    img[y * 160 + x] = 20;
+                }
+            }
+        });
+        assert!(compact.tracker().tracks().iter().any(|t| t.id != 0));
+        // Without the condition the specks confirm a track too.
+        params.clutter_min_fill = 0.0;
+        let speckle = run_frames(params, specks);
+        assert!(speckle.tracker().tracks().iter().any(|t| t.id != 0));
+    }
 
     #[test]
     fn a_box_convention_grows_the_box_about_its_centre() {

@@ -91,6 +91,15 @@ pub struct Detection {
     pub cy: f32,
 }
 
+impl Detection {
+    /// Share of the tight box covered by difference pixels, 0..=1: near 1 for a
+    /// compact object, low for the scattered edges of a cloud or of ground texture.
+    pub fn fill(&self) -> f32 {
+        let area = (self.tight.width() * self.tight.height()).max(1) as f32;
+        (self.pixels as f32 / area).min(1.0)
+    }
+}
+
 /// Errors of the detector's input checks.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum DetectError {
