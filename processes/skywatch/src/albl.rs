@@ -27,7 +27,7 @@ use nalgebra::{Matrix3, Point2};
 use serde::Serialize;
 use skywatch_contract::{TrackLifecycle, TrackState};
 use skywatch_eval::{mot_metrics, pack_frame, MotRow};
-use skywatch_geometry::sampson_error;
+use skywatch_geometry::{sampson_error, transfer_error};
 use skywatch_matching::{MatcherParams, Mode, SyncMatcher, TrackKey};
 use skywatch_runtime::PipelineConfig;
 use skywatch_vision::{Measurement, Phase, Tracker};
@@ -195,6 +195,10 @@ pub struct PairReport {
     /// (sync.txt) correspondences of the first half, on the same held-out frames.
     pub oracle_median_px: Option<f64>,
     pub oracle_p90_px: Option<f64>,
+    /// A homography fitted by RANSAC to the same correspondences: median and p90
+    /// transfer error on the held-out frames, px.
+    pub oracle_h_median_px: Option<f64>,
+    pub oracle_h_p90_px: Option<f64>,
 }
 
 #[derive(Debug, Serialize)]
@@ -219,6 +223,7 @@ pub fn run(
     copies: usize,
     shift_s: f64,
     config: Option<&Path>,
+    mode: Mode,
     quiet: bool,
 ) -> Result<AlblReport> {
     if copies == 0 || copies > 20 {
@@ -233,7 +238,7 @@ pub fn run(
     // Time (s, camera-0 time line) of frame j of a camera.
     let time_of = |c: &Camera, j: i64| (j as f64 - c.beta) / c.alpha / fps0;
     let mut params: MatcherParams = cfg.matcher;
-    params.mode = Mode::F;
+    params.mode = mode;
     params.reference_camera = cams[0].id;
     params.learn_geometry = true;
     let frame_ns = (1e9 / 30.0) as u64;
@@ -356,8 +361,9 @@ pub fn run(
                 frozen = true;
                 sm.params.learn_geometry = false;
                 // Cameras whose learned geometry does not explain its own
-                // correspondences are left out from here on.
-                for c in cams.iter().skip(1) {
+                // correspondences are left out from here on (the h mode learns
+                // nothing).
+                for c in cams.iter().skip(1).filter(|_| mode == Mode::F) {
                     let err = sm.geometry.learned_error.get(&(cams[0].id, c.id)).copied();
                     if err.is_none_or(|e| e > 3.0 * sm.params.f_threshold_px) {
                         excluded.insert(c.id);
@@ -471,19 +477,23 @@ pub fn run(
                 }
             }
         }
-        let mut errs: Vec<f64> = match f {
-            Some(f) => held.iter().map(|(a, b)| sampson_error(f, a, b)).collect(),
-            None => Vec::new(),
-        };
-        errs.sort_by(|a, b| a.total_cmp(b));
-        let mut oracle: Vec<f64> = skywatch_geometry::fit_fundamental(&fit_a, &fit_b, 2.0, 1000, 3)
-            .map(|fit| {
-                held.iter()
-                    .map(|(a, b)| sampson_error(&fit.model, a, b))
-                    .collect()
-            })
-            .unwrap_or_default();
-        oracle.sort_by(|a, b| a.total_cmp(b));
+        // Errors of a model on the held-out correspondences, sorted.
+        let held_out =
+            |model: Option<&Matrix3<f64>>,
+             err: fn(&Matrix3<f64>, &Point2<f64>, &Point2<f64>) -> f64| {
+                let mut v: Vec<f64> = model.map_or_else(Vec::new, |m| {
+                    held.iter().map(|(a, b)| err(m, a, b)).collect()
+                });
+                v.sort_by(|a, b| a.total_cmp(b));
+                v
+            };
+        let errs = held_out(f, sampson_error);
+        let fitted_f = skywatch_geometry::fit_fundamental(&fit_a, &fit_b, 2.0, 1000, 3).ok();
+        let oracle = held_out(fitted_f.as_ref().map(|fit| &fit.model), sampson_error);
+        // The same for a homography: targets flying in 3D lie on no plane, so
+        // its transfer error shows how little a homography explains.
+        let fitted_h = skywatch_geometry::fit_homography(&fit_a, &fit_b, 4.0, 1000, 3).ok();
+        let oracle_h = held_out(fitted_h.as_ref().map(|fit| &fit.model), transfer_error);
         let pick_of =
             |v: &[f64], q: f64| (!v.is_empty()).then(|| v[((v.len() - 1) as f64 * q) as usize]);
         let pick = |q: f64| pick_of(&errs, q);
@@ -505,13 +515,18 @@ pub fn run(
             clock_drift_sigma_ms_per_s: clock.map(|c| c.drift_sigma * 1e3),
             oracle_median_px: pick_of(&oracle, 0.5),
             oracle_p90_px: pick_of(&oracle, 0.9),
+            oracle_h_median_px: pick_of(&oracle_h, 0.5),
+            oracle_h_p90_px: pick_of(&oracle_h, 0.9),
         });
     }
     Ok(AlblReport {
         data: data.display().to_string(),
         copies,
         shift_s,
-        mode: "f (learned)".into(),
+        mode: match mode {
+            Mode::H => "h (per track pair)".into(),
+            _ => "f (learned)".into(),
+        },
         mct_idf1: m.idf1,
         mct_idp: m.idp,
         mct_idr: m.idr,
@@ -533,12 +548,12 @@ pub fn print(r: &AlblReport) {
         r.mct_idf1, r.mct_idp, r.mct_idr, r.mct_idsw, r.mct_idf1_consistent
     );
     println!(
-        "pair    model               learned  held-out  Sampson median     p90  offset ms  drift ms/s (±)  consistent  GT-fitted median    p90"
+        "pair    model               learned  held-out  Sampson median     p90  offset ms  drift ms/s (±)  consistent  GT-fitted median    p90  GT-fitted H median     p90"
     );
     for p in &r.pairs {
         let f = |v: Option<f64>| v.map(|x| format!("{x:.2}")).unwrap_or_else(|| "-".into());
         println!(
-            "0-{:<4}  {:<18}  {:<7}  {:>8}  {:>14}  {:>6}  {:>9}  {:>14}  {:<10}  {:>16}  {:>6}",
+            "0-{:<4}  {:<18}  {:<7}  {:>8}  {:>14}  {:>6}  {:>9}  {:>14}  {:<10}  {:>16}  {:>6}  {:>18}  {:>6}",
             p.camera,
             p.model,
             p.geometry_learned,
@@ -553,7 +568,9 @@ pub fn print(r: &AlblReport) {
             },
             p.consistent,
             f(p.oracle_median_px),
-            f(p.oracle_p90_px)
+            f(p.oracle_p90_px),
+            f(p.oracle_h_median_px),
+            f(p.oracle_h_p90_px)
         );
     }
     let sct: Vec<String> = r

@@ -85,6 +85,10 @@ pub enum EvalCmd {
         /// Pipeline configuration for tracker and matcher settings.
         #[arg(long)]
         config: Option<PathBuf>,
+        /// Association geometry: f (fundamental matrix learned over the run) or h
+        /// (homography fitted per track pair). The labels carry no appearance.
+        #[arg(long, default_value = "f", value_parser = ["f", "h"])]
+        mode: String,
         #[arg(long)]
         json: bool,
     },
@@ -312,9 +316,15 @@ pub fn eval(cmd: EvalCmd) -> Result<i32> {
             copies,
             shift_s,
             config,
+            mode,
             json,
         } => {
-            let r = crate::albl::run(&data, copies, shift_s, config.as_deref(), json)?;
+            let mode = if mode == "h" {
+                skywatch_matching::Mode::H
+            } else {
+                skywatch_matching::Mode::F
+            };
+            let r = crate::albl::run(&data, copies, shift_s, config.as_deref(), mode, json)?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&r)?);
             } else {
