@@ -363,10 +363,12 @@ pub fn run(
                 // Cameras whose learned geometry does not explain its own
                 // correspondences are left out from here on (the h mode learns
                 // nothing).
-                for c in cams.iter().skip(1).filter(|_| mode == Mode::F) {
-                    let err = sm.geometry.learned_error.get(&(cams[0].id, c.id)).copied();
-                    if err.is_none_or(|e| e > 3.0 * sm.params.f_threshold_px) {
-                        excluded.insert(c.id);
+                if mode == Mode::F {
+                    for c in cams.iter().skip(1) {
+                        let err = sm.geometry.learned_error.get(&(cams[0].id, c.id)).copied();
+                        if err.is_none_or(|e| e > 3.0 * sm.params.f_threshold_px) {
+                            excluded.insert(c.id);
+                        }
                     }
                 }
                 sm.store.tracks.retain(|k, _| !excluded.contains(&k.camera));

@@ -319,11 +319,11 @@ pub fn eval(cmd: EvalCmd) -> Result<i32> {
             mode,
             json,
         } => {
-            let mode = if mode == "h" {
-                skywatch_matching::Mode::H
-            } else {
-                skywatch_matching::Mode::F
-            };
+            // One of the names `--modes` of `eval matcher` takes (clap allows f, h).
+            let mode = skywatch_matching::Mode::ALL
+                .into_iter()
+                .find(|m| m.name() == mode)
+                .with_context(|| format!("--mode: '{mode}' is not f or h"))?;
             let r = crate::albl::run(&data, copies, shift_s, config.as_deref(), mode, json)?;
             if json {
                 println!("{}", serde_json::to_string_pretty(&r)?);
