@@ -93,7 +93,9 @@ pub struct Detection {
 
 impl Detection {
     /// Share of the tight box covered by difference pixels, 0..=1: near 1 for a
-    /// compact object, low for the scattered edges of a cloud or of ground texture.
+    /// compact object, low for the scattered edges of a cloud or of ground texture,
+    /// and low too for a large object moving slowly, whose difference is only its
+    /// outline. With `refine_boxes` the box is the refined one (the object now).
     pub fn fill(&self) -> f32 {
         let area = (self.tight.width() * self.tight.height()).max(1) as f32;
         (self.pixels as f32 / area).min(1.0)
