@@ -1,7 +1,7 @@
 //! Criterion benchmarks of the hot kernels: the detection chain and its steps at
 //! 720p and 1080p for D_I = 15, 30, 40; JV for n = 10, 50, 200, 1000; the Kalman
-//! step; homography and fundamental-matrix RANSAC; rendering of one synthetic
-//! frame. The iceoryx2 frame hop is in `benches/benches/frame_hop.rs`.
+//! step; the single-frame sky search at 640x512 and 720p; homography and
+//! fundamental-matrix RANSAC; rendering of one synthetic frame. The iceoryx2 frame hop is in `benches/benches/frame_hop.rs`.
 //!
 //! `cargo bench -p skywatch-benches`
 
@@ -10,7 +10,7 @@ use skywatch_benches::frame_pair;
 use skywatch_sim::{CameraRenderer, Scene, SceneConfig};
 use skywatch_vision::jv::Assignment;
 use skywatch_vision::kalman::Kalman;
-use skywatch_vision::{Detector, DetectorParams, GrayRef};
+use skywatch_vision::{Detector, DetectorParams, GrayRef, SkySearch, SkySearchParams};
 
 fn detection(c: &mut Criterion) {
     let mut g = c.benchmark_group("detect");
@@ -58,6 +58,18 @@ fn detection(c: &mut Criterion) {
             );
             det.measure_steps = false;
         }
+    }
+    g.finish();
+}
+
+fn sky_search(c: &mut Criterion) {
+    let mut g = c.benchmark_group("sky_search");
+    for (w, h) in [(640usize, 512usize), (1280, 720)] {
+        let (_, b) = frame_pair(w as u32, h as u32);
+        let mut sky = SkySearch::new(SkySearchParams::default());
+        g.bench_function(format!("{w}x{h}"), |bch| {
+            bch.iter(|| black_box(sky.candidates(GrayRef::new(&b, w, h, w)).unwrap().len()))
+        });
     }
     g.finish();
 }
@@ -151,5 +163,5 @@ fn ransac(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, detection, assignment, kalman, render, ransac);
+criterion_group!(benches, detection, sky_search, assignment, kalman, render, ransac);
 criterion_main!(benches);

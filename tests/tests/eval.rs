@@ -180,9 +180,9 @@ fn write_panning_video(dir: &std::path::Path, frames: usize) {
 fn halmstad_json(
     data: &std::path::Path,
     config: &std::path::Path,
-    in_process: bool,
+    runs: &std::path::Path,
+    extra: &[&str],
 ) -> serde_json::Value {
-    let runs = data.join("runs");
     let mut args = vec![
         "eval",
         "halmstad",
@@ -194,10 +194,26 @@ fn halmstad_json(
         runs.to_str().unwrap(),
         "--json",
     ];
-    if in_process {
-        args.push("--in-process");
-    }
+    args.extend_from_slice(extra);
     launcher_json(&args)
+}
+
+/// Two pooled `eval halmstad` results agree on every figure of the tracks.
+fn assert_same_tracks(piped: &serde_json::Value, in_process: &serde_json::Value) {
+    for key in [
+        "idf1",
+        "mota",
+        "fp",
+        "fn_",
+        "idsw",
+        "num_hyp",
+        "false_tracks",
+    ] {
+        assert_eq!(
+            piped[key], in_process[key],
+            "{key}: {piped} vs {in_process}"
+        );
+    }
 }
 
 #[test]
@@ -220,7 +236,7 @@ fn a_panning_camera_is_compensated_so_the_targets_are_tracked_and_the_field_and_
     };
     std::fs::create_dir_all(dir.join("mc")).unwrap();
     std::fs::create_dir_all(dir.join("plain")).unwrap();
-    let with = halmstad_json(&dir, &config(true), true);
+    let with = halmstad_json(&dir, &config(true), &dir.join("runs"), &["--in-process"]);
     let all = &with["pooled"]["all"];
     let idf1 = all["idf1"].as_f64().unwrap();
     assert!(idf1 >= 0.8, "IDF1 {idf1} with motion compensation: {all}");
@@ -230,24 +246,11 @@ fn a_panning_camera_is_compensated_so_the_targets_are_tracked_and_the_field_and_
 
     // The same video through the real capture and tracker processes gives the
     // same figures as the in-process replay.
-    let piped = halmstad_json(&dir, &config(true), false);
-    for key in [
-        "idf1",
-        "mota",
-        "fp",
-        "fn_",
-        "idsw",
-        "num_hyp",
-        "false_tracks",
-    ] {
-        assert_eq!(
-            piped["pooled"]["all"][key], all[key],
-            "{key}: {piped} vs {with}"
-        );
-    }
+    let piped = halmstad_json(&dir, &config(true), &dir.join("runs"), &[]);
+    assert_same_tracks(&piped["pooled"]["all"], all);
 
     // Without compensation the panning field and mast fire the detector.
-    let without = halmstad_json(&dir, &config(false), true);
+    let without = halmstad_json(&dir, &config(false), &dir.join("runs"), &["--in-process"]);
     let plain = &without["pooled"]["all"];
     eprintln!(
         "panning scene: IDF1 {idf1:.3} with compensation ({} false tracks), {:.3} without ({} false tracks)",
@@ -257,5 +260,65 @@ fn a_panning_camera_is_compensated_so_the_targets_are_tracked_and_the_field_and_
         plain["idf1"].as_f64().unwrap() < idf1,
         "IDF1 without compensation {plain} vs with {all}"
     );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The Halmstad folder beside the project (`../shared/data/halmstad`).
+fn halmstad_data() -> std::path::PathBuf {
+    let dir = repo_root().join("../shared/data/halmstad");
+    assert!(
+        dir.join("videos/V_AIRPLANE_042.mp4").is_file(),
+        "{} holds no V_AIRPLANE_042.mp4: the real-footage tests need the shared data beside the project",
+        dir.display()
+    );
+    dir
+}
+
+#[test]
+fn an_airplane_the_camera_holds_still_is_found_only_by_the_sky_search_with_the_classifier_check() {
+    if !have_ffmpeg() {
+        panic!("ffmpeg is missing: ./launch/skywatch setup installs it");
+    }
+    let _g = serial();
+    let data = halmstad_data();
+    let dir = temp_dir("sky-search");
+    // V_AIRPLANE_042: a distant airplane the pan/tilt camera keeps in the middle
+    // of a plain sky from the first frame on; it leaves almost no frame difference.
+    let tuned = std::fs::read_to_string(repo_root().join("launch/configs/halmstad.toml")).unwrap();
+    assert!(
+        tuned.contains("every_frames = 15"),
+        "the Halmstad configuration searches the sky"
+    );
+    for sub in ["with", "without"] {
+        std::fs::create_dir_all(dir.join(sub)).unwrap();
+    }
+    let with = write_config(&dir.join("with"), &tuned);
+    let without = write_config(
+        &dir.join("without"),
+        &tuned.replace("every_frames = 15", "every_frames = 0"),
+    );
+    let runs = dir.join("runs");
+    let run = |config: &std::path::Path, in_process: bool| {
+        let mut extra = vec!["--filter", "V_AIRPLANE_042"];
+        if in_process {
+            extra.push("--in-process");
+        }
+        halmstad_json(&data, config, &runs, &extra)["pooled"]["all"].clone()
+    };
+    let found = run(&with, true);
+    assert_eq!(found["videos"].as_u64(), Some(1), "{found}");
+    assert_eq!(found["detected_tracks"].as_u64(), Some(1), "{found}");
+    assert_eq!(found["false_tracks"].as_u64(), Some(0), "{found}");
+    let idf1 = found["idf1"].as_f64().unwrap();
+    assert!(idf1 >= 0.3, "IDF1 {idf1} with the sky search: {found}");
+    // The tracker process loads the same check and gives the same tracks.
+    let piped = run(&with, false);
+    assert_same_tracks(&piped, &found);
+    let lost = run(&without, true);
+    eprintln!(
+        "V_AIRPLANE_042: IDF1 {idf1:.3} with the sky search, {:.3} without",
+        lost["idf1"].as_f64().unwrap_or(f64::NAN)
+    );
+    assert_eq!(lost["detected_tracks"].as_u64(), Some(0), "{lost}");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -321,6 +321,7 @@ pub fn run(
                 h: BOX as f32,
                 score: 1.0,
                 clutter: false,
+                verified: false,
             });
         }
         let tr = &mut trackers[f.cam];

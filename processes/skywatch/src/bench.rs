@@ -585,15 +585,15 @@ pub fn detect(
 
 #[derive(Debug, Serialize)]
 struct ChainTiming {
-    name: &'static str,
+    name: String,
     mean_ms: f64,
     #[serde(flatten)]
     percentiles: Percentiles,
 }
 
-fn chain_timing(name: &'static str, h: &LatencyHistogram) -> ChainTiming {
+fn chain_timing(name: &str, h: &LatencyHistogram) -> ChainTiming {
     ChainTiming {
-        name,
+        name: name.to_string(),
         mean_ms: h.histogram().mean() / 1000.0,
         percentiles: Percentiles::of(h.histogram()),
     }
@@ -601,8 +601,9 @@ fn chain_timing(name: &'static str, h: &LatencyHistogram) -> ChainTiming {
 
 /// `skywatch bench camera VIDEO`: the tracker stage's per-frame chain
 /// ([`skywatch_vision::CameraTracker`]) over the decoded frames of a video, timed
-/// per frame on this thread: as configured with motion compensation, the same
-/// without it, and the motion estimate alone.
+/// per frame on this thread: with the configured sky search (and its search frames
+/// alone) when it is on, with motion compensation, the same without it, and the
+/// motion estimate alone.
 pub fn camera(video: &Path, config: Option<&Path>, passes: usize, json: bool) -> Result<i32> {
     use skywatch_runtime::video::GrayVideo;
     use skywatch_vision::motion::MotionEstimator;
@@ -633,21 +634,48 @@ pub fn camera(video: &Path, config: Option<&Path>, passes: usize, json: bool) ->
         GrayRef::new(f, w, h, w)
     }
     let mut results = Vec::new();
-    for (name, params) in [("with motion compensation", with), ("without", without)] {
+    // The configured sky search (every N-th frame, candidates checked by the
+    // classifier's model) on top of motion compensation, its search frames
+    // alone, then the chain without it.
+    let every = cfg.tracker_stage.sky_search.every_frames as u64;
+    let sky = every > 0;
+    let mut checks = 0;
+    let mut variants = vec![("with motion compensation", with, false)];
+    if sky {
+        variants.insert(0, ("with sky search", with, true));
+    }
+    variants.push(("without", without, false));
+    for (name, params, verified) in variants {
         let mut hist = LatencyHistogram::new(name);
+        let mut search_hist = LatencyHistogram::new("sky search frames");
+        let mut checked = 0;
         for _ in 0..passes {
             let mut cam = CameraTracker::new(params, 1);
-            for (i, pair) in frames.windows(2).enumerate() {
-                let t = Instant::now();
-                cam.step(
-                    Some(gray(&pair[0], w, h)),
-                    gray(&pair[1], w, h),
-                    i as u64 + 1,
-                )?;
-                hist.record_ns(t.elapsed().as_nanos() as u64);
+            if verified {
+                if let Some(v) = skywatch_runtime::verify::sky_verifier(&cfg)? {
+                    cam.set_verifier(v);
+                }
             }
+            for (i, pair) in frames.windows(2).enumerate() {
+                let seq = i as u64 + 1;
+                let t = Instant::now();
+                cam.step(Some(gray(&pair[0], w, h)), gray(&pair[1], w, h), seq)?;
+                let ns = t.elapsed().as_nanos() as u64;
+                hist.record_ns(ns);
+                if verified && seq.is_multiple_of(every) {
+                    search_hist.record_ns(ns);
+                }
+            }
+            checked += cam.sky_checked;
         }
         results.push(chain_timing(name, &hist));
+        if verified {
+            results.push(chain_timing(
+                &format!("  search frames (1/{every})"),
+                &search_hist,
+            ));
+            checks = checked;
+        }
     }
     let mut est = MotionEstimator::default();
     let mut hist = LatencyHistogram::new("motion");
@@ -669,7 +697,7 @@ pub fn camera(video: &Path, config: Option<&Path>, passes: usize, json: bool) ->
             "{}",
             serde_json::to_string_pretty(&serde_json::json!({
                 "video": path, "width": w, "height": h, "frames": frames.len(),
-                "passes": passes, "timings": results,
+                "passes": passes, "timings": results, "sky_search_checks": checks,
             }))?
         );
         return Ok(0);
@@ -688,9 +716,18 @@ pub fn camera(video: &Path, config: Option<&Path>, passes: usize, json: bool) ->
             r.name, r.mean_ms, r.percentiles.p50, r.percentiles.p99, r.percentiles.max
         );
     }
+    if sky {
+        println!("sky search: {checks} candidates checked by the model over {passes} passes");
+    }
+    let mean_of = |name: &str| {
+        results
+            .iter()
+            .find(|r| r.name == name)
+            .map_or(f64::NAN, |r| r.mean_ms)
+    };
     println!(
         "motion compensation costs {:.2}x the chain without it",
-        results[0].mean_ms / results[1].mean_ms.max(1e-9)
+        mean_of("with motion compensation") / mean_of("without").max(1e-9)
     );
     Ok(0)
 }

@@ -621,6 +621,9 @@ pub fn replay_tracks(cfg: &PipelineConfig, video: &Path) -> Result<VideoTracks> 
         &path,
     )?);
     let mut cam = CameraTracker::new(cfg.camera_params(), 1);
+    if let Some(v) = skywatch_runtime::verify::sky_verifier(cfg)? {
+        cam.set_verifier(v);
+    }
     let mut rows = Vec::new();
     let mut seq = 0u64;
     while let Some((prev, curr)) = frames.next_pair()? {

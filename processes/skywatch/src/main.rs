@@ -152,8 +152,9 @@ enum BenchCmd {
         json: bool,
     },
     /// One camera's per-frame chain (motion estimate, detection, tracking) on the
-    /// frames of a real video, on one core: with and without motion compensation,
-    /// and the motion estimate alone, in the same run.
+    /// frames of a real video, on one core: with the configured sky search (and
+    /// its search frames alone) when it is on, with and without motion
+    /// compensation, and the motion estimate alone, in the same run.
     Camera {
         /// Video file (e.g. ../shared/data/halmstad/videos/V_DRONE_001.mp4).
         video: PathBuf,

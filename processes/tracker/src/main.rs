@@ -187,8 +187,18 @@ fn run(cli: &Cli) -> Result<()> {
     } else {
         cam.fps
     };
+    let mut tracker = CameraTracker::new(cfg.camera_params(), first_id);
+    if let Some(v) = skywatch_runtime::verify::sky_verifier(&cfg)
+        .with_context(|| format!("{stage}: sky search"))?
+    {
+        info!(
+            "{stage}: sky search every {} frames",
+            cfg.tracker_stage.sky_search.every_frames
+        );
+        tracker.set_verifier(v);
+    }
     let mut st = State {
-        cam: CameraTracker::new(cfg.camera_params(), first_id),
+        cam: tracker,
         cfg,
         camera: cam.id,
         prev: None,

@@ -270,3 +270,60 @@ impl OnnxClassifier {
         Ok(())
     }
 }
+
+/// The classifier as a check of single boxes of a frame: the probability that a
+/// box shows a target (aircraft, drone or bird) rather than cloud or clutter. The
+/// box is cropped as the snapshots are ([`crate::crop_rect`], [`crate::copy_crop`]
+/// with the policy's margin and sides), into a buffer kept between calls.
+pub struct TargetCheck {
+    classifier: OnnxClassifier,
+    margin: f32,
+    min_side: u32,
+    max_side: u32,
+    crop: Vec<u8>,
+    out: Vec<[f32; NUM_CLASSES]>,
+}
+
+impl TargetCheck {
+    pub fn new(classifier: OnnxClassifier, policy: &crate::SnapshotPolicy) -> Self {
+        let side = policy.max_side.max(1) as usize;
+        Self {
+            classifier,
+            margin: policy.margin,
+            min_side: policy.min_side,
+            max_side: policy.max_side.max(1),
+            crop: vec![0; side * side],
+            out: Vec::with_capacity(1),
+        }
+    }
+
+    /// 1 − P(cloud) of the crop around `bbox` (`[left, top, width, height]`) of a
+    /// gray frame; `Ok(None)` when the box lies outside the frame or the frame
+    /// buffer is too small for its size.
+    pub fn target_probability(
+        &mut self,
+        frame: &[u8],
+        (width, height, stride): (u32, u32, usize),
+        bbox: [f32; 4],
+    ) -> Result<Option<f32>, ModelError> {
+        let Some(rect) = crate::crop_rect(bbox, (width, height), self.margin, self.min_side) else {
+            return Ok(None);
+        };
+        let Some((cw, ch)) = crate::copy_crop(
+            frame,
+            width,
+            height,
+            stride,
+            rect,
+            self.max_side,
+            &mut self.crop,
+        ) else {
+            return Ok(None);
+        };
+        let crop = &self.crop[..(cw * ch) as usize];
+        self.classifier
+            .classify_each(1, |_| (crop, cw, ch), &mut self.out)?;
+        let cloud = skywatch_contract::ObjectClass::Cloud as usize;
+        Ok(self.out.first().map(|p| 1.0 - p[cloud]))
+    }
+}

@@ -7,7 +7,9 @@ use serde::{Deserialize, Serialize};
 use skywatch_classify::{AlertRule, SnapshotPolicy};
 use skywatch_matching::MatcherParams;
 use skywatch_sim::SceneConfig;
-use skywatch_vision::{BoxConvention, CameraParams, DetectorParams, TrackerParams};
+use skywatch_vision::{
+    BoxConvention, CameraParams, DetectorParams, SkySearchParams, TrackerParams,
+};
 
 /// Errors of a pipeline configuration.
 #[derive(Debug, thiserror::Error)]
@@ -195,6 +197,9 @@ pub struct TrackerStage {
     /// Detections whose difference pixels fill less than this share of their box
     /// (scattered cloud or ground edges) are clutter too. 0 turns it off.
     pub clutter_min_fill: f32,
+    /// Single-frame search for still targets, checked by the classifier's model
+    /// (`classifier.model`, cropped as `snapshots` says); off by default.
+    pub sky_search: SkySearchParams,
 }
 
 impl Default for TrackerStage {
@@ -208,6 +213,7 @@ impl Default for TrackerStage {
             boxes: BoxConvention::default(),
             clutter_texture: 0.0,
             clutter_min_fill: 0.0,
+            sky_search: SkySearchParams::default(),
         }
     }
 }
@@ -491,6 +497,7 @@ impl PipelineConfig {
             boxes: s.boxes,
             clutter_texture: s.clutter_texture,
             clutter_min_fill: s.clutter_min_fill,
+            sky: s.sky_search,
         }
     }
 
@@ -585,6 +592,34 @@ impl PipelineConfig {
         let mf = self.tracker_stage.clutter_min_fill;
         if !(mf.is_finite() && (0.0..=1.0).contains(&mf)) {
             return Err(bad("tracker_stage.clutter_min_fill", "must be 0..=1"));
+        }
+        let sky = &self.tracker_stage.sky_search;
+        if sky.contrast == 0 {
+            return Err(bad("tracker_stage.sky_search.contrast", "must be 1..=255"));
+        }
+        if !(1..=256).contains(&sky.radius_px) {
+            return Err(bad("tracker_stage.sky_search.radius_px", "must be 1..=256"));
+        }
+        if !(1..=64).contains(&sky.max_candidates) {
+            return Err(bad(
+                "tracker_stage.sky_search.max_candidates",
+                "must be 1..=64",
+            ));
+        }
+        let mp = sky.min_probability;
+        if !(mp.is_finite() && (0.0..=1.0).contains(&mp)) {
+            return Err(bad(
+                "tracker_stage.sky_search.min_probability",
+                "must be 0..=1",
+            ));
+        }
+        if sky.every_frames > 0
+            && (self.classifier.model.is_empty() || self.classifier.onnxruntime.is_empty())
+        {
+            return Err(bad(
+                "tracker_stage.sky_search.every_frames",
+                "the sky search needs classifier.model and classifier.onnxruntime",
+            ));
         }
         let m = &self.matcher;
         for (key, v) in [
@@ -889,6 +924,18 @@ mod tests {
             (
                 "[tracker_stage]\nclutter_min_fill = 1.5\n",
                 "tracker_stage.clutter_min_fill",
+            ),
+            (
+                "[tracker_stage.sky_search]\ncontrast = 0\n",
+                "tracker_stage.sky_search.contrast",
+            ),
+            (
+                "[tracker_stage.sky_search]\nmax_candidates = 100\n",
+                "tracker_stage.sky_search.max_candidates",
+            ),
+            (
+                "[tracker_stage.sky_search]\nmin_probability = 2\n",
+                "tracker_stage.sky_search.min_probability",
             ),
             (
                 "[tracker_stage.boxes]\nscale = 0\n",

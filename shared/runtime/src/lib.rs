@@ -19,6 +19,8 @@
 pub mod config;
 pub mod http;
 pub mod stats;
+#[cfg(feature = "onnx")]
+pub mod verify;
 pub mod video;
 
 use std::path::{Path, PathBuf};

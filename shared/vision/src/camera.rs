@@ -3,7 +3,9 @@
 //! (shifted) previous frame, the multi-object tracker, and the local search that
 //! keeps still targets on their track. The tracker stage runs exactly this per
 //! frame, and so does the in-process replay of `eval halmstad`, so both give the
-//! same tracks for the same frames.
+//! same tracks for the same frames. With a verifier (the snapshot classifier) a
+//! periodic single-frame sky search ([`crate::sky`]) starts tracks of targets the
+//! camera holds still, which leave no frame difference at all.
 //!
 //! Every buffer lives in the [`CameraTracker`]; [`CameraTracker::step`] allocates
 //! nothing once the first frame has sized the detector.
@@ -14,6 +16,7 @@ use crate::detector::{
     find_object_near, surround_texture, DetectError, Detection, Detector, DetectorParams,
 };
 use crate::motion::MotionEstimator;
+use crate::sky::{SkySearch, SkySearchParams};
 use crate::tracker::{Measurement, Track, Tracker, TrackerParams};
 use crate::{GrayRef, PixelBox};
 
@@ -68,7 +71,35 @@ pub struct CameraParams {
     /// is clutter too: the scattered edges of a cloud or of textured ground that
     /// a pan or compression noise moves, not a compact object (0: off).
     pub clutter_min_fill: f32,
+    /// The single-frame sky search (runs only with a verifier set).
+    pub sky: SkySearchParams,
 }
+
+/// A learned check of a sky-search candidate: the probability that the box
+/// `[left, top, width, height]` (in the reported convention, [`BoxConvention`])
+/// of the frame shows a target rather than cloud or clutter; `None` when it could
+/// not tell (the check reports its own errors).
+pub type Verifier = Box<dyn FnMut(GrayRef<'_>, [f32; 4]) -> Option<f32> + Send>;
+
+/// Do two boxes `(left, top, width, height)` overlap once `a` is grown by `grow`
+/// px on every side?
+fn overlaps(a: (f32, f32, f32, f32), b: (f32, f32, f32, f32), grow: f32) -> bool {
+    a.0 - grow < b.0 + b.2
+        && b.0 < a.0 + a.2 + grow
+        && a.1 - grow < b.1 + b.3
+        && b.1 < a.1 + a.3 + grow
+}
+
+/// Box of a measurement, `(left, top, width, height)`.
+fn meas_box(m: &Measurement) -> (f32, f32, f32, f32) {
+    (m.x, m.y, m.w, m.h)
+}
+
+/// A place whose sky-search candidate the model rejected is checked again at
+/// every this many searches only.
+const RECHECK_SEARCHES: u64 = 4;
+/// Rejected places remembered at most.
+const REJECTED_KEPT: usize = 64;
 
 /// Width of the background ring of [`surround_texture`], px.
 const SURROUND_PX: u32 = 8;
@@ -100,6 +131,19 @@ pub struct CameraTracker {
     dets: Vec<Detection>,
     meas: Vec<Measurement>,
     shift: (i32, i32),
+    sky: SkySearch,
+    verifier: Option<Verifier>,
+    /// Candidates of the last search not checked yet, the next last.
+    sky_pending: Vec<Measurement>,
+    /// Places of candidates the model rejected (box at the last search, seen
+    /// again at this one).
+    sky_rejected: Vec<((f32, f32, f32, f32), bool)>,
+    /// Camera motion since the last search, px.
+    sky_moved: (f32, f32),
+    sky_searches: u64,
+    /// Sky-search candidates checked and accepted so far.
+    pub sky_checked: u64,
+    pub sky_accepted: u64,
 }
 
 impl CameraTracker {
@@ -113,7 +157,21 @@ impl CameraTracker {
             dets: Vec::with_capacity(params.detector.max_detections),
             meas: Vec::with_capacity(params.detector.max_detections),
             shift: (0, 0),
+            sky: SkySearch::new(params.sky),
+            verifier: None,
+            sky_pending: Vec::with_capacity(params.sky.max_candidates),
+            sky_rejected: Vec::with_capacity(REJECTED_KEPT),
+            sky_moved: (0.0, 0.0),
+            sky_searches: 0,
+            sky_checked: 0,
+            sky_accepted: 0,
         }
+    }
+
+    /// Turns the sky search on (with `sky.every_frames` > 0): its candidates that
+    /// `verifier` accepts start or confirm tracks.
+    pub fn set_verifier(&mut self, verifier: Verifier) {
+        self.verifier = Some(verifier);
     }
 
     pub fn params(&self) -> &CameraParams {
@@ -139,9 +197,13 @@ impl CameraTracker {
         self.params.boxes.apply(t.bbox())
     }
 
-    /// Forgets every track (a gap or a change in the frame stream).
+    /// Forgets every track and the sky search's queue and rejected places (a gap
+    /// or a change in the frame stream).
     pub fn reset(&mut self) {
         self.tracker.reset();
+        self.sky_pending.clear();
+        self.sky_rejected.clear();
+        self.sky_moved = (0.0, 0.0);
     }
 
     /// The detections of `curr` against `prev` (the first half of
@@ -203,8 +265,10 @@ impl CameraTracker {
                 clutter: fill < min_fill
                     || (clutter_texture > 0.0
                         && surround_texture(curr, &b, SURROUND_PX) > clutter_texture),
+                verified: false,
             });
         }
+        self.search_sky(curr, sequence)?;
         let rescue = self.params.rescue_search;
         self.tracker.step_with_rescue(sequence, &self.meas, |t| {
             if !rescue {
@@ -228,8 +292,100 @@ impl CameraTracker {
                 h: b.height() as f32,
                 score: 0.5,
                 clutter: false,
+                verified: false,
             })
         });
+        Ok(())
+    }
+
+    /// The sky search. On every `every_frames`-th frame the candidates of the
+    /// frame that no confirmed track already follows are queued, except those
+    /// at a place whose candidate the model rejected at the last search (checked
+    /// again at every [`RECHECK_SEARCHES`]-th search only: a cloud puff stays
+    /// for minutes). One queued candidate is checked per frame, so a frame pays
+    /// for at most one inference. An accepted one marks the difference detection
+    /// it overlaps as verified or, where the difference saw nothing, becomes a
+    /// verified measurement of its own.
+    fn search_sky(&mut self, curr: GrayRef<'_>, sequence: u64) -> Result<(), DetectError> {
+        let every = self.params.sky.every_frames as u64;
+        if every == 0 || self.verifier.is_none() {
+            return Ok(());
+        }
+        self.sky_moved.0 += self.shift.0 as f32;
+        self.sky_moved.1 += self.shift.1 as f32;
+        let boxes = self.params.boxes;
+        // Within a confirmed track's reported box (a part of a large object, or
+        // the object a little off the prediction): already followed.
+        let tracks = self.tracker.tracks();
+        let followed = |m: &Measurement| {
+            tracks
+                .iter()
+                .any(|t| t.id != 0 && overlaps(boxes.apply(t.bbox()), meas_box(m), 4.0))
+        };
+        if sequence.is_multiple_of(every) {
+            // Places rejected last time, moved with the background since.
+            let (dx, dy) = std::mem::take(&mut self.sky_moved);
+            for (r, _) in self.sky_rejected.iter_mut() {
+                (r.0, r.1) = (r.0 + dx, r.1 + dy);
+            }
+            let recheck = self.sky_searches.is_multiple_of(RECHECK_SEARCHES);
+            self.sky_searches += 1;
+            self.sky_pending.clear();
+            for d in self.sky.candidates(curr)? {
+                let b = d.tight;
+                let m = Measurement {
+                    x: b.x0 as f32,
+                    y: b.y0 as f32,
+                    w: b.width() as f32,
+                    h: b.height() as f32,
+                    score: d.fill(),
+                    clutter: false,
+                    verified: true,
+                };
+                if followed(&m) {
+                    continue;
+                }
+                let known = self
+                    .sky_rejected
+                    .iter_mut()
+                    .find(|(r, _)| overlaps(*r, meas_box(&m), 4.0));
+                match known {
+                    Some((r, seen)) if !recheck => (*r, *seen) = (meas_box(&m), true),
+                    _ => self.sky_pending.push(m),
+                }
+            }
+            // A rejected place no candidate came back to is forgotten.
+            self.sky_rejected.retain(|(_, seen)| *seen);
+            self.sky_rejected.iter_mut().for_each(|(_, s)| *s = false);
+            self.sky_pending.reverse();
+        }
+        let Some(m) = self.sky_pending.pop() else {
+            return Ok(());
+        };
+        if followed(&m) {
+            return Ok(());
+        }
+        let (x, y, w, h) = boxes.apply(meas_box(&m));
+        self.sky_checked += 1;
+        let Some(verify) = self.verifier.as_mut() else {
+            return Ok(());
+        };
+        if verify(curr, [x, y, w, h]).is_none_or(|p| p < self.params.sky.min_probability) {
+            if self.sky_rejected.len() < REJECTED_KEPT {
+                // Kept in the coordinates of the last search, as the others.
+                self.sky_rejected.push((meas_box(&m), true));
+            }
+            return Ok(());
+        }
+        self.sky_accepted += 1;
+        match self
+            .meas
+            .iter_mut()
+            .find(|o| overlaps(meas_box(o), meas_box(&m), 0.0))
+        {
+            Some(o) => (o.verified, o.clutter) = (true, false),
+            None => self.meas.push(m),
+        }
         Ok(())
     }
 }
@@ -290,6 +446,77 @@ mod tests {
         params.clutter_min_fill = 0.0;
         let speckle = run_frames(params, specks);
         assert!(speckle.tracker().tracks().iter().any(|t| t.id != 0));
+    }
+
+    /// Frames 0..60 of a still dark 8x8 object on a plain sky, through a camera
+    /// tracker with the sky search every 5 frames and a verifier that answers
+    /// `p`; returns the tracker and how often the verifier was asked.
+    fn still_target(p: Option<f32>) -> (CameraTracker, usize) {
+        use std::sync::atomic::{AtomicUsize, Ordering};
+        use std::sync::Arc;
+        let mut params = CameraParams {
+            rescue_search: true,
+            ..Default::default()
+        };
+        params.detector.thresh_min = 20;
+        params.sky = SkySearchParams {
+            every_frames: 5,
+            ..Default::default()
+        };
+        let (w, h) = (160, 120);
+        let mut cam = CameraTracker::new(params, 1);
+        let asked = Arc::new(AtomicUsize::new(0));
+        if let Some(p) = p {
+            let count = Arc::clone(&asked);
+            cam.set_verifier(Box::new(move |_, _| {
+                count.fetch_add(1, Ordering::Relaxed);
+                Some(p)
+            }));
+        }
+        let mut img = vec![150u8; w * h];
+        for y in 50..58 {
+            img[y * w + 70..y * w + 78].fill(30);
+        }
+        for f in 0..60u64 {
+            let g = GrayRef::new(&img, w, h, w);
+            cam.step(Some(g), g, f).unwrap();
+        }
+        let n = asked.load(Ordering::Relaxed);
+        (cam, n)
+    }
+
+    #[test]
+    fn a_still_target_is_tracked_once_the_verifier_accepts_its_sky_search_candidate() {
+        let (cam, asked) = still_target(Some(0.99));
+        let tracks: Vec<_> = cam.tracker().tracks().iter().collect();
+        assert_eq!(tracks.len(), 1, "{tracks:?}");
+        let t = tracks[0];
+        assert_eq!((t.id, t.phase), (1, crate::Phase::Confirmed));
+        let (x, y, bw, bh) = t.bbox();
+        assert!(
+            (x - 70.0).abs() < 1.0 && (y - 50.0).abs() < 1.0,
+            "{:?}",
+            t.bbox()
+        );
+        assert!(
+            (bw - 8.0).abs() < 1.0 && (bh - 8.0).abs() < 1.0,
+            "{:?}",
+            t.bbox()
+        );
+        // Checked once: afterwards the confirmed track follows it (local search).
+        assert_eq!(asked, 1);
+    }
+
+    #[test]
+    fn a_candidate_the_verifier_rejects_starts_no_track_and_is_checked_again_only_now_and_then() {
+        let (cam, asked) = still_target(Some(0.5));
+        assert!(cam.tracker().tracks().is_empty());
+        // 12 searches: the first, and every fourth after it, check the place.
+        assert_eq!(asked, 3);
+        // Without a verifier there is no sky search at all.
+        let (cam, asked) = still_target(None);
+        assert!(cam.tracker().tracks().is_empty());
+        assert_eq!(asked, 0);
     }
 
     #[test]

@@ -7,6 +7,7 @@
 //! - [`tracker`]: the multi-object tracker with online tracklet linking;
 //! - [`appearance`]: the short appearance descriptor carried per track;
 //! - [`motion`]: global motion of a panning camera between frames;
+//! - [`sky`]: single-frame search for compact objects on the sky (still targets);
 //! - [`camera`]: all of the above, frame after frame, for one camera.
 //!
 //! All of them keep their buffers between calls: a caller builds one per camera and
@@ -18,8 +19,10 @@ pub mod detector;
 pub mod jv;
 pub mod kalman;
 pub mod motion;
+pub mod sky;
 pub mod tracker;
 
 pub use camera::{BoxConvention, CameraParams, CameraTracker};
 pub use detector::{Detection, Detector, DetectorParams, GrayRef, PixelBox};
+pub use sky::{SkySearch, SkySearchParams};
 pub use tracker::{Measurement, Phase, Track, Tracker, TrackerParams};

@@ -86,6 +86,9 @@ pub struct Measurement {
     /// Seen against a textured background (ground, trees, buildings): it may
     /// update a track but does not count towards confirming one.
     pub clutter: bool,
+    /// A learned check called it a target (a sky-search candidate the snapshot
+    /// classifier accepted): the track it updates or starts is confirmed at once.
+    pub verified: bool,
 }
 
 impl Measurement {
@@ -131,6 +134,8 @@ pub struct Track {
     pub last_frame: u64,
     /// Was this track ever confirmed?
     ever_confirmed: bool,
+    /// Did a verified measurement ever update it?
+    verified: bool,
 }
 
 impl Track {
@@ -329,6 +334,7 @@ impl Tracker {
                 t.h = alpha * t.h + (1.0 - alpha) * d.h;
                 t.hits += 1;
                 t.clean_hits += u32::from(!d.clutter);
+                t.verified |= d.verified;
                 t.missed = 0;
                 t.score = d.score;
                 t.last_frame = frame;
@@ -374,7 +380,8 @@ impl Tracker {
         for i in 0..self.tracks.len() {
             let t = &self.tracks[i];
             if t.matched.is_some() {
-                if !t.ever_confirmed && t.clean_hits >= p.confirm_hits && travelled(t) {
+                let earned = t.clean_hits >= p.confirm_hits && travelled(t);
+                if !t.ever_confirmed && (earned || t.verified) {
                     let id = self.link_or_new_id(i);
                     let t = &mut self.tracks[i];
                     t.id = id;
@@ -417,7 +424,14 @@ impl Tracker {
                 first_pos: (cx, cy),
                 last_frame: frame,
                 ever_confirmed: false,
+                verified: d.verified,
             });
+            if d.verified {
+                let i = self.tracks.len() - 1;
+                let id = self.link_or_new_id(i);
+                let t = &mut self.tracks[i];
+                (t.id, t.ever_confirmed, t.phase) = (id, true, Phase::Confirmed);
+            }
         }
         if self.tracks.len() > p.max_tracks {
             // Keep confirmed tracks first, then the tentative ones with most hits.
@@ -519,6 +533,7 @@ mod tests {
             h: 4.0,
             score: 1.0,
             clutter: false,
+            verified: false,
         }
     }
 
@@ -575,6 +590,44 @@ mod tests {
         assert_eq!(ids, vec![1], "{ids:?}");
         assert_eq!(tr.tracks()[0].phase, Phase::Confirmed);
         assert_eq!(tr.tracks()[0].hits, 30);
+    }
+
+    #[test]
+    fn a_verified_measurement_confirms_the_track_it_starts_or_updates_at_once() {
+        let p = TrackerParams {
+            confirm_hits: 10,
+            confirm_min_travel_px: 50.0,
+            ..Default::default()
+        };
+        let verified = |x: f32, y: f32| Measurement {
+            verified: true,
+            ..det(x, y)
+        };
+        // A new track from a verified measurement is confirmed in its first frame,
+        // though it has neither the hits nor the travel.
+        let mut tr = Tracker::new(p, 1);
+        tr.step(0, &[verified(100.0, 100.0)]);
+        assert_eq!(tr.tracks().len(), 1);
+        assert_eq!(
+            (tr.tracks()[0].id, tr.tracks()[0].phase),
+            (1, Phase::Confirmed)
+        );
+        // A tentative track is confirmed by the first verified measurement it
+        // gets, and keeps its state (hits so far).
+        let mut tr = Tracker::new(p, 1);
+        for f in 0..3u64 {
+            tr.step(f, &[det(200.0, 100.0)]);
+        }
+        assert_eq!(tr.tracks()[0].id, 0);
+        tr.step(3, &[verified(200.0, 100.0)]);
+        assert_eq!(tr.tracks().len(), 1);
+        assert_eq!((tr.tracks()[0].id, tr.tracks()[0].hits), (1, 4));
+        // Unverified, the same measurements leave it tentative.
+        let mut tr = Tracker::new(p, 1);
+        for f in 0..4u64 {
+            tr.step(f, &[det(200.0, 100.0)]);
+        }
+        assert_eq!(tr.tracks()[0].id, 0);
     }
 
     #[test]

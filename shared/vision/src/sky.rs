@@ -1,0 +1,318 @@
+//! Single-frame search for compact objects on the sky.
+//!
+//! The frame difference sees nothing of a target the camera holds still (a
+//! pan/tilt platform that follows it perfectly, a distant aircraft flying
+//! straight at the camera). This search looks at one frame alone: every pixel is
+//! compared with the mean of the square of side `2·radius + 1` around it, the
+//! pixels that deviate by at least `contrast` grey levels are grouped by the
+//! detector's own chain (one 3x3 dilation, labelling, refined boxes), and the
+//! compact groups are returned as candidates, largest first.
+//!
+//! Contrast alone cannot tell a drone from a small cloud puff, so the candidates
+//! are meant for a learned check (the snapshot classifier) before they start a
+//! track: see [`crate::CameraTracker::set_verifier`].
+//!
+//! All buffers are kept between calls; a call allocates nothing once the first
+//! frame has sized them.
+
+use serde::{Deserialize, Serialize};
+
+use crate::detector::{DetectError, Detection, Detector, DetectorParams, GrayRef};
+
+/// Settings of the sky search.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SkySearchParams {
+    /// Search every this many frames (0: never).
+    pub every_frames: u32,
+    /// Deviation from the local mean that counts, grey levels.
+    pub contrast: u8,
+    /// Half the side of the square the local mean is taken over, px.
+    pub radius_px: u32,
+    /// Candidates checked per search at most (the largest win).
+    pub max_candidates: usize,
+    /// Probability of being a target (not cloud or clutter) the check must give
+    /// before a candidate starts or confirms a track.
+    pub min_probability: f32,
+}
+
+impl Default for SkySearchParams {
+    fn default() -> Self {
+        Self {
+            every_frames: 0,
+            contrast: 25,
+            radius_px: 24,
+            max_candidates: 4,
+            min_probability: 0.95,
+        }
+    }
+}
+
+/// Candidates of one frame are dropped when they are less compact than this
+/// (object pixels per box pixel)...
+const MIN_FILL: f32 = 0.2;
+/// ...longer than this many times their width (a streak, a wire, a contrail)...
+const MAX_ELONGATION: u32 = 6;
+/// ...or within this many pixels of the frame's edge (cut by it: not a whole
+/// object, or the edge of the view itself).
+const EDGE_PX: u32 = 3;
+
+/// The single-frame sky search of one camera.
+#[derive(Debug, Default)]
+pub struct SkySearch {
+    params: SkySearchParams,
+    /// Local mean of the last frame, one byte per pixel.
+    mean: Vec<u8>,
+    /// Per-column sums of the rows in the vertical window.
+    columns: Vec<u32>,
+    /// Reciprocals of the pixel counts of one row of windows.
+    recip: Vec<u64>,
+    detector: Option<Detector>,
+    dets: Vec<Detection>,
+}
+
+impl SkySearch {
+    pub fn new(params: SkySearchParams) -> Self {
+        Self {
+            params,
+            ..Default::default()
+        }
+    }
+
+    pub fn params(&self) -> &SkySearchParams {
+        &self.params
+    }
+
+    /// Compact objects of `curr`, the largest first, at most `max_candidates`.
+    pub fn candidates(&mut self, curr: GrayRef<'_>) -> Result<&[Detection], DetectError> {
+        let (w, h) = (curr.width, curr.height);
+        let fits = self
+            .detector
+            .as_ref()
+            .is_some_and(|d| d.width() == w && d.height() == h);
+        if !fits {
+            let params = DetectorParams {
+                thresh_min: self.params.contrast.max(1),
+                thresh_max: 255,
+                dilate_iterations: 1,
+                min_area: 2,
+                max_detections: 64,
+                refine_boxes: true,
+                refine_fraction: 0.5,
+            };
+            self.detector = Some(Detector::new(params, w, h)?);
+            self.mean = vec![0; w * h];
+            self.columns = vec![0; w];
+            self.recip = vec![0; 2 * self.params.radius_px as usize + 2];
+        }
+        let r = self.params.radius_px as usize;
+        box_mean(curr, r, &mut self.columns, &mut self.recip, &mut self.mean)?;
+        let Some(det) = self.detector.as_mut() else {
+            return Ok(&[]);
+        };
+        det.detect(GrayRef::new(&self.mean, w, h, w), curr, &mut self.dets)?;
+        let (fw, fh) = (w as u32, h as u32);
+        self.dets.retain(|d| {
+            let b = d.tight;
+            let (bw, bh) = (b.width(), b.height());
+            b.x0 >= EDGE_PX
+                && b.y0 >= EDGE_PX
+                && b.x1 + EDGE_PX <= fw
+                && b.y1 + EDGE_PX <= fh
+                && bw * 3 <= fw
+                && bh * 3 <= fh
+                && bw.max(bh) <= MAX_ELONGATION * bw.min(bh).max(1)
+                && d.fill() >= MIN_FILL
+        });
+        self.dets
+            .sort_by_key(|d| std::cmp::Reverse((d.pixels, d.tight.x0, d.tight.y0)));
+        self.dets.truncate(self.params.max_candidates);
+        Ok(&self.dets)
+    }
+}
+
+/// Mean of the square of side `2r + 1` around every pixel of `img` into `out`
+/// (`img.width` bytes per row), over the part of the square inside the image,
+/// rounded to the nearest grey level. `columns` holds `img.width` sums, `recip`
+/// `2r + 2` reciprocals (divisions by the pixel count are multiplications).
+fn box_mean(
+    img: GrayRef<'_>,
+    r: usize,
+    columns: &mut [u32],
+    recip: &mut [u64],
+    out: &mut [u8],
+) -> Result<(), DetectError> {
+    let (w, h) = (img.width, img.height);
+    if columns.len() < w || out.len() < w * h || recip.len() < 2 * r + 2 {
+        return Err(DetectError::BufferTooSmall {
+            len: out.len(),
+            width: w,
+            height: h,
+            stride: w,
+        });
+    }
+    if w == 0 || h == 0 {
+        return Ok(());
+    }
+    columns.fill(0);
+    // Rows [0, r) of the first window.
+    for y in 0..r.min(h) {
+        for (c, &v) in columns.iter_mut().zip(img.row(y)) {
+            *c += v as u32;
+        }
+    }
+    let mut recip_rows = 0;
+    for y in 0..h {
+        if y + r < h {
+            for (c, &v) in columns.iter_mut().zip(img.row(y + r)) {
+                *c += v as u32;
+            }
+        }
+        if y > r {
+            for (c, &v) in columns.iter_mut().zip(img.row(y - r - 1)) {
+                *c -= v as u32;
+            }
+        }
+        let rows = (y + r).min(h - 1) + 1 - y.saturating_sub(r);
+        if rows != recip_rows {
+            // ceil(2^32 / n) for n = rows·cols: (x·m) >> 32 = floor(x / n) for
+            // every x < 2^32 / n... and here x ≤ 256·n < 2^21, n < 2^18.
+            for (cols, m) in recip.iter_mut().enumerate().skip(1) {
+                let n = (rows * cols) as u64;
+                *m = (1u64 << 32).div_ceil(n);
+            }
+            recip_rows = rows;
+        }
+        let o = &mut out[y * w..(y + 1) * w];
+        let mean = |sum: u64, cols: usize| {
+            let n = (rows * cols) as u64;
+            (((sum + n / 2) * recip[cols]) >> 32) as u8
+        };
+        // Horizontal running sum of the column sums over [x - r, x + r]: the
+        // left edge (nothing leaves the window yet), the interior (full windows,
+        // one division constant) and the right edge.
+        let mut sum: u64 = columns[..r.min(w)].iter().map(|&c| c as u64).sum();
+        let left_end = (r + 1).min(w);
+        for x in 0..left_end {
+            if x + r < w {
+                sum += columns[x + r] as u64;
+            }
+            o[x] = mean(sum, (x + r).min(w - 1) + 1);
+        }
+        let inner_end = w.saturating_sub(r).max(left_end);
+        let full = 2 * r + 1;
+        let (n, m) = ((rows * full) as u64, recip[full]);
+        for x in left_end..inner_end {
+            sum += columns[x + r] as u64;
+            sum -= columns[x - r - 1] as u64;
+            o[x] = (((sum + n / 2) * m) >> 32) as u8;
+        }
+        for x in inner_end..w {
+            if x + r < w {
+                sum += columns[x + r] as u64;
+            }
+            if x > r {
+                sum -= columns[x - r - 1] as u64;
+            }
+            o[x] = mean(sum, (x + r).min(w - 1) + 1 - x.saturating_sub(r));
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 200x160 sky with a gentle gradient (grey 120..160 left to right).
+    fn sky() -> Vec<u8> {
+        let (w, h) = (200, 160);
+        (0..w * h).map(|i| (120 + (i % w) * 40 / w) as u8).collect()
+    }
+
+    fn paint(img: &mut [u8], (x0, y0, x1, y1): (usize, usize, usize, usize), v: u8) {
+        for y in y0..y1 {
+            img[y * 200 + x0..y * 200 + x1].fill(v);
+        }
+    }
+
+    #[test]
+    fn the_box_mean_equals_the_mean_of_the_square_inside_the_image() {
+        let img: Vec<u8> = (0..30 * 20).map(|i| ((i * 37) % 251) as u8).collect();
+        let (w, h, r) = (30usize, 20usize, 3usize);
+        let mut cols = vec![0; w];
+        let mut recip = vec![0; 2 * r + 2];
+        let mut out = vec![0; w * h];
+        box_mean(
+            GrayRef::new(&img, w, h, w),
+            r,
+            &mut cols,
+            &mut recip,
+            &mut out,
+        )
+        .unwrap();
+        for y in 0..h {
+            for x in 0..w {
+                let (mut s, mut n) = (0u32, 0u32);
+                for yy in y.saturating_sub(r)..(y + r + 1).min(h) {
+                    for xx in x.saturating_sub(r)..(x + r + 1).min(w) {
+                        s += img[yy * w + xx] as u32;
+                        n += 1;
+                    }
+                }
+                assert_eq!(out[y * w + x] as u32, (s + n / 2) / n, "pixel ({x}, {y})");
+            }
+        }
+    }
+
+    #[test]
+    fn a_still_dark_object_on_the_sky_is_a_candidate_and_the_gradient_is_not() {
+        let mut img = sky();
+        paint(&mut img, (80, 60, 88, 66), 40);
+        let mut s = SkySearch::new(SkySearchParams {
+            every_frames: 1,
+            ..Default::default()
+        });
+        let c = s.candidates(GrayRef::new(&img, 200, 160, 200)).unwrap();
+        assert_eq!(c.len(), 1, "{c:?}");
+        let b = c[0].tight;
+        assert_eq!((b.x0, b.y0, b.x1, b.y1), (80, 60, 88, 66));
+        // The plain gradient alone gives nothing.
+        let c = s.candidates(GrayRef::new(&sky(), 200, 160, 200)).unwrap();
+        assert!(c.is_empty(), "{c:?}");
+    }
+
+    #[test]
+    fn streaks_edge_objects_and_scattered_specks_are_no_candidates() {
+        let mut img = sky();
+        // A wire across a third of the width, 2 px thick.
+        paint(&mut img, (20, 30, 60, 32), 40);
+        // An object cut by the left edge.
+        paint(&mut img, (0, 100, 6, 108), 40);
+        // Specks 3 px apart over a 13-px square, joined by the dilation (fill
+        // 25 of 169 < 0.2).
+        for j in 0..5 {
+            for i in 0..5 {
+                img[(110 + 3 * j) * 200 + 140 + 3 * i] = 30;
+            }
+        }
+        let mut s = SkySearch::new(SkySearchParams::default());
+        let c = s.candidates(GrayRef::new(&img, 200, 160, 200)).unwrap();
+        assert!(c.is_empty(), "{c:?}");
+    }
+
+    #[test]
+    fn the_largest_candidates_are_kept() {
+        let mut img = sky();
+        paint(&mut img, (20, 20, 24, 24), 40);
+        paint(&mut img, (60, 20, 70, 30), 40);
+        paint(&mut img, (100, 20, 106, 26), 40);
+        let mut s = SkySearch::new(SkySearchParams {
+            max_candidates: 2,
+            ..Default::default()
+        });
+        let c = s.candidates(GrayRef::new(&img, 200, 160, 200)).unwrap();
+        let x0: Vec<u32> = c.iter().map(|d| d.tight.x0).collect();
+        assert_eq!(x0, vec![60, 100]);
+    }
+}
