@@ -717,7 +717,7 @@ pub fn camera(video: &Path, config: Option<&Path>, passes: usize, json: bool) ->
         );
     }
     if sky {
-        println!("sky search: {checks} candidates checked by the model over {passes} passes");
+        println!("sky search: {checks} model checks (candidates and tentative tracks) over {passes} passes");
     }
     let mean_of = |name: &str| {
         results

@@ -613,6 +613,12 @@ impl PipelineConfig {
                 "must be 0..=1",
             ));
         }
+        if sky.check_tentative_hits > 1000 {
+            return Err(bad(
+                "tracker_stage.sky_search.check_tentative_hits",
+                "must be 0..=1000",
+            ));
+        }
         if sky.every_frames > 0
             && (self.classifier.model.is_empty() || self.classifier.onnxruntime.is_empty())
         {

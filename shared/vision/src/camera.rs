@@ -141,7 +141,8 @@ pub struct CameraTracker {
     /// Camera motion since the last search, px.
     sky_moved: (f32, f32),
     sky_searches: u64,
-    /// Sky-search candidates checked and accepted so far.
+    /// Model checks (sky-search candidates and tentative tracks) made and
+    /// accepted so far.
     pub sky_checked: u64,
     pub sky_accepted: u64,
 }
@@ -268,7 +269,7 @@ impl CameraTracker {
                 verified: false,
             });
         }
-        self.search_sky(curr, sequence)?;
+        let checked = self.search_sky(curr, sequence)?;
         let rescue = self.params.rescue_search;
         self.tracker.step_with_rescue(sequence, &self.meas, |t| {
             if !rescue {
@@ -295,6 +296,9 @@ impl CameraTracker {
                 verified: false,
             })
         });
+        if !checked {
+            self.check_tentative(curr);
+        }
         Ok(())
     }
 
@@ -306,10 +310,10 @@ impl CameraTracker {
     /// for at most one inference. An accepted one marks the difference detection
     /// it overlaps as verified or, where the difference saw nothing, becomes a
     /// verified measurement of its own.
-    fn search_sky(&mut self, curr: GrayRef<'_>, sequence: u64) -> Result<(), DetectError> {
+    fn search_sky(&mut self, curr: GrayRef<'_>, sequence: u64) -> Result<bool, DetectError> {
         let every = self.params.sky.every_frames as u64;
         if every == 0 || self.verifier.is_none() {
-            return Ok(());
+            return Ok(false);
         }
         self.sky_moved.0 += self.shift.0 as f32;
         self.sky_moved.1 += self.shift.1 as f32;
@@ -360,22 +364,22 @@ impl CameraTracker {
             self.sky_pending.reverse();
         }
         let Some(m) = self.sky_pending.pop() else {
-            return Ok(());
+            return Ok(false);
         };
         if followed(&m) {
-            return Ok(());
+            return Ok(false);
         }
         let (x, y, w, h) = boxes.apply(meas_box(&m));
         self.sky_checked += 1;
         let Some(verify) = self.verifier.as_mut() else {
-            return Ok(());
+            return Ok(false);
         };
         if verify(curr, [x, y, w, h]).is_none_or(|p| p < self.params.sky.min_probability) {
             if self.sky_rejected.len() < REJECTED_KEPT {
                 // Kept in the coordinates of the last search, as the others.
                 self.sky_rejected.push((meas_box(&m), true));
             }
-            return Ok(());
+            return Ok(true);
         }
         self.sky_accepted += 1;
         match self
@@ -386,7 +390,41 @@ impl CameraTracker {
             Some(o) => (o.verified, o.clutter) = (true, false),
             None => self.meas.push(m),
         }
-        Ok(())
+        Ok(true)
+    }
+
+    /// A frame without a sky-search check looks at the tentative track with the
+    /// most clean hits (at least `sky.check_tentative_hits`) that no check has
+    /// seen yet: one the model calls a target is confirmed now instead of after
+    /// `confirm_hits` (each track is looked at once).
+    fn check_tentative(&mut self, curr: GrayRef<'_>) {
+        let early = self.params.sky.check_tentative_hits;
+        if early == 0 || self.params.sky.every_frames == 0 {
+            return;
+        }
+        let Some(verify) = self.verifier.as_mut() else {
+            return;
+        };
+        let best = self
+            .tracker
+            .tracks()
+            .iter()
+            .enumerate()
+            .filter(|(_, t)| {
+                t.id == 0 && !t.checked && t.matched.is_some() && t.clean_hits >= early
+            })
+            .max_by_key(|(_, t)| t.clean_hits)
+            .map(|(i, t)| (i, t.bbox()));
+        let Some((i, b)) = best else {
+            return;
+        };
+        self.tracker.mark_checked(i);
+        let (x, y, w, h) = self.params.boxes.apply(b);
+        self.sky_checked += 1;
+        if verify(curr, [x, y, w, h]).is_some_and(|p| p >= self.params.sky.min_probability) {
+            self.sky_accepted += 1;
+            self.tracker.confirm(i);
+        }
     }
 }
 
@@ -517,6 +555,53 @@ mod tests {
         let (cam, asked) = still_target(None);
         assert!(cam.tracker().tracks().is_empty());
         assert_eq!(asked, 0);
+    }
+
+    /// The frame at which a compact object moving 2 px a frame is confirmed
+    /// (confirm_hits 10) when the model answers `p` for every box it is shown.
+    fn confirmed_at(p: f32) -> Option<u64> {
+        let mut params = CameraParams::default();
+        params.detector.thresh_min = 20;
+        params.detector.dilate_iterations = 4;
+        params.tracker.confirm_hits = 10;
+        // No search frame in this run: only the tentative tracks are checked.
+        params.sky = SkySearchParams {
+            every_frames: 1000,
+            ..Default::default()
+        };
+        let (w, h) = (160, 120);
+        let mut cam = CameraTracker::new(params, 1);
+        cam.set_verifier(Box::new(move |_, _| Some(p)));
+        let frame = |f: u64| {
+            let mut img = vec![100u8; w * h];
+            for y in 50..56 {
+                let x0 = 40 + 2 * f as usize;
+                img[y * w + x0..y * w + x0 + 6].fill(20);
+            }
+            img
+        };
+        let mut prev = frame(0);
+        for f in 1..30u64 {
+            let img = frame(f);
+            cam.step(
+                Some(GrayRef::new(&prev, w, h, w)),
+                GrayRef::new(&img, w, h, w),
+                f,
+            )
+            .unwrap();
+            if cam.tracker().tracks().iter().any(|t| t.id != 0) {
+                return Some(f);
+            }
+            prev = img;
+        }
+        None
+    }
+
+    #[test]
+    fn a_tentative_track_the_model_calls_a_target_is_confirmed_after_check_tentative_hits() {
+        // Three hits and the check, against the ten hits of confirm_hits.
+        assert_eq!(confirmed_at(0.99), Some(3));
+        assert_eq!(confirmed_at(0.5), Some(10));
     }
 
     #[test]

@@ -34,6 +34,10 @@ pub struct SkySearchParams {
     /// Probability of being a target (not cloud or clutter) the check must give
     /// before a candidate starts or confirms a track.
     pub min_probability: f32,
+    /// A tentative track of the frame difference with this many clean hits is
+    /// checked by the same model once (on a frame with no sky-search check); a
+    /// target is confirmed at once instead of after `confirm_hits` (0: never).
+    pub check_tentative_hits: u32,
 }
 
 impl Default for SkySearchParams {
@@ -44,6 +48,7 @@ impl Default for SkySearchParams {
             radius_px: 24,
             max_candidates: 4,
             min_probability: 0.95,
+            check_tentative_hits: 3,
         }
     }
 }

@@ -136,6 +136,8 @@ pub struct Track {
     ever_confirmed: bool,
     /// Did a verified measurement ever update it?
     verified: bool,
+    /// Has a learned check looked at it while tentative?
+    pub(crate) checked: bool,
 }
 
 impl Track {
@@ -425,6 +427,7 @@ impl Tracker {
                 last_frame: frame,
                 ever_confirmed: false,
                 verified: d.verified,
+                checked: false,
             });
             if d.verified {
                 let i = self.tracks.len() - 1;
@@ -442,6 +445,27 @@ impl Tracker {
                 )
             });
             self.tracks.truncate(p.max_tracks);
+        }
+    }
+
+    /// Confirms the tentative track at `idx` of [`Tracker::tracks`] now (a learned
+    /// check called it a target); no-op for a confirmed one or a bad index.
+    pub fn confirm(&mut self, idx: usize) {
+        if self.tracks.get(idx).is_none_or(|t| t.ever_confirmed) {
+            return;
+        }
+        let id = self.link_or_new_id(idx);
+        let t = &mut self.tracks[idx];
+        (t.id, t.ever_confirmed) = (id, true);
+        if t.matched.is_some() {
+            t.phase = Phase::Confirmed;
+        }
+    }
+
+    /// Marks the track at `idx` as looked at by a learned check.
+    pub(crate) fn mark_checked(&mut self, idx: usize) {
+        if let Some(t) = self.tracks.get_mut(idx) {
+            t.checked = true;
         }
     }
 
