@@ -8,7 +8,6 @@
 //! wait for a class. A model or library that cannot be loaded ends the stage with
 //! exit code 3 (not restarted); the rest of the pipeline runs without classes.
 
-use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::Result;
@@ -20,8 +19,8 @@ use skywatch_contract::{
     MAX_SNAPSHOT_DIM,
 };
 use skywatch_runtime::{
-    create_node, die_with_parent, init_logging, mono_ns, repo_file, set_niceness, LatencyHistogram,
-    RunDir, StageArgs, StatsFile,
+    create_node, die_with_parent, init_logging, mono_ns, resolve_file, set_niceness,
+    LatencyHistogram, RunDir, StageArgs, StatsFile,
 };
 use tracing::{error, info, warn};
 
@@ -59,8 +58,7 @@ fn run(cli: &Cli) -> Result<()> {
     let cfg = cli.stage.load_config()?;
     let run_dir = RunDir::new(&cli.stage.run_dir);
     let c = &cfg.classifier;
-    let resolve = |p: &str| repo_file(p).unwrap_or_else(|| PathBuf::from(p));
-    let (model, lib) = (resolve(&c.model), resolve(&c.onnxruntime));
+    let (model, lib) = (resolve_file(&c.model), resolve_file(&c.onnxruntime));
     // Before ONNX Runtime starts its threads: they inherit it.
     if !set_niceness(c.nice) {
         warn!("classifier: cannot set niceness {}", c.nice);

@@ -436,9 +436,8 @@ pub fn load_classifier(cfg: &PipelineConfig, model: Option<&Path>) -> Result<Onn
     let c = &cfg.classifier;
     let model = match model {
         Some(m) => m.to_path_buf(),
-        None => skywatch_runtime::repo_file(&c.model).unwrap_or_else(|| PathBuf::from(&c.model)),
+        None => skywatch_runtime::resolve_file(&c.model),
     };
-    let lib = skywatch_runtime::repo_file(&c.onnxruntime)
-        .unwrap_or_else(|| PathBuf::from(&c.onnxruntime));
+    let lib = skywatch_runtime::resolve_file(&c.onnxruntime);
     Ok(OnnxClassifier::load(&lib, &model, c.threads, c.max_batch)?)
 }

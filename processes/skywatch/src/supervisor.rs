@@ -233,7 +233,7 @@ impl Supervisor<'_> {
         if path.is_empty() {
             return None;
         }
-        Some(skywatch_runtime::repo_file(path).unwrap_or_else(|| PathBuf::from(path)))
+        Some(skywatch_runtime::resolve_file(path))
     }
 
     /// Waits until the stage has written its first counters (ports are up).

@@ -432,6 +432,12 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     std::fs::rename(&tmp, path)
 }
 
+/// `path` resolved as [`repo_file`] does, or as given when no such file exists
+/// (so an error about it names the path the configuration gave).
+pub fn resolve_file(path: &str) -> std::path::PathBuf {
+    repo_file(path).unwrap_or_else(|| std::path::PathBuf::from(path))
+}
+
 /// A file of the project: `rel` itself when it exists (absolute, or relative to
 /// the working folder), else `$SKYWATCH_ROOT/rel`, else relative to the project
 /// folder of the running executable (`target/release/..`).

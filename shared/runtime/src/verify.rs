@@ -17,8 +17,10 @@ pub fn sky_verifier(cfg: &PipelineConfig) -> Result<Option<Verifier>> {
         return Ok(None);
     }
     let c = &cfg.classifier;
-    let resolve = |p: &str| crate::repo_file(p).unwrap_or_else(|| std::path::PathBuf::from(p));
-    let (model, lib) = (resolve(&c.model), resolve(&c.onnxruntime));
+    let (model, lib) = (
+        crate::resolve_file(&c.model),
+        crate::resolve_file(&c.onnxruntime),
+    );
     let classifier = OnnxClassifier::load(&lib, &model, 1, 1).with_context(|| {
         format!(
             "tracker_stage.sky_search needs the classifier model {}",

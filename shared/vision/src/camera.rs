@@ -13,7 +13,8 @@
 use serde::{Deserialize, Serialize};
 
 use crate::detector::{
-    find_object_near, surround_texture, DetectError, Detection, Detector, DetectorParams,
+    find_object_near, sized_detector, surround_texture, DetectError, Detection, Detector,
+    DetectorParams,
 };
 use crate::motion::MotionEstimator;
 use crate::sky::{SkySearch, SkySearchParams};
@@ -103,24 +104,6 @@ const REJECTED_KEPT: usize = 64;
 
 /// Width of the background ring of [`surround_texture`], px.
 const SURROUND_PX: u32 = 8;
-
-/// The detector in `slot`, (re)built for frames of `curr`'s size.
-fn sized_detector<'a>(
-    slot: &'a mut Option<Detector>,
-    params: DetectorParams,
-    curr: GrayRef<'_>,
-) -> Result<&'a mut Detector, DetectError> {
-    let fits = slot
-        .as_ref()
-        .is_some_and(|d| d.width() == curr.width && d.height() == curr.height);
-    if !fits {
-        *slot = None;
-    }
-    match slot {
-        Some(d) => Ok(d),
-        None => Ok(slot.insert(Detector::new(params, curr.width, curr.height)?)),
-    }
-}
 
 /// Detection and tracking state of one camera.
 pub struct CameraTracker {

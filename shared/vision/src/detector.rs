@@ -629,6 +629,24 @@ fn extent_at(img: GrayRef<'_>, region: &PixelBox, bg: u8, level: u8) -> Option<P
     (out.x1 > out.x0).then_some(out)
 }
 
+/// The detector in `slot`, (re)built for frames of `curr`'s size.
+pub(crate) fn sized_detector<'a>(
+    slot: &'a mut Option<Detector>,
+    params: DetectorParams,
+    curr: GrayRef<'_>,
+) -> Result<&'a mut Detector, DetectError> {
+    let fits = slot
+        .as_ref()
+        .is_some_and(|d| d.width() == curr.width && d.height() == curr.height);
+    if !fits {
+        *slot = None;
+    }
+    match slot {
+        Some(d) => Ok(d),
+        None => Ok(slot.insert(Detector::new(params, curr.width, curr.height)?)),
+    }
+}
+
 /// Looks for a compact object around an expected box (a track's prediction) in
 /// `img` when the frame difference shows nothing (the object is still or moves
 /// less than its size): the pixels of the region (the box grown by `margin`) that

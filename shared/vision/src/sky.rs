@@ -17,7 +17,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::detector::{DetectError, Detection, Detector, DetectorParams, GrayRef};
+use crate::detector::{sized_detector, DetectError, Detection, Detector, DetectorParams, GrayRef};
 
 /// Settings of the sky search.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -91,30 +91,22 @@ impl SkySearch {
     /// Compact objects of `curr`, the largest first, at most `max_candidates`.
     pub fn candidates(&mut self, curr: GrayRef<'_>) -> Result<&[Detection], DetectError> {
         let (w, h) = (curr.width, curr.height);
-        let fits = self
-            .detector
-            .as_ref()
-            .is_some_and(|d| d.width() == w && d.height() == h);
-        if !fits {
-            let params = DetectorParams {
-                thresh_min: self.params.contrast.max(1),
-                thresh_max: 255,
-                dilate_iterations: 1,
-                min_area: 2,
-                max_detections: 64,
-                refine_boxes: true,
-                refine_fraction: 0.5,
-            };
-            self.detector = Some(Detector::new(params, w, h)?);
-            self.mean = vec![0; w * h];
-            self.columns = vec![0; w];
-            self.recip = vec![0; 2 * self.params.radius_px as usize + 2];
-        }
-        let r = self.params.radius_px as usize;
-        box_mean(curr, r, &mut self.columns, &mut self.recip, &mut self.mean)?;
-        let Some(det) = self.detector.as_mut() else {
-            return Ok(&[]);
+        let params = DetectorParams {
+            thresh_min: self.params.contrast.max(1),
+            thresh_max: 255,
+            dilate_iterations: 1,
+            min_area: 2,
+            max_detections: 64,
+            refine_boxes: true,
+            refine_fraction: 0.5,
         };
+        let det = sized_detector(&mut self.detector, params, curr)?;
+        // Sized with the detector (no allocation once they fit).
+        let r = self.params.radius_px as usize;
+        self.mean.resize(w * h, 0);
+        self.columns.resize(w, 0);
+        self.recip.resize(2 * r + 2, 0);
+        box_mean(curr, r, &mut self.columns, &mut self.recip, &mut self.mean)?;
         det.detect(GrayRef::new(&self.mean, w, h, w), curr, &mut self.dets)?;
         let (fw, fh) = (w as u32, h as u32);
         self.dets.retain(|d| {

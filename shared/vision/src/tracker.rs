@@ -384,10 +384,7 @@ impl Tracker {
             if t.matched.is_some() {
                 let earned = t.clean_hits >= p.confirm_hits && travelled(t);
                 if !t.ever_confirmed && (earned || t.verified) {
-                    let id = self.link_or_new_id(i);
-                    let t = &mut self.tracks[i];
-                    t.id = id;
-                    t.ever_confirmed = true;
+                    self.confirm(i);
                 }
                 let t = &mut self.tracks[i];
                 if t.ever_confirmed {
@@ -430,10 +427,7 @@ impl Tracker {
                 checked: false,
             });
             if d.verified {
-                let i = self.tracks.len() - 1;
-                let id = self.link_or_new_id(i);
-                let t = &mut self.tracks[i];
-                (t.id, t.ever_confirmed, t.phase) = (id, true, Phase::Confirmed);
+                self.confirm(self.tracks.len() - 1);
             }
         }
         if self.tracks.len() > p.max_tracks {
@@ -448,8 +442,10 @@ impl Tracker {
         }
     }
 
-    /// Confirms the tentative track at `idx` of [`Tracker::tracks`] now (a learned
-    /// check called it a target); no-op for a confirmed one or a bad index.
+    /// Confirms the tentative track at `idx` of [`Tracker::tracks`] now (its hits
+    /// earned it, or a learned check called it a target): a linked or fresh id,
+    /// phase confirmed when it was matched this frame; no-op for a confirmed one
+    /// or a bad index.
     pub fn confirm(&mut self, idx: usize) {
         if self.tracks.get(idx).is_none_or(|t| t.ever_confirmed) {
             return;
