@@ -211,6 +211,16 @@ pub fn stage_counter(run_dir: &Path, stage: &str, key: &str) -> u64 {
     total
 }
 
+/// Counter `key` of the instance of `stage` that ran as `pid` (0 if none).
+pub fn instance_counter(run_dir: &Path, stage: &str, pid: u32, key: &str) -> u64 {
+    let path = run_dir.join("stats").join(format!("{stage}.{pid}.json"));
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return 0;
+    };
+    let v: serde_json::Value = serde_json::from_str(&text).expect("stats file is JSON");
+    v["counters"][key].as_u64().unwrap_or(0)
+}
+
 /// A TCP port free on loopback right now.
 pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")

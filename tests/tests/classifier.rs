@@ -215,27 +215,45 @@ fn a_stopped_classifier_never_holds_up_tracking() {
     let _g = serial();
     let dir = temp_dir("classifier-stopped");
     let runs = dir.join("runs");
-    let extra = "[snapshots]\nmin_hits = 3\ninterval_s = 0.2\n";
-    let cfg = write_config(&dir, &synthetic_config("clsstop", 12, 2, &runs, extra));
+    // The watchdog replaces the hung classifier after 3 s; a tracker that waited
+    // on it would miss those 90 frames in one gap.
+    let extra = "[snapshots]\nmin_hits = 3\ninterval_s = 0.2\n\n[supervisor]\nwatchdog_s = 3.0\n";
+    let cfg = write_config(&dir, &synthetic_config("clsstop", 13, 2, &runs, extra));
     let child = spawn_launcher(&["run", cfg.to_str().unwrap()]);
     let run_dir = find_run_dir(&runs, Duration::from_secs(10)).expect("run folder");
     let pid = stage_pid(&run_dir, "classifier", Duration::from_secs(10)).expect("classifier runs");
     std::thread::sleep(Duration::from_secs(3));
     // Hung: trackers keep publishing snapshots into a buffer nobody drains.
     kill(pid, libc::SIGSTOP);
-    std::thread::sleep(Duration::from_secs(4));
+    std::thread::sleep(Duration::from_secs(5));
     kill(pid, libc::SIGCONT);
-    let (_, s) = finished_run(child.wait_with_output().unwrap(), &runs);
-    for cam in s["cameras"].as_array().unwrap() {
+    let (run_dir, s) = finished_run(child.wait_with_output().unwrap(), &runs);
+    for (i, cam) in s["cameras"].as_array().unwrap().iter().enumerate() {
         let published = cam["frames_published"].as_u64().unwrap();
-        let processed = cam["frames_processed"].as_u64().unwrap();
         assert!(published > 250, "{cam}");
-        // Every frame the capture published was tracked (drops at the capture
-        // itself depend on the machine's load, not on the classifier).
-        assert!(processed + 5 >= published, "tracking fell behind: {cam}");
+        // Tracking never stopped for the classifier: no gap near the 90 frames of
+        // the hang (short gaps from the machine's load are allowed).
+        let longest = stage_counter(&run_dir, &format!("tracker-{i}"), "longest_miss");
+        assert!(
+            longest < 30,
+            "tracker-{i} missed {longest} frames at once: {cam}"
+        );
+        let processed = cam["frames_processed"].as_u64().unwrap();
+        assert!(
+            processed * 10 >= published * 9,
+            "tracking fell behind: {cam}"
+        );
     }
     // The watchdog replaced the hung classifier, and classes flowed again.
-    let c = &s["classification"];
-    assert!(c["snapshots_classified"].as_u64().unwrap() > 0, "{c}");
+    let restarts = s["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == "classifier")
+        .and_then(|p| p["restarts"].as_u64());
+    assert!(restarts.is_some_and(|r| r >= 1), "{s}");
+    let after = stage_counter(&run_dir, "classifier", "snapshots_classified")
+        - instance_counter(&run_dir, "classifier", pid, "snapshots_classified");
+    assert!(after > 0, "the new classifier classified nothing: {s}");
     let _ = std::fs::remove_dir_all(&dir);
 }

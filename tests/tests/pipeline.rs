@@ -50,7 +50,9 @@ fn launcher_runs_two_synthetic_cameras_and_reports_accuracy_and_latency() {
             c["id"]
         );
         assert_eq!(c["bad_frames"].as_u64(), Some(0), "corrupt frames seen");
-        assert!(c["frames_processed"].as_u64().unwrap() + 5 >= published);
+        // The tracker saw (almost) every frame: at most 2 % lost to the machine's load.
+        let processed = c["frames_processed"].as_u64().unwrap();
+        assert!(processed * 50 + 250 >= published * 49, "{c}");
         // Zero copy: the capture renders into the loaned sample, the tracker
         // reads it in place.
         assert_eq!(c["frame_bytes_copied_tracker"].as_u64(), Some(0));

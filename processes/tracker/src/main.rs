@@ -103,6 +103,8 @@ struct State {
     detect_hist: LatencyHistogram,
     frames: u64,
     missed: u64,
+    /// Most frames missed in one gap: a stall shows here, scattered losses do not.
+    longest_miss: u64,
     bad_frames: u64,
     resets: u64,
     first_seq: Option<u64>,
@@ -207,6 +209,7 @@ fn run(cli: &Cli) -> Result<()> {
         detect_hist: LatencyHistogram::new("detect"),
         frames: 0,
         missed: 0,
+        longest_miss: 0,
         bad_frames: 0,
         resets: 0,
         first_seq: None,
@@ -292,6 +295,7 @@ fn run(cli: &Cli) -> Result<()> {
 fn save(st: &mut State, stats: &mut StatsFile, run_dir: &RunDir, stage: &str) {
     stats.set("frames", st.frames);
     stats.set("frames_missed", st.missed);
+    stats.set("longest_miss", st.longest_miss);
     stats.set("bad_frames", st.bad_frames);
     stats.set("resets", st.resets);
     stats.set("confirmed_tracks", st.confirmed);
@@ -358,6 +362,7 @@ fn process(
         } else {
             let gap = header.sequence - ph.sequence - 1;
             st.missed += gap;
+            st.longest_miss = st.longest_miss.max(gap);
             if gap > st.cfg.tracker_stage.reset_gap_frames {
                 reset = true;
             }
