@@ -211,6 +211,17 @@ impl TrackHistory {
         now_ns.saturating_sub(self.last_seen_ns) < LIVE_NS
     }
 
+    /// Mean time between the held observations, s (1/30 s until there are two):
+    /// observation counts of cameras with different frame rates compare as time.
+    pub fn frame_period_s(&self) -> f64 {
+        match (self.obs.front(), self.obs.back()) {
+            (Some(a), Some(b)) if self.obs.len() >= 2 && b.t_ns > a.t_ns => {
+                (b.t_ns - a.t_ns) as f64 * 1e-9 / (self.obs.len() - 1) as f64
+            }
+            _ => 1.0 / 30.0,
+        }
+    }
+
     pub fn mean_size(&self) -> f64 {
         if self.obs.is_empty() {
             return 0.0;
@@ -1180,6 +1191,11 @@ pub struct SavedId {
 
 /// Share of the evidence of a track pair renewed by each round that sees both.
 const EVIDENCE_RATE: f64 = 0.5;
+/// Share of the evidence of a track pair lost in a round that saw both and put
+/// them in the dustbins without matching either of them elsewhere: a pair
+/// geometry that fails to explain them is weak evidence against a link, a
+/// conflicting match is strong evidence ([`EVIDENCE_RATE`]).
+const EVIDENCE_WEAR: f64 = 0.1;
 /// Evidence a pair needs to be linked.
 const EVIDENCE_LINK: f64 = 0.5;
 /// Evidence a pair already joined under one id needs to stay linked (one round
@@ -1193,13 +1209,17 @@ const LIVE_NS: u64 = 500_000_000;
 /// Global ids of local tracks, carried forward across association rounds.
 ///
 /// Each round's matches are evidence, not decisions: a pair of tracks of two
-/// cameras gains evidence in every round that matches it and loses half of it in
-/// every round that evaluated their camera pair and saw both without matching
-/// them. Pairs with evidence of at least 0.5 join their tracks into objects,
+/// cameras gains evidence in every round that matches it. A round that evaluated
+/// their camera pair and saw both without matching them takes half of it when it
+/// matched either track to another track of the other camera (a conflict), and a
+/// tenth when it left both in the dustbins (the pair geometry did not explain
+/// them). A forgotten track hands its links on to the partners it joined (see
+/// [`IdBook::forget`]). Pairs with evidence of at least 0.5 join their tracks into objects,
 /// strongest first (live pairs before pairs with an ended track), as long as an
 /// object never holds two live tracks of one camera. Ids are then
 /// handed on: every object takes, one to one, the id its live members have carried
-/// longest (weighted by their observations), so an id follows the object through
+/// longest (weighted by their observations, counted as time so that cameras
+/// with different frame rates weigh alike), so an id follows the object through
 /// fragmented local tracks in any camera, an early wrong match is undone as soon as
 /// the evidence turns, and two objects never share an id. A track whose id changes
 /// is counted in `relabels` (the metrics count it as an id switch).
@@ -1386,6 +1406,12 @@ impl IdBook {
         };
         // Only pairs the round could have matched (both tracks live: ended
         // tracks are not in its cost matrices) count against a link.
+        let partner_in = |k: &TrackKey, cam: u32| {
+            matches.iter().any(|m| {
+                (m.reference == *k && m.other.camera == cam)
+                    || (m.other == *k && m.reference.camera == cam)
+            })
+        };
         for (pair, e) in self.evidence.iter_mut() {
             if window.contains(&pair.0)
                 && window.contains(&pair.1)
@@ -1394,7 +1420,11 @@ impl IdBook {
                 && seen_pair(&pair.0, &pair.1)
                 && !matched.contains(pair)
             {
-                *e *= 1.0 - EVIDENCE_RATE;
+                if partner_in(&pair.0, pair.1.camera) || partner_in(&pair.1, pair.0.camera) {
+                    *e *= 1.0 - EVIDENCE_RATE;
+                } else {
+                    *e *= 1.0 - EVIDENCE_WEAR;
+                }
             }
         }
         for p in &matched {
@@ -1464,8 +1494,10 @@ impl IdBook {
             let mut w: BTreeMap<u64, f64> = BTreeMap::new();
             for k in g {
                 if let Some(id) = self.gid_of.get(k) {
-                    let seen = tracks.get(k).map_or(0, |h| h.seen) as f64;
-                    let n = seen.max(self.prior.get(k).copied().unwrap_or(0.0)) + 1.0;
+                    let n = tracks.get(k).map_or(0.0, |h| {
+                        let seen = (h.seen as f64).max(self.prior.get(k).copied().unwrap_or(0.0));
+                        (seen + 1.0) * h.frame_period_s()
+                    });
                     *w.entry(*id).or_default() += if live(k) { n } else { 1e-3 * n };
                 }
             }
@@ -1595,14 +1627,62 @@ impl IdBook {
 
     /// Forgets tracks that aged out (their ids stay retired unless a live member
     /// of their object carries them on).
+    ///
+    /// The links of a forgotten track pass to its partners: two tracks of one
+    /// object that were joined only through it (typically both matched to the
+    /// reference camera's track, which then ended) stay joined, with the weaker
+    /// of their two links as evidence. Rounds that see both and do not match them
+    /// wear that evidence down as any other, so the object is not broken up only
+    /// because the track that joined it is gone.
     pub fn forget(&mut self, keys: &[TrackKey]) {
         let gone: HashSet<&TrackKey> = keys.iter().collect();
+        let mut passed: Vec<(TrackKey, TrackKey, f64)> = Vec::new();
+        for k in keys {
+            let Some(gid) = self.gid_of.get(k) else {
+                continue;
+            };
+            let mut partners: Vec<(TrackKey, f64)> = self
+                .evidence
+                .iter()
+                .filter_map(|(&(a, b), &e)| {
+                    let other = if a == *k {
+                        b
+                    } else if b == *k {
+                        a
+                    } else {
+                        return None;
+                    };
+                    (e >= EVIDENCE_KEEP
+                        && !gone.contains(&other)
+                        && self.gid_of.get(&other) == Some(gid))
+                    .then_some((other, e))
+                })
+                .collect();
+            partners.sort_by_key(|x| x.0);
+            for (i, &(p, ep)) in partners.iter().enumerate() {
+                for &(q, eq) in &partners[i + 1..] {
+                    if p.camera != q.camera {
+                        passed.push((p, q, ep.min(eq)));
+                    }
+                }
+            }
+        }
         for k in keys {
             self.gid_of.remove(k);
             self.prior.remove(k);
         }
         self.evidence
             .retain(|(r, o), _| !gone.contains(r) && !gone.contains(o));
+        for (p, q, e) in passed {
+            // Either order may already hold the pair's evidence.
+            let key = if self.evidence.contains_key(&(q, p)) {
+                (q, p)
+            } else {
+                (p, q)
+            };
+            let x = self.evidence.entry(key).or_insert(0.0);
+            *x = x.max(e);
+        }
     }
 
     /// The ids of the tracks in `tracks` (what a restarted matcher needs to keep
@@ -2074,17 +2154,71 @@ mod tests {
 
     #[test]
     fn one_round_that_misses_a_linked_pair_does_not_split_its_object() {
-        let t = tracks_of(&[(key(0, 1), 0.0, 5.0), (key(1, 5), 0.0, 5.0)]);
+        let t = tracks_of(&[(key(0, 1), 0.0, 40.0), (key(1, 5), 0.0, 40.0)]);
         let mut book = IdBook::new(1);
         round(&mut book, &[pm(key(0, 1), key(1, 5))], &t, 0.5);
         round(&mut book, &[pm(key(0, 1), key(1, 5))], &t, 1.0);
         round(&mut book, &[], &t, 1.5);
         assert_eq!(book.gid(&key(0, 1)), book.gid(&key(1, 5)));
         assert_eq!(book.relabels, 0);
-        // Rounds that keep rejecting the pair do split it.
-        round(&mut book, &[], &t, 2.0);
-        round(&mut book, &[], &t, 2.5);
+        // Rounds that keep leaving the pair unmatched do split it, slowly.
+        let mut now = 2.0;
+        while book.gid(&key(0, 1)) == book.gid(&key(1, 5)) && now < 30.0 {
+            round(&mut book, &[], &t, now);
+            now += 0.5;
+        }
+        assert!(now > 5.0 && now < 30.0, "split after {now} s");
+    }
+
+    #[test]
+    fn rounds_that_match_a_linked_track_elsewhere_split_its_pair_at_once() {
+        let t = tracks_of(&[
+            (key(0, 1), 0.0, 9.0),
+            (key(1, 5), 0.0, 9.0),
+            (key(1, 6), 0.0, 9.0),
+        ]);
+        let mut book = IdBook::new(1);
+        round(&mut book, &[pm(key(0, 1), key(1, 5))], &t, 0.5);
+        round(&mut book, &[pm(key(0, 1), key(1, 5))], &t, 1.0);
+        assert_eq!(book.gid(&key(0, 1)), book.gid(&key(1, 5)));
+        // Two rounds that give the reference track to the other track of camera 1.
+        round(&mut book, &[pm(key(0, 1), key(1, 6))], &t, 1.5);
+        round(&mut book, &[pm(key(0, 1), key(1, 6))], &t, 2.0);
+        round(&mut book, &[pm(key(0, 1), key(1, 6))], &t, 2.5);
+        assert_eq!(book.gid(&key(0, 1)), book.gid(&key(1, 6)));
         assert_ne!(book.gid(&key(0, 1)), book.gid(&key(1, 5)));
+    }
+
+    #[test]
+    fn tracks_joined_through_a_forgotten_reference_track_stay_one_object() {
+        // Cameras 1 and 2 are matched only to the reference track, never to each
+        // other; the reference track ends at 3 s and is forgotten.
+        let t = tracks_of(&[
+            (key(0, 1), 0.0, 3.0),
+            (key(1, 5), 0.0, 9.0),
+            (key(2, 7), 0.0, 9.0),
+        ]);
+        let mut book = IdBook::new(1);
+        for k in 0..5 {
+            let now = 0.5 + k as f64 * 0.5;
+            round(
+                &mut book,
+                &[pm(key(0, 1), key(1, 5)), pm(key(0, 1), key(2, 7))],
+                &t,
+                now,
+            );
+        }
+        let g = book.gid(&key(1, 5));
+        assert!(g.is_some() && g == book.gid(&key(2, 7)));
+        book.forget(&[key(0, 1)]);
+        let mut t2 = t.clone();
+        t2.remove(&key(0, 1));
+        for k in 0..6 {
+            round(&mut book, &[], &t2, 5.0 + k as f64 * 0.5);
+        }
+        assert_eq!(book.gid(&key(1, 5)), g);
+        assert_eq!(book.gid(&key(2, 7)), g);
+        assert_eq!(book.relabels, 0);
     }
 
     #[test]
