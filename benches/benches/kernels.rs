@@ -1,7 +1,8 @@
 //! Criterion benchmarks of the hot kernels: the detection chain and its steps at
 //! 720p and 1080p for D_I = 15, 30, 40; JV for n = 10, 50, 200, 1000; the Kalman
 //! step; the single-frame sky search at 640x512 and 720p; homography and
-//! fundamental-matrix RANSAC; rendering of one synthetic frame. The iceoryx2 frame hop is in `benches/benches/frame_hop.rs`.
+//! fundamental-matrix RANSAC; rendering of one synthetic frame. The iceoryx2
+//! frame hop is in `benches/benches/frame_hop.rs`.
 //!
 //! `cargo bench -p skywatch-benches`
 

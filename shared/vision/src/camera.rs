@@ -295,9 +295,9 @@ impl CameraTracker {
     /// verified measurement of its own.
     fn search_sky(&mut self, curr: GrayRef<'_>, sequence: u64) -> Result<bool, DetectError> {
         let every = self.params.sky.every_frames as u64;
-        if every == 0 || self.verifier.is_none() {
+        let Some(verify) = self.verifier.as_mut().filter(|_| every > 0) else {
             return Ok(false);
-        }
+        };
         self.sky_moved.0 += self.shift.0 as f32;
         self.sky_moved.1 += self.shift.1 as f32;
         let boxes = self.params.boxes;
@@ -354,9 +354,6 @@ impl CameraTracker {
         }
         let (x, y, w, h) = boxes.apply(meas_box(&m));
         self.sky_checked += 1;
-        let Some(verify) = self.verifier.as_mut() else {
-            return Ok(false);
-        };
         if verify(curr, [x, y, w, h]).is_none_or(|p| p < self.params.sky.min_probability) {
             if self.sky_rejected.len() < REJECTED_KEPT {
                 // Kept in the coordinates of the last search, as the others.

@@ -134,8 +134,6 @@ pub struct Track {
     pub last_frame: u64,
     /// Was this track ever confirmed?
     ever_confirmed: bool,
-    /// Did a verified measurement ever update it?
-    verified: bool,
     /// Has a learned check looked at it while tentative?
     pub(crate) checked: bool,
 }
@@ -336,7 +334,6 @@ impl Tracker {
                 t.h = alpha * t.h + (1.0 - alpha) * d.h;
                 t.hits += 1;
                 t.clean_hits += u32::from(!d.clutter);
-                t.verified |= d.verified;
                 t.missed = 0;
                 t.score = d.score;
                 t.last_frame = frame;
@@ -383,7 +380,12 @@ impl Tracker {
             let t = &self.tracks[i];
             if t.matched.is_some() {
                 let earned = t.clean_hits >= p.confirm_hits && travelled(t);
-                if !t.ever_confirmed && (earned || t.verified) {
+                // Rescued measurements (indices past `dets`) are never verified.
+                let verified = t
+                    .matched
+                    .and_then(|j| dets.get(j))
+                    .is_some_and(|d| d.verified);
+                if !t.ever_confirmed && (earned || verified) {
                     self.confirm(i);
                 }
                 let t = &mut self.tracks[i];
@@ -423,7 +425,6 @@ impl Tracker {
                 first_pos: (cx, cy),
                 last_frame: frame,
                 ever_confirmed: false,
-                verified: d.verified,
                 checked: false,
             });
             if d.verified {
