@@ -613,6 +613,13 @@ impl PipelineConfig {
                 "must be 0..=1",
             ));
         }
+        let rb = sky.reject_below;
+        if !(rb.is_finite() && (0.0..=1.0).contains(&rb) && rb <= mp) {
+            return Err(bad(
+                "tracker_stage.sky_search.reject_below",
+                "must be 0..=1 and at most min_probability",
+            ));
+        }
         if sky.check_tentative_hits > 1000 {
             return Err(bad(
                 "tracker_stage.sky_search.check_tentative_hits",
@@ -942,6 +949,10 @@ mod tests {
             (
                 "[tracker_stage.sky_search]\nmin_probability = 2\n",
                 "tracker_stage.sky_search.min_probability",
+            ),
+            (
+                "[tracker_stage.sky_search]\nreject_below = 0.99\n",
+                "tracker_stage.sky_search.reject_below",
             ),
             (
                 "[tracker_stage.boxes]\nscale = 0\n",

@@ -398,10 +398,12 @@ impl CameraTracker {
         let Some((i, b)) = best else {
             return;
         };
-        self.tracker.mark_checked(i);
         let (x, y, w, h) = self.params.boxes.apply(b);
         self.sky_checked += 1;
-        if verify(curr, [x, y, w, h]).is_some_and(|p| p >= self.params.sky.min_probability) {
+        let p = verify(curr, [x, y, w, h]);
+        self.tracker
+            .mark_checked(i, p.is_some_and(|p| p < self.params.sky.reject_below));
+        if p.is_some_and(|p| p >= self.params.sky.min_probability) {
             self.sky_accepted += 1;
             self.tracker.confirm(i);
         }
@@ -538,8 +540,9 @@ mod tests {
     }
 
     /// The frame at which a compact object moving 2 px a frame is confirmed
-    /// (confirm_hits 10) when the model answers `p` for every box it is shown.
-    fn confirmed_at(p: f32) -> Option<u64> {
+    /// (confirm_hits 10) when the model answers `p` for every box it is shown
+    /// and a check below `reject_below` rejects the track.
+    fn confirmed_at(p: f32, reject_below: f32) -> Option<u64> {
         let mut params = CameraParams::default();
         params.detector.thresh_min = 20;
         params.detector.dilate_iterations = 4;
@@ -547,6 +550,7 @@ mod tests {
         // No search frame in this run: only the tentative tracks are checked.
         params.sky = SkySearchParams {
             every_frames: 1000,
+            reject_below,
             ..Default::default()
         };
         let (w, h) = (160, 120);
@@ -580,8 +584,16 @@ mod tests {
     #[test]
     fn a_tentative_track_the_model_calls_a_target_is_confirmed_after_check_tentative_hits() {
         // Three hits and the check, against the ten hits of confirm_hits.
-        assert_eq!(confirmed_at(0.99), Some(3));
-        assert_eq!(confirmed_at(0.5), Some(10));
+        assert_eq!(confirmed_at(0.99, 0.0), Some(3));
+        assert_eq!(confirmed_at(0.5, 0.0), Some(10));
+    }
+
+    #[test]
+    fn a_tentative_track_the_model_rejects_is_never_confirmed_by_clean_hits() {
+        // Below reject_below: 29 clean frames confirm nothing.
+        assert_eq!(confirmed_at(0.3, 0.6), None);
+        // At or above it the ten hits still confirm a track the check doubted.
+        assert_eq!(confirmed_at(0.6, 0.6), Some(10));
     }
 
     #[test]

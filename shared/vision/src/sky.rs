@@ -38,6 +38,10 @@ pub struct SkySearchParams {
     /// checked by the same model once (on a frame with no sky-search check); a
     /// target is confirmed at once instead of after `confirm_hits` (0: never).
     pub check_tentative_hits: u32,
+    /// A checked tentative track the model gives less than this probability of
+    /// being a target is not confirmed by clean hits alone (only by a later
+    /// verified measurement); 0: a rejection changes nothing.
+    pub reject_below: f32,
 }
 
 impl Default for SkySearchParams {
@@ -49,6 +53,7 @@ impl Default for SkySearchParams {
             max_candidates: 4,
             min_probability: 0.95,
             check_tentative_hits: 3,
+            reject_below: 0.0,
         }
     }
 }

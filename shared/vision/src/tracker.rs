@@ -136,6 +136,8 @@ pub struct Track {
     ever_confirmed: bool,
     /// Has a learned check looked at it while tentative?
     pub(crate) checked: bool,
+    /// Did that check call it clutter? Clean hits then confirm it no more.
+    pub(crate) rejected: bool,
 }
 
 impl Track {
@@ -379,7 +381,7 @@ impl Tracker {
         for i in 0..self.tracks.len() {
             let t = &self.tracks[i];
             if t.matched.is_some() {
-                let earned = t.clean_hits >= p.confirm_hits && travelled(t);
+                let earned = t.clean_hits >= p.confirm_hits && !t.rejected && travelled(t);
                 // Rescued measurements (indices past `dets`) are never verified.
                 let verified = t
                     .matched
@@ -426,6 +428,7 @@ impl Tracker {
                 last_frame: frame,
                 ever_confirmed: false,
                 checked: false,
+                rejected: false,
             });
             if d.verified {
                 self.confirm(self.tracks.len() - 1);
@@ -459,10 +462,11 @@ impl Tracker {
         }
     }
 
-    /// Marks the track at `idx` as looked at by a learned check.
-    pub(crate) fn mark_checked(&mut self, idx: usize) {
+    /// Marks the track at `idx` as looked at by a learned check; a `rejected`
+    /// one is confirmed by clean hits no more.
+    pub(crate) fn mark_checked(&mut self, idx: usize, rejected: bool) {
         if let Some(t) = self.tracks.get_mut(idx) {
-            t.checked = true;
+            (t.checked, t.rejected) = (true, rejected);
         }
     }
 
