@@ -1214,9 +1214,9 @@ const LIVE_NS: u64 = 500_000_000;
 /// matched either track to another track of the other camera (a conflict), and a
 /// tenth when it left both in the dustbins (the pair geometry did not explain
 /// them). A forgotten track hands its links on to the partners it joined (see
-/// [`IdBook::forget`]). Pairs with evidence of at least 0.5 join their tracks into objects,
-/// strongest first (live pairs before pairs with an ended track), as long as an
-/// object never holds two live tracks of one camera. Ids are then
+/// [`IdBook::forget`]). Pairs with evidence of at least 0.5 join their tracks
+/// into objects, strongest first (live pairs before pairs with an ended track),
+/// as long as an object never holds two live tracks of one camera. Ids are then
 /// handed on: every object takes, one to one, the id its live members have carried
 /// longest (weighted by their observations, counted as time so that cameras
 /// with different frame rates weigh alike), so an id follows the object through
