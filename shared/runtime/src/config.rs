@@ -575,6 +575,9 @@ impl PipelineConfig {
         if !(0.0..=1.0).contains(&t.size_smoothing) {
             return Err(bad("tracker.size_smoothing", "must be 0..=1"));
         }
+        if !(t.size_gate.is_finite() && (t.size_gate == 0.0 || t.size_gate >= 1.0)) {
+            return Err(bad("tracker.size_gate", "must be 0 (off) or a ratio >= 1"));
+        }
         let b = &self.tracker_stage.boxes;
         if !(b.scale.is_finite() && (0.1..=10.0).contains(&b.scale)) {
             return Err(bad("tracker_stage.boxes.scale", "must be 0.1..=10"));
@@ -914,6 +917,7 @@ mod tests {
     fn out_of_range_values_name_their_key() {
         for (text, key) in [
             ("[tracker]\ngate_px = -1.0\n", "tracker.gate_px"),
+            ("[tracker]\nsize_gate = 0.5\n", "tracker.size_gate"),
             (
                 "[detector]\nthresh_min = 200\nthresh_max = 100\n",
                 "detector.thresh_min",

@@ -269,7 +269,12 @@ impl CameraTracker {
                 y1: (y + bh).max(0.0).ceil() as u32,
             };
             let margin = (bw.max(bh) * 0.5).clamp(3.0, 12.0) as u32;
-            find_object_near(curr, expected, margin, thresh).map(|b| Measurement {
+            // Against texture (ground, trees) the search finds the background
+            // itself and would hold a track there for good: none is taken.
+            let found = find_object_near(curr, expected, margin, thresh).filter(|b| {
+                clutter_texture <= 0.0 || surround_texture(curr, b, SURROUND_PX) <= clutter_texture
+            });
+            found.map(|b| Measurement {
                 x: b.x0 as f32,
                 y: b.y0 as f32,
                 w: b.width() as f32,
@@ -466,6 +471,61 @@ mod tests {
         params.clutter_min_fill = 0.0;
         let speckle = run_frames(params, specks);
         assert!(speckle.tracker().tracks().iter().any(|t| t.id != 0));
+    }
+
+    /// Frames 0..60 of a dark 6x6 object that flies down from plain sky into a
+    /// textured band (rows 40..80, columns alternating 95 / 105: a tree line) and
+    /// stops there at frame 22; whether a track was confirmed at frame 15 and the
+    /// tracks left at the end.
+    fn stops_in_front_of_trees(clutter_texture: f32) -> (bool, Vec<Track>) {
+        let mut params = CameraParams {
+            rescue_search: true,
+            clutter_texture,
+            ..Default::default()
+        };
+        params.detector.thresh_min = 20;
+        params.detector.dilate_iterations = 2;
+        let (w, h) = (160, 120);
+        let mut cam = CameraTracker::new(params, 1);
+        let mut prev: Option<Vec<u8>> = None;
+        let mut confirmed = false;
+        for f in 0..60u64 {
+            let mut img = vec![100u8; w * h];
+            for y in 40..80 {
+                for x in 0..w {
+                    img[y * w + x] = if x % 2 == 0 { 95 } else { 105 };
+                }
+            }
+            let top = 10 + 2 * f.min(22) as usize;
+            for y in top..top + 6 {
+                img[y * w + 60..y * w + 66].fill(20);
+            }
+            let curr = GrayRef::new(&img, w, h, w);
+            cam.step(prev.as_deref().map(|p| GrayRef::new(p, w, h, w)), curr, f)
+                .unwrap();
+            prev = Some(img);
+            if f == 15 {
+                confirmed = cam.tracker().tracks().iter().any(|t| t.id != 0);
+            }
+        }
+        (confirmed, cam.tracker().tracks().to_vec())
+    }
+
+    #[test]
+    fn the_local_search_holds_no_track_against_a_textured_background() {
+        // Without the texture rule the search keeps the track where the object
+        // stopped, for good (in real footage: on a piece of the tree line).
+        let (confirmed, held) = stops_in_front_of_trees(0.0);
+        assert!(confirmed);
+        assert!(
+            held.iter()
+                .any(|t| t.id != 0 && t.phase == crate::Phase::Confirmed),
+            "{held:?}"
+        );
+        // With it the track coasts and is removed after max_idle_frames.
+        let (confirmed, gone) = stops_in_front_of_trees(1.8);
+        assert!(confirmed, "the object was confirmed on the plain sky");
+        assert!(gone.iter().all(|t| t.id == 0), "{gone:?}");
     }
 
     /// Frames 0..60 of a still dark 8x8 object on a plain sky, through a camera

@@ -50,6 +50,11 @@ pub struct TrackerParams {
     pub link_max_velocity_change: f64,
     /// Smoothing of box width/height (0 = newest only, 1 = frozen).
     pub size_smoothing: f32,
+    /// Largest change of size between a track and a detection it may take, as a
+    /// ratio of their larger sides each plus [`SIZE_GATE_FLOOR_PX`] (0: no such
+    /// gate). Keeps a track on a still target from following a far larger blob
+    /// (tree-line flicker, a passing cloud edge) that comes within `gate_px`.
+    pub size_gate: f64,
     /// Tracks kept at most (the oldest tentative ones are dropped first).
     pub max_tracks: usize,
 }
@@ -68,10 +73,15 @@ impl Default for TrackerParams {
             link_gate_px: 40.0,
             link_max_velocity_change: 4.0,
             size_smoothing: 0.3,
+            size_gate: 0.0,
             max_tracks: 64,
         }
     }
 }
+
+/// Added to both larger sides that [`TrackerParams::size_gate`] compares, px: a
+/// target a pixel or two across may double its extent from frame to frame.
+pub const SIZE_GATE_FLOOR_PX: f64 = 8.0;
 
 /// One detection as the tracker sees it.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -293,16 +303,25 @@ impl Tracker {
             return;
         }
         let gate = self.params.gate_px;
+        let size_gate = self.params.size_gate;
+        let side = |w: f32, h: f32| w.max(h) as f64 + SIZE_GATE_FLOOR_PX;
         // Pairs beyond the gate get a cost no valid pair can reach, so they are
         // only chosen when nothing else is possible and then rejected.
         let forbidden = gate * 4.0 + 1e3;
         self.cost.clear();
         for t in &self.tracks {
             let (px, py) = t.kf.position();
+            let ts = side(t.w, t.h);
             for d in dets {
                 let (dx, dy) = d.centre();
                 let dist = ((px - dx).powi(2) + (py - dy).powi(2)).sqrt();
-                self.cost.push(if dist < gate { dist } else { forbidden });
+                let ratio = side(d.w, d.h) / ts;
+                let sized = size_gate <= 0.0 || (ratio <= size_gate && ratio * size_gate >= 1.0);
+                self.cost.push(if dist < gate && sized {
+                    dist
+                } else {
+                    forbidden
+                });
             }
         }
         if self.lap.solve(&self.cost, n, m).is_err() {
@@ -310,7 +329,7 @@ impl Tracker {
         }
         for (ti, dj) in self.lap.row_to_col().iter().enumerate() {
             if let Some(dj) = *dj {
-                if self.cost[ti * m + dj] < gate {
+                if self.cost[ti * m + dj] < forbidden {
                     self.tracks[ti].matched = Some(dj);
                     self.det_used[dj] = true;
                 }
@@ -754,6 +773,51 @@ mod tests {
             tr.step(f, &[]);
         }
         assert!(tr.tracks().is_empty());
+    }
+
+    #[test]
+    fn a_still_target_keeps_its_track_when_a_far_larger_blob_passes_within_the_gate() {
+        // A 4 px target the rescue search holds where it stands; a 60 x 40 blob
+        // (tree-line flicker) appears 12 px away and moves off to the right.
+        let run = |size_gate: f64| {
+            let p = TrackerParams {
+                size_gate,
+                gate_px: 30.0,
+                ..Default::default()
+            };
+            let mut tr = Tracker::new(p, 1);
+            for f in 0..10u64 {
+                tr.step(f, &[det(100.0, 100.0)]);
+            }
+            let id = tr.tracks()[0].id;
+            for f in 10..16u64 {
+                let x = 112.0 + 20.0 * (f - 10) as f32;
+                let blob = Measurement {
+                    x: x - 30.0,
+                    y: 80.0,
+                    w: 60.0,
+                    h: 40.0,
+                    ..det(x, 100.0)
+                };
+                tr.step_with_rescue(f, &[blob], |_| Some(det(100.0, 100.0)));
+            }
+            let t = tr
+                .tracks()
+                .iter()
+                .find(|t| t.id == id)
+                .map(|t| t.kf.position());
+            t.map(|(x, y)| (x - 100.0).hypot(y - 100.0))
+        };
+        let off = run(0.0).expect("the track lives on without the gate too");
+        assert!(
+            off > 20.0,
+            "without the gate the blob takes the track ({off} px)"
+        );
+        let kept = run(2.0).expect("the track lives on");
+        assert!(
+            kept < 1.0,
+            "the gated track stays on its target ({kept} px off)"
+        );
     }
 
     #[test]
