@@ -180,7 +180,8 @@ pub struct TrackerStage {
     /// Publish tentative tracks too (they are never written as results).
     pub publish_tentative: bool,
     /// Keep confirmed tracks whose object left no frame difference (still or slow)
-    /// by searching the current frame around the prediction.
+    /// by searching the current frame around the prediction (against a background
+    /// textured beyond `clutter_texture`, when that is on, the search takes nothing).
     pub rescue_search: bool,
     /// Compensate the global motion of a panning camera before differencing
     /// (off for static cameras).

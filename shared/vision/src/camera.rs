@@ -60,7 +60,8 @@ pub struct CameraParams {
     /// Largest frame-to-frame camera motion searched, px.
     pub max_shift_px: u32,
     /// Search the current frame around the prediction of a confirmed track that
-    /// no detection matched.
+    /// no detection matched (on plain sky only when `clutter_texture` is on: an
+    /// object found against more texture than that is not taken).
     pub rescue_search: bool,
     /// Boxes as reported (published and written as results).
     pub boxes: BoxConvention,
