@@ -3,7 +3,8 @@
 //!
 //! Per frame: predict every track (constant-velocity Kalman), build the cost matrix
 //! of Euclidean distances between predicted centres and detections, solve it with
-//! Jonker–Volgenant, accept pairs closer than the gate `D_V`, update matched tracks,
+//! Jonker–Volgenant, accept pairs closer than the gate `D_V` (and, with
+//! `size_gate`, of a similar size), update matched tracks,
 //! start tentative tracks from unmatched detections, age unmatched tracks. A track
 //! is confirmed after `confirm_hits` hits, coasts as lost while unmatched, and is
 //! removed after `F_S` idle frames. A tentative track is dropped as soon as it
@@ -52,8 +53,9 @@ pub struct TrackerParams {
     pub size_smoothing: f32,
     /// Largest change of size between a track and a detection it may take, as a
     /// ratio of their larger sides each plus [`SIZE_GATE_FLOOR_PX`] (0: no such
-    /// gate). Keeps a track on a still target from following a far larger blob
-    /// (tree-line flicker, a passing cloud edge) that comes within `gate_px`.
+    /// gate; a value between 0 and 1 acts as its inverse). Keeps a track on a
+    /// still target from following a far larger blob (tree-line flicker, a
+    /// passing cloud edge) that comes within `gate_px`.
     pub size_gate: f64,
     /// Tracks kept at most (the oldest tentative ones are dropped first).
     pub max_tracks: usize,
@@ -303,7 +305,8 @@ impl Tracker {
             return;
         }
         let gate = self.params.gate_px;
-        let size_gate = self.params.size_gate;
+        let g = self.params.size_gate;
+        let size_gate = if g > 0.0 && g < 1.0 { 1.0 / g } else { g };
         let side = |w: f32, h: f32| w.max(h) as f64 + SIZE_GATE_FLOOR_PX;
         // Pairs beyond the gate get a cost no valid pair can reach, so they are
         // only chosen when nothing else is possible and then rejected.
