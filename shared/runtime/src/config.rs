@@ -576,6 +576,14 @@ impl PipelineConfig {
         if !(0.0..=1.0).contains(&t.size_smoothing) {
             return Err(bad("tracker.size_smoothing", "must be 0..=1"));
         }
+        for (key, v) in [
+            ("tracker.link_gate_per_size", t.link_gate_per_size),
+            ("tracker.link_velocity_per_size", t.link_velocity_per_size),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(bad(key, "must be a number >= 0"));
+            }
+        }
         if !(t.size_gate.is_finite() && (t.size_gate == 0.0 || t.size_gate >= 1.0)) {
             return Err(bad("tracker.size_gate", "must be 0 (off) or a ratio >= 1"));
         }
@@ -919,6 +927,10 @@ mod tests {
         for (text, key) in [
             ("[tracker]\ngate_px = -1.0\n", "tracker.gate_px"),
             ("[tracker]\nsize_gate = 0.5\n", "tracker.size_gate"),
+            (
+                "[tracker]\nlink_gate_per_size = -1\n",
+                "tracker.link_gate_per_size",
+            ),
             (
                 "[detector]\nthresh_min = 200\nthresh_max = 100\n",
                 "detector.thresh_min",

@@ -49,6 +49,13 @@ pub struct TrackerParams {
     pub link_gate_px: f64,
     /// Largest velocity difference for linking, px per frame.
     pub link_max_velocity_change: f64,
+    /// Added to `link_gate_px` per px of the new track's larger side: the centre
+    /// of a large object (a helicopter's difference blob) jumps by a share of its
+    /// size, a point target's does not.
+    pub link_gate_per_size: f64,
+    /// Added to `link_max_velocity_change` per px of the new track's larger side,
+    /// px per frame.
+    pub link_velocity_per_size: f64,
     /// Smoothing of box width/height (0 = newest only, 1 = frozen).
     pub size_smoothing: f32,
     /// Largest change of size between a track and a detection it may take, as a
@@ -74,6 +81,8 @@ impl Default for TrackerParams {
             link_window_frames: 60,
             link_gate_px: 40.0,
             link_max_velocity_change: 4.0,
+            link_gate_per_size: 0.0,
+            link_velocity_per_size: 0.0,
             size_smoothing: 0.3,
             size_gate: 0.0,
             max_tracks: 64,
@@ -501,6 +510,11 @@ impl Tracker {
         let start_frame = t.first_frame;
         let start = t.first_pos;
         let mut best: Option<(f64, usize, bool)> = None; // (dist, index, is_dormant)
+        let size = t.w.max(t.h) as f64;
+        let (gate, max_dv) = (
+            p.link_gate_px + p.link_gate_per_size * size,
+            p.link_max_velocity_change + p.link_velocity_per_size * size,
+        );
         let mut consider =
             |pos: (f64, f64), vel: (f64, f64), last: u64, index: usize, dormant: bool| {
                 if last >= start_frame {
@@ -511,10 +525,7 @@ impl Tracker {
                 let py = pos.1 + vel.1 * gap;
                 let dist = ((px - start.0).powi(2) + (py - start.1).powi(2)).sqrt();
                 let dv = ((vel.0 - vx).powi(2) + (vel.1 - vy).powi(2)).sqrt();
-                if dist < p.link_gate_px + 0.5 * gap
-                    && dv < p.link_max_velocity_change
-                    && best.is_none_or(|b| dist < b.0)
-                {
+                if dist < gate + 0.5 * gap && dv < max_dv && best.is_none_or(|b| dist < b.0) {
                     best = Some((dist, index, dormant));
                 }
             };
@@ -734,6 +745,45 @@ mod tests {
             }
         }
         assert_eq!(relinked, Some(first_id));
+    }
+
+    #[test]
+    fn a_large_object_whose_centre_jumps_is_relinked_under_a_size_scaled_link_gate() {
+        // A 60-px object lost for 15 frames comes back 55 px from where constant
+        // motion puts it: beyond the 40 px (+ 0.5 px per frame away) link gate of
+        // a point target, within one grown by its size.
+        let run = |link_gate_per_size: f64| {
+            let params = TrackerParams {
+                max_idle_frames: 5,
+                link_gate_per_size,
+                ..Default::default()
+            };
+            let big = |x: f32, y: f32| Measurement {
+                x: x - 30.0,
+                y: y - 30.0,
+                w: 60.0,
+                h: 60.0,
+                ..det(x, y)
+            };
+            let mut tr = Tracker::new(params, 1);
+            for f in 0..20u64 {
+                tr.step(f, &[big(100.0 + 2.0 * f as f32, 200.0)]);
+            }
+            for f in 20..35u64 {
+                tr.step(f, &[]);
+            }
+            for f in 35..45u64 {
+                tr.step(f, &[big(100.0 + 2.0 * f as f32, 255.0)]);
+            }
+            let ids: Vec<u64> = tr.tracks().iter().map(|t| t.id).collect();
+            ids
+        };
+        assert_eq!(run(0.0), vec![2], "a point target's gate gives a new id");
+        assert_eq!(
+            run(1.0),
+            vec![1],
+            "the size-scaled gate gives the old id back"
+        );
     }
 
     #[test]
