@@ -422,10 +422,19 @@ mod tests {
 
     /// 30 frames of 160x120 sky (grey 100) with `draw` painting frame `f` dark.
     fn run_frames(params: CameraParams, draw: impl Fn(&mut [u8], u64)) -> CameraTracker {
+        run_n_frames(params, 30, draw)
+    }
+
+    /// [`run_frames`] for `frames` frames.
+    fn run_n_frames(
+        params: CameraParams,
+        frames: u64,
+        draw: impl Fn(&mut [u8], u64),
+    ) -> CameraTracker {
         let (w, h) = (160, 120);
         let mut cam = CameraTracker::new(params, 1);
         let mut prev: Option<Vec<u8>> = None;
-        for f in 0..30u64 {
+        for f in 0..frames {
             let mut img = vec![100u8; w * h];
             draw(&mut img, f);
             let curr = GrayRef::new(&img, w, h, w);
@@ -474,10 +483,10 @@ mod tests {
         assert!(speckle.tracker().tracks().iter().any(|t| t.id != 0));
     }
 
-    /// Frames 0..60 of a dark 6x6 object that flies down from plain sky into a
-    /// textured band (rows 40..80, columns alternating 95 / 105: a tree line) and
-    /// stops there at frame 22; whether a track was confirmed at frame 15 and the
-    /// tracks left at the end.
+    /// A dark 6x6 object that flies down from plain sky into a textured band
+    /// (rows 40..80, columns alternating 95 / 105: a tree line) and stops there at
+    /// frame 22; whether a track was confirmed after frame 15 and the tracks left
+    /// after frame 59.
     fn stops_in_front_of_trees(clutter_texture: f32) -> (bool, Vec<Track>) {
         let mut params = CameraParams {
             rescue_search: true,
@@ -486,30 +495,21 @@ mod tests {
         };
         params.detector.thresh_min = 20;
         params.detector.dilate_iterations = 2;
-        let (w, h) = (160, 120);
-        let mut cam = CameraTracker::new(params, 1);
-        let mut prev: Option<Vec<u8>> = None;
-        let mut confirmed = false;
-        for f in 0..60u64 {
-            let mut img = vec![100u8; w * h];
+        let draw = |img: &mut [u8], f: u64| {
             for y in 40..80 {
-                for x in 0..w {
-                    img[y * w + x] = if x % 2 == 0 { 95 } else { 105 };
+                for x in 0..160 {
+                    img[y * 160 + x] = if x % 2 == 0 { 95 } else { 105 };
                 }
             }
             let top = 10 + 2 * f.min(22) as usize;
             for y in top..top + 6 {
-                img[y * w + 60..y * w + 66].fill(20);
+                img[y * 160 + 60..y * 160 + 66].fill(20);
             }
-            let curr = GrayRef::new(&img, w, h, w);
-            cam.step(prev.as_deref().map(|p| GrayRef::new(p, w, h, w)), curr, f)
-                .unwrap();
-            prev = Some(img);
-            if f == 15 {
-                confirmed = cam.tracker().tracks().iter().any(|t| t.id != 0);
-            }
-        }
-        (confirmed, cam.tracker().tracks().to_vec())
+        };
+        let early = run_n_frames(params, 16, draw);
+        let confirmed = early.tracker().tracks().iter().any(|t| t.id != 0);
+        let late = run_n_frames(params, 60, draw);
+        (confirmed, late.tracker().tracks().to_vec())
     }
 
     #[test]
