@@ -602,8 +602,8 @@ fn chain_timing(name: &str, h: &LatencyHistogram) -> ChainTiming {
 /// `skywatch bench camera VIDEO`: the tracker stage's per-frame chain
 /// ([`skywatch_vision::CameraTracker`]) over the decoded frames of a video, timed
 /// per frame on this thread: with the configured sky search (and its search frames
-/// alone) when it is on, with motion compensation, the same without it, and the
-/// motion estimate alone.
+/// alone) when it is on, with zoom-and-roll compensation, with translation-only
+/// motion compensation, without any, and the two motion estimates alone.
 pub fn camera(video: &Path, config: Option<&Path>, passes: usize, json: bool) -> Result<i32> {
     use skywatch_runtime::video::GrayVideo;
     use skywatch_vision::motion::MotionEstimator;
@@ -640,7 +640,18 @@ pub fn camera(video: &Path, config: Option<&Path>, passes: usize, json: bool) ->
     let every = cfg.tracker_stage.sky_search.every_frames as u64;
     let sky = every > 0;
     let mut checks = 0;
-    let mut variants = vec![("with motion compensation", with, false)];
+    let translation = skywatch_vision::CameraParams {
+        zoom_roll_compensation: false,
+        ..with
+    };
+    let zoom_roll = skywatch_vision::CameraParams {
+        zoom_roll_compensation: true,
+        ..with
+    };
+    let mut variants = vec![
+        ("with zoom and roll compensation", zoom_roll, false),
+        ("with motion compensation (translation)", translation, false),
+    ];
     if sky {
         variants.insert(0, ("with sky search", with, true));
     }
@@ -678,20 +689,27 @@ pub fn camera(video: &Path, config: Option<&Path>, passes: usize, json: bool) ->
         }
     }
     let mut est = MotionEstimator::default();
-    let mut hist = LatencyHistogram::new("motion");
     let max_shift = i32::try_from(with.max_shift_px).unwrap_or(i32::MAX);
-    for _ in 0..passes {
-        for pair in frames.windows(2) {
-            let t = Instant::now();
-            std::hint::black_box(est.estimate(
-                gray(&pair[0], w, h),
-                gray(&pair[1], w, h),
-                max_shift,
-            ));
-            hist.record_ns(t.elapsed().as_nanos() as u64);
+    // The two motion estimates alone, over every consecutive pair.
+    for (name, similarity) in [
+        ("motion estimate alone", false),
+        ("zoom and roll estimate alone", true),
+    ] {
+        let mut hist = LatencyHistogram::new(name);
+        for _ in 0..passes {
+            for pair in frames.windows(2) {
+                let (p, c) = (gray(&pair[0], w, h), gray(&pair[1], w, h));
+                let t = Instant::now();
+                if similarity {
+                    std::hint::black_box(est.estimate_similarity(p, c, max_shift));
+                } else {
+                    std::hint::black_box(est.estimate(p, c, max_shift));
+                }
+                hist.record_ns(t.elapsed().as_nanos() as u64);
+            }
         }
+        results.push(chain_timing(name, &hist));
     }
-    results.push(chain_timing("motion estimate alone", &hist));
     if json {
         println!(
             "{}",
@@ -725,9 +743,11 @@ pub fn camera(video: &Path, config: Option<&Path>, passes: usize, json: bool) ->
             .find(|r| r.name == name)
             .map_or(f64::NAN, |r| r.mean_ms)
     };
+    let without = mean_of("without").max(1e-9);
     println!(
-        "motion compensation costs {:.2}x the chain without it",
-        mean_of("with motion compensation") / mean_of("without").max(1e-9)
+        "motion compensation costs {:.2}x the chain without it (translation), {:.2}x with zoom and roll",
+        mean_of("with motion compensation (translation)") / without,
+        mean_of("with zoom and roll compensation") / without
     );
     Ok(0)
 }

@@ -188,6 +188,10 @@ pub struct TrackerStage {
     pub motion_compensation: bool,
     /// Largest frame-to-frame camera motion searched, px.
     pub max_shift_px: u32,
+    /// With `motion_compensation`: also measure the camera's zoom and roll and,
+    /// when they move a corner of the frame by over a pixel, difference against
+    /// the previous frame warped by them (pan/tilt/zoom cameras).
+    pub zoom_roll_compensation: bool,
     /// Published (and written) boxes: `w' = scale·w + pad_px` about the object's
     /// centre, to meet the margin a labelling convention draws around objects.
     pub boxes: BoxConvention,
@@ -211,6 +215,7 @@ impl Default for TrackerStage {
             rescue_search: true,
             motion_compensation: false,
             max_shift_px: 48,
+            zoom_roll_compensation: false,
             boxes: BoxConvention::default(),
             clutter_texture: 0.0,
             clutter_min_fill: 0.0,
@@ -494,6 +499,7 @@ impl PipelineConfig {
             tracker: self.tracker,
             motion_compensation: s.motion_compensation,
             max_shift_px: s.max_shift_px,
+            zoom_roll_compensation: s.zoom_roll_compensation,
             rescue_search: s.rescue_search,
             boxes: s.boxes,
             clutter_texture: s.clutter_texture,
@@ -599,6 +605,12 @@ impl PipelineConfig {
             return Err(bad(
                 "tracker_stage.clutter_texture",
                 "must be a number >= 0",
+            ));
+        }
+        if self.tracker_stage.zoom_roll_compensation && !self.tracker_stage.motion_compensation {
+            return Err(bad(
+                "tracker_stage.zoom_roll_compensation",
+                "needs tracker_stage.motion_compensation = true",
             ));
         }
         let mf = self.tracker_stage.clutter_min_fill;
@@ -954,6 +966,10 @@ mod tests {
             (
                 "[tracker_stage]\nclutter_min_fill = 1.5\n",
                 "tracker_stage.clutter_min_fill",
+            ),
+            (
+                "[tracker_stage]\nzoom_roll_compensation = true\n",
+                "tracker_stage.zoom_roll_compensation",
             ),
             (
                 "[tracker_stage.sky_search]\ncontrast = 0\n",

@@ -16,7 +16,7 @@ use crate::detector::{
     find_object_near, sized_detector, surround_texture, DetectError, Detection, Detector,
     DetectorParams,
 };
-use crate::motion::MotionEstimator;
+use crate::motion::{warp_into, MotionEstimator, Similarity};
 use crate::sky::{SkySearch, SkySearchParams};
 use crate::tracker::{Measurement, Track, Tracker, TrackerParams};
 use crate::{GrayRef, PixelBox};
@@ -59,6 +59,11 @@ pub struct CameraParams {
     pub motion_compensation: bool,
     /// Largest frame-to-frame camera motion searched, px.
     pub max_shift_px: u32,
+    /// With `motion_compensation`: also measure zoom and roll (a similarity,
+    /// [`crate::motion::MotionEstimator::estimate_similarity`]) and, where they
+    /// move some corner of the frame by more than [`WARP_PX`] beyond the
+    /// translation, difference against the previous frame warped by it.
+    pub zoom_roll_compensation: bool,
     /// Search the current frame around the prediction of a confirmed track that
     /// no detection matched (on plain sky only when `clutter_texture` is on: an
     /// object found against more texture than that is not taken).
@@ -103,6 +108,10 @@ const RECHECK_SEARCHES: u64 = 4;
 /// Rejected places remembered at most.
 const REJECTED_KEPT: usize = 64;
 
+/// A zoom or roll is compensated (the previous frame warped) once it moves some
+/// corner of the frame by more than this beyond the global translation, px.
+pub const WARP_PX: f64 = 1.0;
+
 /// Width of the background ring of [`surround_texture`], px.
 const SURROUND_PX: u32 = 8;
 
@@ -115,6 +124,10 @@ pub struct CameraTracker {
     dets: Vec<Detection>,
     meas: Vec<Measurement>,
     shift: (i32, i32),
+    /// The camera motion of the last step when it was more than a translation.
+    warp: Option<Similarity>,
+    /// The previous frame warped by `warp`.
+    warped: Vec<u8>,
     sky: SkySearch,
     verifier: Option<Verifier>,
     /// Candidates of the last search not checked yet, the next last.
@@ -142,6 +155,8 @@ impl CameraTracker {
             dets: Vec::with_capacity(params.detector.max_detections),
             meas: Vec::with_capacity(params.detector.max_detections),
             shift: (0, 0),
+            warp: None,
+            warped: Vec::new(),
             sky: SkySearch::new(params.sky),
             verifier: None,
             sky_pending: Vec::with_capacity(params.sky.max_candidates),
@@ -172,9 +187,15 @@ impl CameraTracker {
         &self.dets
     }
 
-    /// The camera motion estimated at the last step, px.
+    /// The camera motion estimated at the last step, px (the global translation
+    /// when it was more than one: see [`CameraTracker::warp`]).
     pub fn shift(&self) -> (i32, i32) {
         self.shift
+    }
+
+    /// The zoom and roll of the last step, when they were compensated.
+    pub fn warp(&self) -> Option<&Similarity> {
+        self.warp.as_ref()
     }
 
     /// The reported box of a track.
@@ -202,12 +223,28 @@ impl CameraTracker {
     ) -> Result<&[Detection], DetectError> {
         self.dets.clear();
         self.shift = (0, 0);
+        self.warp = None;
         let det = sized_detector(&mut self.detector, self.params.detector, curr)?;
-        let shift = if self.params.motion_compensation {
-            let max_shift = i32::try_from(self.params.max_shift_px).unwrap_or(i32::MAX);
-            self.motion.estimate(prev, curr, max_shift)
-        } else {
-            (0, 0)
+        let max_shift = i32::try_from(self.params.max_shift_px).unwrap_or(i32::MAX);
+        let shift = match (
+            self.params.motion_compensation,
+            self.params.zoom_roll_compensation,
+        ) {
+            (false, _) => (0, 0),
+            (true, false) => self.motion.estimate(prev, curr, max_shift),
+            (true, true) => {
+                let (m, t) = self.motion.estimate_similarity(prev, curr, max_shift);
+                let off = m.deviation_from((t.0 as f64, t.1 as f64), curr.width, curr.height);
+                if off > WARP_PX && prev.width == curr.width && prev.height == curr.height {
+                    warp_into(prev, curr, &m, &mut self.warped);
+                    let w = GrayRef::new(&self.warped, curr.width, curr.height, curr.width);
+                    det.detect(w, curr, &mut self.dets)?;
+                    self.warp = Some(m);
+                    self.shift = t;
+                    return Ok(&self.dets);
+                }
+                t
+            }
         };
         det.detect_shifted(prev, curr, shift, &mut self.dets)?;
         self.shift = shift;
@@ -232,7 +269,9 @@ impl CameraTracker {
         };
         self.detect(prev, curr)?;
         let thresh = self.params.detector.thresh_min;
-        if self.shift != (0, 0) {
+        if let Some(m) = self.warp {
+            self.tracker.warp_all(|x, y| m.apply(x, y), (m.a, m.b));
+        } else if self.shift != (0, 0) {
             self.tracker
                 .shift_all(self.shift.0 as f64, self.shift.1 as f64);
         }
@@ -669,6 +708,71 @@ mod tests {
         assert_eq!(
             BoxConvention::default().apply((1.0, 2.0, 3.0, 4.0)),
             (1.0, 2.0, 3.0, 4.0)
+        );
+    }
+
+    /// Frame `f` of a camera zooming in by 2 % per frame about the centre of a
+    /// 320x256 view of textured clouds, with a dark 6x6 object flying right.
+    fn zooming_frame(f: u32) -> Vec<u8> {
+        let (w, h) = (320usize, 256usize);
+        let zoom = 1.02f64.powi(f as i32);
+        let mut img = vec![0u8; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let fx = (x as f64 - 160.0) / zoom + 160.0;
+                let fy = (y as f64 - 128.0) / zoom + 128.0;
+                let v = 130.0
+                    + 45.0 * (fx * 0.15).sin() * (fy * 0.12).cos()
+                    + 30.0 * (fx * 0.04 + fy * 0.05).sin();
+                img[y * w + x] = v.round().clamp(0.0, 255.0) as u8;
+            }
+        }
+        let (ox, oy) = (60 + 3 * f as usize, 100);
+        for y in oy..oy + 6 {
+            img[y * w + ox..y * w + ox + 6].fill(10);
+        }
+        img
+    }
+
+    #[test]
+    fn a_zooming_camera_leaves_only_the_moving_object_under_zoom_roll_compensation() {
+        let base = CameraParams {
+            detector: DetectorParams {
+                thresh_min: 12,
+                ..Default::default()
+            },
+            motion_compensation: true,
+            max_shift_px: 16,
+            ..Default::default()
+        };
+        let (w, h) = (320, 256);
+        let (prev, curr) = (zooming_frame(4), zooming_frame(5));
+        let (p, c) = (GrayRef::new(&prev, w, h, w), GrayRef::new(&curr, w, h, w));
+        // Translation only: the zoom leaves the texture all over the difference.
+        let mut shift_only = CameraTracker::new(base, 1);
+        let dets = shift_only.detect(p, c).unwrap();
+        let background: u32 = dets
+            .iter()
+            .filter(|d| d.tight.x1 < 70 || d.tight.x0 > 90)
+            .map(|d| d.pixels)
+            .sum();
+        assert!(background > 500, "{dets:?}");
+        // With zoom and roll: the object alone, where it is.
+        let mut zoom_roll = CameraTracker::new(
+            CameraParams {
+                zoom_roll_compensation: true,
+                ..base
+            },
+            1,
+        );
+        let dets = zoom_roll.detect(p, c).unwrap().to_vec();
+        let m = zoom_roll.warp().expect("the zoom is compensated");
+        assert!((m.scale() - 1.02).abs() < 2e-3, "{m:?}");
+        assert_eq!(dets.len(), 1, "{dets:?}");
+        let b = dets[0].tight;
+        assert!(
+            b.x0 >= 70 && b.x1 <= 90 && b.y0 >= 96 && b.y1 <= 110,
+            "{b:?}"
         );
     }
 }

@@ -254,6 +254,25 @@ impl Tracker {
         }
     }
 
+    /// Moves every track by a camera motion that is not a translation (zoom,
+    /// roll): `to(x, y)` is where the point `(x, y)` of the last frame is in
+    /// the new one; boxes keep their sizes. Velocities turn and scale with the
+    /// motion's linear part, `linear = (a, b)` of `x' = a·x − b·y`, `y' = b·x + a·y`.
+    pub fn warp_all(&mut self, to: impl Fn(f64, f64) -> (f64, f64), (a, b): (f64, f64)) {
+        for t in self.tracks.iter_mut() {
+            let (x, y) = to(t.kf.x[0], t.kf.x[1]);
+            let (vx, vy) = (t.kf.x[2], t.kf.x[3]);
+            t.kf.x[0] = x;
+            t.kf.x[1] = y;
+            t.kf.x[2] = a * vx - b * vy;
+            t.kf.x[3] = b * vx + a * vy;
+            t.first_pos = to(t.first_pos.0, t.first_pos.1);
+        }
+        for d in self.dormant.iter_mut() {
+            d.pos = to(d.pos.0, d.pos.1);
+        }
+    }
+
     /// Forgets every track (a gap in the frame stream); ids keep increasing.
     pub fn reset(&mut self) {
         for t in &self.tracks {
