@@ -724,13 +724,20 @@ pub fn camera(video: &Path, config: Option<&Path>, passes: usize, json: bool) ->
         "{path}: {w}x{h}, {} frames x {passes} passes, one thread",
         frames.len()
     );
+    // The label column as wide as the longest label.
+    let label = results
+        .iter()
+        .map(|r| r.name.chars().count())
+        .max()
+        .unwrap_or(0)
+        .max("per frame (ms)".len());
     println!(
-        "{:<26} {:>8} {:>8} {:>8} {:>8}",
+        "{:<label$} {:>8} {:>8} {:>8} {:>8}",
         "per frame (ms)", "mean", "p50", "p99", "max"
     );
     for r in &results {
         println!(
-            "{:<26} {:>8.3} {:>8.3} {:>8.3} {:>8.3}",
+            "{:<label$} {:>8.3} {:>8.3} {:>8.3} {:>8.3}",
             r.name, r.mean_ms, r.percentiles.p50, r.percentiles.p99, r.percentiles.max
         );
     }
