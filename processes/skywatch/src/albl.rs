@@ -322,6 +322,7 @@ pub fn run(
                 score: 1.0,
                 clutter: false,
                 verified: false,
+                head: false,
             });
         }
         let tr = &mut trackers[f.cam];

@@ -644,6 +644,13 @@ impl PipelineConfig {
                 "must be 0..=1 and at most min_probability",
             ));
         }
+        let hp = sky.contrail_head_px;
+        if !(hp.is_finite() && (0.0..=256.0).contains(&hp)) {
+            return Err(bad(
+                "tracker_stage.sky_search.contrail_head_px",
+                "must be 0..=256",
+            ));
+        }
         if sky.check_tentative_hits > 1000 {
             return Err(bad(
                 "tracker_stage.sky_search.check_tentative_hits",
@@ -986,6 +993,10 @@ mod tests {
             (
                 "[tracker_stage.sky_search]\nreject_below = 0.99\n",
                 "tracker_stage.sky_search.reject_below",
+            ),
+            (
+                "[tracker_stage.sky_search]\ncontrail_head_px = -5\n",
+                "tracker_stage.sky_search.contrail_head_px",
             ),
             (
                 "[tracker_stage.boxes]\nscale = 0\n",

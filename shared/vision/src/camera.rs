@@ -18,6 +18,7 @@ use crate::detector::{
 };
 use crate::motion::{warp_into, MotionEstimator, Similarity};
 use crate::sky::{SkySearch, SkySearchParams};
+use crate::streak::{streak_head, Cut};
 use crate::tracker::{Measurement, Track, Tracker, TrackerParams};
 use crate::{GrayRef, PixelBox};
 
@@ -290,10 +291,12 @@ impl CameraTracker {
                     || (clutter_texture > 0.0
                         && surround_texture(curr, &b, SURROUND_PX) > clutter_texture),
                 verified: false,
+                head: false,
             });
         }
         let checked = self.search_sky(curr, sequence)?;
         let rescue = self.params.rescue_search;
+        let (head_px, head_contrast) = (self.params.sky.contrail_head_px, self.params.sky.contrast);
         self.tracker.step_with_rescue(sequence, &self.meas, |t| {
             if !rescue {
                 return None;
@@ -311,10 +314,21 @@ impl CameraTracker {
             let margin = (bw.max(bh) * 0.5).clamp(3.0, 12.0) as u32;
             // Against texture (ground, trees) the search finds the background
             // itself and would hold a track there for good: none is taken.
-            let found = find_object_near(curr, expected, margin, thresh).filter(|b| {
-                clutter_texture <= 0.0 || surround_texture(curr, b, SURROUND_PX) <= clutter_texture
-            });
-            found.map(|b| Measurement {
+            // A contrail's head is followed as such: the trail leaves any
+            // region around it, so no compact object is found there.
+            let found = find_object_near(curr, expected, margin, thresh)
+                .map(|b| (b, false))
+                .or_else(|| {
+                    t.head
+                        .then(|| contrail_head_near(curr, &expected, head_px, head_contrast))
+                        .flatten()
+                        .map(|b| (b, true))
+                })
+                .filter(|(b, _)| {
+                    clutter_texture <= 0.0
+                        || surround_texture(curr, b, SURROUND_PX) <= clutter_texture
+                });
+            found.map(|(b, head)| Measurement {
                 x: b.x0 as f32,
                 y: b.y0 as f32,
                 w: b.width() as f32,
@@ -322,6 +336,7 @@ impl CameraTracker {
                 score: 0.5,
                 clutter: false,
                 verified: false,
+                head,
             })
         });
         if !checked {
@@ -373,6 +388,7 @@ impl CameraTracker {
                     score: d.fill(),
                     clutter: false,
                     verified: true,
+                    head: d.head,
                 };
                 if followed(&m) {
                     continue;
@@ -412,7 +428,7 @@ impl CameraTracker {
             .iter_mut()
             .find(|o| overlaps(meas_box(o), meas_box(&m), 0.0))
         {
-            Some(o) => (o.verified, o.clutter) = (true, false),
+            Some(o) => (o.verified, o.clutter, o.head) = (true, false, m.head),
             None => self.meas.push(m),
         }
         Ok(true)
@@ -453,6 +469,74 @@ impl CameraTracker {
             self.tracker.confirm(i);
         }
     }
+}
+
+/// The head of a contrail around a track's `expected` box (see
+/// [`crate::streak`]): the streak's end inside the region `head_px` around the
+/// box that the region's border does not cut, against the sky's gradient over the
+/// region (a plane fitted to its outermost ring); `None` when `head_px` is 0.
+fn contrail_head_near(
+    img: GrayRef<'_>,
+    expected: &PixelBox,
+    head_px: f32,
+    contrast: u8,
+) -> Option<PixelBox> {
+    if head_px <= 0.0 {
+        return None;
+    }
+    let (w, h) = (img.width as u32, img.height as u32);
+    let g = head_px.ceil() as u32;
+    // A prediction can leave the frame: the region is clipped to it first.
+    let region = PixelBox {
+        x0: expected.x0.saturating_sub(g).min(w),
+        y0: expected.y0.saturating_sub(g).min(h),
+        x1: expected.x1.saturating_add(g).min(w),
+        y1: expected.y1.saturating_add(g).min(h),
+    };
+    if region.x1 < region.x0 + 3 || region.y1 < region.y0 + 3 {
+        return None;
+    }
+    let plane = ring_plane(img, &region)?;
+    let off_sky = |x: usize, y: usize, v: u8| {
+        let bg = plane.0 + plane.1 * x as f32 + plane.2 * y as f32;
+        (v as f32 - bg).abs().min(255.0) as u8
+    };
+    let cut = Cut {
+        inside: region,
+        px: 1,
+    };
+    streak_head(img, region, contrast, head_px, cut, off_sky).map(|(b, _)| b)
+}
+
+/// Least-squares plane `a + b·x + c·y` through the outermost ring of pixels of
+/// `region` (the sky's gradient around an object); `None` when degenerate.
+fn ring_plane(img: GrayRef<'_>, region: &PixelBox) -> Option<(f32, f32, f32)> {
+    // Normal equations of [1 x y] over the ring, centred for conditioning.
+    let (ox, oy) = (region.x0 as f64, region.y0 as f64);
+    let mut m = [[0f64; 3]; 3];
+    let mut r = [0f64; 3];
+    let mut add = |x: u32, y: u32| {
+        let v = img.row(y as usize)[x as usize] as f64;
+        let f = [1.0, x as f64 - ox, y as f64 - oy];
+        for i in 0..3 {
+            for j in 0..3 {
+                m[i][j] += f[i] * f[j];
+            }
+            r[i] += f[i] * v;
+        }
+    };
+    for x in region.x0..region.x1 {
+        add(x, region.y0);
+        add(x, region.y1 - 1);
+    }
+    for y in region.y0 + 1..region.y1 - 1 {
+        add(region.x0, y);
+        add(region.x1 - 1, y);
+    }
+    let a = nalgebra::Matrix3::from_fn(|i, j| m[i][j]);
+    let sol = a.lu().solve(&nalgebra::Vector3::new(r[0], r[1], r[2]))?;
+    let (c0, cx, cy) = (sol[0], sol[1], sol[2]);
+    Some(((c0 - cx * ox - cy * oy) as f32, cx as f32, cy as f32))
 }
 
 #[cfg(test)]
@@ -568,12 +652,9 @@ mod tests {
         assert!(gone.iter().all(|t| t.id == 0), "{gone:?}");
     }
 
-    /// Frames 0..60 of a still dark 8x8 object on a plain sky, through a camera
-    /// tracker with the sky search every 5 frames and a verifier that answers
-    /// `p`; returns the tracker and how often the verifier was asked.
-    fn still_target(p: Option<f32>) -> (CameraTracker, usize) {
-        use std::sync::atomic::{AtomicUsize, Ordering};
-        use std::sync::Arc;
+    /// The local search on, a difference threshold of 20 and the sky search
+    /// every 5 frames with `contrail_head_px`.
+    fn sky_search_params(contrail_head_px: f32) -> CameraParams {
         let mut params = CameraParams {
             rescue_search: true,
             ..Default::default()
@@ -581,8 +662,19 @@ mod tests {
         params.detector.thresh_min = 20;
         params.sky = SkySearchParams {
             every_frames: 5,
+            contrail_head_px,
             ..Default::default()
         };
+        params
+    }
+
+    /// Frames 0..60 of a still dark 8x8 object on a plain sky, through a camera
+    /// tracker with the sky search every 5 frames and a verifier that answers
+    /// `p`; returns the tracker and how often the verifier was asked.
+    fn still_target(p: Option<f32>) -> (CameraTracker, usize) {
+        use std::sync::atomic::{AtomicUsize, Ordering};
+        use std::sync::Arc;
+        let params = sky_search_params(0.0);
         let (w, h) = (160, 120);
         let mut cam = CameraTracker::new(params, 1);
         let asked = Arc::new(AtomicUsize::new(0));
@@ -637,6 +729,56 @@ mod tests {
         let (cam, asked) = still_target(None);
         assert!(cam.tracker().tracks().is_empty());
         assert_eq!(asked, 0);
+    }
+
+    /// 60 frames of a still 160x120 sky (grey 150) with a 2-px contrail from
+    /// (14, 96) to (120, 34), 30 grey levels dark at its tail and 50 at its head,
+    /// and a 5x5 aircraft (grey 90) at the head, through a camera tracker with
+    /// the sky search every 5 frames, a verifier that accepts every box and
+    /// `contrail_head_px` as given; returns the tracks left.
+    fn still_contrail(head_px: f32) -> Vec<Track> {
+        let params = sky_search_params(head_px);
+        let (w, h) = (160, 120);
+        let mut img = vec![150u8; w * h];
+        let ((x0, y0), (x1, y1)) = ((14.0f32, 96.0f32), (120.0f32, 34.0f32));
+        for i in 0..=400 {
+            let s = i as f32 / 400.0;
+            let (x, y) = ((x0 + s * (x1 - x0)) as usize, (y0 + s * (y1 - y0)) as usize);
+            let v = (150.0 - 30.0 - 20.0 * s) as u8;
+            for (dx, dy) in [(0, 0), (1, 0), (0, 1), (1, 1)] {
+                img[(y + dy) * w + x + dx] = v;
+            }
+        }
+        for y in 32..37 {
+            img[y * w + 118..y * w + 123].fill(90);
+        }
+        let mut cam = CameraTracker::new(params, 1);
+        cam.set_verifier(Box::new(|_, _| Some(0.99)));
+        for f in 0..60u64 {
+            let g = GrayRef::new(&img, w, h, w);
+            cam.step(Some(g), g, f).unwrap();
+        }
+        cam.tracker().tracks().to_vec()
+    }
+
+    #[test]
+    fn an_aircraft_held_still_at_the_head_of_its_contrail_is_tracked_at_the_head() {
+        let tracks = still_contrail(30.0);
+        assert_eq!(tracks.len(), 1, "{tracks:?}");
+        let t = &tracks[0];
+        assert_eq!(t.phase, crate::Phase::Confirmed, "{t:?}");
+        assert!(t.head, "{t:?}");
+        // The box holds the aircraft and the first stretch of the trail behind it
+        // (30 px along it), not the trail's tail 120 px away.
+        let (x, y, bw, bh) = t.bbox();
+        assert!(
+            x <= 118.0 && y <= 32.0 && x + bw >= 123.0 && y + bh >= 37.0,
+            "{:?}",
+            t.bbox()
+        );
+        assert!(x >= 85.0 && y + bh <= 60.0, "{:?}", t.bbox());
+        // Without the head search the streak is no candidate at all.
+        assert!(still_contrail(0.0).is_empty());
     }
 
     /// The frame at which a compact object moving 2 px a frame is confirmed

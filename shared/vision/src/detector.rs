@@ -89,6 +89,8 @@ pub struct Detection {
     /// Centroid of the undilated difference pixels.
     pub cx: f32,
     pub cy: f32,
+    /// The head of a streak (see [`crate::streak`]), not a whole component.
+    pub head: bool,
 }
 
 impl Detection {
@@ -517,6 +519,7 @@ impl Detector {
                 pixels: st.pixels,
                 cx: st.sum_x as f32 / st.pixels as f32 + 0.5,
                 cy: st.sum_y as f32 / st.pixels as f32 + 0.5,
+                head: false,
             });
         }
         if out.len() > self.params.max_detections {
@@ -567,6 +570,22 @@ fn grow_box(b: &PixelBox, g: i64, w: i64, h: i64) -> PixelBox {
         x1: (b.x1 as i64 + g).clamp(0, w) as u32,
         y1: (b.y1 as i64 + g).clamp(0, h) as u32,
     }
+}
+
+/// `expected` grown by `margin` px on every side within `img`, and the median of
+/// that region's outermost ring of pixels (its background).
+pub(crate) fn region_and_background(
+    img: GrayRef<'_>,
+    expected: &PixelBox,
+    margin: u32,
+) -> Option<(PixelBox, u8)> {
+    let (w, h) = (img.width as i64, img.height as i64);
+    let region = grow_box(expected, margin as i64, w, h);
+    if region.x1 <= region.x0 + 2 || region.y1 <= region.y0 + 2 {
+        return None;
+    }
+    let inner = grow_box(&region, -1, w, h);
+    Some((region, ring_median(img, &region, &inner)?))
 }
 
 /// Median of the pixels of `outer` outside `inner` (the local background).
@@ -660,14 +679,8 @@ pub fn find_object_near(
     margin: u32,
     min_contrast: u8,
 ) -> Option<PixelBox> {
-    let (w, h) = (img.width as i64, img.height as i64);
-    let region = grow_box(&expected, margin as i64, w, h);
-    if region.x1 <= region.x0 + 2 || region.y1 <= region.y0 + 2 {
-        return None;
-    }
     // Background: median of the region's outermost ring of pixels.
-    let inner = grow_box(&region, -1, w, h);
-    let bg = ring_median(img, &region, &inner)?;
+    let (region, bg) = region_and_background(img, &expected, margin)?;
     let peak = peak_deviation(img, &region, bg);
     if peak < min_contrast.max(1) {
         return None;
@@ -824,6 +837,7 @@ pub fn reference_detect(
                     pixels: n,
                     cx: sx as f32 / n as f32 + 0.5,
                     cy: sy as f32 / n as f32 + 0.5,
+                    head: false,
                 });
             }
         }

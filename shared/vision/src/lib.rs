@@ -8,6 +8,7 @@
 //! - [`appearance`]: the short appearance descriptor carried per track;
 //! - [`motion`]: global motion of a panning camera between frames;
 //! - [`sky`]: single-frame search for compact objects on the sky (still targets);
+//! - [`streak`]: the head of a straight streak (an aircraft at the tip of its contrail);
 //! - [`camera`]: all of the above, frame after frame, for one camera.
 //!
 //! All of them keep their buffers between calls: a caller builds one per camera and
@@ -20,6 +21,7 @@ pub mod jv;
 pub mod kalman;
 pub mod motion;
 pub mod sky;
+pub mod streak;
 pub mod tracker;
 
 pub use camera::{BoxConvention, CameraParams, CameraTracker};

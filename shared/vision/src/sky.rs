@@ -17,7 +17,10 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::detector::{sized_detector, DetectError, Detection, Detector, DetectorParams, GrayRef};
+use crate::detector::{
+    sized_detector, DetectError, Detection, Detector, DetectorParams, GrayRef, PixelBox,
+};
+use crate::streak::{streak_head, Cut};
 
 /// Settings of the sky search.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -42,6 +45,11 @@ pub struct SkySearchParams {
     /// being a target is not confirmed by clean hits alone (only by a later
     /// verified measurement); 0: a rejection changes nothing.
     pub reject_below: f32,
+    /// A candidate that is a long straight streak (a contrail) is replaced by its
+    /// head: the streak's pixels within this many px of its brighter end, where
+    /// the aircraft is (see [`crate::streak`]); the local search then follows
+    /// that head. 0: streaks are dropped.
+    pub contrail_head_px: f32,
 }
 
 impl Default for SkySearchParams {
@@ -54,6 +62,7 @@ impl Default for SkySearchParams {
             min_probability: 0.95,
             check_tentative_hits: 3,
             reject_below: 0.0,
+            contrail_head_px: 0.0,
         }
     }
 }
@@ -114,6 +123,44 @@ impl SkySearch {
         box_mean(curr, r, &mut self.columns, &mut self.recip, &mut self.mean)?;
         det.detect(GrayRef::new(&self.mean, w, h, w), curr, &mut self.dets)?;
         let (fw, fh) = (w as u32, h as u32);
+        let head_px = self.params.contrail_head_px;
+        if head_px > 0.0 {
+            let mean = &self.mean;
+            let off_mean = |x: usize, y: usize, v: u8| v.abs_diff(mean[y * w + x]);
+            for d in self.dets.iter_mut() {
+                let b = d.tight;
+                let (bw, bh) = (b.width(), b.height());
+                let streak = bw.max(bh) > MAX_ELONGATION * bw.min(bh).max(1) || d.fill() < MIN_FILL;
+                if !streak {
+                    continue;
+                }
+                // The frame's edge cuts a trail.
+                let cut = Cut {
+                    inside: PixelBox {
+                        x0: 0,
+                        y0: 0,
+                        x1: fw,
+                        y1: fh,
+                    },
+                    px: EDGE_PX,
+                };
+                let region = PixelBox {
+                    x0: b.x0.saturating_sub(1),
+                    y0: b.y0.saturating_sub(1),
+                    x1: b.x1 + 1,
+                    y1: b.y1 + 1,
+                };
+                if let Some((head, pixels)) =
+                    streak_head(curr, region, self.params.contrast, head_px, cut, off_mean)
+                {
+                    d.tight = head;
+                    d.pixels = pixels;
+                    d.cx = 0.5 * (head.x0 + head.x1) as f32;
+                    d.cy = 0.5 * (head.y0 + head.y1) as f32;
+                    d.head = true;
+                }
+            }
+        }
         self.dets.retain(|d| {
             let b = d.tight;
             let (bw, bh) = (b.width(), b.height());
@@ -123,8 +170,8 @@ impl SkySearch {
                 && b.y1 + EDGE_PX <= fh
                 && bw * 3 <= fw
                 && bh * 3 <= fh
-                && bw.max(bh) <= MAX_ELONGATION * bw.min(bh).max(1)
-                && d.fill() >= MIN_FILL
+                && (d.head
+                    || (bw.max(bh) <= MAX_ELONGATION * bw.min(bh).max(1) && d.fill() >= MIN_FILL))
         });
         self.dets
             .sort_by_key(|d| std::cmp::Reverse((d.pixels, d.tight.x0, d.tight.y0)));

@@ -110,6 +110,9 @@ pub struct Measurement {
     /// A learned check called it a target (a sky-search candidate the snapshot
     /// classifier accepted): the track it updates or starts is confirmed at once.
     pub verified: bool,
+    /// The head of a contrail (see [`crate::streak`]), not a whole object: the
+    /// track it updates is followed by its head where nothing else is found.
+    pub head: bool,
 }
 
 impl Measurement {
@@ -159,6 +162,8 @@ pub struct Track {
     pub(crate) checked: bool,
     /// Did that check call it clutter? Clean hits then confirm it no more.
     pub(crate) rejected: bool,
+    /// A measurement of it was the head of a contrail (it stays one).
+    pub head: bool,
 }
 
 impl Track {
@@ -388,6 +393,7 @@ impl Tracker {
                 t.clean_hits += u32::from(!d.clutter);
                 t.missed = 0;
                 t.score = d.score;
+                t.head |= d.head;
                 t.last_frame = frame;
             } else {
                 t.missed += 1;
@@ -479,6 +485,7 @@ impl Tracker {
                 ever_confirmed: false,
                 checked: false,
                 rejected: false,
+                head: d.head,
             });
             if d.verified {
                 self.confirm(self.tracks.len() - 1);
@@ -611,6 +618,7 @@ mod tests {
             score: 1.0,
             clutter: false,
             verified: false,
+            head: false,
         }
     }
 
