@@ -46,9 +46,10 @@ pub struct SkySearchParams {
     /// verified measurement); 0: a rejection changes nothing.
     pub reject_below: f32,
     /// A candidate that is a long straight streak (a contrail) is replaced by its
-    /// head: the streak's pixels within this many px of its brighter end, where
-    /// the aircraft is (see [`crate::streak`]); the local search then follows
-    /// that head. 0: streaks are dropped.
+    /// head, where the aircraft is: the streak's pixels within this many px of the
+    /// end the frame's edge does not cut, else of the end that stands out more
+    /// (see [`crate::streak`]); the local search then follows that head. 0:
+    /// streaks are dropped.
     pub contrail_head_px: f32,
 }
 
