@@ -13,7 +13,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::detector::{
-    find_object_near, sized_detector, surround_texture, DetectError, Detection, Detector,
+    find_object_near, grow_box, sized_detector, surround_texture, DetectError, Detection, Detector,
     DetectorParams,
 };
 use crate::motion::{warp_into, MotionEstimator, Similarity};
@@ -484,16 +484,10 @@ fn contrail_head_near(
     if head_px <= 0.0 {
         return None;
     }
-    let (w, h) = (img.width as u32, img.height as u32);
-    let g = head_px.ceil() as u32;
-    // A prediction can leave the frame: the region is clipped to it first.
-    let region = PixelBox {
-        x0: expected.x0.saturating_sub(g).min(w),
-        y0: expected.y0.saturating_sub(g).min(h),
-        x1: expected.x1.saturating_add(g).min(w),
-        y1: expected.y1.saturating_add(g).min(h),
-    };
-    if region.x1 < region.x0 + 3 || region.y1 < region.y0 + 3 {
+    // A prediction can leave the frame: the region is clipped to it.
+    let (w, h) = (img.width as i64, img.height as i64);
+    let region = grow_box(expected, head_px.ceil() as i64, w, h);
+    if region.x1 <= region.x0 + 2 || region.y1 <= region.y0 + 2 {
         return None;
     }
     let plane = ring_plane(img, &region)?;

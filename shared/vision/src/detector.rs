@@ -563,29 +563,13 @@ fn union(runs: &mut [Run], a: u32, b: u32) {
 }
 
 /// `b` grown by `g` pixels on every side, clamped to a `w x h` image.
-fn grow_box(b: &PixelBox, g: i64, w: i64, h: i64) -> PixelBox {
+pub(crate) fn grow_box(b: &PixelBox, g: i64, w: i64, h: i64) -> PixelBox {
     PixelBox {
         x0: (b.x0 as i64 - g).clamp(0, w) as u32,
         y0: (b.y0 as i64 - g).clamp(0, h) as u32,
         x1: (b.x1 as i64 + g).clamp(0, w) as u32,
         y1: (b.y1 as i64 + g).clamp(0, h) as u32,
     }
-}
-
-/// `expected` grown by `margin` px on every side within `img`, and the median of
-/// that region's outermost ring of pixels (its background).
-pub(crate) fn region_and_background(
-    img: GrayRef<'_>,
-    expected: &PixelBox,
-    margin: u32,
-) -> Option<(PixelBox, u8)> {
-    let (w, h) = (img.width as i64, img.height as i64);
-    let region = grow_box(expected, margin as i64, w, h);
-    if region.x1 <= region.x0 + 2 || region.y1 <= region.y0 + 2 {
-        return None;
-    }
-    let inner = grow_box(&region, -1, w, h);
-    Some((region, ring_median(img, &region, &inner)?))
 }
 
 /// Median of the pixels of `outer` outside `inner` (the local background).
@@ -679,8 +663,14 @@ pub fn find_object_near(
     margin: u32,
     min_contrast: u8,
 ) -> Option<PixelBox> {
+    let (w, h) = (img.width as i64, img.height as i64);
+    let region = grow_box(&expected, margin as i64, w, h);
+    if region.x1 <= region.x0 + 2 || region.y1 <= region.y0 + 2 {
+        return None;
+    }
     // Background: median of the region's outermost ring of pixels.
-    let (region, bg) = region_and_background(img, &expected, margin)?;
+    let inner = grow_box(&region, -1, w, h);
+    let bg = ring_median(img, &region, &inner)?;
     let peak = peak_deviation(img, &region, bg);
     if peak < min_contrast.max(1) {
         return None;

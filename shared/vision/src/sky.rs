@@ -18,7 +18,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::detector::{
-    sized_detector, DetectError, Detection, Detector, DetectorParams, GrayRef, PixelBox,
+    grow_box, sized_detector, DetectError, Detection, Detector, DetectorParams, GrayRef, PixelBox,
 };
 use crate::streak::{streak_head, Cut};
 
@@ -128,29 +128,18 @@ impl SkySearch {
         if head_px > 0.0 {
             let mean = &self.mean;
             let off_mean = |x: usize, y: usize, v: u8| v.abs_diff(mean[y * w + x]);
-            for d in self.dets.iter_mut() {
-                let b = d.tight;
-                let (bw, bh) = (b.width(), b.height());
-                let streak = bw.max(bh) > MAX_ELONGATION * bw.min(bh).max(1) || d.fill() < MIN_FILL;
-                if !streak {
-                    continue;
-                }
-                // The frame's edge cuts a trail.
-                let cut = Cut {
-                    inside: PixelBox {
-                        x0: 0,
-                        y0: 0,
-                        x1: fw,
-                        y1: fh,
-                    },
-                    px: EDGE_PX,
-                };
-                let region = PixelBox {
-                    x0: b.x0.saturating_sub(1),
-                    y0: b.y0.saturating_sub(1),
-                    x1: b.x1 + 1,
-                    y1: b.y1 + 1,
-                };
+            // The frame's edge cuts a trail.
+            let cut = Cut {
+                inside: PixelBox {
+                    x0: 0,
+                    y0: 0,
+                    x1: fw,
+                    y1: fh,
+                },
+                px: EDGE_PX,
+            };
+            for d in self.dets.iter_mut().filter(|d| !is_compact(d)) {
+                let region = grow_box(&d.tight, 1, w as i64, h as i64);
                 if let Some((head, pixels)) =
                     streak_head(curr, region, self.params.contrast, head_px, cut, off_mean)
                 {
@@ -171,14 +160,20 @@ impl SkySearch {
                 && b.y1 + EDGE_PX <= fh
                 && bw * 3 <= fw
                 && bh * 3 <= fh
-                && (d.head
-                    || (bw.max(bh) <= MAX_ELONGATION * bw.min(bh).max(1) && d.fill() >= MIN_FILL))
+                && (d.head || is_compact(d))
         });
         self.dets
             .sort_by_key(|d| std::cmp::Reverse((d.pixels, d.tight.x0, d.tight.y0)));
         self.dets.truncate(self.params.max_candidates);
         Ok(&self.dets)
     }
+}
+
+/// Neither elongated (sides within [`MAX_ELONGATION`] of each other) nor
+/// scattered (its pixels fill at least [`MIN_FILL`] of its box).
+fn is_compact(d: &Detection) -> bool {
+    let (bw, bh) = (d.tight.width(), d.tight.height());
+    bw.max(bh) <= MAX_ELONGATION * bw.min(bh).max(1) && d.fill() >= MIN_FILL
 }
 
 /// Mean of the square of side `2r + 1` around every pixel of `img` into `out`
