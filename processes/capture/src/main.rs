@@ -18,8 +18,8 @@ use clap::Parser;
 use iceoryx2::prelude::*;
 use skywatch_contract::{open_event, open_frames, Delivery, FrameHeader, Names};
 use skywatch_runtime::{
-    create_node, die_with_parent, init_logging, mono_ns, wall_ns, LatencyHistogram, RunDir,
-    SourceKind, StageArgs, StatsFile,
+    create_node, die_with_parent, init_logging, mono_ns, wall_ns, FileWriter, LatencyHistogram,
+    RunDir, SourceKind, StageArgs, StatsFile,
 };
 use sources::{FrameSource, ImagesSource, Pull, SimSource, VideoSource};
 use tracing::{error, info, warn};
@@ -137,6 +137,9 @@ fn run(cli: &Cli) -> Result<()> {
     let start = cli.stage.start_ns();
     let max_frames = cfg.pipeline.max_frames;
     let mut render_hist = LatencyHistogram::new("capture_write");
+    // Counters and histogram files are written on a thread of their own: a busy
+    // disk must not hold up the frame clock.
+    let mut files = FileWriter::spawn(&stage).context("starting the file writer")?;
     let mut published = 0u64;
     let mut dropped = 0u64;
     let mut skipped = 0u64;
@@ -238,6 +241,7 @@ fn run(cli: &Cli) -> Result<()> {
                             &run_dir,
                             &stage,
                             &render_hist,
+                            Some(&files),
                             [published, dropped, skipped, copied, reopens],
                         );
                     }
@@ -263,15 +267,18 @@ fn run(cli: &Cli) -> Result<()> {
                 &run_dir,
                 &stage,
                 &render_hist,
+                Some(&files),
                 [published, dropped, skipped, copied, reopens],
             );
         }
     }
+    files.finish();
     flush(
         &mut stats,
         &run_dir,
         &stage,
         &render_hist,
+        None,
         [published, dropped, skipped, copied, reopens],
     );
     if let Some(reason) = ended {
@@ -282,11 +289,14 @@ fn run(cli: &Cli) -> Result<()> {
     Ok(())
 }
 
+/// Writes the counters and the histogram: through `files` (off the frame loop)
+/// while running, directly at the end (`files` None).
 fn flush(
     stats: &mut StatsFile,
     run_dir: &RunDir,
     stage: &str,
     hist: &LatencyHistogram,
+    files: Option<&FileWriter>,
     [published, dropped, skipped, copied, reopens]: [u64; 5],
 ) {
     stats.set("frames_published", published);
@@ -294,10 +304,5 @@ fn flush(
     stats.set("frames_skipped", skipped);
     stats.set("frame_bytes_copied", copied);
     stats.set("reopens", reopens);
-    if let Err(e) = stats.save(&run_dir.stats_dir()) {
-        warn!("{stage}: cannot write stats: {e}");
-    }
-    if let Err(e) = hist.save(&run_dir.hist_dir(), stage) {
-        warn!("{stage}: cannot write histogram: {e}");
-    }
+    skywatch_runtime::stats::save_stage(stats, &[hist], run_dir, stage, files);
 }

@@ -10,7 +10,7 @@
 
 use std::time::Duration;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::Parser;
 use iceoryx2::prelude::*;
 use skywatch_classify::onnx::OnnxClassifier;
@@ -19,7 +19,7 @@ use skywatch_contract::{
     MAX_SNAPSHOT_DIM,
 };
 use skywatch_runtime::{
-    create_node, die_with_parent, init_logging, mono_ns, resolve_file, set_niceness,
+    create_node, die_with_parent, init_logging, mono_ns, resolve_file, set_niceness, FileWriter,
     LatencyHistogram, RunDir, StageArgs, StatsFile,
 };
 use tracing::{error, info, warn};
@@ -117,7 +117,8 @@ fn run(cli: &Cli) -> Result<()> {
     let mut stats = StatsFile::new("classifier", cli.stage.generation);
     // The first stats file tells the launcher the model is loaded and the ports
     // are up.
-    save(&st, &mut stats, &run_dir, &[&infer_hist, &age_hist]);
+    save(&st, &mut stats, &run_dir, &[&infer_hist, &age_hist], None);
+    let mut files = FileWriter::spawn("classifier").context("starting the file writer")?;
 
     let waitset = WaitSetBuilder::new()
         .create::<Ipc>()
@@ -200,12 +201,19 @@ fn run(cli: &Cli) -> Result<()> {
             }
         }
         if id.has_event_from(&tick) {
-            save(&st, &mut stats, &run_dir, &[&infer_hist, &age_hist]);
+            save(
+                &st,
+                &mut stats,
+                &run_dir,
+                &[&infer_hist, &age_hist],
+                Some(&files),
+            );
         }
         CallbackProgression::Continue
     };
     let result = waitset.wait_and_process(on_event);
-    save(&st, &mut stats, &run_dir, &[&infer_hist, &age_hist]);
+    files.finish();
+    save(&st, &mut stats, &run_dir, &[&infer_hist, &age_hist], None);
     if let Some(e) = failure {
         return Err(e);
     }
@@ -226,16 +234,17 @@ struct Counters {
     bad: u64,
 }
 
-fn save(st: &Counters, stats: &mut StatsFile, run_dir: &RunDir, hists: &[&LatencyHistogram]) {
+/// Writes the counters and histograms: through `files` (off the snapshot path)
+/// while running, directly when `files` is None.
+fn save(
+    st: &Counters,
+    stats: &mut StatsFile,
+    run_dir: &RunDir,
+    hists: &[&LatencyHistogram],
+    files: Option<&FileWriter>,
+) {
     stats.set("snapshots_classified", st.classified);
     stats.set("batches", st.batches);
     stats.set("bad_snapshots", st.bad);
-    if let Err(e) = stats.save(&run_dir.stats_dir()) {
-        warn!("classifier: cannot write stats: {e}");
-    }
-    for h in hists {
-        if let Err(e) = h.save(&run_dir.hist_dir(), "classifier") {
-            warn!("classifier: cannot write histogram: {e}");
-        }
-    }
+    skywatch_runtime::stats::save_stage(stats, hists, run_dir, "classifier", files);
 }

@@ -33,7 +33,7 @@ use skywatch_matching::{
 };
 use skywatch_runtime::{
     create_node, die_with_parent, init_logging, mono_ns, release_free_heap, subscribe_all_tracks,
-    LatencyHistogram, RunDir, StageArgs, StatsFile,
+    FileWriter, LatencyHistogram, RunDir, StageArgs, StatsFile,
 };
 use tracing::{error, info, warn};
 
@@ -162,6 +162,11 @@ fn run(cli: &Cli) -> Result<()> {
         Ok(_) => {}
         Err(e) => warn!("matcher: ignoring {}: {e}", state_path.display()),
     }
+    if let Some(dir) = state_path.parent() {
+        if let Err(e) = std::fs::create_dir_all(dir) {
+            warn!("matcher: cannot create {}: {e}", dir.display());
+        }
+    }
     let mut proc_hist = LatencyHistogram::new("matcher_processing");
     let mut e2e = LatencyHistogram::new("capture_to_global");
     let mut assoc_hist = LatencyHistogram::new("association");
@@ -173,6 +178,9 @@ fn run(cli: &Cli) -> Result<()> {
     let mut published = 0u64;
     let mut ticks = 0u64;
     let _ = stats.save(&run_dir.stats_dir());
+    // Ids, counters and histograms are written on a thread of their own while
+    // running: a busy disk must not hold up the association.
+    let mut files = FileWriter::spawn("matcher").context("starting the file writer")?;
 
     let waitset = WaitSetBuilder::new()
         .create::<Ipc>()
@@ -279,7 +287,7 @@ fn run(cli: &Cli) -> Result<()> {
                 release_free_heap();
             }
             let (ids, links) = (book.export(&store.tracks), book.export_links(&store.tracks));
-            if let Err(e) = save_ids(&state_path, &ids, &links) {
+            if let Err(e) = save_ids(&state_path, &ids, &links, &files) {
                 warn!("matcher: cannot save ids: {e}");
             }
             stats.set("batches", batches);
@@ -288,16 +296,20 @@ fn run(cli: &Cli) -> Result<()> {
             stats.set("published", published);
             stats.set("relabels", book.relabels);
             stats.set("drifting_clocks", drifting);
-            let _ = stats.save(&run_dir.stats_dir());
-            for h in [&proc_hist, &e2e, &assoc_hist] {
-                let _ = h.save(&run_dir.hist_dir(), "matcher");
-            }
+            skywatch_runtime::stats::save_stage(
+                &mut stats,
+                &[&proc_hist, &e2e, &assoc_hist],
+                &run_dir,
+                "matcher",
+                Some(&files),
+            );
         }
         CallbackProgression::Continue
     };
     let result = waitset.wait_and_process(on_event);
     drop(round_tx);
     let _ = worker.join();
+    files.finish();
     stats.set("batches", batches);
     stats.set("bad_batches", bad);
     stats.set("rounds", rounds);
@@ -317,15 +329,14 @@ fn run(cli: &Cli) -> Result<()> {
 
 /// Global ids and links of the known local tracks:
 /// `{"ids": [[camera, local_id, global_id, observations], ...], "links": [[camera,
-/// local_id, camera, local_id, evidence], ...]}`.
+/// local_id, camera, local_id, evidence], ...]}`, handed to `files` (written off
+/// the association's thread).
 fn save_ids(
     path: &std::path::Path,
     ids: &[SavedId],
     links: &[(TrackKey, TrackKey, f64)],
+    files: &FileWriter,
 ) -> std::io::Result<()> {
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir)?;
-    }
     let ids: Vec<(u32, u64, u64, u32)> = ids
         .iter()
         .map(|s| (s.key.camera, s.key.local_id, s.gid, s.seen))
@@ -336,7 +347,8 @@ fn save_ids(
         .collect();
     let text = serde_json::to_vec(&serde_json::json!({"ids": ids, "links": links}))
         .map_err(std::io::Error::other)?;
-    skywatch_runtime::write_atomic(path, &text)
+    files.submit(path.to_path_buf(), text);
+    Ok(())
 }
 
 type Saved = (Vec<SavedId>, Vec<(TrackKey, TrackKey, f64)>);

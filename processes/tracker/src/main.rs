@@ -30,8 +30,8 @@ use skywatch_contract::{
     TrackLifecycle, TrackState, MAX_TRACKS,
 };
 use skywatch_runtime::{
-    create_node, die_with_parent, init_logging, mono_ns, LatencyHistogram, PipelineConfig, RunDir,
-    StageArgs, StatsFile,
+    create_node, die_with_parent, init_logging, mono_ns, FileWriter, LatencyHistogram,
+    PipelineConfig, RunDir, StageArgs, StatsFile,
 };
 use skywatch_vision::appearance::describe;
 use skywatch_vision::tracker::TrackEvent;
@@ -221,7 +221,8 @@ fn run(cli: &Cli) -> Result<()> {
     };
     let mut stats = StatsFile::new(&stage, cli.stage.generation);
     // The first stats file tells the launcher this stage is connected.
-    save(&mut st, &mut stats, &run_dir, &stage);
+    save(&mut st, &mut stats, &run_dir, &stage, None);
+    let mut files = FileWriter::spawn(&stage).context("starting the file writer")?;
     info!("{stage}: waiting for frames (first id {first_id})");
     if delivery == Delivery::Lossless {
         // A subscriber that has not connected to a new publisher yet is skipped
@@ -268,7 +269,7 @@ fn run(cli: &Cli) -> Result<()> {
             }
         }
         if id.has_event_from(&tick) {
-            save(&mut st, &mut stats, &run_dir, &stage);
+            save(&mut st, &mut stats, &run_dir, &stage, Some(&files));
         }
         CallbackProgression::Continue
     };
@@ -278,7 +279,8 @@ fn run(cli: &Cli) -> Result<()> {
     while let Ok(Some(sample)) = subscriber.receive() {
         process(&mut st, sample, &publisher, &notifier)?;
     }
-    save(&mut st, &mut stats, &run_dir, &stage);
+    files.finish();
+    save(&mut st, &mut stats, &run_dir, &stage, None);
     if let Some(e) = failure {
         return Err(e);
     }
@@ -292,7 +294,15 @@ fn run(cli: &Cli) -> Result<()> {
     Ok(())
 }
 
-fn save(st: &mut State, stats: &mut StatsFile, run_dir: &RunDir, stage: &str) {
+/// Writes the counters and histograms: through `files` (off the frame path) while
+/// running, directly when `files` is None (at the start and at the end).
+fn save(
+    st: &mut State,
+    stats: &mut StatsFile,
+    run_dir: &RunDir,
+    stage: &str,
+    files: Option<&FileWriter>,
+) {
     stats.set("frames", st.frames);
     stats.set("frames_missed", st.missed);
     stats.set("longest_miss", st.longest_miss);
@@ -309,14 +319,13 @@ fn save(st: &mut State, stats: &mut StatsFile, run_dir: &RunDir, stage: &str) {
         stats.set("class_results", sn.results);
         stats.set("bad_class_results", sn.bad_results);
     }
-    if let Err(e) = stats.save(&run_dir.stats_dir()) {
-        warn!("{stage}: cannot write stats: {e}");
-    }
-    for h in [&st.age_hist, &st.proc_hist, &st.detect_hist] {
-        if let Err(e) = h.save(&run_dir.hist_dir(), stage) {
-            warn!("{stage}: cannot write histogram: {e}");
-        }
-    }
+    skywatch_runtime::stats::save_stage(
+        stats,
+        &[&st.age_hist, &st.proc_hist, &st.detect_hist],
+        run_dir,
+        stage,
+        files,
+    );
 }
 
 fn process(

@@ -17,6 +17,7 @@
 //! ```
 
 pub mod config;
+pub mod files;
 pub mod http;
 pub mod stats;
 #[cfg(feature = "onnx")]
@@ -48,6 +49,7 @@ pub use config::{
     BridgeSection, CameraConfig, ClassifierSection, ConfigError, MetricsSection, MqttSection, Pace,
     PipelineConfig, SourceKind, StagePrograms, WebviewSection,
 };
+pub use files::FileWriter;
 pub use stats::{LatencyHistogram, StatsFile};
 
 /// CLOCK_MONOTONIC now, ns (the clock every message's capture time uses).

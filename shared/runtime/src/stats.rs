@@ -12,7 +12,7 @@ use hdrhistogram::serialization::{Deserializer, Serializer, V2Serializer};
 use hdrhistogram::Histogram;
 use serde::Serialize;
 
-use crate::write_atomic;
+use crate::{write_atomic, FileWriter};
 
 /// Percentiles of a latency distribution, milliseconds.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Default)]
@@ -85,6 +85,18 @@ impl LatencyHistogram {
 
     /// Writes `dir/<stage>.<pid>.<metric>.hdr`.
     pub fn save(&self, dir: &Path, stage: &str) -> std::io::Result<()> {
+        let (path, buf) = self.encode(dir, stage)?;
+        write_atomic(&path, &buf)
+    }
+
+    /// Hands the file [`LatencyHistogram::save`] writes to `writer` instead.
+    pub fn save_via(&self, writer: &FileWriter, dir: &Path, stage: &str) -> std::io::Result<()> {
+        let (path, buf) = self.encode(dir, stage)?;
+        writer.submit(path, buf);
+        Ok(())
+    }
+
+    fn encode(&self, dir: &Path, stage: &str) -> std::io::Result<(PathBuf, Vec<u8>)> {
         let mut buf = Vec::new();
         V2Serializer::new()
             .serialize(&self.hist, &mut buf)
@@ -94,7 +106,7 @@ impl LatencyHistogram {
             std::process::id(),
             self.metric
         ));
-        write_atomic(&path, &buf)
+        Ok((path, buf))
     }
 }
 
@@ -197,10 +209,56 @@ impl StatsFile {
     }
     /// Writes the file atomically.
     pub fn save(&mut self, dir: &Path) -> std::io::Result<()> {
+        let (path, text) = self.encode(dir)?;
+        write_atomic(&path, &text)
+    }
+
+    /// Hands the file [`StatsFile::save`] writes to `writer` instead.
+    pub fn save_via(&mut self, writer: &FileWriter, dir: &Path) -> std::io::Result<()> {
+        let (path, text) = self.encode(dir)?;
+        writer.submit(path, text);
+        Ok(())
+    }
+
+    fn encode(&mut self, dir: &Path) -> std::io::Result<(PathBuf, Vec<u8>)> {
         self.updated_mono_ns = crate::mono_ns();
         let path = dir.join(format!("{}.{}.json", self.stage, self.pid));
         let text = serde_json::to_vec_pretty(self).map_err(std::io::Error::other)?;
-        write_atomic(&path, &text)
+        Ok((path, text))
+    }
+}
+
+/// Writes a stage's counters and histograms into the run folder, logging what
+/// cannot be written: handed to `files` (off the frame path) while the stage
+/// runs, written directly when `files` is None (before the first frame and after
+/// the last). With a writer, the counters also say how many snapshots it dropped
+/// (`stats_writes_skipped`).
+pub fn save_stage(
+    stats: &mut StatsFile,
+    hists: &[&LatencyHistogram],
+    run_dir: &crate::RunDir,
+    stage: &str,
+    files: Option<&FileWriter>,
+) {
+    let (sd, hd) = (run_dir.stats_dir(), run_dir.hist_dir());
+    if let Some(f) = files {
+        stats.set("stats_writes_skipped", f.skipped());
+    }
+    let saved = match files {
+        Some(f) => stats.save_via(f, &sd),
+        None => stats.save(&sd),
+    };
+    if let Err(e) = saved {
+        tracing::warn!("{stage}: cannot write stats: {e}");
+    }
+    for h in hists {
+        let saved = match files {
+            Some(f) => h.save_via(f, &hd, stage),
+            None => h.save(&hd, stage),
+        };
+        if let Err(e) = saved {
+            tracing::warn!("{stage}: cannot write histogram: {e}");
+        }
     }
 }
 
