@@ -618,16 +618,19 @@ fn extent_at(img: GrayRef<'_>, region: &PixelBox, bg: u8, level: u8) -> Option<P
         x1: 0,
         y1: 0,
     };
+    let (x0, x1) = (region.x0 as usize, region.x1 as usize);
     for y in region.y0..region.y1 {
-        let row = img.row(y as usize);
-        for x in region.x0..region.x1 {
-            if row[x as usize].abs_diff(bg) >= level {
-                out.x0 = out.x0.min(x);
-                out.y0 = out.y0.min(y);
-                out.x1 = out.x1.max(x + 1);
-                out.y1 = out.y1.max(y + 1);
-            }
-        }
+        // The first and the last such pixel of the row: scans that stop early.
+        let row = &img.row(y as usize)[x0..x1];
+        let hit = |v: &u8| v.abs_diff(bg) >= level;
+        let Some(first) = row.iter().position(hit) else {
+            continue;
+        };
+        let last = row.iter().rposition(hit).unwrap_or(first);
+        out.x0 = out.x0.min((x0 + first) as u32);
+        out.x1 = out.x1.max((x0 + last + 1) as u32);
+        out.y0 = out.y0.min(y);
+        out.y1 = out.y1.max(y + 1);
     }
     (out.x1 > out.x0).then_some(out)
 }

@@ -537,7 +537,8 @@ fn block_mad(
     Some(sum as f64 / (BLOCK * BLOCK / 2) as f64)
 }
 
-/// Resamples `prev` by `m` into `out` (`curr.width x curr.height`, bilinear):
+/// Resamples `prev` by `m` into `out` (`curr.width x curr.height`, bilinear,
+/// every run of [`RUN`] pixels of a row at the source offset of its centre):
 /// `out(x') = prev(m⁻¹(x'))`, so that `out` shows the previous frame as the
 /// current camera pose sees it. Where `m⁻¹(x')` falls outside `prev`, `out` takes
 /// `curr`'s own pixel (no difference: the border the motion leaves is masked).
@@ -600,18 +601,60 @@ pub fn warp_into(prev: GrayRef<'_>, curr: GrayRef<'_>, m: &Similarity, out: &mut
         let orow = &mut out[y * w..(y + 1) * w];
         orow[..lo].copy_from_slice(&crow[..lo]);
         orow[hi..].copy_from_slice(&crow[hi..]);
-        let (mut qx, mut qy) = (qx0 + sx * lo as i64, qy0 + sy * lo as i64);
-        for o in orow[lo..hi].iter_mut() {
-            let i = (qy >> 16) as usize * stride + (qx >> 16) as usize;
-            let (fx, fy) = (((qx >> 8) & 0xFF) as u32, ((qy >> 8) & 0xFF) as u32);
-            let top = data[i] as u32 * (256 - fx) + data[i + 1] as u32 * fx;
-            let bot = data[i + stride] as u32 * (256 - fx) + data[i + stride + 1] as u32 * fx;
-            *o = ((top * (256 - fy) + bot * fy + (1 << 15)) >> 16) as u8;
-            qx += sx;
-            qy += sy;
+        // Runs of RUN pixels share the source offset of their centre (one pair of
+        // source rows and one pair of weights: the arithmetic runs in vector
+        // lanes); a run whose shared offset would read outside `prev`, and the
+        // row's last partial run, are resampled pixel by pixel.
+        let mut x = lo;
+        while x < hi {
+            let end = (x + RUN).min(hi);
+            let seg = &mut orow[x..end];
+            let c2 = (x + end - 1) as i64; // twice the run's centre
+            let (cqx, cqy) = (qx0 + sx * c2 / 2, qy0 + sy * c2 / 2);
+            // Source of the run's first pixel under the centre's offset.
+            let first = cqx - ((end - x - 1) as i64) * ONE as i64 / 2;
+            let (ix, iy) = (first >> 16, cqy >> 16);
+            let full = end - x == RUN;
+            if full && first >= 0 && cqy >= 0 && ix + (RUN as i64) < wmax + 1 && iy < hmax {
+                let (fx, fy) = (((first >> 8) & 0xFF) as u16, ((cqy >> 8) & 0xFF) as u32);
+                let i = iy as usize * stride + ix as usize;
+                let (Ok(r0), Ok(r1), Ok(o)) = (
+                    <&[u8; RUN + 1]>::try_from(&data[i..i + RUN + 1]),
+                    <&[u8; RUN + 1]>::try_from(&data[i + stride..i + stride + RUN + 1]),
+                    <&mut [u8; RUN]>::try_from(seg),
+                ) else {
+                    break;
+                };
+                let (mut top, mut bot) = ([0u16; RUN], [0u16; RUN]);
+                for k in 0..RUN {
+                    top[k] = r0[k] as u16 * (256 - fx) + r0[k + 1] as u16 * fx;
+                    bot[k] = r1[k] as u16 * (256 - fx) + r1[k + 1] as u16 * fx;
+                }
+                for k in 0..RUN {
+                    let v = top[k] as u32 * (256 - fy) + bot[k] as u32 * fy + (1 << 15);
+                    o[k] = (v >> 16) as u8;
+                }
+            } else {
+                let (mut qx, mut qy) = (qx0 + sx * x as i64, qy0 + sy * x as i64);
+                for o in seg.iter_mut() {
+                    let i = (qy >> 16) as usize * stride + (qx >> 16) as usize;
+                    let (fx, fy) = (((qx >> 8) & 0xFF) as u32, ((qy >> 8) & 0xFF) as u32);
+                    let top = data[i] as u32 * (256 - fx) + data[i + 1] as u32 * fx;
+                    let bot =
+                        data[i + stride] as u32 * (256 - fx) + data[i + stride + 1] as u32 * fx;
+                    *o = ((top * (256 - fy) + bot * fy + (1 << 15)) >> 16) as u8;
+                    qx += sx;
+                    qy += sy;
+                }
+            }
+            x = end;
         }
     }
 }
+
+/// Pixels of a row [`warp_into`] resamples at one source offset: over 8 px a
+/// 1.5 % zoom or a 0.4° roll moves the offset by at most 0.06 px.
+const RUN: usize = 8;
 
 #[cfg(test)]
 mod tests {
@@ -751,6 +794,41 @@ mod tests {
             by_shift > 4.0 * by_similarity,
             "{by_shift} vs {by_similarity}"
         );
+    }
+
+    #[test]
+    fn runs_sharing_one_source_offset_stay_within_a_grey_level_of_per_pixel_bilinear() {
+        let (w, h) = (640, 512);
+        let truth = zoom_roll(w, h, 1.015, 0.4, (6.5, -3.25));
+        let (prev, curr) = zoomed_pair(w, h, &truth);
+        let (p, c) = (GrayRef::new(&prev, w, h, w), GrayRef::new(&curr, w, h, w));
+        let mut out = Vec::new();
+        warp_into(p, c, &truth, &mut out);
+        // Per-pixel bilinear at the exact inverse position, where it lies inside.
+        let d = truth.a * truth.a + truth.b * truth.b;
+        let (ia, ib) = (truth.a / d, truth.b / d);
+        let (mut worst, mut sum, mut n) = (0.0f64, 0.0, 0usize);
+        for y in 0..h {
+            for x in 0..w {
+                let (ox, oy) = (x as f64 - truth.tx, y as f64 - truth.ty);
+                let (sx, sy) = (ia * ox + ib * oy, -ib * ox + ia * oy);
+                if sx < 1.0 || sy < 1.0 || sx > (w - 3) as f64 || sy > (h - 3) as f64 {
+                    continue;
+                }
+                let (x0, y0) = (sx.floor() as usize, sy.floor() as usize);
+                let (fx, fy) = (sx - x0 as f64, sy - y0 as f64);
+                let at = |x: usize, y: usize| prev[y * w + x] as f64;
+                let top = at(x0, y0) * (1.0 - fx) + at(x0 + 1, y0) * fx;
+                let bot = at(x0, y0 + 1) * (1.0 - fx) + at(x0 + 1, y0 + 1) * fx;
+                let e = (out[y * w + x] as f64 - (top * (1.0 - fy) + bot * fy)).abs();
+                worst = worst.max(e);
+                sum += e;
+                n += 1;
+            }
+        }
+        assert!(n > w * h * 9 / 10, "{n} pixels compared");
+        assert!(worst <= 1.5, "worst {worst}");
+        assert!(sum / (n as f64) < 0.5, "mean {}", sum / n as f64);
     }
 
     #[test]
