@@ -1,6 +1,8 @@
 //! Criterion benchmarks of the hot kernels: the detection chain and its steps at
 //! 720p and 1080p for D_I = 15, 30, 40; JV for n = 10, 50, 200, 1000; the Kalman
-//! step; the single-frame sky search at 640x512 and 720p; homography and
+//! step; the single-frame sky search at 640x512 and 720p; the motion estimate
+//! and the zoom warp at 640x512 (the run-based warp against its per-pixel
+//! reference, with their ratio); homography and
 //! fundamental-matrix RANSAC; rendering of one synthetic frame. The iceoryx2
 //! frame hop is in `benches/benches/frame_hop.rs`.
 //!
@@ -73,6 +75,71 @@ fn sky_search(c: &mut Criterion) {
         });
     }
     g.finish();
+}
+
+fn motion(c: &mut Criterion) {
+    use skywatch_vision::motion::{reference_warp_into, warp_into, MotionEstimator, Similarity};
+    use std::time::Instant;
+    let mut g = c.benchmark_group("motion_640x512");
+    let (w, h) = (640usize, 512usize);
+    let (a, b) = frame_pair(w as u32, h as u32);
+    let (pa, pb) = (GrayRef::new(&a, w, h, w), GrayRef::new(&b, w, h, w));
+    let mut est = MotionEstimator::default();
+    g.bench_function("translation", |bch| {
+        bch.iter(|| black_box(est.estimate(pa, pb, 48)))
+    });
+    g.bench_function("similarity", |bch| {
+        bch.iter(|| black_box(est.estimate_similarity(pa, pb, 48).1))
+    });
+    // A 1.5 % zoom with a 0.4° roll about the centre, shifted by (6.5, -3.25).
+    let (k, t) = (1.015f64, 0.4f64.to_radians());
+    let (ca, cb) = (k * t.cos(), k * t.sin());
+    let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
+    let m = Similarity {
+        a: ca,
+        b: cb,
+        tx: cx - (ca * cx - cb * cy) + 6.5,
+        ty: cy - (cb * cx + ca * cy) - 3.25,
+    };
+    let mut out = Vec::with_capacity(w * h);
+    g.bench_function("warp", |bch| {
+        bch.iter(|| {
+            warp_into(pa, pb, &m, &mut out);
+            black_box(out[w * h / 2])
+        })
+    });
+    g.bench_function("warp_per_pixel", |bch| {
+        bch.iter(|| {
+            reference_warp_into(pa, pb, &m, &mut out);
+            black_box(out[w * h / 2])
+        })
+    });
+    g.finish();
+    // The two warps timed back to back here, and how far apart their pixels are.
+    let n = 200;
+    let time = |f: &dyn Fn(&mut Vec<u8>), out: &mut Vec<u8>| {
+        let t0 = Instant::now();
+        for _ in 0..n {
+            f(out);
+        }
+        t0.elapsed().as_secs_f64() / n as f64 * 1e3
+    };
+    let (mut runs, mut exact) = (Vec::new(), Vec::new());
+    let t_runs = time(&|o| warp_into(pa, pb, &m, o), &mut runs);
+    let t_exact = time(&|o| reference_warp_into(pa, pb, &m, o), &mut exact);
+    let diff: Vec<u8> = runs
+        .iter()
+        .zip(&exact)
+        .map(|(x, y)| x.abs_diff(*y))
+        .collect();
+    let worst = diff.iter().copied().max().unwrap_or(0);
+    let mean = diff.iter().map(|&d| d as f64).sum::<f64>() / diff.len().max(1) as f64;
+    let over2 = diff.iter().filter(|&&d| d > 2).count();
+    println!(
+        "warp 640x512: runs of 8 px {t_runs:.3} ms, per pixel {t_exact:.3} ms ({:.1}x); pixel difference mean {mean:.3}, largest {worst}, {over2} of {} pixels above 2",
+        t_exact / t_runs,
+        diff.len()
+    );
 }
 
 fn assignment(c: &mut Criterion) {
@@ -164,5 +231,5 @@ fn ransac(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, detection, sky_search, assignment, kalman, render, ransac);
+criterion_group!(benches, detection, sky_search, motion, assignment, kalman, render, ransac);
 criterion_main!(benches);

@@ -543,6 +543,21 @@ fn block_mad(
 /// current camera pose sees it. Where `m⁻¹(x')` falls outside `prev`, `out` takes
 /// `curr`'s own pixel (no difference: the border the motion leaves is masked).
 pub fn warp_into(prev: GrayRef<'_>, curr: GrayRef<'_>, m: &Similarity, out: &mut Vec<u8>) {
+    warp_rows(prev, curr, m, out, true);
+}
+
+/// [`warp_into`] pixel by pixel, each at its own source position: the reference
+/// the run-based warp is tested and benchmarked against.
+pub fn reference_warp_into(
+    prev: GrayRef<'_>,
+    curr: GrayRef<'_>,
+    m: &Similarity,
+    out: &mut Vec<u8>,
+) {
+    warp_rows(prev, curr, m, out, false);
+}
+
+fn warp_rows(prev: GrayRef<'_>, curr: GrayRef<'_>, m: &Similarity, out: &mut Vec<u8>, runs: bool) {
     let (w, h) = (curr.width, curr.height);
     out.clear();
     out.resize(w * h, 0);
@@ -615,7 +630,7 @@ pub fn warp_into(prev: GrayRef<'_>, curr: GrayRef<'_>, m: &Similarity, out: &mut
             let first = cqx - ((end - x - 1) as i64) * ONE as i64 / 2;
             let (ix, iy) = (first >> 16, cqy >> 16);
             let full = end - x == RUN;
-            if full && first >= 0 && cqy >= 0 && ix + (RUN as i64) < wmax + 1 && iy < hmax {
+            if runs && full && first >= 0 && cqy >= 0 && ix + (RUN as i64) < wmax + 1 && iy < hmax {
                 let (fx, fy) = (((first >> 8) & 0xFF) as u16, ((cqy >> 8) & 0xFF) as u32);
                 let i = iy as usize * stride + ix as usize;
                 let (Ok(r0), Ok(r1), Ok(o)) = (
