@@ -92,15 +92,7 @@ fn motion(c: &mut Criterion) {
         bch.iter(|| black_box(est.estimate_similarity(pa, pb, 48).1))
     });
     // A 1.5 % zoom with a 0.4° roll about the centre, shifted by (6.5, -3.25).
-    let (k, t) = (1.015f64, 0.4f64.to_radians());
-    let (ca, cb) = (k * t.cos(), k * t.sin());
-    let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
-    let m = Similarity {
-        a: ca,
-        b: cb,
-        tx: cx - (ca * cx - cb * cy) + 6.5,
-        ty: cy - (cb * cx + ca * cy) - 3.25,
-    };
+    let m = Similarity::about_centre(w, h, 1.015, 0.4, (6.5, -3.25));
     let mut out = Vec::with_capacity(w * h);
     g.bench_function("warp", |bch| {
         bch.iter(|| {

@@ -39,6 +39,22 @@ impl Similarity {
         }
     }
 
+    /// A zoom of `zoom` and a roll of `roll_deg` about the centre of a `w x h`
+    /// frame, then a shift.
+    pub fn about_centre(w: usize, h: usize, zoom: f64, roll_deg: f64, shift: (f64, f64)) -> Self {
+        let (a, b) = (
+            zoom * roll_deg.to_radians().cos(),
+            zoom * roll_deg.to_radians().sin(),
+        );
+        let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
+        Self {
+            a,
+            b,
+            tx: cx - (a * cx - b * cy) + shift.0,
+            ty: cy - (b * cx + a * cy) + shift.1,
+        }
+    }
+
     /// Where the point `(x, y)` of the previous frame is in the current one.
     pub fn apply(&self, x: f64, y: f64) -> (f64, f64) {
         (
@@ -713,22 +729,6 @@ mod tests {
         (prev, curr)
     }
 
-    /// A zoom of `zoom` and a roll of `roll_deg` about the centre of a `w x h`
-    /// frame, then a shift.
-    fn zoom_roll(w: usize, h: usize, zoom: f64, roll_deg: f64, shift: (f64, f64)) -> Similarity {
-        let (a, b) = (
-            zoom * roll_deg.to_radians().cos(),
-            zoom * roll_deg.to_radians().sin(),
-        );
-        let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
-        Similarity {
-            a,
-            b,
-            tx: cx - (a * cx - b * cy) + shift.0,
-            ty: cy - (b * cx + a * cy) + shift.1,
-        }
-    }
-
     #[test]
     fn row_differences_sum_to_the_plain_sum_at_every_length() {
         let mut v = 12345u32;
@@ -759,7 +759,7 @@ mod tests {
             (1.0, -0.4, (-12.0, 3.0)),
             (1.015, 0.2, (3.5, 9.25)),
         ] {
-            let truth = zoom_roll(w, h, zoom, roll, shift);
+            let truth = Similarity::about_centre(w, h, zoom, roll, shift);
             let (prev, curr) = zoomed_pair(w, h, &truth);
             let (got, _) = est.estimate_similarity(
                 GrayRef::new(&prev, w, h, w),
@@ -782,7 +782,7 @@ mod tests {
     #[test]
     fn the_previous_frame_warped_by_the_motion_matches_the_current_one() {
         let (w, h) = (640, 512);
-        let truth = zoom_roll(w, h, 1.01, 0.3, (4.0, -2.0));
+        let truth = Similarity::about_centre(w, h, 1.01, 0.3, (4.0, -2.0));
         let (prev, curr) = zoomed_pair(w, h, &truth);
         let (p, c) = (GrayRef::new(&prev, w, h, w), GrayRef::new(&curr, w, h, w));
         let mad = |a: &[u8]| {
@@ -814,7 +814,7 @@ mod tests {
     #[test]
     fn runs_sharing_one_source_offset_stay_within_a_grey_level_of_per_pixel_bilinear() {
         let (w, h) = (640, 512);
-        let truth = zoom_roll(w, h, 1.015, 0.4, (6.5, -3.25));
+        let truth = Similarity::about_centre(w, h, 1.015, 0.4, (6.5, -3.25));
         let (prev, curr) = zoomed_pair(w, h, &truth);
         let (p, c) = (GrayRef::new(&prev, w, h, w), GrayRef::new(&curr, w, h, w));
         let mut out = Vec::new();
