@@ -324,3 +324,49 @@ fn an_airplane_the_camera_holds_still_is_found_only_by_the_sky_search_with_the_c
     assert_eq!(lost["detected_tracks"].as_u64(), Some(0), "{lost}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn the_albl_replay_joins_two_copies_of_a_real_flight_across_six_cameras() {
+    let data = repo_root().join("../shared/data/albl/dataset3");
+    assert!(
+        data.join("sync.txt").is_file(),
+        "{} holds no sync.txt: the ALBL test needs the shared data beside the project",
+        data.display()
+    );
+    let config = repo_root().join("launch/configs/albl.toml");
+    let r = launcher_json(&[
+        "eval",
+        "albl",
+        "--data",
+        data.to_str().unwrap(),
+        "--copies",
+        "2",
+        "--config",
+        config.to_str().unwrap(),
+        "--json",
+    ]);
+    let idf1 = r["mct_idf1"].as_f64().unwrap();
+    eprintln!("ALBL dataset 3, 2 copies: multi-camera IDF1 {idf1:.3}");
+    // 0.89 measured; 0.54 without the configuration's re-identification.
+    assert!(idf1 > 0.8, "multi-camera IDF1 {idf1}: {r}");
+    let pairs = r["pairs"].as_array().unwrap();
+    assert_eq!(pairs.len(), 5, "{r}");
+    let learned: Vec<&serde_json::Value> = pairs
+        .iter()
+        .filter(|p| p["geometry_learned"] == true)
+        .collect();
+    assert!(learned.len() >= 4, "geometry learned for {learned:?}");
+    // Held-out epipolar error of the learned geometry: the well-synchronised
+    // Sony pair 0-5 is within a couple of pixels.
+    let sony = pairs.iter().find(|p| p["camera"] == 5).unwrap();
+    let median = sony["sampson_median_px"].as_f64().unwrap();
+    assert!(median < 2.0, "pair 0-5 Sampson median {median}: {sony}");
+    // Camera 2's alpha: 0.4960 in sync.txt, narrowed by the README's tables
+    // (0.4960 ± 5e-5 and 1 / (2.0163 ± 5e-5)) to [0.49595, 0.49597].
+    let cam2 = pairs.iter().find(|p| p["camera"] == 2).unwrap();
+    let alpha = cam2["pairing_alpha"].as_f64().unwrap();
+    assert!(
+        (0.49595..=0.49597).contains(&alpha),
+        "camera 2 alpha {alpha}"
+    );
+}

@@ -273,6 +273,8 @@ fn run(cli: &Cli) -> Result<()> {
         }
     }
     files.finish();
+    // The last save is direct: it still reports what the writer dropped.
+    stats.set("stats_writes_skipped", files.skipped());
     flush(
         &mut stats,
         &run_dir,

@@ -213,6 +213,8 @@ fn run(cli: &Cli) -> Result<()> {
     };
     let result = waitset.wait_and_process(on_event);
     files.finish();
+    // The last save is direct: it still reports what the writer dropped.
+    stats.set("stats_writes_skipped", files.skipped());
     save(&st, &mut stats, &run_dir, &[&infer_hist, &age_hist], None);
     if let Some(e) = failure {
         return Err(e);

@@ -310,6 +310,8 @@ fn run(cli: &Cli) -> Result<()> {
     drop(round_tx);
     let _ = worker.join();
     files.finish();
+    // The last save is direct: it still reports what the writer dropped.
+    stats.set("stats_writes_skipped", files.skipped());
     stats.set("batches", batches);
     stats.set("bad_batches", bad);
     stats.set("rounds", rounds);

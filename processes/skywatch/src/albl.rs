@@ -13,10 +13,18 @@
 //!
 //! The pair geometry is learned during the first half of the flight only and then
 //! frozen; its Sampson error is measured on ground-truth correspondences of the
-//! second half (frames it did not fit on). A camera whose time offset drifts (a
-//! variable frame rate remapped to a nominal one: frames placed by a constant rate
-//! slip against the other cameras) is reported with the drift the matcher found
-//! and follows; one whose learned geometry does not explain its own
+//! second half (frames it did not fit on). Those correspondences are timed with
+//! the most precise alphas the data give: `sync.txt` rounds alpha to four
+//! decimals, which alone slips a camera by several reference frames over a
+//! nine-minute flight (labels of a moving drone then disagree by pixels that no
+//! geometry can explain); the dataset's README tables give alpha in both
+//! directions, each rounded, and the interval both roundings allow pins it to
+//! about 1e-5 ([`refined_alphas`]). The replay itself keeps `sync.txt`: the
+//! matcher is meant to cope with cameras that are only roughly synchronised.
+//!
+//! A camera whose time offset drifts (a variable frame rate remapped to a nominal
+//! one: frames placed by a constant rate slip against the other cameras) is
+//! reported with the drift the matcher found and follows; one whose learned geometry does not explain its own
 //! correspondences is reported as inconsistent and left out of the association.
 
 use std::collections::{BTreeMap, HashMap, HashSet};
@@ -41,6 +49,8 @@ struct Camera {
     fps: f64,
     alpha: f64,
     beta: f64,
+    /// Alpha the held-out correspondences are timed with (see the module docs).
+    pairing_alpha: f64,
     /// Undistorted labelled positions by the camera's own frame number.
     labels: BTreeMap<i64, (f64, f64)>,
 }
@@ -127,6 +137,10 @@ fn load(data: &Path) -> Result<Vec<Camera>> {
         );
         sync.insert(c, (a, b));
     }
+    let refined = match std::fs::read_to_string(data.join("README.md")) {
+        Ok(text) => refined_alphas(&text, &sync),
+        Err(_) => HashMap::new(),
+    };
     let calib_dir = data.join("..").join("calibration");
     let mut cams = Vec::new();
     for line in cams_txt.lines() {
@@ -166,6 +180,7 @@ fn load(data: &Path) -> Result<Vec<Camera>> {
             fps,
             alpha,
             beta,
+            pairing_alpha: refined.get(&id).copied().unwrap_or(alpha),
             labels,
         });
     }
@@ -175,10 +190,86 @@ fn load(data: &Path) -> Result<Vec<Camera>> {
     Ok(cams)
 }
 
+/// Cells of the markdown table under the heading that contains `title`: rows of
+/// `|`-separated cells as text, the header row first, separator rows left out.
+fn markdown_table(text: &str, title: &str) -> Vec<Vec<String>> {
+    let mut rows = Vec::new();
+    let mut lines = text
+        .lines()
+        .skip_while(|l| !(l.starts_with('#') && l.contains(title)));
+    lines.next();
+    for l in lines
+        .map(str::trim)
+        .skip_while(|l| !l.starts_with('|'))
+        .take_while(|l| l.starts_with('|'))
+    {
+        let cells: Vec<String> = l
+            .trim_matches('|')
+            .split('|')
+            .map(|c| c.trim().to_string())
+            .collect();
+        if !cells
+            .iter()
+            .all(|c| c.chars().all(|ch| ch == '-' || ch == ':'))
+        {
+            rows.push(cells);
+        }
+    }
+    rows
+}
+
+/// A decimal number and half a unit of its last written digit.
+fn rounded(cell: &str) -> Option<(f64, f64)> {
+    let v: f64 = cell.parse().ok()?;
+    let decimals = cell.split_once('.').map_or(0, |(_, d)| d.len()) as i32;
+    Some((v, 0.5 * 10f64.powi(-decimals)))
+}
+
+/// Alphas of the cameras against camera 0 narrowed by the README's "Time scale
+/// (alpha)" table: row r, column c is the alpha of camera c against camera r.
+/// Row 0 gives alpha rounded; column 0 gives 1/alpha rounded. Where row 0 agrees
+/// with `sync.txt` and the two rounding intervals overlap, the midpoint of the
+/// overlap replaces the rounded value. Cameras the table does not cover, or
+/// covers inconsistently, are left out (they keep the `sync.txt` alpha).
+fn refined_alphas(readme: &str, sync: &HashMap<u32, (f64, f64)>) -> HashMap<u32, f64> {
+    let rows = markdown_table(readme, "Time scale (alpha)");
+    let mut out = HashMap::new();
+    let Some((header, body)) = rows.split_first() else {
+        return out;
+    };
+    let cols: Vec<Option<u32>> = header.iter().map(|c| c.parse().ok()).collect();
+    let cell = |r: u32, c: u32| -> Option<(f64, f64)> {
+        let row = body
+            .iter()
+            .find(|row| row.first().and_then(|x| x.parse::<u32>().ok()) == Some(r))?;
+        let k = cols.iter().position(|x| *x == Some(c))?;
+        rounded(row.get(k)?)
+    };
+    for (&cam, &(alpha, _)) in sync {
+        if cam == 0 {
+            continue;
+        }
+        let (Some((fwd, uf)), Some((rev, ur))) = (cell(0, cam), cell(cam, 0)) else {
+            continue;
+        };
+        if (fwd - alpha).abs() > uf || rev <= ur {
+            continue;
+        }
+        let lo = (fwd - uf).max(1.0 / (rev + ur));
+        let hi = (fwd + uf).min(1.0 / (rev - ur));
+        if lo <= hi {
+            out.insert(cam, 0.5 * (lo + hi));
+        }
+    }
+    out
+}
+
 #[derive(Debug, Serialize)]
 pub struct PairReport {
     pub camera: u32,
     pub model: String,
+    /// Alpha against camera 0 the held-out correspondences are timed with.
+    pub pairing_alpha: f64,
     pub geometry_learned: bool,
     pub held_out_points: usize,
     pub sampson_median_px: Option<f64>,
@@ -192,7 +283,7 @@ pub struct PairReport {
     pub clock_drift_ms_per_s: Option<f64>,
     pub clock_drift_sigma_ms_per_s: Option<f64>,
     /// Reference: a fundamental matrix fitted by RANSAC to the ground-truth
-    /// (sync.txt) correspondences of the first half, on the same held-out frames.
+    /// correspondences of the first half, on the same held-out frames.
     pub oracle_median_px: Option<f64>,
     pub oracle_p90_px: Option<f64>,
     /// A homography fitted by RANSAC to the same correspondences: median and p90
@@ -377,6 +468,10 @@ pub fn run(
             }
             sm.round(f.t_ns);
         }
+        // As in the matcher process, lone tracks get their ids on every batch, not
+        // only in rounds.
+        let deadline = sm.lonely_deadline(f.t_ns);
+        sm.book.assign_lonely(&sm.store.tracks, deadline, f.t_ns);
         for s in &states {
             let key = TrackKey {
                 camera: cam.id,
@@ -466,7 +561,7 @@ pub fn run(
         let (mut fit_a, mut fit_b, mut held) = (Vec::new(), Vec::new(), Vec::new());
         for (&j, &(x, y)) in &c.labels {
             let t = time_of(c, j);
-            let i = (j as f64 - c.beta) / c.alpha;
+            let i = (j as f64 - c.beta) / c.pairing_alpha;
             let ir = i.round();
             if (i - ir).abs() > 0.25 {
                 continue;
@@ -504,6 +599,7 @@ pub fn run(
         pairs.push(PairReport {
             camera: c.id,
             model: c.model.clone(),
+            pairing_alpha: c.pairing_alpha,
             geometry_learned: f.is_some(),
             held_out_points: errs.len(),
             sampson_median_px: pick(0.5),
@@ -552,14 +648,15 @@ pub fn print(r: &AlblReport) {
         r.mct_idf1, r.mct_idp, r.mct_idr, r.mct_idsw, r.mct_idf1_consistent
     );
     println!(
-        "pair    model               learned  held-out  Sampson median     p90  offset ms  drift ms/s (±)  consistent  GT-fitted median    p90  GT-fitted H median     p90"
+        "pair    model               alpha     learned  held-out  Sampson median     p90  offset ms  drift ms/s (±)  consistent  GT-fitted median    p90  GT-fitted H median     p90"
     );
     for p in &r.pairs {
         let f = |v: Option<f64>| v.map(|x| format!("{x:.2}")).unwrap_or_else(|| "-".into());
         println!(
-            "0-{:<4}  {:<18}  {:<7}  {:>8}  {:>14}  {:>6}  {:>9}  {:>14}  {:<10}  {:>16}  {:>6}  {:>18}  {:>6}",
+            "0-{:<4}  {:<18}  {:<8.6}  {:<7}  {:>8}  {:>14}  {:>6}  {:>9}  {:>14}  {:<10}  {:>16}  {:>6}  {:>18}  {:>6}",
             p.camera,
             p.model,
+            p.pairing_alpha,
             p.geometry_learned,
             p.held_out_points,
             f(p.sampson_median_px),
@@ -597,6 +694,34 @@ mod tests {
         let xd = x * radial + 2.0 * d[2] * x * y + d[3] * (r2 + 2.0 * x * x);
         let yd = y * radial + d[2] * (r2 + 2.0 * y * y) + 2.0 * d[3] * x * y;
         (fx * xd + cx, fy * yd + cy)
+    }
+
+    const README: &str = "# Info\n\n### Time scale (alpha)\n\
+        |Ref. camera | 0 | 1 | 2 |\n\
+        | --- | --- | --- | --- |\n\
+        | 0 | 1.0000 |0.4960 |0.5000 |\n\
+        | 1 | 2.0163 |1.0000 |1.0081 |\n\
+        | 2 | 1.9000 |0.9919 |1.0000 |\n\
+        \n### Time shift (beta)\n| 0 | 9.0 | 9.0 | 9.0 |\n";
+
+    #[test]
+    fn alphas_rounded_both_ways_are_narrowed_to_the_interval_both_roundings_allow() {
+        let sync = HashMap::from([(0, (1.0, 0.0)), (1, (0.4960, 546.98))]);
+        let a = refined_alphas(README, &sync);
+        let a1 = a[&1];
+        // 0.4960 ± 5e-5 and 1/(2.0163 ± 5e-5) overlap in [0.49595, 0.49597].
+        assert!((a1 - 0.49596).abs() < 1.5e-5, "{a1}");
+        assert!((0.49595..=0.49597).contains(&a1), "{a1}");
+        assert!(!a.contains_key(&0));
+    }
+
+    #[test]
+    fn an_alpha_the_table_contradicts_or_does_not_cover_keeps_its_sync_value() {
+        // Camera 2: 0.5000 against 1/1.9000 do not overlap. Camera 1: sync.txt
+        // says 0.5100, the table 0.4960. Camera 3 is not in the table.
+        let sync = HashMap::from([(1, (0.5100, 0.0)), (2, (0.5, 0.0)), (3, (0.4, 0.0))]);
+        assert!(refined_alphas(README, &sync).is_empty());
+        assert!(refined_alphas("no tables here", &sync).is_empty());
     }
 
     #[test]

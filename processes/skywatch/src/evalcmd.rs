@@ -73,7 +73,8 @@ pub enum EvalCmd {
     /// shifted in time) through the tracker and the cross-camera association.
     Albl {
         /// Folder like albl/dataset3 (detections/, cameras.txt, sync.txt,
-        /// ../calibration).
+        /// ../calibration; README.md's alpha tables, when present, time the
+        /// held-out correspondences more precisely than sync.txt's rounding).
         #[arg(long)]
         data: PathBuf,
         /// Copies of the flight flown at once.

@@ -280,6 +280,8 @@ fn run(cli: &Cli) -> Result<()> {
         process(&mut st, sample, &publisher, &notifier)?;
     }
     files.finish();
+    // The last save is direct: it still reports what the writer dropped.
+    stats.set("stats_writes_skipped", files.skipped());
     save(&mut st, &mut stats, &run_dir, &stage, None);
     if let Some(e) = failure {
         return Err(e);
