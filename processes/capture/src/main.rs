@@ -272,15 +272,14 @@ fn run(cli: &Cli) -> Result<()> {
             );
         }
     }
+    // After the writer finishes, the last save is written directly.
     files.finish();
-    // The last save is direct: it still reports what the writer dropped.
-    stats.set("stats_writes_skipped", files.skipped());
     flush(
         &mut stats,
         &run_dir,
         &stage,
         &render_hist,
-        None,
+        Some(&files),
         [published, dropped, skipped, copied, reopens],
     );
     if let Some(reason) = ended {
@@ -292,7 +291,7 @@ fn run(cli: &Cli) -> Result<()> {
 }
 
 /// Writes the counters and the histogram: through `files` (off the frame loop)
-/// while running, directly at the end (`files` None).
+/// while running, directly once `files` has finished.
 fn flush(
     stats: &mut StatsFile,
     run_dir: &RunDir,

@@ -212,10 +212,15 @@ fn run(cli: &Cli) -> Result<()> {
         CallbackProgression::Continue
     };
     let result = waitset.wait_and_process(on_event);
+    // After the writer finishes, the last save is written directly.
     files.finish();
-    // The last save is direct: it still reports what the writer dropped.
-    stats.set("stats_writes_skipped", files.skipped());
-    save(&st, &mut stats, &run_dir, &[&infer_hist, &age_hist], None);
+    save(
+        &st,
+        &mut stats,
+        &run_dir,
+        &[&infer_hist, &age_hist],
+        Some(&files),
+    );
     if let Some(e) = failure {
         return Err(e);
     }
@@ -237,7 +242,7 @@ struct Counters {
 }
 
 /// Writes the counters and histograms: through `files` (off the snapshot path)
-/// while running, directly when `files` is None.
+/// while running, directly when `files` is None or has finished.
 fn save(
     st: &Counters,
     stats: &mut StatsFile,

@@ -310,7 +310,8 @@ fn run(cli: &Cli) -> Result<()> {
     drop(round_tx);
     let _ = worker.join();
     files.finish();
-    // The last save is direct: it still reports what the writer dropped.
+    // The last save is direct (its errors end the stage with an error), so it
+    // reports what the writer dropped itself.
     stats.set("stats_writes_skipped", files.skipped());
     stats.set("batches", batches);
     stats.set("bad_batches", bad);

@@ -24,8 +24,9 @@
 //!
 //! A camera whose time offset drifts (a variable frame rate remapped to a nominal
 //! one: frames placed by a constant rate slip against the other cameras) is
-//! reported with the drift the matcher found and follows; one whose learned geometry does not explain its own
-//! correspondences is reported as inconsistent and left out of the association.
+//! reported with the drift the matcher found and follows; one whose learned
+//! geometry does not explain its own correspondences is reported as inconsistent
+//! and left out of the association.
 
 use std::collections::{BTreeMap, HashMap, HashSet};
 use std::path::{Path, PathBuf};
@@ -470,8 +471,7 @@ pub fn run(
         }
         // As in the matcher process, lone tracks get their ids on every batch, not
         // only in rounds.
-        let deadline = sm.lonely_deadline(f.t_ns);
-        sm.book.assign_lonely(&sm.store.tracks, deadline, f.t_ns);
+        sm.assign_lonely(f.t_ns);
         for s in &states {
             let key = TrackKey {
                 camera: cam.id,

@@ -136,8 +136,7 @@ fn replay(
             round_ms.push(m.round(newest) as f64 / 1e6);
         }
         // The matcher process gives lone tracks their ids on every batch.
-        let deadline = m.lonely_deadline(newest);
-        m.book.assign_lonely(&m.store.tracks, deadline, newest);
+        m.assign_lonely(newest);
         out.extend(rows(std::slice::from_ref(*b), &mut |b, t| {
             m.book.gid(&TrackKey {
                 camera: b.camera,

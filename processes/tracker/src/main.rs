@@ -279,10 +279,9 @@ fn run(cli: &Cli) -> Result<()> {
     while let Ok(Some(sample)) = subscriber.receive() {
         process(&mut st, sample, &publisher, &notifier)?;
     }
+    // After the writer finishes, the last save is written directly.
     files.finish();
-    // The last save is direct: it still reports what the writer dropped.
-    stats.set("stats_writes_skipped", files.skipped());
-    save(&mut st, &mut stats, &run_dir, &stage, None);
+    save(&mut st, &mut stats, &run_dir, &stage, Some(&files));
     if let Some(e) = failure {
         return Err(e);
     }
@@ -297,7 +296,8 @@ fn run(cli: &Cli) -> Result<()> {
 }
 
 /// Writes the counters and histograms: through `files` (off the frame path) while
-/// running, directly when `files` is None (at the start and at the end).
+/// running, directly when `files` is None (at the start) or has finished (at the
+/// end).
 fn save(
     st: &mut State,
     stats: &mut StatsFile,

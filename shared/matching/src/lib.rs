@@ -1801,9 +1801,16 @@ impl SyncMatcher {
             now_ns,
             deadline,
         );
+        self.assign_lonely(now_ns);
+        took
+    }
+
+    /// Gives the tracks still without an id after the lone-track delay their ids,
+    /// as the matcher process does on every batch between rounds.
+    pub fn assign_lonely(&mut self, now_ns: u64) {
+        let deadline = self.lonely_deadline(now_ns);
         self.book
             .assign_lonely(&self.store.tracks, deadline, now_ns);
-        took
     }
 }
 

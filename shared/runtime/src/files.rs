@@ -71,6 +71,11 @@ impl FileWriter {
         self.skipped.load(Ordering::Relaxed)
     }
 
+    /// Has [`FileWriter::finish`] been called?
+    pub fn finished(&self) -> bool {
+        self.tx.is_none()
+    }
+
     /// Writes everything queued and stops the thread. A stage calls it before its
     /// last, synchronous save, so no older snapshot can overwrite that one.
     pub fn finish(&mut self) {

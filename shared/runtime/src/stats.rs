@@ -230,9 +230,9 @@ impl StatsFile {
 
 /// Writes a stage's counters and histograms into the run folder, logging what
 /// cannot be written: handed to `files` (off the frame path) while the stage
-/// runs, written directly when `files` is None (before the first frame and after
-/// the last). With a writer, the counters also say how many snapshots it dropped
-/// (`stats_writes_skipped`).
+/// runs, written directly when `files` is None (before the first frame) or has
+/// finished (after the last). With a writer, the counters also say how many
+/// snapshots it dropped (`stats_writes_skipped`).
 pub fn save_stage(
     stats: &mut StatsFile,
     hists: &[&LatencyHistogram],
@@ -244,6 +244,7 @@ pub fn save_stage(
     if let Some(f) = files {
         stats.set("stats_writes_skipped", f.skipped());
     }
+    let files = files.filter(|f| !f.finished());
     let saved = match files {
         Some(f) => stats.save_via(f, &sd),
         None => stats.save(&sd),
