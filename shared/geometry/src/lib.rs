@@ -231,6 +231,21 @@ pub fn sampson_error(f: &Matrix3<f64>, a: &Point2<f64>, b: &Point2<f64>) -> f64 
     (num * num / den).sqrt()
 }
 
+/// The epipoles of `f_ba` (`b^T F a = 0`): in the first image (`F e_a = 0`) and
+/// in the second (`F^T e_b = 0`), or `None` for one at infinity (the other
+/// camera's centre behind or level with this camera's image plane, up to a
+/// millionth of the matrix's scale).
+pub fn epipoles(f: &Matrix3<f64>) -> (Option<Point2<f64>>, Option<Point2<f64>>) {
+    let point = |m: Matrix3<f64>| {
+        let eig = SymmetricEigen::new(m.transpose() * m);
+        let k = eig.eigenvalues.imin();
+        let v: Vector3<f64> = eig.eigenvectors.column(k).into_owned();
+        (v.iter().all(|x| x.is_finite()) && v.z.abs() > 1e-6 * v.norm())
+            .then(|| Point2::new(v.x / v.z, v.y / v.z))
+    };
+    (point(*f), point(f.transpose()))
+}
+
 /// Deterministic sampler (no dependency; the same fit on every run).
 struct Lcg(u64);
 impl Lcg {
@@ -409,6 +424,25 @@ mod tests {
         Point2::new(q.x / q.z, q.y / q.z)
     }
 
+    /// Intrinsics, then rotation and centre of each of two cameras.
+    struct Rig {
+        k: Matrix3<f64>,
+        r1: Matrix3<f64>,
+        c1: Vector3<f64>,
+        r2: Matrix3<f64>,
+        c2: Vector3<f64>,
+    }
+
+    fn rig() -> Rig {
+        Rig {
+            k: Matrix3::new(1000.0, 0.0, 640.0, 0.0, 1000.0, 360.0, 0.0, 0.0, 1.0),
+            r1: Matrix3::identity(),
+            c1: Vector3::new(0.0, 0.0, -200.0),
+            r2: *Rotation3::from_euler_angles(0.05, -0.6, 0.02).matrix(),
+            c2: Vector3::new(120.0, 5.0, -160.0),
+        }
+    }
+
     /// Two cameras looking at a cloud of 3D points; `outliers` of the pairs are
     /// replaced by random points.
     fn two_views(
@@ -417,11 +451,7 @@ mod tests {
         noise: f64,
     ) -> (Vec<Point2<f64>>, Vec<Point2<f64>>, Vec<bool>) {
         let mut rng = Rng(3);
-        let k = Matrix3::new(1000.0, 0.0, 640.0, 0.0, 1000.0, 360.0, 0.0, 0.0, 1.0);
-        let r1 = Matrix3::identity();
-        let c1 = Vector3::new(0.0, 0.0, -200.0);
-        let r2 = *Rotation3::from_euler_angles(0.05, -0.6, 0.02).matrix();
-        let c2 = Vector3::new(120.0, 5.0, -160.0);
+        let Rig { k, r1, c1, r2, c2 } = rig();
         let (mut a, mut b, mut good) = (Vec::new(), Vec::new(), Vec::new());
         for i in 0..n {
             let p = Vector3::new(
@@ -456,6 +486,21 @@ mod tests {
         let false_inliers = fit.inliers.iter().filter(|&&i| !good[i]).count();
         assert!(false_inliers <= 2, "{false_inliers} outliers accepted");
         assert!(fit.inliers.len() >= 55);
+    }
+
+    #[test]
+    fn the_epipoles_are_where_each_camera_sees_the_other() {
+        let (a, b, _) = two_views(40, 0, 0.0);
+        let f = fundamental_8point(&a, &b).unwrap();
+        let Rig { k, r1, c1, r2, c2 } = rig();
+        let (ea, eb) = epipoles(&f);
+        let (ea, eb) = (ea.unwrap(), eb.unwrap());
+        let (ta, tb) = (project(&k, &r1, &c1, &c2), project(&k, &r2, &c2, &c1));
+        assert!((ea - ta).norm() < 1e-3, "{ea} against {ta}");
+        assert!((eb - tb).norm() < 1e-3, "{eb} against {tb}");
+        // Parallel image planes side by side: both epipoles at infinity.
+        let f = Matrix3::new(0.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 1.0, 0.0);
+        assert_eq!(epipoles(&f), (None, None));
     }
 
     #[test]

@@ -776,6 +776,25 @@ fn candidates(
     out
 }
 
+/// A pair whose centres in one view lie (more than half of them) within this many
+/// `f_threshold_px` of that view's epipole does not count for or against a
+/// geometry.
+///
+/// Every epipolar line passes through the epipole, so such a pair fits the
+/// matrix whatever the other view holds: a drone waiting on the ground, paired
+/// with another camera's view of a flying one, makes the wrong pairing of two
+/// objects fit exactly (a matrix with its epipoles at the two waiting views).
+const EPIPOLE_GUARD: f64 = 5.0;
+
+fn at_epipole(pts: &[Point2<f64>], epipole: Option<Point2<f64>>, radius: f64) -> bool {
+    let Some(e) = epipole else {
+        return false;
+    };
+    // Most tracks pass nowhere near it: one pass, no sort.
+    let near = pts.iter().filter(|p| (*p - e).norm() < radius).count();
+    2 * near > pts.len()
+}
+
 /// The candidates (index into `cands`, median Sampson error) that `f` explains
 /// under the one-to-one assignment of an `n` x `m` cost matrix of median Sampson
 /// errors: those below twice `f_threshold_px`.
@@ -790,7 +809,13 @@ fn explained_pairs(
     const BIG: f64 = 1e6;
     let mut cost = vec![BIG; n * m];
     let mut index = vec![usize::MAX; n * m];
+    let (ea, eb) = skywatch_geometry::epipoles(f);
+    let guard = EPIPOLE_GUARD * params.f_threshold_px;
     for (k, (i, j, (pa, pb))) in cands.iter().enumerate() {
+        index[i * m + j] = k;
+        if at_epipole(pa, ea, guard) || at_epipole(pb, eb, guard) {
+            continue;
+        }
         let e = median(
             pa.iter()
                 .zip(pb)
@@ -798,7 +823,6 @@ fn explained_pairs(
                 .collect(),
         );
         cost[i * m + j] = e.min(BIG);
-        index[i * m + j] = k;
     }
     let thr = params.f_threshold_px * 2.0;
     let mut good = Vec::new();
@@ -1904,6 +1928,69 @@ mod tests {
         }
         // The accepted matches taught the pair's fundamental matrix.
         assert!(geo.fundamental.contains_key(&(0, 1)));
+    }
+
+    #[test]
+    fn a_drone_waiting_on_the_ground_is_not_paired_with_another_cameras_flying_one() {
+        // Object 0 flies; object 1 waits on the ground for 200 frames, its
+        // centres jittering by a third of a pixel, then takes off. Paired the
+        // wrong way round, each waiting view sits at an epipole of a matrix that
+        // fits both pairs exactly.
+        let (mut a0, mut a1, mut b0, mut b1) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        for k in 0..400u64 {
+            let t = k as f64 / 30.0;
+            let (fa, fb) = views([
+                40.0 * (0.3 * t).sin(),
+                -20.0 - 15.0 * (0.5 * t).cos(),
+                30.0 * (0.2 * t).sin(),
+            ]);
+            let up = (t - 200.0 / 30.0).max(0.0);
+            let (ga, gb) = views([25.0 + 6.0 * up, 30.0 - 9.0 * up, -10.0 + 4.0 * up * up]);
+            let j = |m: u64| 0.3 * ((k * m % 13) as f64 / 6.0 - 1.0);
+            let ns = k * 33_333_333;
+            a0.push((ns, fa.0, fa.1));
+            b0.push((ns, fb.0, fb.1));
+            a1.push((ns, ga.0 + j(7919), ga.1 + j(104_729)));
+            b1.push((ns, gb.0 + j(3571), gb.1 + j(65_537)));
+        }
+        let params = MatcherParams {
+            mode: Mode::F,
+            min_points_geometry: 60,
+            ..Default::default()
+        };
+        let learn = |frames: usize| {
+            let (fa, wa) = (hist(0, 10, &a0[..frames]), hist(0, 11, &a1[..frames]));
+            let (fb, wb) = (hist(1, 20, &b0[..frames]), hist(1, 21, &b1[..frames]));
+            let learned = learn_geometry(&[&fa, &wa], &[&fb, &wb], &params, 33_333_333, 0, 0, 1);
+            learned.map(|(f, _, found)| {
+                let err = |a: &TrackHistory, b: &TrackHistory| {
+                    let (pa, pb) = co_occurring_shifted(a, b, 0, 20_000_000, 200);
+                    median(
+                        pa.iter()
+                            .zip(&pb)
+                            .map(|(x, y)| sampson_error(&f, x, y))
+                            .collect(),
+                    )
+                };
+                (
+                    found.pairs,
+                    err(&fa, &fb),
+                    err(&wa, &wb),
+                    err(&fa, &wb),
+                    err(&wa, &fb),
+                )
+            })
+        };
+        // While it waits, nothing is learned.
+        assert_eq!(learn(200), None);
+        // Once it flies, both objects pair the right way.
+        let (pairs, fly, wait, cross_a, cross_b) = learn(400).unwrap();
+        assert_eq!(pairs, 2);
+        assert!(fly < 1.0 && wait < 1.0, "pairs {fly} {wait}");
+        assert!(
+            cross_a > 10.0 && cross_b > 10.0,
+            "crossed {cross_a} {cross_b}"
+        );
     }
 
     #[test]
