@@ -861,7 +861,8 @@ impl Explained {
 /// geometry, true ones do. The winner is refitted on all the pairs it explains,
 /// then the capture-time offset of the pair of cameras is searched within
 /// ±`max_offset_frames` frames of `centre_ns` (the offset expected now), in
-/// half-frame steps.
+/// half-frame steps. Nothing is learned when the best offset is at an end of
+/// the search.
 pub fn learn_geometry(
     refs: &[&TrackHistory],
     others: &[&TrackHistory],
@@ -965,6 +966,14 @@ pub fn learn_geometry(
         }
     }
     let (shift, _) = best_shift?;
+    // A best offset at an end of the search brackets no minimum: the error may
+    // still fall beyond it, or (a target that hardly moves) not depend on the
+    // offset at all.
+    if max_offset_frames > 0
+        && (shift - centre_ns).abs() >= 2 * max_offset_frames * offset_step_ns(frame_ns)
+    {
+        return None;
+    }
     let (pa, pb) = points_at(shift);
     let fit = fit_fundamental(
         &pa,
@@ -1961,7 +1970,7 @@ mod tests {
         let learn = |frames: usize| {
             let (fa, wa) = (hist(0, 10, &a0[..frames]), hist(0, 11, &a1[..frames]));
             let (fb, wb) = (hist(1, 20, &b0[..frames]), hist(1, 21, &b1[..frames]));
-            let learned = learn_geometry(&[&fa, &wa], &[&fb, &wb], &params, 33_333_333, 0, 0, 1);
+            let learned = learn_geometry(&[&fa, &wa], &[&fb, &wb], &params, 33_333_333, 2, 0, 1);
             learned.map(|(f, _, found)| {
                 let err = |a: &TrackHistory, b: &TrackHistory| {
                     let (pa, pb) = co_occurring_shifted(a, b, 0, 20_000_000, 200);
@@ -1991,6 +2000,41 @@ mod tests {
             cross_a > 10.0 && cross_b > 10.0,
             "crossed {cross_a} {cross_b}"
         );
+    }
+
+    #[test]
+    fn an_offset_beyond_the_search_is_not_learned_at_the_end_of_the_search() {
+        // Camera 1's clock runs 300 ms ahead; the search reaches 200 ms.
+        let (mut refs, mut others) = (Vec::new(), Vec::new());
+        for obj in 0..3u64 {
+            let (mut a, mut b) = (Vec::new(), Vec::new());
+            for k in 0..300u64 {
+                let t = k as f64 / 30.0;
+                let o = obj as f64;
+                let (pa, pb) = views([
+                    40.0 * (0.3 * t + o).sin() + 10.0 * o,
+                    -20.0 - 15.0 * (0.5 * t + 2.0 * o).cos(),
+                    30.0 * (0.2 * t + 3.0 * o).sin(),
+                ]);
+                a.push((k * 33_333_333, pa.0, pa.1));
+                b.push((k * 33_333_333 + 300_000_000, pb.0, pb.1));
+            }
+            refs.push(hist(0, 10 + obj, &a));
+            others.push(hist(1, 20 + obj, &b));
+        }
+        let (refs, others): (Vec<&TrackHistory>, Vec<&TrackHistory>) =
+            (refs.iter().collect(), others.iter().collect());
+        let params = MatcherParams {
+            mode: Mode::F,
+            min_points_geometry: 60,
+            ..Default::default()
+        };
+        let frame = 33_333_333;
+        assert!(learn_geometry(&refs, &others, &params, frame, 6, 0, 1).is_none());
+        // A search that reaches it finds it.
+        let (_, shift, found) = learn_geometry(&refs, &others, &params, frame, 12, 0, 1).unwrap();
+        assert_eq!(found.pairs, 3);
+        assert!((shift + 300_000_000).abs() <= 16_666_667, "shift {shift}");
     }
 
     #[test]
