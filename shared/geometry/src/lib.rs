@@ -233,8 +233,8 @@ pub fn sampson_error(f: &Matrix3<f64>, a: &Point2<f64>, b: &Point2<f64>) -> f64 
 
 /// The epipoles of `f_ba` (`b^T F a = 0`): in the first image (`F e_a = 0`) and
 /// in the second (`F^T e_b = 0`), or `None` for one at infinity (the other
-/// camera's centre behind or level with this camera's image plane, up to a
-/// millionth of the matrix's scale).
+/// camera's centre in the plane through this camera's centre parallel to its
+/// image, to within a millionth of the null vector's length).
 pub fn epipoles(f: &Matrix3<f64>) -> (Option<Point2<f64>>, Option<Point2<f64>>) {
     let point = |m: Matrix3<f64>| {
         let eig = SymmetricEigen::new(m.transpose() * m);
