@@ -1890,6 +1890,16 @@ mod tests {
         (a, b)
     }
 
+    /// The 3D path of object `o` (0, 1, 2, …) at `t` seconds: each object on a
+    /// smooth path of its own.
+    fn path(o: f64, t: f64) -> [f64; 3] {
+        [
+            40.0 * (0.3 * t + o).sin() + 10.0 * o,
+            -20.0 - 15.0 * (0.5 * t + 2.0 * o).cos(),
+            30.0 * (0.2 * t + 3.0 * o).sin(),
+        ]
+    }
+
     /// Three objects on independent 3D paths, seen by camera 0 and camera 1;
     /// camera 1 also sees an object camera 0 does not.
     fn scene() -> Vec<TrackHistory> {
@@ -1899,13 +1909,7 @@ mod tests {
             let mut b = Vec::new();
             for k in 0..200u64 {
                 let t = k as f64 / 30.0;
-                let o = obj as f64;
-                let p = [
-                    40.0 * (0.3 * t + o).sin() + 10.0 * o,
-                    -20.0 - 15.0 * (0.5 * t + 2.0 * o).cos(),
-                    30.0 * (0.2 * t + 3.0 * o).sin(),
-                ];
-                let (pa, pb) = views(p);
+                let (pa, pb) = views(path(obj as f64, t));
                 a.push((k * 33_333_333, pa.0, pa.1));
                 b.push((k * 33_333_333 + 1_000_000, pb.0, pb.1));
             }
@@ -1948,11 +1952,7 @@ mod tests {
         let (mut a0, mut a1, mut b0, mut b1) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
         for k in 0..400u64 {
             let t = k as f64 / 30.0;
-            let (fa, fb) = views([
-                40.0 * (0.3 * t).sin(),
-                -20.0 - 15.0 * (0.5 * t).cos(),
-                30.0 * (0.2 * t).sin(),
-            ]);
+            let (fa, fb) = views(path(0.0, t));
             let up = (t - 200.0 / 30.0).max(0.0);
             let (ga, gb) = views([25.0 + 6.0 * up, 30.0 - 9.0 * up, -10.0 + 4.0 * up * up]);
             let j = |m: u64| 0.3 * ((k * m % 13) as f64 / 6.0 - 1.0);
@@ -2010,12 +2010,7 @@ mod tests {
             let (mut a, mut b) = (Vec::new(), Vec::new());
             for k in 0..300u64 {
                 let t = k as f64 / 30.0;
-                let o = obj as f64;
-                let (pa, pb) = views([
-                    40.0 * (0.3 * t + o).sin() + 10.0 * o,
-                    -20.0 - 15.0 * (0.5 * t + 2.0 * o).cos(),
-                    30.0 * (0.2 * t + 3.0 * o).sin(),
-                ]);
+                let (pa, pb) = views(path(obj as f64, t));
                 a.push((k * 33_333_333, pa.0, pa.1));
                 b.push((k * 33_333_333 + 300_000_000, pb.0, pb.1));
             }
@@ -2045,13 +2040,8 @@ mod tests {
             let pts: Vec<(u64, f64, f64)> = (0..200u64)
                 .map(|k| {
                     let t = k as f64 / 30.0;
-                    let o = obj as f64;
-                    let p = [
-                        40.0 * (0.3 * t + o).sin() + 10.0 * o + 30.0,
-                        -20.0 - 15.0 * (0.5 * t + 2.0 * o).cos() - 5.0,
-                        30.0 * (0.2 * t + 3.0 * o).sin() - 20.0,
-                    ];
-                    let (a, _) = views(p);
+                    let p = path(obj as f64, t);
+                    let (a, _) = views([p[0] + 30.0, p[1] - 5.0, p[2] - 20.0]);
                     (k * 33_333_333 + 2_000_000, a.0, a.1)
                 })
                 .collect();
@@ -2575,12 +2565,7 @@ mod tests {
                 (0..250 * 30u64)
                     .map(|k| {
                         let t = k as f64 / 30.0;
-                        let p = [
-                            40.0 * (0.3 * t + o).sin() + 10.0 * o,
-                            -20.0 - 15.0 * (0.5 * t + 2.0 * o).cos(),
-                            30.0 * (0.2 * t + 3.0 * o).sin(),
-                        ];
-                        let (a, b) = views(p);
+                        let (a, b) = views(path(o, t));
                         let tb = (t * (1.0 + rate) * 1e9) as u64;
                         ((k * frame, a.0, a.1), (tb, b.0, b.1))
                     })
