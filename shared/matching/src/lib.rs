@@ -945,9 +945,10 @@ pub fn learn_geometry(
         }
         (pa, pb)
     };
+    let step = offset_step_ns(frame_ns);
     let mut best_shift: Option<(i64, f64)> = None;
     for half in -2 * max_offset_frames..=2 * max_offset_frames {
-        let shift = centre_ns + half * offset_step_ns(frame_ns);
+        let shift = centre_ns + half * step;
         let (pa, pb) = points_at(shift);
         if pa.len() < params.min_points_geometry {
             continue;
@@ -969,9 +970,7 @@ pub fn learn_geometry(
     // A best offset at an end of the search brackets no minimum: the error may
     // still fall beyond it, or (a target that hardly moves) not depend on the
     // offset at all.
-    if max_offset_frames > 0
-        && (shift - centre_ns).abs() >= 2 * max_offset_frames * offset_step_ns(frame_ns)
-    {
+    if max_offset_frames > 0 && (shift - centre_ns).abs() >= 2 * max_offset_frames * step {
         return None;
     }
     let (pa, pb) = points_at(shift);
