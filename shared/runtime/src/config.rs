@@ -651,11 +651,16 @@ impl PipelineConfig {
                 "must be 0..=256",
             ));
         }
-        if sky.check_tentative_hits > 1000 {
-            return Err(bad(
-                "tracker_stage.sky_search.check_tentative_hits",
-                "must be 0..=1000",
-            ));
+        for (key, v) in [
+            ("check_tentative_hits", sky.check_tentative_hits),
+            ("check_clutter_hits", sky.check_clutter_hits),
+        ] {
+            if v > 1000 {
+                return Err(bad(
+                    &format!("tracker_stage.sky_search.{key}"),
+                    "must be 0..=1000",
+                ));
+            }
         }
         if sky.every_frames > 0
             && (self.classifier.model.is_empty() || self.classifier.onnxruntime.is_empty())
@@ -997,6 +1002,10 @@ mod tests {
             (
                 "[tracker_stage.sky_search]\ncontrail_head_px = -5\n",
                 "tracker_stage.sky_search.contrail_head_px",
+            ),
+            (
+                "[tracker_stage.sky_search]\ncheck_clutter_hits = 5000\n",
+                "tracker_stage.sky_search.check_clutter_hits",
             ),
             (
                 "[tracker_stage.boxes]\nscale = 0\n",

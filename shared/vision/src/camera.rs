@@ -436,34 +436,49 @@ impl CameraTracker {
 
     /// A frame without a sky-search check looks at the tentative track with the
     /// most clean hits (at least `sky.check_tentative_hits`) that no check has
-    /// seen yet: one the model calls a target is confirmed now instead of after
-    /// `confirm_hits` (each track is looked at once).
+    /// seen yet, else at the one with the most hits of any kind (at least
+    /// `sky.check_clutter_hits`): one the model calls a target is confirmed now
+    /// instead of after `confirm_hits` (each track is looked at once for each
+    /// reason).
     fn check_tentative(&mut self, curr: GrayRef<'_>) {
-        let early = self.params.sky.check_tentative_hits;
-        if early == 0 || self.params.sky.every_frames == 0 {
+        let (early, any) = (
+            self.params.sky.check_tentative_hits,
+            self.params.sky.check_clutter_hits,
+        );
+        if (early == 0 && any == 0) || self.params.sky.every_frames == 0 {
             return;
         }
         let Some(verify) = self.verifier.as_mut() else {
             return;
         };
+        // Those with the clean hits first. A look on hits against texture
+        // rejects nothing: the clean look still comes if the track gets clean.
+        let clean = |t: &Track| early > 0 && t.clean_hits >= early;
         let best = self
             .tracker
             .tracks()
             .iter()
             .enumerate()
             .filter(|(_, t)| {
-                t.id == 0 && !t.checked && t.matched.is_some() && t.clean_hits >= early
+                t.id == 0
+                    && !t.checked
+                    && t.matched.is_some()
+                    && (clean(t) || (any > 0 && !t.checked_early && t.hits >= any))
             })
-            .max_by_key(|(_, t)| t.clean_hits)
-            .map(|(i, t)| (i, t.bbox()));
-        let Some((i, b)) = best else {
+            .max_by_key(|(_, t)| (clean(t), t.clean_hits, t.hits))
+            .map(|(i, t)| (i, t.bbox(), clean(t)));
+        let Some((i, b, clean)) = best else {
             return;
         };
         let (x, y, w, h) = self.params.boxes.apply(b);
         self.sky_checked += 1;
         let p = verify(curr, [x, y, w, h]);
-        self.tracker
-            .mark_checked(i, p.is_some_and(|p| p < self.params.sky.reject_below));
+        if clean {
+            self.tracker
+                .mark_checked(i, p.is_some_and(|p| p < self.params.sky.reject_below));
+        } else {
+            self.tracker.mark_checked_early(i);
+        }
         if p.is_some_and(|p| p >= self.params.sky.min_probability) {
             self.sky_accepted += 1;
             self.tracker.confirm(i);
@@ -775,6 +790,31 @@ mod tests {
         assert!(still_contrail(0.0).is_empty());
     }
 
+    /// The first of frames 1..`frames` (each drawn by `frame`) after which `cam`
+    /// has a confirmed track.
+    fn first_confirmed(
+        cam: &mut CameraTracker,
+        (w, h): (usize, usize),
+        frames: u64,
+        frame: impl Fn(u64) -> Vec<u8>,
+    ) -> Option<u64> {
+        let mut prev = frame(0);
+        for f in 1..frames {
+            let img = frame(f);
+            cam.step(
+                Some(GrayRef::new(&prev, w, h, w)),
+                GrayRef::new(&img, w, h, w),
+                f,
+            )
+            .unwrap();
+            if cam.tracker().tracks().iter().any(|t| t.id != 0) {
+                return Some(f);
+            }
+            prev = img;
+        }
+        None
+    }
+
     /// The frame at which a compact object moving 2 px a frame is confirmed
     /// (confirm_hits 10) when the model answers `p` for every box it is shown
     /// and a check below `reject_below` rejects the track.
@@ -800,21 +840,7 @@ mod tests {
             }
             img
         };
-        let mut prev = frame(0);
-        for f in 1..30u64 {
-            let img = frame(f);
-            cam.step(
-                Some(GrayRef::new(&prev, w, h, w)),
-                GrayRef::new(&img, w, h, w),
-                f,
-            )
-            .unwrap();
-            if cam.tracker().tracks().iter().any(|t| t.id != 0) {
-                return Some(f);
-            }
-            prev = img;
-        }
-        None
+        first_confirmed(&mut cam, (w, h), 30, frame)
     }
 
     #[test]
@@ -830,6 +856,68 @@ mod tests {
         assert_eq!(confirmed_at(0.3, 0.6), None);
         // At or above it the ten hits still confirm a track the check doubted.
         assert_eq!(confirmed_at(0.6, 0.6), Some(10));
+    }
+
+    /// The frame at which a dark 6x6 object is confirmed that moves 2 px a frame
+    /// from x = 20 through a textured band (columns 0..70 of rows 40..80
+    /// alternating 95 / 105: trees) into plain sky, with `clutter_texture` on,
+    /// confirm_hits 10, reject_below 0.6 and the model answering `answers[k]` at
+    /// its k-th look (the last answer after that).
+    fn confirmed_from_texture(check_clutter_hits: u32, answers: &'static [f32]) -> Option<u64> {
+        let mut params = CameraParams {
+            clutter_texture: 1.8,
+            ..Default::default()
+        };
+        params.detector.thresh_min = 20;
+        params.detector.dilate_iterations = 2;
+        params.tracker.confirm_hits = 10;
+        params.sky = SkySearchParams {
+            every_frames: 1000,
+            reject_below: 0.6,
+            check_clutter_hits,
+            ..Default::default()
+        };
+        let (w, h) = (160, 120);
+        let mut cam = CameraTracker::new(params, 1);
+        let mut looks = 0;
+        cam.set_verifier(Box::new(move |_, _| {
+            looks += 1;
+            answers.get(looks - 1).or(answers.last()).copied()
+        }));
+        let frame = |f: u64| {
+            let mut img = vec![100u8; w * h];
+            for y in 40..80 {
+                for x in 0..70 {
+                    img[y * w + x] = if x % 2 == 0 { 95 } else { 105 };
+                }
+            }
+            let x0 = 20 + 2 * f as usize;
+            for y in 50..56 {
+                img[y * w + x0..y * w + x0 + 6].fill(20);
+            }
+            img
+        };
+        first_confirmed(&mut cam, (w, h), 50, frame)
+    }
+
+    #[test]
+    fn a_target_in_front_of_trees_the_model_accepts_is_confirmed_after_check_clutter_hits() {
+        // Hits against texture confirm nothing: only clean hits on the sky do.
+        let late = confirmed_from_texture(0, &[0.99]).expect("confirmed on the sky");
+        assert!(late > 20, "confirmed at {late}");
+        // Looked at after six hits of any kind, still in front of the trees.
+        assert_eq!(confirmed_from_texture(6, &[0.99]), Some(6));
+    }
+
+    #[test]
+    fn a_look_at_a_track_in_front_of_trees_rejects_nothing() {
+        // The first look (in the trees) doubts it; the look on its clean hits
+        // does not, and its clean hits confirm it as without the first look.
+        let without = confirmed_from_texture(0, &[0.7]);
+        assert!(without.is_some());
+        assert_eq!(confirmed_from_texture(6, &[0.3, 0.7]), without);
+        // A doubting look on the clean hits still rejects it.
+        assert_eq!(confirmed_from_texture(6, &[0.3]), None);
     }
 
     #[test]

@@ -41,6 +41,12 @@ pub struct SkySearchParams {
     /// checked by the same model once (on a frame with no sky-search check); a
     /// target is confirmed at once instead of after `confirm_hits` (0: never).
     pub check_tentative_hits: u32,
+    /// A tentative track with this many hits of any kind (also against ground,
+    /// trees or buildings, which never confirm it by hits) is checked by the same
+    /// model once too, after those with `check_tentative_hits` clean hits; a
+    /// target is confirmed at once (0: never). A bird flying past branches is
+    /// otherwise confirmed only once it is out of them.
+    pub check_clutter_hits: u32,
     /// A checked tentative track the model gives less than this probability of
     /// being a target is not confirmed by clean hits alone (only by a later
     /// verified measurement); 0: a rejection changes nothing.
@@ -62,6 +68,7 @@ impl Default for SkySearchParams {
             max_candidates: 4,
             min_probability: 0.95,
             check_tentative_hits: 3,
+            check_clutter_hits: 0,
             reject_below: 0.0,
             contrail_head_px: 0.0,
         }

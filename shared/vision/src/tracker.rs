@@ -162,6 +162,9 @@ pub struct Track {
     pub(crate) checked: bool,
     /// Did that check call it clutter? Clean hits then confirm it no more.
     pub(crate) rejected: bool,
+    /// Has a learned check looked at it before it had the clean hits for
+    /// `checked` (on its hits against texture)? Such a look rejects nothing.
+    pub(crate) checked_early: bool,
     /// A measurement of it was the head of a contrail (it stays one).
     pub head: bool,
 }
@@ -485,6 +488,7 @@ impl Tracker {
                 ever_confirmed: false,
                 checked: false,
                 rejected: false,
+                checked_early: false,
                 head: d.head,
             });
             if d.verified {
@@ -524,6 +528,14 @@ impl Tracker {
     pub(crate) fn mark_checked(&mut self, idx: usize, rejected: bool) {
         if let Some(t) = self.tracks.get_mut(idx) {
             (t.checked, t.rejected) = (true, rejected);
+        }
+    }
+
+    /// Marks the track at `idx` as looked at on its hits of any kind, before its
+    /// clean hits were enough for [`Tracker::mark_checked`]'s look.
+    pub(crate) fn mark_checked_early(&mut self, idx: usize) {
+        if let Some(t) = self.tracks.get_mut(idx) {
+            t.checked_early = true;
         }
     }
 
