@@ -467,13 +467,13 @@ impl CameraTracker {
             })
             .max_by_key(|(_, t)| (clean(t), t.clean_hits, t.hits))
             .map(|(i, t)| (i, t.bbox(), clean(t)));
-        let Some((i, b, clean)) = best else {
+        let Some((i, b, on_clean_hits)) = best else {
             return;
         };
         let (x, y, w, h) = self.params.boxes.apply(b);
         self.sky_checked += 1;
         let p = verify(curr, [x, y, w, h]);
-        if clean {
+        if on_clean_hits {
             self.tracker
                 .mark_checked(i, p.is_some_and(|p| p < self.params.sky.reject_below));
         } else {

@@ -44,8 +44,9 @@ pub struct SkySearchParams {
     /// A tentative track with this many hits of any kind (also against ground,
     /// trees or buildings, which never confirm it by hits) is checked by the same
     /// model once too, after those with `check_tentative_hits` clean hits; a
-    /// target is confirmed at once (0: never). A bird flying past branches is
-    /// otherwise confirmed only once it is out of them.
+    /// target is confirmed at once (0: never). A target in front of trees, or a
+    /// large slow aircraft whose difference is only its outline, is otherwise
+    /// confirmed only once its hits are clean.
     pub check_clutter_hits: u32,
     /// A checked tentative track the model gives less than this probability of
     /// being a target is not confirmed by clean hits alone (only by a later
