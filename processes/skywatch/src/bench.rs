@@ -603,7 +603,9 @@ fn chain_timing(name: &str, h: &LatencyHistogram) -> ChainTiming {
 /// ([`skywatch_vision::CameraTracker`]) over the decoded frames of a video, timed
 /// per frame on this thread: with the configured sky search (and its search frames
 /// alone) when it is on, with zoom-and-roll compensation, with translation-only
-/// motion compensation, without any, and the two motion estimates alone.
+/// motion compensation, with the configured slow-target difference left out and
+/// on a camera taken as still (when it is on), without any, and the two motion
+/// estimates alone.
 pub fn camera(video: &Path, config: Option<&Path>, passes: usize, json: bool) -> Result<i32> {
     use skywatch_runtime::video::GrayVideo;
     use skywatch_vision::motion::MotionEstimator;
@@ -626,8 +628,12 @@ pub fn camera(video: &Path, config: Option<&Path>, passes: usize, json: bool) ->
     let passes = passes.max(1);
     let mut with = cfg.camera_params();
     with.motion_compensation = true;
+    // The chain without compensation leaves out the slow-target difference too
+    // (it would run on every frame, as for a camera known to be still: its own
+    // variant below).
     let without = skywatch_vision::CameraParams {
         motion_compensation: false,
+        still_baseline_frames: 0,
         ..with
     };
     fn gray(f: &[u8], w: usize, h: usize) -> GrayRef<'_> {
@@ -654,6 +660,24 @@ pub fn camera(video: &Path, config: Option<&Path>, passes: usize, json: bool) ->
     ];
     if sky {
         variants.insert(0, ("with sky search", with, true));
+    }
+    if with.still_baseline_frames > 0 {
+        variants.push((
+            "with zoom and roll, without the slow-target difference",
+            skywatch_vision::CameraParams {
+                still_baseline_frames: 0,
+                ..zoom_roll
+            },
+            false,
+        ));
+        variants.push((
+            "still camera: no compensation, slow-target difference on every frame",
+            skywatch_vision::CameraParams {
+                still_baseline_frames: with.still_baseline_frames,
+                ..without
+            },
+            false,
+        ));
     }
     variants.push(("without", without, false));
     for (name, params, verified) in variants {

@@ -166,12 +166,7 @@ fn video_crops(
             let mut taken = 0;
             for d in &dets {
                 let t = d.tight;
-                let b = (
-                    t.x0 as f32,
-                    t.y0 as f32,
-                    t.width() as f32,
-                    t.height() as f32,
-                );
+                let b = t.ltwh();
                 if near_any(b, labelled) || t.width() < 2 || t.height() < 2 {
                     continue;
                 }

@@ -154,8 +154,9 @@ enum BenchCmd {
     /// One camera's per-frame chain (motion estimate, detection, tracking) on the
     /// frames of a real video, on one core: with the configured sky search (and
     /// its search frames alone) when it is on, with zoom-and-roll compensation,
-    /// with translation-only motion compensation and without any, and the two
-    /// motion estimates alone, in the same run.
+    /// with translation-only motion compensation, with the configured
+    /// slow-target difference left out and on a camera taken as still (when it
+    /// is on), without any, and the two motion estimates alone, in the same run.
     Camera {
         /// Video file (e.g. ../shared/data/halmstad/videos/V_DRONE_001.mp4).
         video: PathBuf,

@@ -202,6 +202,10 @@ pub struct TrackerStage {
     /// Detections whose difference pixels fill less than this share of their box
     /// (scattered cloud or ground edges) are clutter too. 0 turns it off.
     pub clutter_min_fill: f32,
+    /// Still cameras: while the view has not moved for twice this many frames,
+    /// each frame is also differenced against the frames this many and twice
+    /// this many back, for objects too slow for consecutive frames (0: off).
+    pub still_baseline_frames: u32,
     /// Single-frame search for still targets, checked by the classifier's model
     /// (`classifier.model`, cropped as `snapshots` says); off by default.
     pub sky_search: SkySearchParams,
@@ -219,6 +223,7 @@ impl Default for TrackerStage {
             boxes: BoxConvention::default(),
             clutter_texture: 0.0,
             clutter_min_fill: 0.0,
+            still_baseline_frames: 0,
             sky_search: SkySearchParams::default(),
         }
     }
@@ -505,6 +510,7 @@ impl PipelineConfig {
             clutter_texture: s.clutter_texture,
             clutter_min_fill: s.clutter_min_fill,
             sky: s.sky_search,
+            still_baseline_frames: s.still_baseline_frames,
         }
     }
 
@@ -616,6 +622,9 @@ impl PipelineConfig {
         let mf = self.tracker_stage.clutter_min_fill;
         if !(mf.is_finite() && (0.0..=1.0).contains(&mf)) {
             return Err(bad("tracker_stage.clutter_min_fill", "must be 0..=1"));
+        }
+        if self.tracker_stage.still_baseline_frames > 60 {
+            return Err(bad("tracker_stage.still_baseline_frames", "must be 0..=60"));
         }
         let sky = &self.tracker_stage.sky_search;
         if sky.contrast == 0 {
@@ -978,6 +987,10 @@ mod tests {
             (
                 "[tracker_stage]\nclutter_min_fill = 1.5\n",
                 "tracker_stage.clutter_min_fill",
+            ),
+            (
+                "[tracker_stage]\nstill_baseline_frames = 61\n",
+                "tracker_stage.still_baseline_frames",
             ),
             (
                 "[tracker_stage]\nzoom_roll_compensation = true\n",

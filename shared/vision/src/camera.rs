@@ -81,6 +81,13 @@ pub struct CameraParams {
     pub clutter_min_fill: f32,
     /// The single-frame sky search (runs only with a verifier set).
     pub sky: SkySearchParams,
+    /// The slow-target difference of a still camera (0: off): while the camera
+    /// has not moved for `2k` frames, each frame is also compared with the
+    /// frames `k` and `2k` back ([`Detector::detect_still`]), and what that
+    /// finds away from every detection of the consecutive difference is a
+    /// detection too (an object crossing less than its size in a frame leaves
+    /// almost no consecutive difference).
+    pub still_baseline_frames: u32,
 }
 
 /// A learned check of a sky-search candidate: the probability that the box
@@ -139,6 +146,16 @@ pub struct CameraTracker {
     /// Camera motion since the last search, px.
     sky_moved: (f32, f32),
     sky_searches: u64,
+    /// The last `2 * still_baseline_frames` frames (copies, oldest overwritten
+    /// first), the number stored, how many of the newest were taken with the
+    /// camera still, the detector of the slow-target difference and its output.
+    still_frames: Vec<u8>,
+    still_stored: u64,
+    still_run: u64,
+    still_detector: Option<Detector>,
+    still_dets: Vec<Detection>,
+    /// Detections the slow-target difference added so far.
+    pub still_added: u64,
     /// Model checks (sky-search candidates and tentative tracks) made and
     /// accepted so far.
     pub sky_checked: u64,
@@ -164,6 +181,12 @@ impl CameraTracker {
             sky_rejected: Vec::with_capacity(REJECTED_KEPT),
             sky_moved: (0.0, 0.0),
             sky_searches: 0,
+            still_frames: Vec::new(),
+            still_stored: 0,
+            still_run: 0,
+            still_detector: None,
+            still_dets: Vec::with_capacity(params.detector.max_detections),
+            still_added: 0,
             sky_checked: 0,
             sky_accepted: 0,
         }
@@ -211,6 +234,7 @@ impl CameraTracker {
         self.sky_pending.clear();
         self.sky_rejected.clear();
         self.sky_moved = (0.0, 0.0);
+        self.still_run = 0;
     }
 
     /// The detections of `curr` against `prev` (the first half of
@@ -266,9 +290,11 @@ impl CameraTracker {
             self.dets.clear();
             self.shift = (0, 0);
             sized_detector(&mut self.detector, self.params.detector, curr)?;
+            self.remember_still(curr, false);
             return Ok(());
         };
         self.detect(prev, curr)?;
+        let still = self.shift == (0, 0) && self.warp.is_none();
         let thresh = self.params.detector.thresh_min;
         if let Some(m) = self.warp {
             self.tracker.warp_all(|x, y| m.apply(x, y), (m.a, m.b));
@@ -294,6 +320,10 @@ impl CameraTracker {
                 head: false,
             });
         }
+        if still {
+            self.detect_slow(curr)?;
+        }
+        self.remember_still(curr, still);
         let checked = self.search_sky(curr, sequence)?;
         let rescue = self.params.rescue_search;
         let (head_px, head_contrast) = (self.params.sky.contrail_head_px, self.params.sky.contrast);
@@ -343,6 +373,98 @@ impl CameraTracker {
             self.check_tentative(curr);
         }
         Ok(())
+    }
+
+    /// The slow-target difference (`still_baseline_frames`), once the camera
+    /// has been still for the whole baseline (each step's motion, and the motion
+    /// from the oldest frame to `curr` measured directly, as a slow drift adds
+    /// up). Its detections outside every (dilated) component of the consecutive
+    /// difference (inside one, the object is part of that detection already)
+    /// and on plain background (not clutter by `clutter_texture` or
+    /// `clutter_min_fill`: ground, trees and cloud edges change slowly too)
+    /// become measurements that keep tracks going but confirm none by
+    /// themselves: a slow drift of cloud or haze behind a gap in the trees looks
+    /// the same. A track they hold is confirmed by the model's look
+    /// (`check_clutter_hits`) or by clean detections of the consecutive
+    /// difference.
+    fn detect_slow(&mut self, curr: GrayRef<'_>) -> Result<(), DetectError> {
+        let k = self.params.still_baseline_frames as u64;
+        let size = curr.width * curr.height;
+        if k == 0 || self.still_run < 2 * k || self.still_frames.len() != 2 * k as usize * size {
+            return Ok(());
+        }
+        // Slot `n mod 2k` holds frame n; the frame 2k back is overwritten next.
+        let slot = |back: u64| {
+            let i = ((self.still_stored - back) % (2 * k)) as usize * size;
+            GrayRef::new(
+                &self.still_frames[i..i + size],
+                curr.width,
+                curr.height,
+                curr.width,
+            )
+        };
+        let (older, old) = (slot(2 * k), slot(k));
+        let max_shift = i32::try_from(self.params.max_shift_px).unwrap_or(i32::MAX);
+        if self.params.motion_compensation && self.motion.estimate(older, curr, max_shift) != (0, 0)
+        {
+            return Ok(());
+        }
+        let det = sized_detector(&mut self.still_detector, self.params.detector, curr)?;
+        det.detect_still(older, old, curr, &mut self.still_dets)?;
+        let (clutter_texture, min_fill) =
+            (self.params.clutter_texture, self.params.clutter_min_fill);
+        for d in &self.still_dets {
+            let b = d.tight;
+            let tb = b.ltwh();
+            let seen = self.dets.iter().any(|c| overlaps(c.blob.ltwh(), tb, 0.0));
+            if seen || self.meas.len() >= self.params.detector.max_detections {
+                continue;
+            }
+            let fill = d.fill();
+            if fill < min_fill
+                || (clutter_texture > 0.0
+                    && surround_texture(curr, &b, SURROUND_PX) > clutter_texture)
+            {
+                continue;
+            }
+            self.meas.push(Measurement {
+                x: tb.0,
+                y: tb.1,
+                w: tb.2,
+                h: tb.3,
+                score: fill,
+                clutter: true,
+                verified: false,
+                head: false,
+            });
+            self.still_added += 1;
+        }
+        Ok(())
+    }
+
+    /// Keeps a copy of `curr` for the slow-target difference; `still`: the
+    /// camera did not move since the frame before.
+    fn remember_still(&mut self, curr: GrayRef<'_>, still: bool) {
+        let k = self.params.still_baseline_frames as usize;
+        if k == 0 {
+            return;
+        }
+        let size = curr.width * curr.height;
+        if self.still_frames.len() != 2 * k * size {
+            self.still_frames.clear();
+            self.still_frames.resize(2 * k * size, 0);
+            self.still_stored = 0;
+            self.still_run = 0;
+        }
+        let i = (self.still_stored % (2 * k as u64)) as usize * size;
+        for (y, dst) in self.still_frames[i..i + size]
+            .chunks_exact_mut(curr.width)
+            .enumerate()
+        {
+            dst.copy_from_slice(curr.row(y));
+        }
+        self.still_stored += 1;
+        self.still_run = if still { self.still_run + 1 } else { 1 };
     }
 
     /// The sky search. On every `every_frames`-th frame the candidates of the
@@ -998,5 +1120,57 @@ mod tests {
             b.x0 >= 70 && b.x1 <= 90 && b.y0 >= 96 && b.y1 <= 110,
             "{b:?}"
         );
+    }
+
+    /// A 4x4 object 30 grey levels darker than a still plain sky that moves one
+    /// pixel right every sixth frame: whether a track is confirmed within 60
+    /// frames, and the detections the slow-target difference added.
+    fn creeping_object(still_baseline_frames: u32) -> (bool, u64) {
+        let mut params = CameraParams {
+            still_baseline_frames,
+            ..Default::default()
+        };
+        params.detector.thresh_min = 20;
+        params.detector.dilate_iterations = 2;
+        params.tracker.confirm_hits = 5;
+        params.tracker.tentative_max_missed = 1;
+        let cam = run_n_frames(params, 60, |img, f| {
+            let x0 = 40 + f as usize / 6;
+            for y in 50..54 {
+                img[y * 160 + x0..y * 160 + x0 + 4].fill(70);
+            }
+        });
+        let confirmed = cam.tracker().tracks().iter().any(|t| t.id != 0);
+        (confirmed, cam.still_added)
+    }
+
+    #[test]
+    fn an_object_too_slow_for_consecutive_frames_is_confirmed_under_still_baseline_frames() {
+        assert_eq!(creeping_object(0), (false, 0));
+        let (confirmed, added) = creeping_object(6);
+        assert!(confirmed);
+        assert!(added > 20, "{added}");
+    }
+
+    #[test]
+    fn a_panning_camera_gets_no_slow_target_detections() {
+        let mut params = CameraParams {
+            motion_compensation: true,
+            max_shift_px: 16,
+            still_baseline_frames: 3,
+            ..Default::default()
+        };
+        params.detector.thresh_min = 20;
+        let cam = run_n_frames(params, 40, |img, f| {
+            for y in 0..120 {
+                for x in 0..160 {
+                    let u = (x + 2 * f as usize) as f64;
+                    img[y * 160 + x] =
+                        (100.0 + 50.0 * (u * 0.2).sin() * (y as f64 * 0.15).cos()) as u8;
+                }
+            }
+        });
+        assert_eq!(cam.shift(), (-2, 0));
+        assert_eq!(cam.still_added, 0);
     }
 }

@@ -75,6 +75,15 @@ impl PixelBox {
     pub fn height(&self) -> u32 {
         self.y1 - self.y0
     }
+    /// `(left, top, width, height)` in floating point.
+    pub fn ltwh(&self) -> (f32, f32, f32, f32) {
+        (
+            self.x0 as f32,
+            self.y0 as f32,
+            self.width() as f32,
+            self.height() as f32,
+        )
+    }
 }
 
 /// One connected component of the dilated difference mask.
@@ -264,7 +273,48 @@ impl Detector {
         out: &mut Vec<Detection>,
     ) -> Result<(), DetectError> {
         out.clear();
-        for img in [&prev, &curr] {
+        self.check_sizes(&[prev, curr])?;
+        let t0 = self.measure_steps.then(std::time::Instant::now);
+        self.threshold(prev, curr, shift);
+        self.group_and_collect(curr, t0, out);
+        Ok(())
+    }
+
+    /// Detects objects that moved too slowly for consecutive frames, on a still
+    /// camera: a pixel counts where `curr` differs from both `old` and `older`
+    /// (frames some way back, e.g. k and 2k frames), so the object now is found
+    /// and the places it left at either earlier frame (where `curr` shows the
+    /// background again) are not. `out` is cleared first.
+    pub fn detect_still(
+        &mut self,
+        older: GrayRef<'_>,
+        old: GrayRef<'_>,
+        curr: GrayRef<'_>,
+        out: &mut Vec<Detection>,
+    ) -> Result<(), DetectError> {
+        out.clear();
+        self.check_sizes(&[older, old, curr])?;
+        let t0 = self.measure_steps.then(std::time::Instant::now);
+        let (lo, hi) = (self.params.thresh_min, self.params.thresh_max);
+        let w = self.width;
+        for y in 0..self.height {
+            let m = &mut self.mask[y * w..(y + 1) * w];
+            let (a, b, c) = (&older.row(y)[..w], &old.row(y)[..w], &curr.row(y)[..w]);
+            let mut any = 0u8;
+            for (((m, &a), &b), &c) in m.iter_mut().zip(a).zip(b).zip(c) {
+                let d = a.abs_diff(c).min(b.abs_diff(c));
+                let v = ((d >= lo) & (d <= hi)) as u8;
+                *m = v;
+                any |= v;
+            }
+            self.row_active[y] = any != 0;
+        }
+        self.group_and_collect(curr, t0, out);
+        Ok(())
+    }
+
+    fn check_sizes(&self, imgs: &[GrayRef<'_>]) -> Result<(), DetectError> {
+        for img in imgs {
             if img.width != self.width || img.height != self.height {
                 return Err(DetectError::SizeMismatch {
                     got_w: img.width,
@@ -275,8 +325,17 @@ impl Detector {
             }
             img.check()?;
         }
-        let t0 = self.measure_steps.then(std::time::Instant::now);
-        self.threshold(prev, curr, shift);
+        Ok(())
+    }
+
+    /// Dilation, labelling and boxes of the thresholded mask (`t0`: when the
+    /// threshold started, with `measure_steps`).
+    fn group_and_collect(
+        &mut self,
+        curr: GrayRef<'_>,
+        t0: Option<std::time::Instant>,
+        out: &mut Vec<Detection>,
+    ) {
         let t1 = self.measure_steps.then(std::time::Instant::now);
         self.dilate_rows();
         let t2 = self.measure_steps.then(std::time::Instant::now);
@@ -297,7 +356,6 @@ impl Detector {
                 (t3 - t2).as_nanos() as u64,
             ];
         }
-        Ok(())
     }
 
     fn threshold(&mut self, prev: GrayRef<'_>, curr: GrayRef<'_>, (dx, dy): (i32, i32)) {
@@ -1135,6 +1193,46 @@ mod tests {
             y1: h as u32,
         };
         assert_eq!(surround_texture(g, &all, 8), 0.0);
+    }
+
+    #[test]
+    fn the_slow_difference_finds_an_object_where_it_is_now_not_where_it_was() {
+        let (w, h) = (80, 40);
+        let frame = |x0: usize| {
+            let mut f = vec![150u8; w * h];
+            for y in 20..24 {
+                f[y * w + x0..y * w + x0 + 4].fill(40);
+            }
+            f
+        };
+        let (older, old, curr) = (frame(10), frame(30), frame(50));
+        let params = DetectorParams {
+            dilate_iterations: 1,
+            ..Default::default()
+        };
+        let mut det = Detector::new(params, w, h).unwrap();
+        fn g(f: &[u8]) -> GrayRef<'_> {
+            GrayRef::new(f, 80, 40, 80)
+        }
+        let mut out = Vec::new();
+        det.detect_still(g(&older), g(&old), g(&curr), &mut out)
+            .unwrap();
+        assert_eq!(out.len(), 1, "{out:?}");
+        let b = out[0].tight;
+        assert_eq!((b.x0, b.y0, b.x1, b.y1), (50, 20, 54, 24));
+        // The consecutive difference shows the old place too.
+        det.detect(g(&old), g(&curr), &mut out).unwrap();
+        assert_eq!(out.len(), 2, "{out:?}");
+        // Frames of another size are an error.
+        let small = vec![150u8; 40 * 40];
+        assert!(det
+            .detect_still(
+                GrayRef::new(&small, 40, 40, 40),
+                g(&old),
+                g(&curr),
+                &mut out
+            )
+            .is_err());
     }
 
     #[test]
