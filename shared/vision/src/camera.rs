@@ -84,8 +84,9 @@ pub struct CameraParams {
     /// The slow-target difference of a still camera (0: off): while the camera
     /// has not moved for `2k` frames, each frame is also compared with the
     /// frames `k` and `2k` back ([`Detector::detect_still`]), and what that
-    /// finds away from every detection of the consecutive difference is a
-    /// detection too (an object crossing less than its size in a frame leaves
+    /// finds on plain background away from every detection of the consecutive
+    /// difference is a detection too, one that keeps tracks going but confirms
+    /// none by itself (an object crossing less than its size in a frame leaves
     /// almost no consecutive difference).
     pub still_baseline_frames: u32,
 }
