@@ -124,6 +124,15 @@ pub const WARP_PX: f64 = 1.0;
 /// Width of the background ring of [`surround_texture`], px.
 const SURROUND_PX: u32 = 8;
 
+/// Is a detection of the frame difference clutter: its difference pixels fill
+/// less than `clutter_min_fill` of its box, or its background ring is textured
+/// beyond `clutter_texture`?
+fn is_clutter(params: &CameraParams, curr: GrayRef<'_>, d: &Detection) -> bool {
+    d.fill() < params.clutter_min_fill
+        || (params.clutter_texture > 0.0
+            && surround_texture(curr, &d.tight, SURROUND_PX) > params.clutter_texture)
+}
+
 /// Detection and tracking state of one camera.
 pub struct CameraTracker {
     params: CameraParams,
@@ -303,20 +312,15 @@ impl CameraTracker {
             self.tracker
                 .shift_all(self.shift.0 as f64, self.shift.1 as f64);
         }
-        let (clutter_texture, min_fill) =
-            (self.params.clutter_texture, self.params.clutter_min_fill);
         for d in &self.dets {
             let b = d.tight;
-            let fill = d.fill();
             self.meas.push(Measurement {
                 x: b.x0 as f32,
                 y: b.y0 as f32,
                 w: b.width() as f32,
                 h: b.height() as f32,
-                score: fill,
-                clutter: fill < min_fill
-                    || (clutter_texture > 0.0
-                        && surround_texture(curr, &b, SURROUND_PX) > clutter_texture),
+                score: d.fill(),
+                clutter: is_clutter(&self.params, curr, d),
                 verified: false,
                 head: false,
             });
@@ -326,7 +330,7 @@ impl CameraTracker {
         }
         self.remember_still(curr, still);
         let checked = self.search_sky(curr, sequence)?;
-        let rescue = self.params.rescue_search;
+        let (rescue, clutter_texture) = (self.params.rescue_search, self.params.clutter_texture);
         let (head_px, head_contrast) = (self.params.sky.contrail_head_px, self.params.sky.contrast);
         self.tracker.step_with_rescue(sequence, &self.meas, |t| {
             if !rescue {
@@ -412,8 +416,6 @@ impl CameraTracker {
         }
         let det = sized_detector(&mut self.still_detector, self.params.detector, curr)?;
         det.detect_still(older, old, curr, &mut self.still_dets)?;
-        let (clutter_texture, min_fill) =
-            (self.params.clutter_texture, self.params.clutter_min_fill);
         for d in &self.still_dets {
             let b = d.tight;
             let tb = b.ltwh();
@@ -421,11 +423,7 @@ impl CameraTracker {
             if seen || self.meas.len() >= self.params.detector.max_detections {
                 continue;
             }
-            let fill = d.fill();
-            if fill < min_fill
-                || (clutter_texture > 0.0
-                    && surround_texture(curr, &b, SURROUND_PX) > clutter_texture)
-            {
+            if is_clutter(&self.params, curr, d) {
                 continue;
             }
             self.meas.push(Measurement {
@@ -433,7 +431,7 @@ impl CameraTracker {
                 y: tb.1,
                 w: tb.2,
                 h: tb.3,
-                score: fill,
+                score: d.fill(),
                 clutter: true,
                 verified: false,
                 head: false,
