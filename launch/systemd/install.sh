@@ -2,20 +2,21 @@
 # Installs skywatch as a systemd service (one supervised launcher).
 #
 #   sudo launch/systemd/install.sh [--config FILE] [--prefix /opt/skywatch]
-#        [--etc /etc] [--state /var/lib/skywatch] [--user skywatch] [--no-enable]
+#        [--etc /etc] [--user skywatch] [--no-enable]
 #
 # Copies the release binaries, the classifier model and the ONNX Runtime library
 # into PREFIX, the pipeline configuration to ETC/skywatch/pipeline.toml (kept if
 # it exists; default: launch/configs/demo.toml), and the unit to
-# ETC/systemd/system/skywatch.service. As root with systemd running and without
-# --no-enable it also creates the service user and enables and starts the unit.
+# ETC/systemd/system/skywatch.service. Runs go to /var/lib/skywatch/runs, which
+# systemd creates for the service user (StateDirectory=). As root with systemd
+# running and without --no-enable it also creates the service user, checks the
+# configuration (skywatch check) and enables and starts the unit.
 # Builds what is missing first (./launch/skywatch setup).
 set -euo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/../.." && pwd)"
 PREFIX=/opt/skywatch
 ETC=/etc
-STATE=/var/lib/skywatch
 SERVICE_USER=skywatch
 CONFIG="$ROOT/launch/configs/demo.toml"
 ENABLE=1
@@ -24,15 +25,14 @@ while [ $# -gt 0 ]; do
     case "$1" in
         --prefix) PREFIX="$2"; shift 2 ;;
         --etc) ETC="$2"; shift 2 ;;
-        --state) STATE="$2"; shift 2 ;;
         --user) SERVICE_USER="$2"; shift 2 ;;
         --config) CONFIG="$2"; shift 2 ;;
         --no-enable) ENABLE=0; shift ;;
-        -h|--help) sed -n '2,14p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
+        -h|--help) sed -n '2,16p' "$0" | sed 's/^# \{0,1\}//'; exit 0 ;;
         *) echo "install.sh: unknown option '$1' (see --help)" >&2; exit 2 ;;
     esac
 done
-for p in "$PREFIX" "$ETC" "$STATE"; do
+for p in "$PREFIX" "$ETC"; do
     case "$p" in
         /*) ;;
         *) echo "install.sh: '$p' must be an absolute path" >&2; exit 2 ;;
@@ -50,7 +50,7 @@ fi
 log() { printf 'install.sh: %s\n' "$*" >&2; }
 
 install -d "$PREFIX/bin" "$PREFIX/processes/classifier/model" "$PREFIX/.skywatch/onnxruntime" \
-    "$ETC/skywatch" "$ETC/systemd/system" "$STATE/runs"
+    "$ETC/skywatch" "$ETC/systemd/system"
 for b in skywatch capture tracker matcher monitor classifier metrics webview mqtt bridge; do
     install -m 0755 "$BIN/$b" "$PREFIX/bin/$b"
 done
@@ -63,7 +63,7 @@ if [ -f "$ETC/skywatch/pipeline.toml" ]; then
 else
     install -m 0644 "$CONFIG" "$ETC/skywatch/pipeline.toml"
 fi
-sed -e "s|@PREFIX@|$PREFIX|g" -e "s|@ETC@|$ETC|g" -e "s|@STATE@|$STATE|g" \
+sed -e "s|@PREFIX@|$PREFIX|g" -e "s|@ETC@|$ETC|g" \
     -e "s|@USER@|$SERVICE_USER|g" "$ROOT/launch/systemd/skywatch.service.in" \
     > "$ETC/systemd/system/skywatch.service"
 log "installed into $PREFIX, configuration $ETC/skywatch/pipeline.toml, unit $ETC/systemd/system/skywatch.service"
@@ -74,7 +74,8 @@ if [ "$ENABLE" = 1 ]; then
         exit 0
     fi
     id -u "$SERVICE_USER" >/dev/null 2>&1 || useradd --system --no-create-home --shell /usr/sbin/nologin "$SERVICE_USER"
-    chown -R "$SERVICE_USER:$SERVICE_USER" "$STATE"
+    "$PREFIX/bin/skywatch" check --unreachable-ok --runs-dir /var/lib/skywatch/runs "$ETC/skywatch/pipeline.toml" \
+        || { log "the configuration does not pass skywatch check (above); fix it and run systemctl start skywatch"; exit 1; }
     systemctl daemon-reload
     systemctl enable --now skywatch.service
     log "skywatch.service enabled and started (journalctl -u skywatch -f)"

@@ -39,7 +39,8 @@ pub fn temp_dir(tag: &str) -> PathBuf {
     d
 }
 
-fn launcher_command(args: &[&str]) -> Command {
+/// The launcher with `args`, set up as the tests run it (release binaries, no build).
+pub fn launcher_command(args: &[&str]) -> Command {
     let mut c = Command::new(launcher());
     c.args(args)
         .env("SKYWATCH_SKIP_BUILD", "1")
@@ -227,4 +228,27 @@ pub fn free_port() -> u16 {
         .and_then(|l| l.local_addr())
         .map(|a| a.port())
         .expect("a free loopback port")
+}
+
+/// Starts the test RTSP server (GStreamer) serving `rtsp://127.0.0.1:PORT/cam`,
+/// asking for `auth` (`user:password`) when given, and waits until it listens.
+pub fn start_rtsp_server(port: u16, auth: Option<&str>) -> Child {
+    use std::io::BufRead;
+    let script = repo_root().join("tests/tools/rtsp_server.py");
+    let mut cmd = Command::new("/usr/bin/python3");
+    cmd.arg(&script).arg(port.to_string());
+    if let Some(a) = auth {
+        cmd.arg(a);
+    }
+    let mut child = cmd
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .expect("the RTSP server starts (./launch/skywatch test installs GStreamer)");
+    let mut line = String::new();
+    std::io::BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    assert_eq!(line.trim(), "ready", "RTSP server did not start");
+    child
 }

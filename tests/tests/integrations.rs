@@ -2,6 +2,7 @@
 //! scraped over HTTP while a pipeline runs.
 
 use std::io::{Read, Write};
+use std::path::PathBuf;
 use std::time::Duration;
 
 use skywatch_e2e::*;
@@ -25,6 +26,30 @@ fn get(port: u16, path: &str) -> (String, String) {
 fn sample(text: &str, series: &str) -> Option<f64> {
     text.lines()
         .find_map(|l| l.strip_prefix(series)?.trim().parse().ok())
+}
+
+/// `promtool check metrics` finds no error in an exposition page.
+fn promtool_accepts(page: &str) {
+    let mut child = std::process::Command::new("promtool")
+        .args(["check", "metrics"])
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("promtool (the launcher's test command installs the prometheus package)");
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(page.as_bytes())
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "promtool rejects the page: {}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 #[test]
@@ -62,16 +87,27 @@ listen = "127.0.0.1:{port}"
     let (head, first) = get(port, "/metrics");
     assert!(head.starts_with("HTTP/1.1 200"), "{head}");
     assert!(head.contains("text/plain; version=0.0.4"), "{head}");
-    let published = "skywatch_frames_published_total{stage=\"capture-0\"}";
+    let published =
+        "skywatch_frames_published_total{stage=\"capture\",camera=\"cam0\",camera_id=\"0\"}";
     let a = sample(&first, published).unwrap_or_else(|| panic!("no {published} in:\n{first}"));
-    let p99 =
-        "skywatch_latency_ms{stage=\"tracker-0\",metric=\"capture_to_tracks\",quantile=\"0.99\"}";
-    let q = sample(&first, p99).unwrap_or_else(|| panic!("no {p99} in:\n{first}"));
-    assert!(q > 0.0 && q < 1000.0, "p99 {q} ms");
+    let tracked = "skywatch_latency_seconds_count{stage=\"tracker\",camera=\"cam0\",camera_id=\"0\",metric=\"capture_to_tracks\"}";
+    let n = sample(&first, tracked).unwrap_or_else(|| panic!("no {tracked} in:\n{first}"));
+    assert!(n > 0.0, "{tracked} is {n}");
+    let sum = sample(&first, &tracked.replace("_count{", "_sum{")).expect("histogram sum");
+    assert!(
+        sum > 0.0 && sum / n < 1.0,
+        "mean capture-to-tracks {} s",
+        sum / n
+    );
     assert_eq!(
-        sample(&first, "skywatch_stage_restarts_total{stage=\"tracker-1\"}"),
+        sample(
+            &first,
+            "skywatch_stage_restarts_total{stage=\"tracker\",camera=\"cam1\",camera_id=\"1\"}"
+        ),
         Some(0.0)
     );
+    // What Prometheus itself would make of the page.
+    promtool_accepts(&first);
     std::thread::sleep(Duration::from_secs(2));
     let (_, second) = get(port, "/metrics");
     let b = sample(&second, published).unwrap();
@@ -265,10 +301,34 @@ const MOSQUITTO_SUB: &str = "/usr/bin/mosquitto_sub";
 
 /// A Mosquitto broker on loopback `port` (anonymous, no persistence).
 fn start_broker(dir: &std::path::Path, port: u16) -> std::process::Child {
+    start_broker_with(dir, port, None)
+}
+
+/// A Mosquitto broker on loopback `port`, no persistence; with `login`
+/// (user, password) it admits that user only.
+fn start_broker_with(
+    dir: &std::path::Path,
+    port: u16,
+    login: Option<(&str, &str)>,
+) -> std::process::Child {
     let conf = dir.join("mosquitto.conf");
+    let access = match login {
+        None => "allow_anonymous true\n".to_string(),
+        Some((user, password)) => {
+            let file = dir.join("mosquitto.passwd");
+            let st = std::process::Command::new("/usr/bin/mosquitto_passwd")
+                .args(["-c", "-b"])
+                .arg(&file)
+                .args([user, password])
+                .status()
+                .expect("mosquitto_passwd runs");
+            assert!(st.success(), "mosquitto_passwd failed");
+            format!("allow_anonymous false\npassword_file {}\n", file.display())
+        }
+    };
     std::fs::write(
         &conf,
-        format!("listener {port} 127.0.0.1\nallow_anonymous true\npersistence false\n"),
+        format!("listener {port} 127.0.0.1\n{access}persistence false\n"),
     )
     .unwrap();
     let child = std::process::Command::new(MOSQUITTO)
@@ -310,6 +370,182 @@ fn received(path: &std::path::Path) -> Vec<(String, String)> {
         .filter_map(|l| l.split_once(' '))
         .map(|(t, p)| (t.to_string(), p.to_string()))
         .collect()
+}
+
+/// A certificate authority and a broker certificate for 127.0.0.1 signed by
+/// it, made with openssl in `dir`: (ca.pem, server.pem, server.key).
+fn tls_files(dir: &std::path::Path, tag: &str) -> (PathBuf, PathBuf, PathBuf) {
+    let f = |n: &str| dir.join(format!("{tag}-{n}"));
+    let openssl = |args: &[&str]| {
+        let out = std::process::Command::new("openssl")
+            .args(args)
+            .current_dir(dir)
+            .output()
+            .expect("openssl runs");
+        assert!(
+            out.status.success(),
+            "openssl {args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    let (ca, ca_key, cert, key, csr, ext) = (
+        f("ca.pem"),
+        f("ca.key"),
+        f("server.pem"),
+        f("server.key"),
+        f("server.csr"),
+        f("ext.cnf"),
+    );
+    let p = |p: &PathBuf| p.to_str().unwrap().to_string();
+    openssl(&[
+        "req",
+        "-x509",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-days",
+        "2",
+        "-subj",
+        &format!("/CN=skywatch test {tag} CA"),
+        "-keyout",
+        &p(&ca_key),
+        "-out",
+        &p(&ca),
+    ]);
+    openssl(&[
+        "req",
+        "-newkey",
+        "rsa:2048",
+        "-nodes",
+        "-subj",
+        "/CN=127.0.0.1",
+        "-keyout",
+        &p(&key),
+        "-out",
+        &p(&csr),
+    ]);
+    std::fs::write(&ext, "subjectAltName=IP:127.0.0.1,DNS:localhost\nbasicConstraints=CA:FALSE\nkeyUsage=digitalSignature,keyEncipherment\nextendedKeyUsage=serverAuth\n").unwrap();
+    openssl(&[
+        "x509",
+        "-req",
+        "-in",
+        &p(&csr),
+        "-CA",
+        &p(&ca),
+        "-CAkey",
+        &p(&ca_key),
+        "-CAcreateserial",
+        "-days",
+        "2",
+        "-extfile",
+        &p(&ext),
+        "-out",
+        &p(&cert),
+    ]);
+    // mosquitto started as root reads them as its own user.
+    for file in [&ca, &cert, &key] {
+        std::fs::set_permissions(file, std::os::unix::fs::PermissionsExt::from_mode(0o644))
+            .unwrap();
+    }
+    (ca, cert, key)
+}
+
+#[test]
+fn events_reach_a_tls_broker_whose_certificate_the_configured_authority_signed_and_no_other() {
+    let _g = serial();
+    let dir = temp_dir("mqtt-tls");
+    let port = free_port();
+    let runs = dir.join("runs");
+    let (ca, cert, key) = tls_files(&dir, "site");
+    let (other_ca, _, _) = tls_files(&dir, "other");
+    let conf = dir.join("mosquitto-tls.conf");
+    std::fs::write(
+        &conf,
+        format!(
+            "listener {port} 127.0.0.1\ncafile {}\ncertfile {}\nkeyfile {}\nallow_anonymous true\npersistence false\n",
+            ca.display(), cert.display(), key.display()
+        ),
+    )
+    .unwrap();
+    let mut broker = std::process::Command::new(MOSQUITTO)
+        .arg("-c")
+        .arg(&conf)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("mosquitto starts");
+    let t0 = std::time::Instant::now();
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(10),
+            "mosquitto did not listen"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let heard = dir.join("sub.txt");
+    let mut sub = std::process::Command::new(MOSQUITTO_SUB)
+        .args(["-h", "127.0.0.1", "-p", &port.to_string(), "-v", "-q", "1"])
+        .arg("--cafile")
+        .arg(&ca)
+        .args(["-t", "skywatch/#"])
+        .stdout(std::fs::File::create(&heard).unwrap())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("mosquitto_sub starts");
+    std::thread::sleep(Duration::from_millis(300));
+    let run = |name: &str, ca_file: &std::path::Path| -> PathBuf {
+        let cfg = write_config(
+            &dir,
+            &synthetic_config(
+                name,
+                6,
+                2,
+                &runs.join(name),
+                &format!(
+                    "[classifier]\nenabled = false\n\n[mqtt]\nenabled = true\nbroker = \"mqtts://127.0.0.1:{port}\"\nca_file = \"{}\"\nsite = \"{name}\"\n",
+                    ca_file.display()
+                ),
+            ),
+        );
+        succeeded(run_launcher(&["run", cfg.to_str().unwrap()]));
+        find_run_dir(&runs.join(name), Duration::from_secs(1)).expect("run folder")
+    };
+    // A broker certificate the configured authority did not sign: refused,
+    // retried, and the pipeline runs on.
+    let refused = run("refused", &other_ca);
+    let accepted = run("accepted", &ca);
+    std::thread::sleep(Duration::from_millis(500));
+    let _ = sub.kill();
+    let _ = sub.wait();
+    kill(broker.id(), libc::SIGTERM);
+    let _ = broker.wait();
+    let msgs = received(&heard);
+    assert_eq!(stage_counter(&refused, "mqtt", "connects"), 0);
+    let log = std::fs::read_to_string(refused.join("logs/mqtt.log")).unwrap_or_default();
+    assert!(
+        log.to_lowercase().contains("certificate") && log.contains("retrying"),
+        "no certificate error in the log:\n{log}"
+    );
+    assert!(msgs
+        .iter()
+        .all(|(t, _)| !t.starts_with("skywatch/refused/")));
+    assert!(
+        read_summary(&refused)["cameras"][0]["frames_processed"]
+            .as_u64()
+            .unwrap()
+            > 100
+    );
+    // The authority that signed it: online and object events, over TLS.
+    assert!(stage_counter(&accepted, "mqtt", "connects") >= 1);
+    assert!(msgs
+        .iter()
+        .any(|(t, p)| t == "skywatch/accepted/available" && p == "online"));
+    assert!(
+        msgs.iter()
+            .any(|(t, p)| t == "skywatch/accepted/events" && p.contains("\"type\":\"new\"")),
+        "no event over TLS: {msgs:?}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -383,6 +619,28 @@ fn object_events_and_alerts_reach_a_real_mqtt_broker_and_the_stage_reconnects_af
         assert_eq!(v["state_topic"], format!("{base}/objects/{class}"));
         assert_eq!(v["availability_topic"], format!("{base}/available"));
     }
+    // Per camera too (Frigate's `<camera>/<object>` counts), and a drone
+    // occupancy sensor for the site and each camera.
+    for scope in ["", "_cam0", "_cam1"] {
+        let topic = format!("homeassistant/binary_sensor/skywatch_fence{scope}_drone/config");
+        let v: serde_json::Value =
+            serde_json::from_str(on(&a, &topic).first().expect("drone sensor discovery"))
+                .expect("discovery config is JSON");
+        assert_eq!(v["device_class"], "occupancy");
+        let state = v["state_topic"].as_str().unwrap().to_string();
+        let states = on(&a, &state);
+        assert!(
+            !states.is_empty() && states.iter().all(|p| p == "ON" || p == "OFF"),
+            "{state}: {states:?}"
+        );
+    }
+    for cam in ["cam0", "cam1"] {
+        let counts = on(&a, &format!("{base}/cameras/{cam}/objects/all"));
+        assert!(
+            counts.iter().any(|n| n.parse::<u32>().unwrap() > 0),
+            "{cam} never saw an object: {counts:?}"
+        );
+    }
     let events = |msgs: &[(String, String)]| -> Vec<serde_json::Value> {
         on(msgs, &format!("{base}/events"))
             .iter()
@@ -400,6 +658,22 @@ fn object_events_and_alerts_reach_a_real_mqtt_broker_and_the_stage_reconnects_af
     assert!(ev1
         .iter()
         .all(|e| e["global_id"].as_u64().is_some() && e["site"] == "fence"));
+    // Frigate's event fields, and the cameras by name.
+    for e in &ev1 {
+        let names: Vec<&str> = e["camera_names"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|n| n.as_str().unwrap())
+            .collect();
+        assert!(
+            !names.is_empty() && names.iter().all(|n| *n == "cam0" || *n == "cam1"),
+            "{e}"
+        );
+        assert!(e["start_time"].as_f64().unwrap() > 1.6e9, "{e}");
+        assert!(e["label"].is_string(), "{e}");
+        assert_eq!(e["end_time"].is_null(), e["type"] != "end", "{e}");
+    }
     assert!(ev1.iter().any(|e| e["type"] == "update"), "no update event");
     // After the broker came back: the stage reconnected and announced itself again.
     let avail2 = on(&b, &format!("{base}/available"));
@@ -740,5 +1014,285 @@ fn a_killed_web_view_is_restarted_and_serves_again_and_one_whose_port_is_taken_l
         "{s2}"
     );
     drop(holder);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Milliseconds one `GET path` on loopback took, with its status code.
+fn timed_get(port: u16, path: &str) -> (u16, f64) {
+    let t = std::time::Instant::now();
+    let code = skywatch_runtime::http::get(&format!("127.0.0.1:{port}"), path)
+        .map(|(c, _)| c)
+        .unwrap_or(0);
+    (code, t.elapsed().as_secs_f64() * 1e3)
+}
+
+/// Clients that hold, drip-feed or flood a port until `stop`: `idle` connections
+/// that send nothing (reopened when the server closes them), three that send one
+/// byte every 1.5 s, and one request head of 10 MB.
+fn hostile_clients(
+    port: u16,
+    idle: usize,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> Vec<std::thread::JoinHandle<()>> {
+    use std::sync::atomic::Ordering;
+    let mut threads = Vec::new();
+    let s = stop.clone();
+    threads.push(std::thread::spawn(move || {
+        let mut held: Vec<std::net::TcpStream> = Vec::new();
+        while !s.load(Ordering::SeqCst) {
+            // Drop the ones the server closed, open new ones in their place.
+            held.retain(|mut c| {
+                let mut b = [0u8; 1];
+                c.set_nonblocking(true).is_ok()
+                    && c.read(&mut b)
+                        .is_err_and(|e| e.kind() == std::io::ErrorKind::WouldBlock)
+            });
+            while held.len() < idle {
+                match std::net::TcpStream::connect(("127.0.0.1", port)) {
+                    Ok(c) => held.push(c),
+                    Err(_) => break,
+                }
+            }
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }));
+    for _ in 0..3 {
+        let s = stop.clone();
+        threads.push(std::thread::spawn(move || {
+            while !s.load(Ordering::SeqCst) {
+                let Ok(mut c) = std::net::TcpStream::connect(("127.0.0.1", port)) else {
+                    std::thread::sleep(Duration::from_millis(100));
+                    continue;
+                };
+                for b in b"GET /metrics HTTP/1.1\r\nHost: x\r\n\r\n" {
+                    if s.load(Ordering::SeqCst) || c.write_all(&[*b]).is_err() {
+                        break;
+                    }
+                    std::thread::sleep(Duration::from_millis(1500));
+                }
+            }
+        }));
+    }
+    threads.push(std::thread::spawn(move || {
+        if let Ok(mut c) = std::net::TcpStream::connect(("127.0.0.1", port)) {
+            let _ = c.write_all(b"GET / HTTP/1.1\r\nX-Fill: ");
+            let chunk = vec![b'a'; 64 * 1024];
+            for _ in 0..160 {
+                if c.write_all(&chunk).is_err() {
+                    break;
+                }
+            }
+        }
+    }));
+    threads
+}
+
+#[test]
+fn idle_dripping_and_flooding_http_clients_neither_restart_a_stage_nor_hold_up_the_answers() {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Arc;
+    let _g = serial();
+    let dir = temp_dir("http-hostile");
+    let (mport, wport) = (free_port(), free_port());
+    let runs = dir.join("runs");
+    let cfg = write_config(
+        &dir,
+        &synthetic_config(
+            "http-hostile",
+            24,
+            2,
+            &runs,
+            &format!(
+                "[classifier]\nenabled = false\n\n[metrics]\nenabled = true\nlisten = \"127.0.0.1:{mport}\"\n\n[webview]\nenabled = true\nlisten = \"127.0.0.1:{wport}\"\n"
+            ),
+        ),
+    );
+    let child = spawn_launcher(&["run", cfg.to_str().unwrap()]);
+    let run_dir = find_run_dir(&runs, Duration::from_secs(10)).expect("run folder");
+    stage_pid(&run_dir, "webview", Duration::from_secs(15)).expect("web view runs");
+    stage_pid(&run_dir, "metrics", Duration::from_secs(15)).expect("metrics runs");
+    std::thread::sleep(Duration::from_secs(2));
+    let stop = Arc::new(AtomicBool::new(false));
+    let mut threads = hostile_clients(mport, 40, stop.clone());
+    threads.extend(hostile_clients(wport, 40, stop.clone()));
+    // Probes of both ports while the hostile clients run, longer than the
+    // supervisor's hang deadline.
+    let mut ms = Vec::new();
+    let start = std::time::Instant::now();
+    while start.elapsed() < Duration::from_secs(8) {
+        for (port, path) in [(mport, "/metrics"), (wport, "/"), (wport, "/state.json")] {
+            let (code, t) = timed_get(port, path);
+            assert_eq!(code, 200, "{path} on {port} while clients hold connections");
+            ms.push(t);
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    // 200 clients at once on each port: every one is answered.
+    for port in [mport, wport] {
+        let burst: Vec<_> = (0..200)
+            .map(|_| std::thread::spawn(move || timed_get(port, "/metrics")))
+            .collect();
+        let codes: Vec<u16> = burst.into_iter().map(|t| t.join().unwrap().0).collect();
+        let ok = codes.iter().filter(|c| matches!(c, 200 | 404)).count();
+        assert_eq!(ok, 200, "port {port}: {codes:?}");
+    }
+    stop.store(true, Ordering::SeqCst);
+    for t in threads {
+        let _ = t.join();
+    }
+    ms.sort_by(f64::total_cmp);
+    eprintln!(
+        "http under hostile clients: {} probes, p50 {:.1} ms, p99 {:.1} ms, max {:.1} ms",
+        ms.len(),
+        ms[ms.len() / 2],
+        ms[(ms.len() * 99 / 100).min(ms.len() - 1)],
+        ms[ms.len() - 1]
+    );
+    let (run_dir, s) = finished_run(child.wait_with_output().unwrap(), &runs);
+    for stage in ["metrics", "webview"] {
+        assert_eq!(summary_process(&s, stage)["restarts"], 0, "{stage}: {s}");
+    }
+    let events = std::fs::read_to_string(run_dir.join("events.jsonl")).unwrap_or_default();
+    assert!(!events.contains("stage_hung"), "{events}");
+    // The servers counted what they refused or timed out.
+    assert!(stage_counter(&run_dir, "metrics", "http_timed_out") > 0);
+    assert!(stage_counter(&run_dir, "webview", "bad_requests") > 0);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Every file under `dir` whose bytes contain `needle`.
+fn files_containing(dir: &std::path::Path, needle: &str) -> Vec<std::path::PathBuf> {
+    let mut found = Vec::new();
+    let mut todo = vec![dir.to_path_buf()];
+    while let Some(d) = todo.pop() {
+        for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                todo.push(p);
+            } else if std::fs::read(&p)
+                .map(|b| b.windows(needle.len()).any(|w| w == needle.as_bytes()))
+                .unwrap_or(false)
+            {
+                found.push(p);
+            }
+        }
+    }
+    found
+}
+
+#[test]
+fn camera_and_broker_passwords_are_used_but_never_written_to_the_run_folder_or_the_logs() {
+    let _g = serial();
+    let dir = temp_dir("secrets");
+    let runs = dir.join("runs");
+    let (rtsp_port, mqtt_port) = (free_port(), free_port());
+    let cam_pw = "rtsp-Hunter2-secret";
+    let mqtt_pw = "mqtt-Hunter2-secret";
+    let mut camera = start_rtsp_server(rtsp_port, Some(&format!("viewer:{cam_pw}")));
+    let mut broker = start_broker_with(&dir, mqtt_port, Some(("skywatch", mqtt_pw)));
+    // The camera password comes from the environment through a placeholder; the
+    // broker password is written out in the file, as a user might.
+    let cfg = write_config(
+        &dir,
+        &format!(
+            r#"
+[pipeline]
+name = "secrets"
+seconds = 10
+runs_dir = "{}"
+
+[classifier]
+enabled = false
+
+[mqtt]
+enabled = true
+broker = "127.0.0.1:{mqtt_port}"
+username = "skywatch"
+password = "{mqtt_pw}"
+
+[[camera]]
+id = 0
+name = "east fence"
+source = "video"
+path = "rtsp://viewer:{{SKYWATCH_FENCE_PASSWORD}}@127.0.0.1:{rtsp_port}/cam"
+reopen = true
+"#,
+            runs.display()
+        ),
+    );
+    let out = launcher_command(&["run", cfg.to_str().unwrap()])
+        .env("SKYWATCH_FENCE_PASSWORD", cam_pw)
+        .output()
+        .expect("launcher starts");
+    let _ = camera.kill();
+    let _ = camera.wait();
+    kill(broker.id(), libc::SIGTERM);
+    let _ = broker.wait();
+    let stderr = String::from_utf8_lossy(&out.stderr).to_string();
+    let out = succeeded(out);
+    let run_dir = find_run_dir(&runs, Duration::from_secs(1)).expect("run folder");
+    // Both credentials worked: frames came through the camera that asks for
+    // its password, and the MQTT stage logged in to the broker that asks for one.
+    let s = read_summary(&run_dir);
+    let frames = s["cameras"][0]["frames_processed"].as_u64().unwrap();
+    assert!(frames > 100, "{frames} frames from the camera");
+    assert!(
+        stage_counter(&run_dir, "mqtt", "connects") >= 1,
+        "the MQTT stage never logged in"
+    );
+    // The user is told to move the written-out password out of the file.
+    assert!(
+        stderr.contains("SKYWATCH_MQTT_PASSWORD"),
+        "no warning about the password in the file:\n{stderr}"
+    );
+    // Neither password is anywhere in the run folder, the launcher's output or
+    // its messages; the stored configuration holds the placeholders.
+    for pw in [cam_pw, mqtt_pw] {
+        let files = files_containing(&run_dir, pw);
+        assert!(files.is_empty(), "{pw} written to {files:?}");
+        assert!(!stderr.contains(pw) && !String::from_utf8_lossy(&out.stdout).contains(pw));
+    }
+    let stored = std::fs::read_to_string(run_dir.join("config.toml")).unwrap();
+    assert!(stored.contains("{SKYWATCH_FENCE_PASSWORD}"), "{stored}");
+    assert!(stored.contains("{SKYWATCH_MQTT_PASSWORD}"), "{stored}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_placeholder_without_a_value_stops_the_camera_with_a_message_naming_it() {
+    let _g = serial();
+    let dir = temp_dir("secrets-missing");
+    let runs = dir.join("runs");
+    let cfg = write_config(
+        &dir,
+        &format!(
+            r#"
+[pipeline]
+name = "secrets-missing"
+seconds = 4
+runs_dir = "{}"
+
+[classifier]
+enabled = false
+
+[[camera]]
+id = 0
+source = "video"
+path = "rtsp://viewer:{{SKYWATCH_NOT_SET_ANYWHERE}}@127.0.0.1:9/cam"
+"#,
+            runs.display()
+        ),
+    );
+    let out = launcher_command(&["run", cfg.to_str().unwrap()])
+        .env_remove("SKYWATCH_NOT_SET_ANYWHERE")
+        .output()
+        .expect("launcher starts");
+    let run_dir = find_run_dir(&runs, Duration::from_secs(1)).expect("run folder");
+    let log = std::fs::read_to_string(run_dir.join("logs/capture-0.log")).unwrap_or_default();
+    let all = format!("{log}{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        all.contains("SKYWATCH_NOT_SET_ANYWHERE") && all.contains("camera 0 path"),
+        "the missing credential is not named:\n{all}"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -174,39 +174,15 @@ fn eval_mot_scores_hand_made_files() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// Starts the test RTSP server (GStreamer) and waits until it listens.
-fn start_rtsp_server(port: u16) -> std::process::Child {
-    use std::io::BufRead;
-    let script = repo_root().join("tests/tools/rtsp_server.py");
-    let mut child = Command::new("/usr/bin/python3")
-        .arg(&script)
-        .arg(port.to_string())
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::inherit())
-        .spawn()
-        .expect("the RTSP server starts (./launch/skywatch test installs GStreamer)");
-    let mut line = String::new();
-    std::io::BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    assert_eq!(line.trim(), "ready", "RTSP server did not start");
-    child
-}
-
-#[test]
-fn an_rtsp_camera_is_read_live_and_reconnected_when_its_server_comes_back() {
-    let _g = serial();
-    let dir = temp_dir("rtsp");
-    let port = free_port();
-    let url = format!("rtsp://127.0.0.1:{port}/cam");
-    let mut server = start_rtsp_server(port);
-    let runs = dir.join("runs");
-    let cfg = write_config(
-        &dir,
+/// A 14-s pipeline reading one RTSP camera at `url` (reopened with short
+/// back-off), runs into `runs`.
+fn rtsp_config(dir: &Path, name: &str, url: &str, runs: &Path) -> std::path::PathBuf {
+    write_config(
+        dir,
         &format!(
             r#"
 [pipeline]
-name = "rtsp"
+name = "{name}"
 seconds = 14
 runs_dir = "{}"
 
@@ -225,7 +201,27 @@ reopen = true
 "#,
             runs.display()
         ),
-    );
+    )
+}
+
+/// How many capture-0 processes wrote counters in the run (1: never restarted).
+fn capture_instances(run_dir: &Path) -> usize {
+    std::fs::read_dir(run_dir.join("stats"))
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with("capture-0."))
+        .count()
+}
+
+#[test]
+fn an_rtsp_camera_is_read_live_and_reconnected_when_its_server_comes_back() {
+    let _g = serial();
+    let dir = temp_dir("rtsp");
+    let port = free_port();
+    let url = format!("rtsp://127.0.0.1:{port}/cam");
+    let mut server = start_rtsp_server(port, None);
+    let runs = dir.join("runs");
+    let cfg = rtsp_config(&dir, "rtsp", &url, &runs);
     let child = spawn_launcher(&["run", cfg.to_str().unwrap()]);
     let run_dir = find_run_dir(&runs, Duration::from_secs(10)).expect("run folder");
     stage_pid(&run_dir, "capture-0", Duration::from_secs(10)).expect("capture runs");
@@ -234,7 +230,7 @@ reopen = true
     let _ = server.kill();
     let _ = server.wait();
     std::thread::sleep(Duration::from_millis(1500));
-    let mut server = start_rtsp_server(port);
+    let mut server = start_rtsp_server(port, None);
     let out = child.wait_with_output().unwrap();
     let _ = server.kill();
     let _ = server.wait();
@@ -244,11 +240,7 @@ reopen = true
         "the stream was not reopened"
     );
     // One capture process did it all: never restarted.
-    let instances = std::fs::read_dir(run_dir.join("stats"))
-        .unwrap()
-        .flatten()
-        .filter(|e| e.file_name().to_string_lossy().starts_with("capture-0."))
-        .count();
+    let instances = capture_instances(&run_dir);
     assert_eq!(
         instances, 1,
         "the capture was restarted instead of reconnecting"
@@ -262,6 +254,46 @@ reopen = true
     assert_eq!(cam["bad_frames"].as_u64(), Some(0));
     // The tracker reset on the gap, and the moving ball was tracked on both sides.
     assert!(stage_counter(&run_dir, "tracker-0", "resets") >= 1);
+    assert!(longest_track_len(&run_dir) > 60, "the ball was not tracked");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn an_rtsp_camera_that_is_down_when_the_pipeline_starts_is_waited_for_and_read_once_it_answers() {
+    let _g = serial();
+    let dir = temp_dir("rtsp-late");
+    let port = free_port();
+    let runs = dir.join("runs");
+    let cfg = rtsp_config(
+        &dir,
+        "rtsp-late",
+        &format!("rtsp://127.0.0.1:{port}/cam"),
+        &runs,
+    );
+    let child = spawn_launcher(&["run", cfg.to_str().unwrap()]);
+    let run_dir = find_run_dir(&runs, Duration::from_secs(10)).expect("run folder");
+    stage_pid(&run_dir, "capture-0", Duration::from_secs(10)).expect("capture runs");
+    // The camera comes up 3 s after the pipeline (a camera still booting).
+    std::thread::sleep(Duration::from_secs(3));
+    let mut server = start_rtsp_server(port, None);
+    let out = child.wait_with_output().unwrap();
+    let _ = server.kill();
+    let _ = server.wait();
+    succeeded(out);
+    assert!(
+        stage_counter(&run_dir, "capture-0", "source_open_failures") >= 1,
+        "the camera was never found down"
+    );
+    let instances = capture_instances(&run_dir);
+    assert_eq!(instances, 1, "the capture was restarted instead of waiting");
+    let events = std::fs::read_to_string(run_dir.join("events.jsonl")).unwrap();
+    assert!(
+        !events.contains("stage_died") && !events.contains("stage_hung"),
+        "{events}"
+    );
+    let s = read_summary(&run_dir);
+    let processed = s["cameras"][0]["frames_processed"].as_u64().unwrap();
+    assert!(processed > 150, "only {processed} frames processed");
     assert!(longest_track_len(&run_dir) > 60, "the ball was not tracked");
     let _ = std::fs::remove_dir_all(&dir);
 }

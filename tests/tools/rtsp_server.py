@@ -3,7 +3,8 @@
 
 Serves a live test picture (a ball moving over a dark background, MJPEG over RTP)
 at rtsp://127.0.0.1:PORT/cam, like an IP camera, and prints "ready" once it
-listens. Usage: rtsp_server.py PORT
+listens. With USER:PASSWORD it asks for them (HTTP basic authentication) and
+refuses every other client. Usage: rtsp_server.py PORT [USER:PASSWORD]
 """
 
 import sys
@@ -16,8 +17,8 @@ from gi.repository import GLib, Gst, GstRtspServer  # noqa: E402
 
 
 def main() -> int:
-    if len(sys.argv) != 2 or not sys.argv[1].isdigit():
-        print("usage: rtsp_server.py PORT", file=sys.stderr)
+    if len(sys.argv) not in (2, 3) or not sys.argv[1].isdigit():
+        print("usage: rtsp_server.py PORT [USER:PASSWORD]", file=sys.stderr)
         return 2
     Gst.init(None)
     server = GstRtspServer.RTSPServer()
@@ -31,6 +32,21 @@ def main() -> int:
         "! jpegenc quality=90 ! rtpjpegpay name=pay0 pt=26 )"
     )
     factory.set_shared(True)
+    if len(sys.argv) == 3:
+        user, _, password = sys.argv[2].partition(":")
+        token = GstRtspServer.RTSPToken()
+        token.set_string("media.factory.role", "viewer")
+        auth = GstRtspServer.RTSPAuth()
+        auth.add_basic(GstRtspServer.RTSPAuth.make_basic(user, password), token)
+        server.set_auth(auth)
+        permissions = GstRtspServer.RTSPPermissions()
+        permissions.add_role_from_structure(
+            Gst.Structure.new_from_string(
+                "viewer, media.factory.access=(boolean)true, "
+                "media.factory.construct=(boolean)true"
+            )
+        )
+        factory.set_permissions(permissions)
     server.get_mount_points().add_factory("/cam", factory)
     if server.attach(None) == 0:
         print(f"cannot listen on 127.0.0.1:{sys.argv[1]}", file=sys.stderr)

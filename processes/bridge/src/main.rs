@@ -22,7 +22,7 @@ use std::time::Duration;
 use anyhow::Result;
 use clap::Parser;
 use skywatch_contract::Names;
-use skywatch_events::{Feed, Objects};
+use skywatch_events::{CameraNames, Feed, Objects};
 use skywatch_runtime::{
     create_node, die_with_parent, init_logging, wall_ns, BridgeSection, RunDir, StageArgs,
     StatsFile,
@@ -105,7 +105,8 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
     let names = Names::new(&cli.stage.namespace)?;
     let node = create_node(&format!("skywatch-{}-bridge", names.namespace()))?;
     let feed = Feed::open(&node, &names, &cfg, "bridge")?;
-    let mut objects = Objects::new(&site, b.update_every_s);
+    let mut objects =
+        Objects::new(&site, b.update_every_s).with_camera_names(CameraNames::of(&cfg));
     let mut stats = StatsFile::new("bridge", cli.stage.generation);
     stats.note("session", session.zid().to_string());
     let mut counts = Counts::default();

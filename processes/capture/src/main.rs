@@ -7,19 +7,21 @@
 //! synthetic scene) derive the frame number from the run's start time, so a
 //! restarted capture continues the same time line. A stream that ends is reopened
 //! with capped exponential back-off when `reopen` is set; a file ends the stage
-//! cleanly (exit code 0).
+//! cleanly (exit code 0). A stream that does not answer when the stage starts is
+//! waited for with the same back-off; a file, folder or credential that is not
+//! there stops the camera at once (exit code 3) with a message naming it.
 
 mod sources;
 
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use clap::Parser;
 use iceoryx2::prelude::*;
 use skywatch_contract::{open_event, open_frames, Delivery, FrameHeader, Names};
 use skywatch_runtime::{
-    create_node, die_with_parent, init_logging, mono_ns, wall_ns, FileWriter, LatencyHistogram,
-    RunDir, SourceKind, StageArgs, StatsFile,
+    create_node, die_with_parent, init_logging, mono_ns, wall_ns, CameraConfig, FileWriter,
+    LatencyHistogram, PipelineConfig, RunDir, SourceKind, StageArgs, StatsFile,
 };
 use sources::{FrameSource, ImagesSource, Pull, SimSource, VideoSource};
 use tracing::{error, info, warn};
@@ -51,8 +53,8 @@ fn main() {
 }
 
 fn open_source(
-    cfg: &skywatch_runtime::PipelineConfig,
-    cam: &skywatch_runtime::CameraConfig,
+    cfg: &PipelineConfig,
+    cam: &CameraConfig,
     run_dir: &RunDir,
 ) -> Result<Box<dyn FrameSource>> {
     Ok(match cam.source {
@@ -60,6 +62,73 @@ fn open_source(
         SourceKind::Video => Box::new(VideoSource::open(cfg, cam)?),
         SourceKind::Images => Box::new(ImagesSource::open(cam)?),
     })
+}
+
+/// Is this camera a stream or device to be reopened (`reopen = true`), which
+/// may come up later, rather than a file or folder that is there or not?
+fn is_live(cam: &CameraConfig) -> bool {
+    cam.reopen
+        && cam.source == SourceKind::Video
+        && cam
+            .path
+            .as_deref()
+            .is_some_and(|p| p.contains("://") || p.starts_with("/dev/"))
+}
+
+/// Opens the camera's source. A file, a folder or a missing credential that
+/// fails now fails on every restart too: the stage exits with
+/// `EXIT_SOURCE_FAILED` and the launcher runs on without the camera. A stream
+/// or device with `reopen = true` that does not answer (a camera still booting,
+/// a switch port down) is retried with the reopen back-off
+/// (`capture.reopen_backoff_ms` doubling to `reopen_backoff_max_ms`) for as long
+/// as the stage runs; the heartbeat goes
+/// on, with the reason in `stats` (`waiting_for_source`).
+fn open_or_wait(
+    cfg: &PipelineConfig,
+    cam: &CameraConfig,
+    run_dir: &RunDir,
+    stage: &str,
+    stats: &mut StatsFile,
+) -> Box<dyn FrameSource> {
+    let mut pause = Duration::from_millis(cfg.capture.reopen_backoff_ms);
+    let max = Duration::from_millis(cfg.capture.reopen_backoff_max_ms);
+    let mut attempts = 0u64;
+    loop {
+        match open_source(cfg, cam, run_dir) {
+            Ok(s) => {
+                if attempts > 0 {
+                    info!("{stage}: source answered after {attempts} failed attempts");
+                    stats.note("waiting_for_source", String::new());
+                }
+                return s;
+            }
+            Err(e) => {
+                let permanent = !is_live(cam)
+                    || e.downcast_ref::<skywatch_runtime::secrets::SecretError>()
+                        .is_some();
+                if permanent {
+                    error!("{stage}: {e:#}");
+                    stats.note("failed", format!("{e:#}"));
+                    let _ = stats.save(&run_dir.stats_dir());
+                    std::process::exit(EXIT_SOURCE_FAILED);
+                }
+                attempts += 1;
+                warn!("{stage}: {e:#}; trying again in {pause:?} (attempt {attempts})");
+                stats.note("waiting_for_source", format!("{e:#}"));
+                stats.set("source_open_failures", attempts);
+                let until = Instant::now() + pause;
+                while Instant::now() < until {
+                    let _ = stats.save(&run_dir.stats_dir());
+                    std::thread::sleep(
+                        until
+                            .saturating_duration_since(Instant::now())
+                            .min(Duration::from_millis(250)),
+                    );
+                }
+                pause = (pause * 2).min(max);
+            }
+        }
+    }
 }
 
 fn run(cli: &Cli) -> Result<()> {
@@ -81,17 +150,7 @@ fn run(cli: &Cli) -> Result<()> {
     let names = Names::new(&cli.stage.namespace)?;
     let delivery = cfg.delivery();
 
-    let mut source = match open_source(&cfg, &cam, &run_dir) {
-        Ok(s) => s,
-        Err(e) => {
-            // A source that cannot be opened at all will not open on a restart
-            // either: tell the launcher not to retry.
-            error!("{stage}: {e:#}");
-            stats.note("failed", format!("{e:#}"));
-            let _ = stats.save(&run_dir.stats_dir());
-            std::process::exit(EXIT_SOURCE_FAILED);
-        }
-    };
+    let mut source = open_or_wait(&cfg, &cam, &run_dir, &stage, &mut stats);
     let (w, h) = (source.width(), source.height());
     let fps = source.fps();
     info!("{stage}: {}", source.describe());

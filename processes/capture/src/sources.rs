@@ -5,7 +5,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdout};
 
 use anyhow::{bail, Context, Result};
-use skywatch_runtime::video::{gray_ffmpeg_command, probe_video, read_frame, FrameRead};
+use skywatch_runtime::secrets::{expand, redact};
+use skywatch_runtime::video::{
+    gray_ffmpeg_command, probe_video, read_frame, relay_stderr, FrameRead, InputOptions,
+};
 use skywatch_runtime::{decode_gray, CameraConfig, Pace, PipelineConfig};
 use skywatch_sim::{CameraRenderer, Scene};
 
@@ -99,7 +102,12 @@ impl FrameSource for SimSource {
 /// A video file, stream URL or V4L2 device through an `ffmpeg` child writing raw
 /// gray frames to its stdout; frames are read straight into the sample.
 pub struct VideoSource {
+    /// The path as configured, placeholders unexpanded and passwords masked:
+    /// what messages show.
     path: String,
+    /// The real input, credentials expanded: only ffmpeg gets it.
+    url: String,
+    input: InputOptions,
     ffmpeg: String,
     width: usize,
     height: usize,
@@ -113,14 +121,19 @@ pub struct VideoSource {
 
 impl VideoSource {
     pub fn open(cfg: &PipelineConfig, cam: &CameraConfig) -> Result<Self> {
-        let path = cam.path.clone().context("video source needs a path")?;
-        let is_file = !path.contains("://") && !path.starts_with("/dev/");
-        if is_file && !Path::new(&path).is_file() {
+        let configured = cam.path.clone().context("video source needs a path")?;
+        let url = expand(&configured, &format!("camera {} path", cam.id))?;
+        let path = redact(&configured);
+        let is_file = !url.contains("://") && !url.starts_with("/dev/");
+        if is_file && !Path::new(&url).is_file() {
             bail!("{path}: no such video file");
         }
-        let (width, height, fps) = probe_video(&cfg.capture.ffprobe, &path)?;
+        let input = InputOptions::of(cam);
+        let (width, height, fps) = probe_video(&cfg.capture.ffprobe, &url, &input)?;
         let mut s = Self {
             path,
+            url,
+            input,
             ffmpeg: cfg.capture.ffmpeg.clone(),
             width,
             height,
@@ -139,14 +152,16 @@ impl VideoSource {
         self.kill();
         let mut cmd = gray_ffmpeg_command(
             &self.ffmpeg,
-            &self.path,
+            &self.url,
             self.width,
             self.height,
             self.is_file && self.pace == Pace::Source,
+            &self.input,
         );
         let mut child = cmd
             .spawn()
             .with_context(|| format!("starting {} for {}", self.ffmpeg, self.path))?;
+        relay_stderr(&mut child);
         self.stdout = child.stdout.take();
         self.child = Some(child);
         Ok(())
@@ -365,9 +380,7 @@ mod tests {
             source: skywatch_runtime::SourceKind::Images,
             path: Some(path.into()),
             pace: Pace::Fast,
-            fps: 30.0,
-            reopen: false,
-            gt: None,
+            ..CameraConfig::default()
         }
     }
 

@@ -1,5 +1,6 @@
 //! `mqtt`: one, opt-in (`[mqtt] enabled`). Publishes what the pipeline sees to
-//! an MQTT broker (3.1.1 over TCP), in the style of Frigate and Home Assistant.
+//! an MQTT broker (3.1.1 over TCP, or TLS for `mqtts://` brokers), in the style
+//! of Frigate and Home Assistant.
 //! With `<base>` = `<mqtt.topic_prefix>/<site>`:
 //!
 //! | topic | payload | retained |
@@ -8,7 +9,10 @@
 //! | `<base>/events` | object lifecycle JSON: `new`, `update`, `end` (`skywatch-events`) | no |
 //! | `<base>/alerts` | alert JSON | no |
 //! | `<base>/objects/<class>` | live objects of the class (`aircraft`, `drone`, `bird`, `cloud`, `unknown`, `all`) | yes |
-//! | `<discovery_prefix>/sensor/skywatch_<site>_<class>/config` | Home Assistant discovery of those counts | yes |
+//! | `<base>/drone_present` | `ON` while a drone is seen, else `OFF` | yes |
+//! | `<base>/cameras/<camera>/objects/<class>`, `…/drone_present` | the same, of the objects one camera sees (`<camera>`: its name, lower case, `_` for other characters) | yes |
+//! | `<discovery_prefix>/sensor/skywatch_<site>[_<camera>]_<class>/config` | Home Assistant discovery of those counts | yes |
+//! | `<discovery_prefix>/binary_sensor/skywatch_<site>[_<camera>]_drone/config` | Home Assistant discovery of the drone occupancy sensors | yes |
 //!
 //! The broker may be down when the stage starts or go away later: the client
 //! reconnects with back-off and announces itself again; messages published
@@ -19,12 +23,12 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::Parser;
-use rumqttc::{Client, Event, LastWill, MqttOptions, Packet, QoS};
+use rumqttc::{Client, Event, LastWill, MqttOptions, Packet, QoS, TlsConfiguration, Transport};
 use serde_json::{json, Value};
-use skywatch_contract::Names;
-use skywatch_events::{Feed, Objects};
+use skywatch_contract::{Names, NUM_CLASSES};
+use skywatch_events::{CameraNames, Feed, Objects};
 use skywatch_runtime::{
     create_node, die_with_parent, init_logging, wall_ns, RunDir, StageArgs, StatsFile,
 };
@@ -56,10 +60,51 @@ struct Topics {
     base: String,
     site: String,
     discovery: Option<String>,
+    /// (camera id, topic segment, name) of every camera.
+    cameras: Vec<(u32, String, String)>,
 }
 
 /// Count topics: every class, objects without a class, all objects.
 const COUNTS: [&str; 6] = ["aircraft", "drone", "bird", "cloud", "unknown", "all"];
+
+/// (id, topic segment, name) of every camera; two names that give the same
+/// segment are told apart by the camera id.
+fn camera_segments(cfg: &skywatch_runtime::PipelineConfig) -> Vec<(u32, String, String)> {
+    let mut used = std::collections::HashSet::new();
+    cfg.cameras()
+        .iter()
+        .map(|c| {
+            let name = c.display_name();
+            let mut seg = skywatch_runtime::slug(&name);
+            if !used.insert(seg.clone()) {
+                seg = format!("{seg}_{}", c.id);
+                used.insert(seg.clone());
+            }
+            (c.id, seg, name)
+        })
+        .collect()
+}
+
+/// The retained state topics of a site, in a fixed order, and their values.
+fn states(topics: &Topics, objects: &Objects) -> Vec<(String, String)> {
+    let mut out = Vec::with_capacity((1 + topics.cameras.len()) * (COUNTS.len() + 1));
+    let mut push = |scope: Option<&str>, (per_class, unknown): ([u32; NUM_CLASSES], u32)| {
+        let all = per_class.iter().sum::<u32>() + unknown;
+        for (what, n) in COUNTS.iter().zip(per_class.iter().chain([&unknown, &all])) {
+            out.push((topics.count(scope, what), n.to_string()));
+        }
+        let drone = per_class[skywatch_contract::ObjectClass::Drone as usize] > 0;
+        out.push((
+            topics.presence(scope),
+            if drone { "ON" } else { "OFF" }.to_string(),
+        ));
+    };
+    push(None, objects.counts());
+    for (id, seg, _) in &topics.cameras {
+        push(Some(seg), objects.camera_counts(*id));
+    }
+    out
+}
 
 impl Topics {
     fn available(&self) -> String {
@@ -71,31 +116,74 @@ impl Topics {
     fn alerts(&self) -> String {
         format!("{}/alerts", self.base)
     }
-    fn count(&self, what: &str) -> String {
-        format!("{}/objects/{what}", self.base)
+    /// `<base>[/cameras/<camera>]`.
+    fn scope(&self, camera: Option<&str>) -> String {
+        match camera {
+            Some(c) => format!("{}/cameras/{c}", self.base),
+            None => self.base.clone(),
+        }
     }
-    /// Home Assistant discovery of one count: (topic, config).
-    fn discovery(&self, what: &str) -> Option<(String, Value)> {
-        let prefix = self.discovery.as_ref()?;
-        let id = format!("skywatch_{}_{what}", self.site);
-        Some((
-            format!("{prefix}/sensor/{id}/config"),
-            json!({
-                "name": format!("{what} objects"),
-                "unique_id": id,
-                "state_topic": self.count(what),
-                "availability_topic": self.available(),
-                "unit_of_measurement": "objects",
-                "state_class": "measurement",
-                "icon": "mdi:radar",
-                "device": {
-                    "identifiers": [format!("skywatch_{}", self.site)],
-                    "name": format!("skywatch {}", self.site),
-                    "manufacturer": "skywatch",
-                    "model": "multi-camera sky tracker",
-                },
-            }),
-        ))
+    fn count(&self, camera: Option<&str>, what: &str) -> String {
+        format!("{}/objects/{what}", self.scope(camera))
+    }
+    fn presence(&self, camera: Option<&str>) -> String {
+        format!("{}/drone_present", self.scope(camera))
+    }
+    /// The Home Assistant device of the site.
+    fn device(&self) -> Value {
+        json!({
+            "identifiers": [format!("skywatch_{}", self.site)],
+            "name": format!("skywatch {}", self.site),
+            "manufacturer": "skywatch",
+            "model": "multi-camera sky tracker",
+        })
+    }
+    /// Home Assistant discovery of every count and drone sensor: (topic, config).
+    fn discovery(&self) -> Vec<(String, Value)> {
+        let Some(prefix) = self.discovery.as_ref() else {
+            return Vec::new();
+        };
+        let mut out = Vec::new();
+        let scopes = std::iter::once((None, String::new())).chain(
+            self.cameras
+                .iter()
+                .map(|(_, seg, name)| (Some(seg.as_str()), format!("{name} "))),
+        );
+        for (scope, shown) in scopes {
+            let id_part = scope.map(|s| format!("_{s}")).unwrap_or_default();
+            for what in COUNTS {
+                let id = format!("skywatch_{}{id_part}_{what}", self.site);
+                out.push((
+                    format!("{prefix}/sensor/{id}/config"),
+                    json!({
+                        "name": format!("{shown}{what} objects"),
+                        "unique_id": id,
+                        "state_topic": self.count(scope, what),
+                        "availability_topic": self.available(),
+                        "unit_of_measurement": "objects",
+                        "state_class": "measurement",
+                        "icon": "mdi:radar",
+                        "device": self.device(),
+                    }),
+                ));
+            }
+            let id = format!("skywatch_{}{id_part}_drone", self.site);
+            out.push((
+                format!("{prefix}/binary_sensor/{id}/config"),
+                json!({
+                    "name": format!("{shown}drone present"),
+                    "unique_id": id,
+                    "state_topic": self.presence(scope),
+                    "availability_topic": self.available(),
+                    "payload_on": "ON",
+                    "payload_off": "OFF",
+                    "device_class": "occupancy",
+                    "icon": "mdi:quadcopter",
+                    "device": self.device(),
+                }),
+            ));
+        }
+        out
     }
 }
 
@@ -122,8 +210,8 @@ struct Publisher {
     topics: Topics,
     events_published: u64,
     alerts_published: u64,
-    /// Counts last published (`COUNTS` order).
-    last_counts: Option<Vec<u32>>,
+    /// State values last published ([`states`] order).
+    last_states: Option<Vec<(String, String)>>,
     events: Vec<skywatch_events::Event>,
     alerts: Vec<Value>,
 }
@@ -137,12 +225,10 @@ impl Publisher {
             // A (re)connected session: the retained state again.
             self.broker
                 .publish(self.topics.available(), true, b"online".to_vec());
-            for what in COUNTS {
-                if let Some((t, c)) = self.topics.discovery(what) {
-                    self.broker.publish(t, true, c.to_string().into_bytes());
-                }
+            for (t, c) in self.topics.discovery() {
+                self.broker.publish(t, true, c.to_string().into_bytes());
             }
-            self.last_counts = None;
+            self.last_states = None;
         }
         self.flush(objects);
     }
@@ -162,23 +248,40 @@ impl Publisher {
                 .publish(self.topics.alerts(), false, a.to_string().into_bytes());
             self.alerts_published += 1;
         }
-        let (per_class, unknown) = objects.counts();
-        let mut counts: Vec<u32> = per_class.to_vec();
-        counts.push(unknown);
-        counts.push(objects.len() as u32);
-        if self.last_counts.as_ref() != Some(&counts) {
-            for (i, what) in COUNTS.iter().enumerate() {
-                if self.last_counts.as_ref().map(|l| l[i]) != Some(counts[i]) {
-                    self.broker.publish(
-                        self.topics.count(what),
-                        true,
-                        counts[i].to_string().into_bytes(),
-                    );
+        let now = states(&self.topics, objects);
+        if self.last_states.as_ref() != Some(&now) {
+            for (i, (topic, value)) in now.iter().enumerate() {
+                if self.last_states.as_ref().map(|l| &l[i].1) != Some(value) {
+                    self.broker
+                        .publish(topic.clone(), true, value.clone().into_bytes());
                 }
             }
-            self.last_counts = Some(counts);
+            self.last_states = Some(now);
         }
     }
+}
+
+/// The system's certificate authorities (Debian's `ca-certificates`).
+const SYSTEM_CA_FILE: &str = "/etc/ssl/certs/ca-certificates.crt";
+
+/// TLS with the certificate authorities of `ca_file` (PEM), or the system's.
+/// The broker's certificate must name the host of `mqtt.broker`.
+fn tls_config(ca_file: &str) -> Result<TlsConfiguration> {
+    let (path, key) = if ca_file.is_empty() {
+        (SYSTEM_CA_FILE, "the system's certificate authorities")
+    } else {
+        (ca_file, "mqtt.ca_file")
+    };
+    let ca = std::fs::read(path)
+        .with_context(|| format!("{key} {path}: cannot be read (needed for an mqtts:// broker)"))?;
+    if !String::from_utf8_lossy(&ca).contains("-----BEGIN CERTIFICATE-----") {
+        anyhow::bail!("{key} {path}: holds no PEM certificate");
+    }
+    Ok(TlsConfiguration::Simple {
+        ca,
+        alpn: None,
+        client_auth: None,
+    })
 }
 
 fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
@@ -190,12 +293,10 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
         base: format!("{}/{site}", m.topic_prefix),
         site: site.clone(),
         discovery: m.discovery.then(|| m.discovery_prefix.clone()),
+        cameras: camera_segments(&cfg),
     };
-    let (host, port) = m
-        .broker
-        .rsplit_once(':')
-        .and_then(|(h, p)| Some((h.to_string(), p.parse::<u16>().ok()?)))
-        .ok_or_else(|| anyhow::anyhow!("mqtt.broker '{}' is not host:port", m.broker))?;
+    let endpoint = skywatch_runtime::MqttEndpoint::parse(&m.broker)
+        .map_err(|e| anyhow::anyhow!("mqtt.broker {e}"))?;
     let client_id = if m.client_id.is_empty() {
         format!("skywatch-{site}")
     } else {
@@ -206,12 +307,23 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
     } else {
         QoS::AtLeastOnce
     };
-    let mut opts = MqttOptions::new(client_id.clone(), host, port);
+    let tls = if endpoint.tls {
+        Some(tls_config(&m.ca_file)?)
+    } else {
+        None
+    };
+    let mut opts = MqttOptions::new(client_id.clone(), endpoint.host.clone(), endpoint.port);
+    if let Some(t) = tls {
+        opts.set_transport(Transport::tls_with_config(t));
+    }
     opts.set_keep_alive(Duration::from_secs(m.keep_alive_s))
         .set_clean_session(true)
         .set_last_will(LastWill::new(topics.available(), "offline", qos, true));
     if !m.username.is_empty() {
-        opts.set_credentials(m.username.clone(), m.password.clone());
+        // Placeholders ({SKYWATCH_…}) take their value only here.
+        let user = skywatch_runtime::secrets::expand(&m.username, "mqtt.username")?;
+        let password = skywatch_runtime::secrets::expand(&m.password, "mqtt.password")?;
+        opts.set_credentials(user, password);
     }
     let (client, mut connection) = Client::new(opts, QUEUE);
     let connected = Arc::new(AtomicBool::new(false));
@@ -262,7 +374,7 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
         topics,
         events_published: 0,
         alerts_published: 0,
-        last_counts: None,
+        last_states: None,
         events: Vec::new(),
         alerts: Vec::new(),
     };
@@ -274,7 +386,8 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
     let names = Names::new(&cli.stage.namespace)?;
     let node = create_node(&format!("skywatch-{}-mqtt", names.namespace()))?;
     let feed = Feed::open(&node, &names, &cfg, "mqtt")?;
-    let mut objects = Objects::new(&site, m.update_every_s);
+    let mut objects =
+        Objects::new(&site, m.update_every_s).with_camera_names(CameraNames::of(&cfg));
     let mut stats = StatsFile::new("mqtt", cli.stage.generation);
     stats.note("broker", m.broker.clone());
     let save = |stats: &mut StatsFile, out: &Publisher| {

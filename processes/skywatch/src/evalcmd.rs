@@ -589,9 +589,8 @@ fn pipeline_tracks(
         source: SourceKind::Video,
         path: Some(video.display().to_string()),
         pace: Pace::Fast,
-        fps: 30.0,
-        reopen: false,
         gt: Some(gt.display().to_string()),
+        ..CameraConfig::default()
     }];
     cfg.validate("halmstad evaluation")?;
     let opts = supervisor::RunOptions {

@@ -3,6 +3,8 @@
 //! - `skywatch run CONFIG.toml [--seconds N] [--cameras N]`: starts every stage as
 //!   its own process, supervises them, stops them cleanly and writes the run
 //!   summary into `runs/<run-id>/` (with `runs/latest` pointing at it).
+//! - `skywatch check CONFIG.toml [--unreachable-ok] [--json]`: can this
+//!   configuration run here (cameras, model, broker, folders)?
 //! - `skywatch eval mot --gt GT.txt --res RES.txt [--json]`
 //! - `skywatch eval mtmc --gt GT_DIR --res RES_DIR [--json]` (multi-camera IDF1)
 //! - `skywatch eval halmstad --data DIR [--json]`
@@ -12,11 +14,13 @@
 
 mod albl;
 mod bench;
+mod check;
 mod classeval;
 mod evalcmd;
 mod matcheval;
 mod progress;
 mod render;
+mod sdnotify;
 mod soak;
 mod summary;
 mod supervisor;
@@ -42,6 +46,24 @@ struct Cli {
 enum Cmd {
     /// Run a pipeline configuration.
     Run(RunArgs),
+    /// Check that a configuration can run here: the file, the stage binaries,
+    /// the runs folder, credentials, every camera's source, the classifier
+    /// model and the MQTT broker. Exit code 1 when something failed.
+    Check {
+        /// Pipeline configuration (TOML).
+        config: PathBuf,
+        /// Cameras and brokers that do not answer now are reported but do not
+        /// fail the check (the pipeline waits for them); for systemd's
+        /// ExecStartPre=.
+        #[arg(long)]
+        unreachable_ok: bool,
+        /// The runs folder `run --runs-dir` will be given (default: the
+        /// configuration's pipeline.runs_dir).
+        #[arg(long)]
+        runs_dir: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
     /// Evaluate tracking results.
     #[command(subcommand)]
     Eval(evalcmd::EvalCmd),
@@ -198,6 +220,23 @@ fn main() {
     let cli = Cli::parse();
     let result = match cli.cmd {
         Cmd::Run(a) => run(a),
+        Cmd::Check {
+            config,
+            unreachable_ok,
+            runs_dir,
+            json,
+        } => {
+            let r = check::check(&config, runs_dir.as_deref());
+            if json {
+                serde_json::to_string_pretty(&r)
+                    .map(|t| println!("{t}"))
+                    .map_err(Into::into)
+                    .map(|_| check::exit_code(&r, unreachable_ok))
+            } else {
+                print!("{}", check::render(&r));
+                Ok(check::exit_code(&r, unreachable_ok))
+            }
+        }
         Cmd::Eval(e) => evalcmd::eval(e),
         Cmd::Render { args, json } => render_cmd(&args, json),
         Cmd::Crops {

@@ -290,7 +290,10 @@ pub fn summarise(cfg: &PipelineConfig, run_dir: &RunDir, outcome: &RunOutcome) -
             id: cam.id,
             source: match cam.source {
                 SourceKind::Sim => "sim".to_string(),
-                SourceKind::Video => format!("video:{}", cam.path.clone().unwrap_or_default()),
+                SourceKind::Video => format!(
+                    "video:{}",
+                    skywatch_runtime::secrets::redact(cam.path.as_deref().unwrap_or_default())
+                ),
                 SourceKind::Images => format!("images:{}", cam.path.clone().unwrap_or_default()),
             },
             frames_published: sum_key(&cap, "frames_published"),

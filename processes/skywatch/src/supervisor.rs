@@ -25,6 +25,8 @@ use anyhow::{Context, Result};
 use skywatch_runtime::{cleanup_dead_nodes, live_nodes, mono_ns, wall_ns, PipelineConfig, RunDir};
 use tracing::{error, info, warn};
 
+use crate::sdnotify::Notifier;
+
 static STOP: AtomicBool = AtomicBool::new(false);
 
 extern "C" fn on_signal(_: libc::c_int) {
@@ -167,12 +169,24 @@ fn event_line(run_dir: &RunDir, json: &str) {
     }
 }
 
+/// `SKYWATCH_STAGE_RUNNER`: a command every stage binary is started through,
+/// split at spaces, e.g. `qemu-aarch64 -L /usr/aarch64-linux-gnu` for the
+/// binaries of another architecture, or `taskset -c 1`.
+fn stage_runner() -> Option<Vec<String>> {
+    let v = std::env::var("SKYWATCH_STAGE_RUNNER").ok()?;
+    let words: Vec<String> = v.split_whitespace().map(str::to_string).collect();
+    (!words.is_empty()).then_some(words)
+}
+
 struct Supervisor<'a> {
     opts: &'a RunOptions,
     run_dir: RunDir,
     config_path: PathBuf,
     start_mono_ns: u64,
     programs: skywatch_runtime::config::StagePrograms,
+    /// Passwords taken out of the configuration, given to the stages in their
+    /// environment under the placeholder names the run folder's copy holds.
+    secrets: Vec<(String, String)>,
 }
 
 impl Supervisor<'_> {
@@ -187,7 +201,19 @@ impl Supervisor<'_> {
             .append(true)
             .open(&log_path)
             .with_context(|| format!("opening {}", log_path.display()))?;
-        let mut cmd = Command::new(&bin);
+        let mut cmd = match stage_runner() {
+            Some(runner) => {
+                let mut c = Command::new(&runner[0]);
+                c.args(&runner[1..]).arg(&bin);
+                c
+            }
+            None => Command::new(&bin),
+        };
+        cmd.envs(self.secrets.iter().map(|(k, v)| (k, v)));
+        // Only the supervisor speaks to systemd (NotifyAccess=main).
+        cmd.env_remove("NOTIFY_SOCKET")
+            .env_remove("WATCHDOG_USEC")
+            .env_remove("WATCHDOG_PID");
         if let Some(c) = stage.camera {
             cmd.arg("--camera").arg(c.to_string());
         }
@@ -236,6 +262,18 @@ impl Supervisor<'_> {
         Some(skywatch_runtime::resolve_file(path))
     }
 
+    /// Has the stage's current process written its first counters (ports up,
+    /// source opened)?
+    fn has_reported(&self, stage: &Stage) -> bool {
+        stage.child.is_some()
+            && stage.pids.last().is_some_and(|pid| {
+                self.run_dir
+                    .stats_dir()
+                    .join(format!("{}.{pid}.json", stage.name))
+                    .exists()
+            })
+    }
+
     /// Waits until the stage has written its first counters (ports are up).
     fn await_ready(&self, stage: &mut Stage, timeout: Duration) -> bool {
         let Some(pid) = stage.pids.last().copied() else {
@@ -259,6 +297,32 @@ impl Supervisor<'_> {
         }
         false
     }
+}
+
+/// `READY=1` goes to systemd at the latest this long after the last stage was
+/// started, naming the stages that are still not up.
+const READY_WAIT_MAX: Duration = Duration::from_secs(60);
+
+/// One line for `systemctl status`: stages running, restarts, failures.
+fn status_line(stages: &[Stage], waiting: &[&str]) -> String {
+    let running = stages.iter().filter(|s| s.child.is_some()).count();
+    let restarts: u32 = stages.iter().map(|s| s.restarts).sum();
+    let failed: Vec<&str> = stages
+        .iter()
+        .filter(|s| s.failed.is_some())
+        .map(|s| s.name.as_str())
+        .collect();
+    let mut line = format!(
+        "{running} of {} stages running, {restarts} restarts",
+        stages.len()
+    );
+    if !failed.is_empty() {
+        line.push_str(&format!("; failed: {}", failed.join(", ")));
+    }
+    if !waiting.is_empty() {
+        line.push_str(&format!("; not up: {}", waiting.join(", ")));
+    }
+    line
 }
 
 fn new_stage(name: String, kind: Kind, camera: Option<u32>, backoff: Duration) -> Stage {
@@ -324,13 +388,21 @@ fn stop_kind(stages: &mut [Stage], kind: Kind, grace: Duration) {
 }
 
 /// Runs the pipeline of `cfg` to its end; the effective configuration is written
-/// into the run folder first.
+/// into the run folder first, any password in it replaced by a placeholder.
 pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcome> {
     let run_dir = RunDir::new(&opts.run_dir);
     run_dir
         .create()
         .with_context(|| format!("creating run folder {}", run_dir.root.display()))?;
-    std::fs::write(run_dir.config(), cfg.to_toml())
+    let (stored, secrets) = cfg.without_secrets();
+    for (name, _) in &secrets {
+        warn!(
+            "a password is written out in the configuration; the run folder holds {{{name}}} \
+             instead. Keep it out of the file: set {name} in the environment or as a systemd \
+             credential and write {{{name}}} where it goes"
+        );
+    }
+    std::fs::write(run_dir.config(), stored.to_toml())
         .with_context(|| format!("writing {}", run_dir.config().display()))?;
     let cleaned = cleanup_dead_nodes();
     if cleaned > 0 {
@@ -343,6 +415,7 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
         config_path: std::fs::canonicalize(run_dir.config())?,
         start_mono_ns,
         programs: cfg.stages.clone(),
+        secrets,
     };
     let base = Duration::from_millis(cfg.supervisor.restart_backoff_ms);
     let cameras = cfg.cameras();
@@ -412,6 +485,9 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
         }
     }
     let t_start = Instant::now();
+    let mut notify = Notifier::from_env();
+    let mut ready_sent = false;
+    let mut last_status = Instant::now();
     let seconds = cfg.pipeline.seconds;
     let healthy_after = Duration::from_secs_f64(cfg.supervisor.healthy_after_s);
     let backoff_max = Duration::from_millis(cfg.supervisor.restart_backoff_max_ms);
@@ -610,8 +686,35 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
                 }
             );
         }
+        if notify.active() {
+            notify.watchdog();
+            if !ready_sent {
+                let waiting: Vec<&str> = stages
+                    .iter()
+                    .filter(|s| !s.done && !sup.has_reported(s))
+                    .map(|s| s.name.as_str())
+                    .collect();
+                if waiting.is_empty() || t_start.elapsed() > READY_WAIT_MAX {
+                    ready_sent = true;
+                    notify.send(&format!(
+                        "READY=1\nSTATUS={}",
+                        status_line(&stages, &waiting)
+                    ));
+                    if !waiting.is_empty() {
+                        warn!(
+                            "reported ready to systemd with {} not up after {READY_WAIT_MAX:?}",
+                            waiting.join(", ")
+                        );
+                    }
+                }
+            } else if last_status.elapsed() > Duration::from_secs(5) {
+                last_status = Instant::now();
+                notify.send(&format!("STATUS={}", status_line(&stages, &[])));
+            }
+        }
         std::thread::sleep(Duration::from_millis(20));
     }
+    notify.send("STOPPING=1\nSTATUS=stopping");
     let elapsed_s = t_start.elapsed().as_secs_f64();
     for s in stages.iter_mut() {
         if let Some(c) = s.child.as_ref() {

@@ -29,7 +29,7 @@ use skywatch_contract::{
     validate_tracks, Ipc, Names, ObjectClass, TrackLifecycle,
 };
 use skywatch_draw::{annotate, Canvas, Overlay};
-use skywatch_events::{alert_payload, round3};
+use skywatch_events::{alert_payload, round3, CameraNames};
 use skywatch_runtime::http::{self, Request, Response};
 use skywatch_runtime::stats::collect_run;
 use skywatch_runtime::{
@@ -116,6 +116,7 @@ struct View {
     /// Newest alerts first, as `skywatch-events` payloads of `site`.
     alerts: VecDeque<serde_json::Value>,
     site: String,
+    names: CameraNames,
     bad_messages: u64,
 }
 
@@ -165,17 +166,23 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
             })
             .collect(),
         site: cfg.pipeline.name.clone(),
+        names: CameraNames::of(&cfg),
         ..View::default()
     }));
     let keep_every_ns = (1e9 / w.fps) as u64;
 
-    // The page and pictures are served on their own thread.
+    // The page and pictures are served on their own thread; the heartbeat is
+    // written by the loop below, which never waits on a client.
+    let counters = Arc::new(http::Counters::default());
+    let mut stats = StatsFile::new("webview", cli.stage.generation);
+    stats.note("listen", addr.to_string());
+    let mut last_save = Instant::now() - Duration::from_secs(1);
     let server = {
         let view = view.clone();
         let run_dir = run_dir.clone();
-        let page = page(&cfg.pipeline.name, &cameras, w.fps);
+        let page = page(&cfg.pipeline.name, &cameras, &CameraNames::of(&cfg), w.fps);
         let (width, quality) = (w.width, w.jpeg_quality);
-        let generation = cli.stage.generation;
+        let counters = counters.clone();
         std::thread::Builder::new()
             .name("webview-http".into())
             .spawn(move || {
@@ -183,8 +190,6 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
                 let mut label = String::new();
                 let mut overlays = Vec::with_capacity(skywatch_contract::MAX_TRACKS);
                 let mut latency = (Instant::now() - Duration::from_secs(10), json!([]));
-                let mut stats = StatsFile::new("webview", generation);
-                stats.note("listen", addr.to_string());
                 let handler = |r: &Request| match r.path {
                     "/" | "/index.html" => {
                         Response::ok("text/html; charset=utf-8", page.clone().into_bytes())
@@ -219,14 +224,7 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
                         None => Response::not_found("try /, /state.json or /frame/<camera>.jpg"),
                     },
                 };
-                let tick = |c: &http::ServeCounters| {
-                    stats.set("requests", c.requests);
-                    stats.set("bad_requests", c.bad_requests);
-                    if let Err(e) = stats.save(&run_dir.stats_dir()) {
-                        warn!("webview: cannot write stats: {e}");
-                    }
-                };
-                http::serve(&listener, stop, Duration::from_millis(500), handler, tick)
+                http::serve(&listener, stop, &counters, handler)
             })?
     };
 
@@ -254,8 +252,15 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
         .map_err(|e| anyhow::anyhow!("webview: interval: {e:?}"))?;
 
     let on_event = |id: WaitSetAttachmentId<Ipc>| {
-        if stop.load(Ordering::SeqCst) {
+        if stop.load(Ordering::SeqCst) || server.is_finished() {
             return CallbackProgression::Stop;
+        }
+        if last_save.elapsed() >= Duration::from_millis(500) {
+            last_save = Instant::now();
+            counters.get().record(&mut stats);
+            if let Err(e) = stats.save(&run_dir.stats_dir()) {
+                warn!("webview: cannot write stats: {e}");
+            }
         }
         let Ok(mut v) = view.lock() else {
             return CallbackProgression::Stop;
@@ -287,10 +292,13 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
     if let Err(e) = result {
         warn!("webview: waitset ended: {e:?}");
     }
-    match server.join() {
-        Ok(c) => info!("webview: {} requests served", c.requests),
-        Err(_) => warn!("webview: the server thread panicked"),
+    if server.join().is_err() {
+        warn!("webview: the server thread panicked");
     }
+    let served = counters.get();
+    served.record(&mut stats);
+    let _ = stats.save(&run_dir.stats_dir());
+    info!("webview: {} requests served", served.requests);
     Ok(())
 }
 
@@ -439,7 +447,7 @@ fn take_alerts(v: &mut View, sub: &skywatch_runtime::AlertSubscriber) {
         if v.alerts.len() >= ALERTS_KEPT {
             v.alerts.pop_back();
         }
-        let payload = alert_payload(&v.site, a);
+        let payload = alert_payload(&v.site, a, &v.names);
         v.alerts.push_front(payload);
     }
 }
@@ -548,6 +556,7 @@ fn state(v: &View, latency: &serde_json::Value) -> serde_json::Value {
                 .unwrap_or_default();
             json!({
                 "camera": c.camera,
+                "name": v.names.name(c.camera),
                 "sequence": c.sequence,
                 "width": c.width,
                 "height": c.height,
@@ -581,12 +590,14 @@ fn state(v: &View, latency: &serde_json::Value) -> serde_json::Value {
 }
 
 /// The page: static HTML, its script polls the pictures and the state.
-fn page(name: &str, cameras: &[u32], fps: f64) -> String {
+fn page(name: &str, cameras: &[u32], names: &CameraNames, fps: f64) -> String {
+    // Camera names are letters, digits, spaces and -_. (checked with the config).
     let tiles: String = cameras
         .iter()
         .map(|c| {
+            let n = names.name(*c);
             format!(
-                "<figure class=\"cam\" data-camera=\"{c}\"><img id=\"cam{c}\" alt=\"camera {c}\" data-seq=\"\"><figcaption>camera {c} <span id=\"cap{c}\"></span></figcaption></figure>"
+                "<figure class=\"cam\" data-camera=\"{c}\"><img id=\"cam{c}\" alt=\"camera {n}\" data-seq=\"\"><figcaption>{n} <span id=\"cap{c}\"></span></figcaption></figure>"
             )
         })
         .collect();
@@ -670,7 +681,7 @@ async function state() {
       for (const x of s.alerts) {
         const li = document.createElement('li'); li.className = 'alert';
         li.textContent = new Date(x.wall_ns / 1e6).toLocaleTimeString() + ' ' + x.class + ' ' + x.prob.toFixed(2) +
-          (x.global_id ? ' G' + x.global_id : ' camera ' + x.camera + ' L' + x.local_id);
+          (x.global_id ? ' G' + x.global_id : ' ' + x.camera_names.join(' ') + ' L' + x.local_id);
         a.appendChild(li);
       }
       const l = document.querySelector('#latency tbody'); l.innerHTML = '';

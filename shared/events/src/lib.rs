@@ -12,11 +12,18 @@
 //! ```text
 //! event: {"type":"new"|"update"|"end","site":"demo","id":"demo-g12","global_id":12,
 //!         "camera":null,"local_id":null,"class":"drone"|null,"prob":0.93,"votes":5,
-//!         "cameras":[0,1],"members":[[0,3],[1,5]],"first_wall_ns":…,"wall_ns":…}
+//!         "cameras":[0,1],"camera_names":["east fence","cam1"],"members":[[0,3],[1,5]],
+//!         "label":"drone"|"unknown","score":0.93|null,"start_time":1766230000.125,
+//!         "end_time":null|1766230012.5,"first_wall_ns":…,"wall_ns":…}
 //! alert: {"type":"alert","site":"demo","id":"demo-g12","global_id":12,"camera":null,
 //!         "local_id":null,"class":"drone","prob":0.91,"votes":4,"members":[[0,3]],
+//!         "cameras":[0],"camera_names":["east fence"],"label":"drone","score":0.91,
 //!         "wall_ns":…}
 //! ```
+//!
+//! `label`, `score`, `start_time` and `end_time` (Unix seconds; `end_time` set
+//! on `end` only) carry what Frigate's events call so; `camera_names` are the
+//! configured camera names in the order of `cameras`.
 
 use std::collections::HashMap;
 
@@ -100,12 +107,50 @@ fn key_fields(key: ObjectKey) -> (Value, Value, Value) {
     }
 }
 
+/// Unix seconds of a wall-clock time in ns, to the millisecond.
+fn unix_s(wall_ns: u64) -> f64 {
+    (wall_ns / 1_000_000) as f64 / 1000.0
+}
+
+/// The names of a pipeline's cameras ([`skywatch_runtime::CameraConfig::display_name`]).
+#[derive(Debug, Clone, Default)]
+pub struct CameraNames(std::collections::BTreeMap<u32, String>);
+
+impl CameraNames {
+    pub fn of(cfg: &PipelineConfig) -> Self {
+        Self(
+            cfg.cameras()
+                .iter()
+                .map(|c| (c.id, c.display_name()))
+                .collect(),
+        )
+    }
+
+    /// The name of camera `id` (`cam<id>` for one not configured).
+    pub fn name(&self, id: u32) -> String {
+        self.0
+            .get(&id)
+            .cloned()
+            .unwrap_or_else(|| format!("cam{id}"))
+    }
+
+    /// (id, name) of every camera, by id.
+    pub fn iter(&self) -> impl Iterator<Item = (u32, &str)> {
+        self.0.iter().map(|(k, v)| (*k, v.as_str()))
+    }
+
+    fn names(&self, ids: &[u32]) -> Vec<String> {
+        ids.iter().map(|&c| self.name(c)).collect()
+    }
+}
+
 /// The objects of a pipeline and the events they give.
 #[derive(Debug)]
 pub struct Objects {
     site: String,
     update_every_ns: u64,
     live: HashMap<ObjectKey, Object>,
+    cameras: CameraNames,
 }
 
 impl Objects {
@@ -116,7 +161,18 @@ impl Objects {
             site: site.to_string(),
             update_every_ns: (update_every_s.max(0.0) * 1e9) as u64,
             live: HashMap::new(),
+            cameras: CameraNames::default(),
         }
+    }
+
+    /// The camera names the payloads carry.
+    pub fn with_camera_names(mut self, cameras: CameraNames) -> Self {
+        self.cameras = cameras;
+        self
+    }
+
+    pub fn camera_names(&self) -> &CameraNames {
+        &self.cameras
     }
 
     pub fn site(&self) -> &str {
@@ -145,6 +201,23 @@ impl Objects {
         (c, unknown)
     }
 
+    /// Like [`Objects::counts`], of the objects camera `camera` sees now.
+    pub fn camera_counts(&self, camera: u32) -> ([u32; NUM_CLASSES], u32) {
+        let mut c = [0u32; NUM_CLASSES];
+        let mut unknown = 0;
+        for o in self
+            .live
+            .values()
+            .filter(|o| o.members.iter().any(|m| m.0 == camera))
+        {
+            match o.class {
+                Some((k, _)) if k < NUM_CLASSES => c[k] += 1,
+                _ => unknown += 1,
+            }
+        }
+        (c, unknown)
+    }
+
     fn payload(&self, step: Step, key: ObjectKey, o: &Object, wall_ns: u64) -> Value {
         let (global_id, camera, local_id) = key_fields(key);
         let mut cameras: Vec<u32> = o.members.iter().map(|m| m.0).collect();
@@ -160,8 +233,13 @@ impl Objects {
             "class": o.class.map(|(k, _)| ObjectClass::name_of(k)),
             "prob": o.class.map(|(_, p)| round3(p)),
             "votes": o.votes,
+            "camera_names": self.cameras.names(&cameras),
             "cameras": cameras,
             "members": o.members.iter().map(|m| [m.0 as u64, m.1]).collect::<Vec<_>>(),
+            "label": o.class.map_or("unknown", |(k, _)| ObjectClass::name_of(k)),
+            "score": o.class.map(|(_, p)| round3(p)),
+            "start_time": unix_s(o.first_wall_ns),
+            "end_time": (step == Step::End).then(|| unix_s(wall_ns)),
             "first_wall_ns": o.first_wall_ns,
             "wall_ns": wall_ns,
         })
@@ -317,7 +395,7 @@ impl Objects {
 }
 
 /// The payload of an alert.
-pub fn alert_payload(site: &str, a: &Alert) -> Value {
+pub fn alert_payload(site: &str, a: &Alert, names: &CameraNames) -> Value {
     let key = if a.global_id != 0 {
         ObjectKey::Global(a.global_id)
     } else {
@@ -331,6 +409,10 @@ pub fn alert_payload(site: &str, a: &Alert) -> Value {
         .iter()
         .map(|m| [m.camera as u64, m.local_id])
         .collect();
+    let mut cameras: Vec<u32> = members.iter().map(|m| m[0] as u32).collect();
+    cameras.sort_unstable();
+    cameras.dedup();
+    let class = ObjectClass::name_of(a.class as usize);
     json!({
         "type": "alert",
         "site": site,
@@ -338,10 +420,14 @@ pub fn alert_payload(site: &str, a: &Alert) -> Value {
         "global_id": global_id,
         "camera": camera,
         "local_id": local_id,
-        "class": ObjectClass::name_of(a.class as usize),
+        "class": class,
         "prob": round3(a.prob),
         "votes": a.votes,
         "members": members,
+        "camera_names": names.names(&cameras),
+        "cameras": cameras,
+        "label": class,
+        "score": round3(a.prob),
         "wall_ns": a.wall_ns,
     })
 }
@@ -518,7 +604,9 @@ impl Feed {
         loop {
             match sub.receive() {
                 Ok(Some(s)) => match validate_alert(s.payload()) {
-                    Ok(_) => alerts.push(alert_payload(objects.site(), s.payload())),
+                    Ok(_) => {
+                        alerts.push(alert_payload(objects.site(), s.payload(), &objects.cameras))
+                    }
                     Err(e) => {
                         self.reject();
                         warn!("alert rejected: {e}");
@@ -594,6 +682,37 @@ mod tests {
     }
 
     #[test]
+    fn payloads_carry_camera_names_frigate_style_fields_and_per_camera_counts() {
+        let names = CameraNames(
+            [(0, "east fence".to_string()), (1, "gate".to_string())]
+                .into_iter()
+                .collect(),
+        );
+        let mut o = Objects::new("site", 0.0).with_camera_names(names);
+        let mut ev = Vec::new();
+        let t0 = 1_766_230_000_125_000_000u64;
+        let g = global(4, &[(1, 2)], [0.05, 0.9, 0.05, 0.0], 3);
+        let h = global(5, &[(0, 8), (1, 9)], [0.0; 4], 0);
+        o.on_global(&[g, h], 0, t0, &mut ev);
+        let p = &ev[0].payload;
+        assert_eq!(p["camera_names"], json!(["gate"]));
+        assert_eq!(
+            (p["label"].clone(), p["score"].clone()),
+            (json!("drone"), json!(0.9))
+        );
+        assert_eq!(p["start_time"], 1_766_230_000.125);
+        assert_eq!(p["end_time"], Value::Null);
+        assert_eq!(ev[1].payload["camera_names"], json!(["east fence", "gate"]));
+        assert_eq!(ev[1].payload["label"], "unknown");
+        assert_eq!(o.camera_counts(0), ([0, 0, 0, 0], 1));
+        assert_eq!(o.camera_counts(1), ([0, 1, 0, 0], 1));
+        assert_eq!(o.camera_counts(7), ([0; 4], 0));
+        o.end_all(t0 + 12_500_000_000, &mut ev);
+        let end = ev.iter().find(|e| e.step == Step::End).unwrap();
+        assert_eq!(end.payload["end_time"], 1_766_230_012.625);
+    }
+
+    #[test]
     fn an_unchanged_object_is_updated_at_the_configured_rate() {
         let mut o = Objects::new("s", 1.0);
         let mut ev = Vec::new();
@@ -639,13 +758,16 @@ mod tests {
             ..Alert::default()
         };
         a.members[0].local_id = 3;
-        let p = alert_payload("demo", &a);
+        let names = CameraNames(std::iter::once((0, "east fence".to_string())).collect());
+        let p = alert_payload("demo", &a, &names);
+        assert_eq!(p["camera_names"], json!(["east fence"]));
+        assert_eq!(p["label"], "drone");
         assert_eq!(p["id"], "demo-g12");
         assert_eq!(p["class"], "drone");
         assert_eq!(p["members"], json!([[0, 3]]));
         a.global_id = 0;
         a.camera = 2;
         a.local_id = 9;
-        assert_eq!(alert_payload("demo", &a)["id"], "demo-c2-l9");
+        assert_eq!(alert_payload("demo", &a, &names)["id"], "demo-c2-l9");
     }
 }

@@ -76,10 +76,66 @@ pub struct CameraConfig {
     /// Ground truth (MOTChallenge) for this camera's source, if known.
     #[serde(default)]
     pub gt: Option<String>,
+    /// Name shown in logs, metrics, events and the web view; empty: `cam<id>`.
+    #[serde(default)]
+    pub name: String,
+    /// Further `ffmpeg` input options before `-i` (Frigate's `input_args`),
+    /// e.g. `["-fflags", "+genpts+discardcorrupt"]`.
+    #[serde(default)]
+    pub input_args: Vec<String>,
+    /// `ffmpeg` hardware decoding options before `-i` (Frigate's
+    /// `hwaccel_args`), e.g. `["-hwaccel", "vaapi"]` or `["-c:v", "h264_v4l2m2m"]`.
+    #[serde(default)]
+    pub hwaccel_args: Vec<String>,
+    /// RTSP lower transport: `tcp` (no lost packets behind NAT), `udp` or `http`.
+    #[serde(default = "default_rtsp_transport")]
+    pub rtsp_transport: String,
+    /// A network stream that sends nothing for this long is closed and
+    /// reopened, s (ffmpeg's socket timeout).
+    #[serde(default = "default_stream_timeout_s")]
+    pub timeout_s: f64,
+}
+
+impl Default for CameraConfig {
+    fn default() -> Self {
+        Self {
+            id: 0,
+            source: SourceKind::Sim,
+            path: None,
+            pace: Pace::Source,
+            fps: default_fps(),
+            reopen: false,
+            gt: None,
+            name: String::new(),
+            input_args: Vec::new(),
+            hwaccel_args: Vec::new(),
+            rtsp_transport: default_rtsp_transport(),
+            timeout_s: default_stream_timeout_s(),
+        }
+    }
+}
+
+impl CameraConfig {
+    /// The camera's name: its own, else `cam<id>`.
+    pub fn display_name(&self) -> String {
+        if self.name.is_empty() {
+            format!("cam{}", self.id)
+        } else {
+            self.name.clone()
+        }
+    }
 }
 
 fn default_fps() -> f64 {
     30.0
+}
+
+fn default_rtsp_transport() -> String {
+    "tcp".into()
+}
+
+fn default_stream_timeout_s() -> f64 {
+    10.0
 }
 
 /// Run-wide settings.
@@ -318,8 +374,12 @@ impl Default for WebviewSection {
 pub struct MqttSection {
     /// Run the MQTT stage.
     pub enabled: bool,
-    /// Broker `host:port` (MQTT 3.1.1 over TCP).
+    /// Broker: `host:port` or `mqtt://host[:port]` (MQTT 3.1.1 over TCP, port
+    /// 1883), `mqtts://host[:port]` (over TLS, port 8883).
     pub broker: String,
+    /// PEM file of the certificate authorities a TLS broker's certificate is
+    /// checked against; empty: the system's (`/etc/ssl/certs/ca-certificates.crt`).
+    pub ca_file: String,
     /// Client id; empty: `skywatch-<site>`.
     pub client_id: String,
     /// First topic level: topics are `<topic_prefix>/<site>/...`.
@@ -345,6 +405,7 @@ impl Default for MqttSection {
         Self {
             enabled: false,
             broker: "127.0.0.1:1883".into(),
+            ca_file: String::new(),
             client_id: String::new(),
             topic_prefix: "skywatch".into(),
             site: String::new(),
@@ -356,6 +417,56 @@ impl Default for MqttSection {
             discovery: true,
             discovery_prefix: "homeassistant".into(),
         }
+    }
+}
+
+/// Where the MQTT broker is and how to talk to it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct MqttEndpoint {
+    pub host: String,
+    pub port: u16,
+    pub tls: bool,
+}
+
+impl MqttEndpoint {
+    /// From `host:port`, `mqtt://host[:port]` or `mqtts://host[:port]`.
+    pub fn parse(broker: &str) -> Result<Self, String> {
+        let usage = "must be host:port, mqtt://host[:port] or mqtts://host[:port] (TLS)";
+        let (tls, rest, default_port) = if let Some(r) = broker.strip_prefix("mqtts://") {
+            (true, r, Some(8883))
+        } else if let Some(r) = broker.strip_prefix("mqtt://") {
+            (false, r, Some(1883))
+        } else if broker.contains("://") {
+            return Err(format!("'{broker}': unknown scheme; {usage}"));
+        } else {
+            (false, broker, None)
+        };
+        let rest = rest.trim_end_matches('/');
+        if rest.contains('@') {
+            return Err(format!(
+                "'{}': no credentials in the URL; use mqtt.username and mqtt.password",
+                crate::secrets::redact(broker)
+            ));
+        }
+        let (host, port) = match rest.rsplit_once(':') {
+            Some((h, p)) if !h.ends_with(':') => match p.parse::<u16>() {
+                Ok(p) if p > 0 => (h, p),
+                _ => return Err(format!("'{broker}': bad port '{p}'; {usage}")),
+            },
+            _ => match default_port {
+                Some(p) => (rest, p),
+                None => return Err(format!("'{broker}' {usage}")),
+            },
+        };
+        let host = host.trim_start_matches('[').trim_end_matches(']');
+        if host.is_empty() || host.contains('/') {
+            return Err(format!("'{broker}': no host; {usage}"));
+        }
+        Ok(Self {
+            host: host.to_string(),
+            port,
+            tls,
+        })
     }
 }
 
@@ -472,6 +583,33 @@ impl PipelineConfig {
         }
     }
 
+    /// This configuration with every password written out in it (in a camera
+    /// URL, `mqtt.password`) replaced by a `{SKYWATCH_…}` placeholder, and the
+    /// values those placeholders stand for: what the launcher writes into the
+    /// run folder and passes to its stages in their environment, so no password
+    /// lands on disk or in a log. Placeholders already there are kept.
+    pub fn without_secrets(&self) -> (PipelineConfig, Vec<(String, String)>) {
+        let mut cfg = self.clone();
+        let mut values = Vec::new();
+        for cam in &mut cfg.camera {
+            let Some(path) = cam.path.as_mut() else {
+                continue;
+            };
+            if let Some(range) = crate::secrets::literal_password(path) {
+                let name = format!("{}CAMERA{}_PASSWORD", crate::secrets::PREFIX, cam.id);
+                values.push((name.clone(), path[range.clone()].to_string()));
+                path.replace_range(range, &format!("{{{name}}}"));
+            }
+        }
+        let pw = &mut cfg.mqtt.password;
+        if !pw.is_empty() && !crate::secrets::is_placeholder_only(pw) {
+            let name = format!("{}MQTT_PASSWORD", crate::secrets::PREFIX);
+            values.push((name.clone(), std::mem::take(pw)));
+            *pw = format!("{{{name}}}");
+        }
+        (cfg, values)
+    }
+
     /// TOML of the effective configuration.
     pub fn to_toml(&self) -> String {
         toml::to_string(self).unwrap_or_default()
@@ -485,14 +623,19 @@ impl PipelineConfig {
         (0..self.scene.cameras as u32)
             .map(|id| CameraConfig {
                 id,
-                source: SourceKind::Sim,
-                path: None,
-                pace: Pace::Source,
                 fps: self.scene.fps,
-                reopen: false,
-                gt: None,
+                ..CameraConfig::default()
             })
             .collect()
+    }
+
+    /// The name of camera `id` (see [`CameraConfig::display_name`]).
+    pub fn camera_name(&self, id: u32) -> String {
+        self.cameras()
+            .iter()
+            .find(|c| c.id == id)
+            .map(|c| c.display_name())
+            .unwrap_or_else(|| format!("cam{id}"))
     }
 
     /// Checks every value; errors name the key.
@@ -765,15 +908,8 @@ impl PipelineConfig {
             ));
         }
         let q = &self.mqtt;
-        if q.broker
-            .rsplit_once(':')
-            .and_then(|(_, port)| port.parse::<u16>().ok())
-            .is_none()
-        {
-            return Err(bad(
-                "mqtt.broker",
-                "must be host:port such as 127.0.0.1:1883",
-            ));
+        if let Err(e) = MqttEndpoint::parse(&q.broker) {
+            return Err(bad("mqtt.broker", &e));
         }
         if q.qos > 1 {
             return Err(bad("mqtt.qos", "must be 0 or 1"));
@@ -864,6 +1000,7 @@ impl PipelineConfig {
             ));
         }
         let mut seen = std::collections::HashSet::new();
+        let mut names = std::collections::HashSet::new();
         for (i, c) in self.camera.iter().enumerate() {
             let key = |k: &str| format!("camera[{i}].{k}");
             if c.id as usize >= skywatch_contract::MAX_CAMERAS {
@@ -874,6 +1011,55 @@ impl PipelineConfig {
             }
             if !(c.fps.is_finite() && c.fps > 0.0 && c.fps <= 240.0) {
                 return Err(bad(&key("fps"), "must be in (0, 240]"));
+            }
+            if c.name.len() > 64
+                || !c
+                    .name
+                    .chars()
+                    .all(|ch| ch.is_alphanumeric() || matches!(ch, ' ' | '-' | '_' | '.'))
+            {
+                return Err(bad(
+                    &key("name"),
+                    "at most 64 letters, digits, spaces and '-', '_', '.'",
+                ));
+            }
+            if !names.insert(c.display_name()) {
+                return Err(bad(&key("name"), "two cameras have the same name"));
+            }
+            if !matches!(c.rtsp_transport.as_str(), "tcp" | "udp" | "http") {
+                return Err(bad(
+                    &key("rtsp_transport"),
+                    "must be 'tcp', 'udp' or 'http'",
+                ));
+            }
+            if !(c.timeout_s.is_finite() && c.timeout_s >= 1.0 && c.timeout_s <= 300.0) {
+                return Err(bad(&key("timeout_s"), "must be in [1, 300] seconds"));
+            }
+            for (k, args) in [
+                ("input_args", &c.input_args),
+                ("hwaccel_args", &c.hwaccel_args),
+            ] {
+                if let Some(a) = args
+                    .iter()
+                    .find(|a| a.is_empty() || a.chars().any(|ch| ch.is_control()))
+                {
+                    return Err(bad(
+                        &key(k),
+                        &format!("argument {a:?} is empty or holds control characters"),
+                    ));
+                }
+                // The input and the output stay the launcher's.
+                if let Some(a) = args.iter().find(|a| {
+                    matches!(
+                        a.as_str(),
+                        "-i" | "-vf" | "-filter:v" | "-filter_complex" | "-map"
+                    )
+                }) {
+                    return Err(bad(
+                        &key(k),
+                        &format!("'{a}' is set by the capture stage and cannot be given here"),
+                    ));
+                }
             }
             match c.source {
                 SourceKind::Sim => {
@@ -930,6 +1116,37 @@ pub fn validate_source_path(path: &str) -> Result<(), String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn broker_addresses_are_read_as_plain_tcp_or_tls_with_default_ports() {
+        let e = |b: &str| MqttEndpoint::parse(b);
+        assert_eq!(
+            e("127.0.0.1:1883").unwrap(),
+            MqttEndpoint {
+                host: "127.0.0.1".into(),
+                port: 1883,
+                tls: false
+            }
+        );
+        assert_eq!(
+            e("mqtts://broker.lan").unwrap(),
+            MqttEndpoint {
+                host: "broker.lan".into(),
+                port: 8883,
+                tls: true
+            }
+        );
+        assert_eq!(e("mqtt://broker.lan:1884/").unwrap().port, 1884);
+        assert_eq!(e("mqtts://[::1]:8884").unwrap().host, "::1");
+        for bad in ["broker.lan", "ws://b:1", "mqtts://:8883", "b:0", "b:x"] {
+            assert!(e(bad).is_err(), "{bad} accepted");
+        }
+        let err = e("mqtts://user:secret@b:8883").unwrap_err();
+        assert!(
+            !err.contains("secret") && err.contains("mqtt.password"),
+            "{err}"
+        );
+    }
 
     #[test]
     fn empty_config_gives_the_four_camera_synthetic_default() {
@@ -1083,11 +1300,56 @@ mod tests {
             source: SourceKind::Video,
             path: Some("a.mp4".into()),
             pace: Pace::Fast,
-            fps: 30.0,
-            reopen: false,
-            gt: None,
+            name: "east fence".into(),
+            input_args: vec!["-fflags".into(), "+genpts".into()],
+            ..CameraConfig::default()
         });
         let back = PipelineConfig::from_toml(&c.to_toml(), "t").unwrap();
         assert_eq!(back, c);
+    }
+
+    #[test]
+    fn written_out_passwords_are_replaced_by_placeholders_and_kept_apart() {
+        let c = PipelineConfig::from_toml(
+            r#"
+[mqtt]
+username = "sky"
+password = "mqtt pw"
+
+[[camera]]
+id = 3
+source = "video"
+path = "rtsp://admin:s3cret@10.0.0.5:554/stream1"
+
+[[camera]]
+id = 4
+source = "video"
+path = "rtsp://admin:{SKYWATCH_GATE}@10.0.0.6/s"
+"#,
+            "t",
+        )
+        .unwrap();
+        let (stored, values) = c.without_secrets();
+        assert_eq!(
+            stored.camera[0].path.as_deref(),
+            Some("rtsp://admin:{SKYWATCH_CAMERA3_PASSWORD}@10.0.0.5:554/stream1")
+        );
+        assert_eq!(stored.camera[1].path, c.camera[1].path);
+        assert_eq!(stored.mqtt.password, "{SKYWATCH_MQTT_PASSWORD}");
+        assert_eq!(stored.mqtt.username, "sky");
+        assert_eq!(
+            values,
+            vec![
+                ("SKYWATCH_CAMERA3_PASSWORD".into(), "s3cret".into()),
+                ("SKYWATCH_MQTT_PASSWORD".into(), "mqtt pw".into())
+            ]
+        );
+        let text = stored.to_toml();
+        assert!(
+            !text.contains("s3cret") && !text.contains("mqtt pw"),
+            "{text}"
+        );
+        // Nothing to take out of a configuration without passwords.
+        assert!(stored.without_secrets().1.is_empty());
     }
 }

@@ -1,16 +1,30 @@
 //! A small HTTP/1.1 server for the stages that answer operators (metrics, web
-//! view): GET only, one request per connection, a bounded request head and read
-//! and write timeouts, so a slow or hostile client cannot hold a stage for long or
-//! make it allocate without bound. Requests are served one at a time on the
-//! calling thread.
+//! view): GET only, one request per connection.
+//!
+//! It is one `poll(2)` loop over non-blocking sockets on the calling thread, so
+//! no client can hold it: a connection that sends nothing, or drips its request a
+//! byte at a time, only occupies a slot until its deadline (`HEAD_DEADLINE` from
+//! accept to the end of its request head, `WRITE_DEADLINE` to take the answer);
+//! a request head over `MAX_REQUEST` bytes is answered 431 and closed; when all
+//! `MAX_CONNECTIONS` slots are taken, the oldest connection still sending its
+//! request is dropped for the new one. Requests are answered as soon as their head
+//! is complete, whatever the other connections do. The stage's heartbeat must not
+//! run in the handler: it reads [`Counters`] from its own loop.
 
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
+use std::os::fd::AsRawFd;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::{Duration, Instant};
 
 /// Largest request head read, bytes.
 pub const MAX_REQUEST: usize = 8 * 1024;
+/// Connections served at once; more evict the oldest unfinished one.
+pub const MAX_CONNECTIONS: usize = 256;
+/// Time from accept to a complete request head.
+pub const HEAD_DEADLINE: Duration = Duration::from_secs(2);
+/// Time a client has to take its answer.
+pub const WRITE_DEADLINE: Duration = Duration::from_secs(5);
 
 /// The listen address cannot be bound (in use, not local, no permission).
 #[derive(Debug, thiserror::Error)]
@@ -69,6 +83,28 @@ impl Response {
     pub fn not_found(hint: &str) -> Self {
         Self::status("404 Not Found", hint)
     }
+
+    /// The whole answer as sent: status line, head and body.
+    fn to_bytes(&self) -> Vec<u8> {
+        let mut head = format!(
+            "HTTP/1.1 {}\r\nContent-Type: {}\r\nContent-Length: {}\r\n",
+            self.status,
+            self.content_type,
+            self.body.len()
+        );
+        if self.no_store {
+            head.push_str("Cache-Control: no-store\r\n");
+        }
+        for (k, v) in &self.headers {
+            // A value never carries a line break into the head.
+            let v: String = v.chars().filter(|c| *c != '\r' && *c != '\n').collect();
+            head.push_str(&format!("{k}: {v}\r\n"));
+        }
+        head.push_str("Connection: close\r\n\r\n");
+        let mut out = head.into_bytes();
+        out.extend_from_slice(&self.body);
+        out
+    }
 }
 
 /// The request line of a GET: path and query string (without `?`).
@@ -90,103 +126,304 @@ pub fn bind(addr: &str) -> Result<(TcpListener, SocketAddr), BindError> {
     Ok((listener, local))
 }
 
-/// Counters of a serving loop.
-#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
-pub struct ServeCounters {
-    pub requests: u64,
-    pub bad_requests: u64,
+/// Counters of a serving loop, readable from another thread while it runs.
+#[derive(Debug, Default)]
+pub struct Counters {
+    requests: AtomicU64,
+    bad_requests: AtomicU64,
+    timed_out: AtomicU64,
+    evicted: AtomicU64,
+    open: AtomicU64,
 }
 
-/// Accepts and answers requests until `stop` is set; `tick` runs at least every
-/// `tick_every` (counters, housekeeping). Returns the counters.
+/// A reading of [`Counters`].
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+pub struct ServeCounters {
+    /// Requests answered by the handler.
+    pub requests: u64,
+    /// Requests refused (not GET, head too large, malformed) or failed in writing.
+    pub bad_requests: u64,
+    /// Connections closed at their deadline.
+    pub timed_out: u64,
+    /// Unfinished connections dropped to make room for a new one.
+    pub evicted: u64,
+    /// Connections open now.
+    pub open: u64,
+}
+
+impl Counters {
+    pub fn get(&self) -> ServeCounters {
+        ServeCounters {
+            requests: self.requests.load(Ordering::Relaxed),
+            bad_requests: self.bad_requests.load(Ordering::Relaxed),
+            timed_out: self.timed_out.load(Ordering::Relaxed),
+            evicted: self.evicted.load(Ordering::Relaxed),
+            open: self.open.load(Ordering::Relaxed),
+        }
+    }
+
+    fn bump(c: &AtomicU64) {
+        c.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+impl ServeCounters {
+    /// Writes the counters into a stage's counters file.
+    pub fn record(&self, stats: &mut crate::StatsFile) {
+        stats.set("requests", self.requests);
+        stats.set("bad_requests", self.bad_requests);
+        stats.set("http_timed_out", self.timed_out);
+        stats.set("http_evicted", self.evicted);
+        stats.set("http_open", self.open);
+    }
+}
+
+/// One client connection.
+struct Conn {
+    stream: TcpStream,
+    accepted: Instant,
+    deadline: Instant,
+    head: Vec<u8>,
+    /// The answer and how much of it is sent; `None` while reading the head.
+    out: Option<(Vec<u8>, usize)>,
+}
+
+enum Progress {
+    Open,
+    Done,
+    Failed,
+}
+
+impl Conn {
+    /// Reads what is there; answers once the head is complete.
+    fn read(
+        &mut self,
+        handler: &mut impl FnMut(&Request) -> Response,
+        counters: &Counters,
+    ) -> Progress {
+        let mut buf = [0u8; 4096];
+        loop {
+            match self.stream.read(&mut buf) {
+                Ok(0) => return Progress::Failed,
+                Ok(n) => {
+                    // Only the new bytes (and the three before) can complete the head.
+                    let from = self.head.len().saturating_sub(3);
+                    self.head.extend_from_slice(&buf[..n]);
+                    if self.head[from..].windows(4).any(|w| w == b"\r\n\r\n") {
+                        let r = answer(&self.head, handler);
+                        if r.status.starts_with("200") || r.status.starts_with("404") {
+                            Counters::bump(&counters.requests);
+                        } else {
+                            Counters::bump(&counters.bad_requests);
+                        }
+                        return self.start_answer(r);
+                    }
+                    if self.head.len() > MAX_REQUEST {
+                        Counters::bump(&counters.bad_requests);
+                        return self.start_answer(Response::status(
+                            "431 Request Header Fields Too Large",
+                            "request too large",
+                        ));
+                    }
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => return Progress::Open,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                Err(_) => return Progress::Failed,
+            }
+        }
+    }
+
+    fn start_answer(&mut self, r: Response) -> Progress {
+        self.head = Vec::new();
+        self.out = Some((r.to_bytes(), 0));
+        self.deadline = Instant::now() + WRITE_DEADLINE;
+        self.write()
+    }
+
+    /// Sends what the socket takes of the answer.
+    fn write(&mut self) -> Progress {
+        let Some((out, sent)) = self.out.as_mut() else {
+            return Progress::Open;
+        };
+        while *sent < out.len() {
+            match self.stream.write(&out[*sent..]) {
+                Ok(0) => return Progress::Failed,
+                Ok(n) => *sent += n,
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => return Progress::Open,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+                Err(_) => return Progress::Failed,
+            }
+        }
+        let _ = self.stream.shutdown(std::net::Shutdown::Write);
+        Progress::Done
+    }
+}
+
+/// The answer to one complete request head.
+fn answer(head: &[u8], handler: &mut impl FnMut(&Request) -> Response) -> Response {
+    let end = head
+        .windows(2)
+        .position(|w| w == b"\r\n")
+        .unwrap_or(head.len());
+    let Ok(line) = std::str::from_utf8(&head[..end]) else {
+        return Response::status("400 Bad Request", "request line is not UTF-8");
+    };
+    let mut parts = line.split_whitespace();
+    let (method, target, version) = (
+        parts.next().unwrap_or(""),
+        parts.next().unwrap_or(""),
+        parts.next().unwrap_or(""),
+    );
+    if !version.starts_with("HTTP/1.") || !target.starts_with('/') {
+        return Response::status("400 Bad Request", "malformed request line");
+    }
+    if method != "GET" {
+        return Response::status("405 Method Not Allowed", "GET only");
+    }
+    let (path, query) = target.split_once('?').unwrap_or((target, ""));
+    handler(&Request { path, query })
+}
+
+/// Accepts and answers requests until `stop` is set. Never blocks on a client.
 pub fn serve(
     listener: &TcpListener,
     stop: &AtomicBool,
-    tick_every: Duration,
+    counters: &Counters,
     mut handler: impl FnMut(&Request) -> Response,
-    mut tick: impl FnMut(&ServeCounters),
-) -> ServeCounters {
-    let mut counters = ServeCounters::default();
-    let mut last_tick = std::time::Instant::now() - tick_every;
+) {
+    let _ = listener.set_nonblocking(true);
+    let mut conns: Vec<Conn> = Vec::new();
+    let mut fds: Vec<libc::pollfd> = Vec::new();
     while !stop.load(Ordering::SeqCst) {
-        if last_tick.elapsed() >= tick_every {
-            last_tick = std::time::Instant::now();
-            tick(&counters);
+        fds.clear();
+        fds.push(libc::pollfd {
+            fd: listener.as_raw_fd(),
+            events: libc::POLLIN,
+            revents: 0,
+        });
+        for c in &conns {
+            let events = if c.out.is_some() {
+                libc::POLLOUT
+            } else {
+                libc::POLLIN
+            };
+            fds.push(libc::pollfd {
+                fd: c.stream.as_raw_fd(),
+                events,
+                revents: 0,
+            });
         }
-        match listener.accept() {
-            Ok((stream, _)) => match answer(stream, &mut handler) {
-                Ok(()) => counters.requests += 1,
-                Err(e) => {
-                    counters.bad_requests += 1;
-                    tracing::debug!("http: request failed: {e}");
-                }
-            },
-            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+        // Wake at the next deadline, and at least every 50 ms to see `stop`.
+        let now = Instant::now();
+        let wait = conns
+            .iter()
+            .map(|c| c.deadline.saturating_duration_since(now))
+            .min()
+            .unwrap_or(Duration::MAX)
+            .min(Duration::from_millis(50));
+        // SAFETY: `fds` is a valid array of `fds.len()` pollfd structs.
+        let n = unsafe {
+            libc::poll(
+                fds.as_mut_ptr(),
+                fds.len() as libc::nfds_t,
+                wait.as_millis() as libc::c_int,
+            )
+        };
+        if n < 0 {
+            let e = std::io::Error::last_os_error();
+            if e.kind() != std::io::ErrorKind::Interrupted {
+                tracing::warn!("http: poll: {e}");
                 std::thread::sleep(Duration::from_millis(10));
             }
-            Err(e) => tracing::warn!("http: accept: {e}"),
+            continue;
         }
+        // Connections with something to do, newest state first; then deadlines.
+        let mut keep = vec![true; conns.len()];
+        for (i, c) in conns.iter_mut().enumerate() {
+            let rev = fds[i + 1].revents;
+            if rev == 0 {
+                continue;
+            }
+            let p = if c.out.is_some() {
+                c.write()
+            } else if rev & (libc::POLLIN | libc::POLLHUP | libc::POLLERR) != 0 {
+                c.read(&mut handler, counters)
+            } else {
+                Progress::Open
+            };
+            match p {
+                Progress::Open => {}
+                Progress::Done => keep[i] = false,
+                Progress::Failed => {
+                    if c.out.is_some() {
+                        Counters::bump(&counters.bad_requests);
+                    }
+                    keep[i] = false;
+                }
+            }
+        }
+        let now = Instant::now();
+        for (i, c) in conns.iter().enumerate() {
+            if keep[i] && now >= c.deadline {
+                Counters::bump(&counters.timed_out);
+                keep[i] = false;
+            }
+        }
+        let mut k = keep.iter();
+        conns.retain(|_| *k.next().unwrap_or(&false));
+        if fds[0].revents & libc::POLLIN != 0 {
+            accept_all(listener, &mut conns, counters);
+        }
+        counters.open.store(conns.len() as u64, Ordering::Relaxed);
     }
-    tick(&counters);
-    counters
 }
 
-/// Reads one request head and answers it.
-fn answer(
-    mut stream: TcpStream,
-    handler: &mut impl FnMut(&Request) -> Response,
-) -> std::io::Result<()> {
-    stream.set_nonblocking(false)?;
-    stream.set_read_timeout(Some(Duration::from_secs(2)))?;
-    stream.set_write_timeout(Some(Duration::from_secs(2)))?;
-    let mut head = Vec::with_capacity(512);
-    let mut buf = [0u8; 1024];
-    while !head.windows(4).any(|w| w == b"\r\n\r\n") {
-        let n = stream.read(&mut buf)?;
-        if n == 0 {
-            break;
+/// Takes every pending connection; a full table drops its oldest unfinished one.
+fn accept_all(listener: &TcpListener, conns: &mut Vec<Conn>, counters: &Counters) {
+    loop {
+        match listener.accept() {
+            Ok((stream, _)) => {
+                if stream.set_nonblocking(true).is_err() {
+                    continue;
+                }
+                let _ = stream.set_nodelay(true);
+                if conns.len() >= MAX_CONNECTIONS {
+                    let oldest = conns
+                        .iter()
+                        .enumerate()
+                        .filter(|(_, c)| c.out.is_none())
+                        .min_by_key(|(_, c)| c.accepted)
+                        .map(|(i, _)| i);
+                    match oldest {
+                        Some(i) => {
+                            conns.swap_remove(i);
+                            Counters::bump(&counters.evicted);
+                        }
+                        None => {
+                            // Every slot is sending an answer: this one waits for none.
+                            Counters::bump(&counters.evicted);
+                            continue;
+                        }
+                    }
+                }
+                let now = Instant::now();
+                conns.push(Conn {
+                    stream,
+                    accepted: now,
+                    deadline: now + HEAD_DEADLINE,
+                    head: Vec::with_capacity(512),
+                    out: None,
+                });
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => return,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => continue,
+            Err(e) => {
+                // Out of file descriptors or a reset before accept: try again later.
+                tracing::debug!("http: accept: {e}");
+                return;
+            }
         }
-        head.extend_from_slice(&buf[..n]);
-        if head.len() > MAX_REQUEST {
-            return write_response(
-                &mut stream,
-                &Response::status("431 Request Header Fields Too Large", "request too large"),
-            );
-        }
     }
-    let text = String::from_utf8_lossy(&head);
-    let mut parts = text.lines().next().unwrap_or("").split_whitespace();
-    let (method, target) = (parts.next().unwrap_or(""), parts.next().unwrap_or(""));
-    if method != "GET" {
-        return write_response(
-            &mut stream,
-            &Response::status("405 Method Not Allowed", "GET only"),
-        );
-    }
-    let (path, query) = target.split_once('?').unwrap_or((target, ""));
-    let response = handler(&Request { path, query });
-    write_response(&mut stream, &response)
-}
-
-fn write_response(stream: &mut TcpStream, r: &Response) -> std::io::Result<()> {
-    let mut head = format!(
-        "HTTP/1.1 {}\r\nContent-Type: {}\r\nContent-Length: {}\r\n",
-        r.status,
-        r.content_type,
-        r.body.len()
-    );
-    if r.no_store {
-        head.push_str("Cache-Control: no-store\r\n");
-    }
-    for (k, v) in &r.headers {
-        // A value never carries a line break into the head.
-        let v: String = v.chars().filter(|c| *c != '\r' && *c != '\n').collect();
-        head.push_str(&format!("{k}: {v}\r\n"));
-    }
-    head.push_str("Connection: close\r\n\r\n");
-    stream.write_all(head.as_bytes())?;
-    stream.write_all(&r.body)?;
-    stream.flush()
 }
 
 /// GETs `http://addr/path` and returns (status code, body): for tests and tools
@@ -218,60 +455,124 @@ mod tests {
     use super::*;
     use std::sync::Arc;
 
+    struct Echo {
+        addr: SocketAddr,
+        stop: Arc<AtomicBool>,
+        counters: Arc<Counters>,
+        thread: std::thread::JoinHandle<()>,
+    }
+
     /// A server on a free loopback port answering `/echo` with its query.
-    fn echo_server() -> (
-        SocketAddr,
-        Arc<AtomicBool>,
-        std::thread::JoinHandle<ServeCounters>,
-    ) {
+    fn echo_server() -> Echo {
         let (listener, addr) = bind("127.0.0.1:0").unwrap();
         let stop = Arc::new(AtomicBool::new(false));
-        let s2 = stop.clone();
-        let server = std::thread::spawn(move || {
-            serve(
-                &listener,
-                &s2,
-                Duration::from_millis(50),
-                |r| {
-                    if r.path == "/echo" {
-                        Response::ok("text/plain", format!("q={}", r.query).into_bytes())
-                    } else {
-                        Response::not_found("try /echo")
-                    }
-                },
-                |_| {},
-            )
+        let counters = Arc::new(Counters::default());
+        let (s2, c2) = (stop.clone(), counters.clone());
+        let thread = std::thread::spawn(move || {
+            serve(&listener, &s2, &c2, |r| {
+                if r.path == "/echo" {
+                    Response::ok("text/plain", format!("q={}", r.query).into_bytes())
+                } else {
+                    Response::not_found("try /echo")
+                }
+            })
         });
-        (addr, stop, server)
+        Echo {
+            addr,
+            stop,
+            counters,
+            thread,
+        }
+    }
+
+    impl Echo {
+        fn end(self) -> ServeCounters {
+            self.stop.store(true, Ordering::SeqCst);
+            self.thread.join().unwrap();
+            self.counters.get()
+        }
+    }
+
+    fn raw_answer(addr: SocketAddr, request: &[u8]) -> String {
+        let mut s = TcpStream::connect(addr).unwrap();
+        s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+        let _ = s.write_all(request);
+        let mut raw = Vec::new();
+        let _ = s.read_to_end(&mut raw);
+        String::from_utf8_lossy(&raw).into_owned()
     }
 
     #[test]
     fn a_get_is_answered_with_its_path_and_query_and_other_methods_are_refused() {
-        let (addr, stop, server) = echo_server();
-        let a = addr.to_string();
+        let e = echo_server();
+        let a = e.addr.to_string();
         assert_eq!(get(&a, "/echo?x=1").unwrap(), (200, b"q=x=1".to_vec()));
         assert_eq!(get(&a, "/nope").unwrap().0, 404);
-        let mut s = TcpStream::connect(addr).unwrap();
-        write!(s, "POST /echo HTTP/1.1\r\n\r\n").unwrap();
-        let mut raw = String::new();
-        s.read_to_string(&mut raw).unwrap();
+        let raw = raw_answer(e.addr, b"POST /echo HTTP/1.1\r\n\r\n");
         assert!(raw.starts_with("HTTP/1.1 405"), "{raw}");
-        stop.store(true, Ordering::SeqCst);
-        let counters = server.join().unwrap();
-        assert_eq!(counters.requests, 3);
+        let raw = raw_answer(e.addr, b"\xff\xfe garbage\r\n\r\n");
+        assert!(raw.starts_with("HTTP/1.1 400"), "{raw}");
+        let c = e.end();
+        assert_eq!((c.requests, c.bad_requests), (2, 2));
     }
 
     #[test]
     fn an_oversized_request_head_is_cut_off() {
-        let (addr, stop, server) = echo_server();
-        let mut s = TcpStream::connect(addr).unwrap();
-        let junk = vec![b'a'; MAX_REQUEST + 2048];
-        let _ = s.write_all(b"GET /");
-        let _ = s.write_all(&junk);
-        let mut raw = Vec::new();
-        let _ = s.read_to_end(&mut raw);
-        assert!(String::from_utf8_lossy(&raw).starts_with("HTTP/1.1 431"));
-        stop.store(true, Ordering::SeqCst);
-        server.join().unwrap();
+        let e = echo_server();
+        let mut req = b"GET /".to_vec();
+        req.extend(vec![b'a'; MAX_REQUEST + 2048]);
+        let raw = raw_answer(e.addr, &req);
+        assert!(raw.starts_with("HTTP/1.1 431"), "{raw}");
+        e.end();
+    }
+
+    #[test]
+    fn a_request_dripped_a_byte_at_a_time_is_answered_when_it_is_complete() {
+        let e = echo_server();
+        let mut s = TcpStream::connect(e.addr).unwrap();
+        for b in b"GET /echo?d=1 HTTP/1.1\r\nHost: x\r\n\r\n" {
+            s.write_all(&[*b]).unwrap();
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        let mut raw = String::new();
+        s.read_to_string(&mut raw).unwrap();
+        assert!(raw.ends_with("q=d=1"), "{raw}");
+        e.end();
+    }
+
+    #[test]
+    fn idle_connections_neither_block_other_clients_nor_stay_past_their_deadline() {
+        let e = echo_server();
+        // More idle connections than there are slots.
+        let idle: Vec<TcpStream> = (0..MAX_CONNECTIONS + 20)
+            .map(|_| TcpStream::connect(e.addr).unwrap())
+            .collect();
+        let a = e.addr.to_string();
+        for k in 0..5 {
+            let (code, body) = get(&a, &format!("/echo?k={k}")).unwrap();
+            assert_eq!((code, body), (200, format!("q=k={k}").into_bytes()));
+        }
+        // Past the head deadline every idle connection is closed by the server.
+        std::thread::sleep(HEAD_DEADLINE + Duration::from_millis(300));
+        let mut closed = 0;
+        for mut s in idle {
+            s.set_read_timeout(Some(Duration::from_millis(200)))
+                .unwrap();
+            let mut b = [0u8; 1];
+            if matches!(s.read(&mut b), Ok(0) | Err(_)) {
+                closed += 1;
+            }
+        }
+        assert_eq!(closed, MAX_CONNECTIONS + 20);
+        let c = e.end();
+        assert_eq!(c.requests, 5);
+        // Each idle connection was closed once: evicted for a newer one, or at its
+        // deadline (how many of each depends on how fast the kernel let them in).
+        assert_eq!(
+            c.timed_out + c.evicted,
+            (MAX_CONNECTIONS + 20) as u64,
+            "{c:?}"
+        );
+        assert_eq!(c.open, 0);
     }
 }

@@ -19,6 +19,7 @@
 pub mod config;
 pub mod files;
 pub mod http;
+pub mod secrets;
 pub mod stats;
 #[cfg(feature = "onnx")]
 pub mod verify;
@@ -46,11 +47,25 @@ pub const STAGE_BINARIES: [&str; 9] = [
 ];
 
 pub use config::{
-    BridgeSection, CameraConfig, ClassifierSection, ConfigError, MetricsSection, MqttSection, Pace,
-    PipelineConfig, SourceKind, StagePrograms, WebviewSection,
+    BridgeSection, CameraConfig, ClassifierSection, ConfigError, MetricsSection, MqttEndpoint,
+    MqttSection, Pace, PipelineConfig, SourceKind, StagePrograms, WebviewSection,
 };
 pub use files::FileWriter;
 pub use stats::{LatencyHistogram, StatsFile};
+
+/// `name` as an identifier part (a metric name, an MQTT topic segment): ASCII
+/// letters and digits in lower case, `_` for anything else.
+pub fn slug(name: &str) -> String {
+    name.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() {
+                c.to_ascii_lowercase()
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}
 
 /// CLOCK_MONOTONIC now, ns (the clock every message's capture time uses).
 pub fn mono_ns() -> u64 {

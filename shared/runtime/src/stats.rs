@@ -173,6 +173,47 @@ pub struct StatsFile {
     pub counters: BTreeMap<String, u64>,
     /// Free-form notes (source description, errors).
     pub notes: BTreeMap<String, String>,
+    /// CPU time of the process (user + system), seconds, at the last save.
+    pub cpu_s: f64,
+    /// Resident memory of the process, bytes, at the last save.
+    pub rss_bytes: u64,
+}
+
+/// Counter names that hold a current value (a level, a flag, a position), not
+/// a running total: exported as gauges and, over a stage's instances, taken
+/// from the newest instance instead of summed.
+pub const GAUGES: &[&str] = &[
+    "connected",
+    "has_frames",
+    "first_sequence",
+    "last_sequence",
+    "longest_miss",
+    "drifting_clocks",
+    "prefaulted_bytes",
+    "http_open",
+];
+
+/// Is the counter `name` a gauge (see [`GAUGES`])?
+pub fn is_gauge(name: &str) -> bool {
+    GAUGES.contains(&name)
+}
+
+/// CPU seconds (user + system) and resident bytes of this process, from /proc.
+pub fn self_usage() -> Option<(f64, u64)> {
+    let stat = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // Fields after the command name (which may hold spaces) start after ')'.
+    let f: Vec<&str> = stat.rsplit_once(')')?.1.split_whitespace().collect();
+    // utime, stime: fields 14 and 15 of the line; rss (pages): field 24.
+    let ticks = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    let pages: u64 = f.get(21)?.parse().ok()?;
+    // SAFETY: sysconf has no preconditions.
+    let (hz, page) = unsafe {
+        (
+            libc::sysconf(libc::_SC_CLK_TCK).max(1) as f64,
+            libc::sysconf(libc::_SC_PAGESIZE).max(1) as u64,
+        )
+    };
+    Some((ticks / hz, pages * page))
 }
 
 impl StatsFile {
@@ -185,6 +226,8 @@ impl StatsFile {
             updated_mono_ns: crate::mono_ns(),
             counters: BTreeMap::new(),
             notes: BTreeMap::new(),
+            cpu_s: 0.0,
+            rss_bytes: 0,
         }
     }
     pub fn set(&mut self, key: &str, v: u64) {
@@ -222,6 +265,9 @@ impl StatsFile {
 
     fn encode(&mut self, dir: &Path) -> std::io::Result<(PathBuf, Vec<u8>)> {
         self.updated_mono_ns = crate::mono_ns();
+        if let Some((cpu, rss)) = self_usage() {
+            (self.cpu_s, self.rss_bytes) = (cpu, rss);
+        }
         let path = dir.join(format!("{}.{}.json", self.stage, self.pid));
         let text = serde_json::to_vec_pretty(self).map_err(std::io::Error::other)?;
         Ok((path, text))
@@ -309,10 +355,16 @@ pub fn read_stats(dir: &Path, stage_prefix: &str) -> Vec<serde_json::Value> {
 /// Counters and latencies of every stage of the run.
 #[derive(Debug, Default)]
 pub struct RunSnapshot {
-    /// Stage → (instances, summed counters).
+    /// Stage → (instances, counters: running totals summed over the instances,
+    /// gauges ([`GAUGES`]) of the newest instance).
     pub stages: BTreeMap<String, (u64, BTreeMap<String, u64>)>,
+    /// Stage → (CPU seconds of every instance summed, resident bytes of the
+    /// newest instance).
+    pub usage: BTreeMap<String, (f64, u64)>,
     /// (stage, metric) → percentiles over every instance.
     pub latency: BTreeMap<(String, String), Percentiles>,
+    /// (stage, metric) → the merged histogram (microseconds).
+    pub histograms: BTreeMap<(String, String), Histogram<u64>>,
 }
 
 /// `<stage>.<pid>.json` / `<stage>.<pid>.<metric>.hdr` → stage (and metric).
@@ -326,6 +378,7 @@ pub fn split_name(name: &str) -> Option<(&str, &str)> {
 /// stage instance of a run, summed and merged per stage.
 pub fn collect_run(run_dir: &crate::RunDir) -> RunSnapshot {
     let mut snap = RunSnapshot::default();
+    let mut newest: BTreeMap<String, u64> = BTreeMap::new();
     for path in files(&run_dir.stats_dir()) {
         let Some(name) = path.file_name().and_then(|n| n.to_str()) else {
             continue;
@@ -339,12 +392,32 @@ pub fn collect_run(run_dir: &crate::RunDir) -> RunSnapshot {
         let Ok(v) = serde_json::from_str::<serde_json::Value>(&text) else {
             continue;
         };
+        let updated = v["updated_mono_ns"].as_u64().unwrap_or(0);
         let entry = snap.stages.entry(stage.to_string()).or_default();
         entry.0 += 1;
+        let newest = newest.entry(stage.to_string()).or_insert(0);
+        let is_newest = updated >= *newest;
+        if is_newest {
+            *newest = updated;
+        }
         if let Some(c) = v["counters"].as_object() {
             for (k, n) in c {
-                *entry.1.entry(k.clone()).or_default() += n.as_u64().unwrap_or(0);
+                let n = n.as_u64().unwrap_or(0);
+                if is_gauge(k) {
+                    if is_newest {
+                        entry.1.insert(k.clone(), n);
+                    } else {
+                        entry.1.entry(k.clone()).or_insert(n);
+                    }
+                } else {
+                    *entry.1.entry(k.clone()).or_default() += n;
+                }
             }
+        }
+        let usage = snap.usage.entry(stage.to_string()).or_default();
+        usage.0 += v["cpu_s"].as_f64().unwrap_or(0.0);
+        if is_newest {
+            usage.1 = v["rss_bytes"].as_u64().unwrap_or(0);
         }
     }
     let mut merged: BTreeMap<(String, String), Histogram<u64>> = BTreeMap::new();
@@ -367,7 +440,8 @@ pub fn collect_run(run_dir: &crate::RunDir) -> RunSnapshot {
         let _ = m.add(&h);
     }
     for (k, h) in merged {
-        snap.latency.insert(k, Percentiles::of(&h));
+        snap.latency.insert(k.clone(), Percentiles::of(&h));
+        snap.histograms.insert(k, h);
     }
     snap
 }

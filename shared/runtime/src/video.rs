@@ -9,12 +9,63 @@ use std::process::{Child, ChildStdout, Command, Stdio};
 use anyhow::{bail, Context, Result};
 use skywatch_vision::GrayRef;
 
-/// Size and rate of a video as ffprobe reports it.
-pub fn probe_video(ffprobe: &str, path: &str) -> Result<(usize, usize, f64)> {
+/// How a camera's input is opened: the options a user gives per camera
+/// (Frigate's `input_args` and `hwaccel_args`, the RTSP transport and the
+/// socket timeout of network streams).
+#[derive(Debug, Clone, PartialEq)]
+pub struct InputOptions {
+    pub input_args: Vec<String>,
+    pub hwaccel_args: Vec<String>,
+    pub rtsp_transport: String,
+    pub timeout_s: f64,
+}
+
+impl Default for InputOptions {
+    fn default() -> Self {
+        Self::of(&crate::CameraConfig::default())
+    }
+}
+
+impl InputOptions {
+    pub fn of(cam: &crate::CameraConfig) -> Self {
+        Self {
+            input_args: cam.input_args.clone(),
+            hwaccel_args: cam.hwaccel_args.clone(),
+            rtsp_transport: cam.rtsp_transport.clone(),
+            timeout_s: cam.timeout_s,
+        }
+    }
+
+    /// The input options for `path` (ffmpeg and ffprobe alike, before `-i`);
+    /// `decode` adds the hardware decoding options.
+    fn args(&self, path: &str, decode: bool) -> Vec<String> {
+        let mut a: Vec<String> = Vec::new();
+        let us = ((self.timeout_s * 1e6) as u64).to_string();
+        if path.starts_with("rtsp://") || path.starts_with("rtsps://") {
+            a.extend(["-rtsp_transport".into(), self.rtsp_transport.clone()]);
+            a.extend(["-timeout".into(), us]);
+        } else if path.contains("://") {
+            a.extend(["-rw_timeout".into(), us]);
+        }
+        if path.starts_with("/dev/video") && !self.input_args.iter().any(|x| x == "-f") {
+            a.extend(["-f".into(), "v4l2".into()]);
+        }
+        if decode {
+            a.extend(self.hwaccel_args.iter().cloned());
+        }
+        a.extend(self.input_args.iter().cloned());
+        a
+    }
+}
+
+/// Size and rate of a video as ffprobe reports it. `path` is the real input
+/// (credentials expanded); messages show it redacted.
+pub fn probe_video(ffprobe: &str, path: &str, input: &InputOptions) -> Result<(usize, usize, f64)> {
+    let shown = crate::secrets::redact(path);
     let out = Command::new(ffprobe)
+        .args(["-v", "error"])
+        .args(input.args(path, false))
         .args([
-            "-v",
-            "error",
             "-select_streams",
             "v:0",
             "-show_entries",
@@ -30,8 +81,8 @@ pub fn probe_video(ffprobe: &str, path: &str) -> Result<(usize, usize, f64)> {
         })?;
     if !out.status.success() {
         bail!(
-            "{path}: ffprobe failed: {}",
-            String::from_utf8_lossy(&out.stderr).trim()
+            "{shown}: ffprobe failed: {}",
+            crate::secrets::redact(String::from_utf8_lossy(&out.stderr).trim())
         );
     }
     let text = String::from_utf8_lossy(&out.stdout);
@@ -57,7 +108,7 @@ pub fn probe_video(ffprobe: &str, path: &str) -> Result<(usize, usize, f64)> {
         }
     }
     if w == 0 || h == 0 || w > 8192 || h > 8192 {
-        bail!("{path}: no usable video stream (size {w}x{h})");
+        bail!("{shown}: no usable video stream (size {w}x{h})");
     }
     if !(fps > 0.0 && fps <= 240.0) {
         fps = 30.0;
@@ -67,25 +118,23 @@ pub fn probe_video(ffprobe: &str, path: &str) -> Result<(usize, usize, f64)> {
 
 /// The `ffmpeg` command that decodes `path` to raw gray `width`x`height` frames on
 /// its stdout (`realtime`: at the file's own rate, `-re`). The path is one
-/// argument; no shell ever sees it. The child dies with its parent.
+/// argument; no shell ever sees it. The child dies with its parent. Its stderr
+/// is piped: hand the child to [`relay_stderr`] so that its messages reach the
+/// log with passwords masked.
 pub fn gray_ffmpeg_command(
     ffmpeg: &str,
     path: &str,
     width: usize,
     height: usize,
     realtime: bool,
+    input: &InputOptions,
 ) -> Command {
     let mut cmd = Command::new(ffmpeg);
     cmd.args(["-nostdin", "-hide_banner", "-loglevel", "error"]);
     if realtime {
         cmd.arg("-re");
     }
-    if path.starts_with("rtsp://") {
-        cmd.args(["-rtsp_transport", "tcp"]);
-    }
-    if path.starts_with("/dev/video") {
-        cmd.args(["-f", "v4l2"]);
-    }
+    cmd.args(input.args(path, true));
     cmd.arg("-i").arg(path);
     cmd.args([
         "-an",
@@ -99,7 +148,7 @@ pub fn gray_ffmpeg_command(
     ]);
     cmd.stdin(Stdio::null())
         .stdout(Stdio::piped())
-        .stderr(Stdio::inherit());
+        .stderr(Stdio::piped());
     // SAFETY: the closure only calls prctl, which is async-signal-safe; the
     // ffmpeg child never outlives its parent (even when that is killed).
     unsafe {
@@ -109,6 +158,33 @@ pub fn gray_ffmpeg_command(
         });
     }
     cmd
+}
+
+/// Copies the child's stderr, line by line with URL passwords masked
+/// ([`crate::secrets::redact`]), to this process's stderr, on a thread that ends
+/// with the child's stderr.
+pub fn relay_stderr(child: &mut Child) {
+    let Some(err) = child.stderr.take() else {
+        return;
+    };
+    let _ = std::thread::Builder::new()
+        .name("ffmpeg-stderr".into())
+        .spawn(move || {
+            use std::io::BufRead;
+            let mut r = std::io::BufReader::new(err);
+            let mut line = Vec::new();
+            // Lines are capped so that a stream of junk cannot grow the buffer.
+            loop {
+                line.clear();
+                match (&mut r).take(4096).read_until(b'\n', &mut line) {
+                    Ok(0) | Err(_) => return,
+                    Ok(_) => {
+                        let text = String::from_utf8_lossy(&line);
+                        eprintln!("ffmpeg: {}", crate::secrets::redact(text.trim_end()));
+                    }
+                }
+            }
+        });
 }
 
 /// Result of reading one frame.
@@ -157,10 +233,12 @@ pub struct GrayVideo {
 
 impl GrayVideo {
     pub fn open(ffmpeg: &str, ffprobe: &str, path: &str) -> Result<Self> {
-        let (width, height, fps) = probe_video(ffprobe, path)?;
-        let mut child = gray_ffmpeg_command(ffmpeg, path, width, height, false)
+        let input = InputOptions::default();
+        let (width, height, fps) = probe_video(ffprobe, path, &input)?;
+        let mut child = gray_ffmpeg_command(ffmpeg, path, width, height, false, &input)
             .spawn()
             .with_context(|| format!("starting {ffmpeg} for {path}"))?;
+        relay_stderr(&mut child);
         let stdout = child.stdout.take().context("ffmpeg stdout")?;
         Ok(Self {
             width,
