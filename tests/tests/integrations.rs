@@ -372,10 +372,19 @@ fn received(path: &std::path::Path) -> Vec<(String, String)> {
         .collect()
 }
 
-/// A certificate authority and a broker certificate for 127.0.0.1 signed by
-/// it, made with openssl in `dir`: (ca.pem, server.pem, server.key).
-fn tls_files(dir: &std::path::Path, tag: &str) -> (PathBuf, PathBuf, PathBuf) {
+/// A certificate authority made with openssl in `dir`, and certificates it
+/// signed: one for the broker at 127.0.0.1, one for a client.
+struct TlsFiles {
+    ca: PathBuf,
+    server_cert: PathBuf,
+    server_key: PathBuf,
+    client_cert: PathBuf,
+    client_key: PathBuf,
+}
+
+fn tls_files(dir: &std::path::Path, tag: &str) -> TlsFiles {
     let f = |n: &str| dir.join(format!("{tag}-{n}"));
+    let p = |p: &PathBuf| p.to_str().unwrap().to_string();
     let openssl = |args: &[&str]| {
         let out = std::process::Command::new("openssl")
             .args(args)
@@ -388,15 +397,8 @@ fn tls_files(dir: &std::path::Path, tag: &str) -> (PathBuf, PathBuf, PathBuf) {
             String::from_utf8_lossy(&out.stderr)
         );
     };
-    let (ca, ca_key, cert, key, csr, ext) = (
-        f("ca.pem"),
-        f("ca.key"),
-        f("server.pem"),
-        f("server.key"),
-        f("server.csr"),
-        f("ext.cnf"),
-    );
-    let p = |p: &PathBuf| p.to_str().unwrap().to_string();
+    let (ca, ca_key) = (f("ca.pem"), f("ca.key"));
+    let subject = format!("/CN=skywatch test {tag} CA");
     openssl(&[
         "req",
         "-x509",
@@ -406,64 +408,92 @@ fn tls_files(dir: &std::path::Path, tag: &str) -> (PathBuf, PathBuf, PathBuf) {
         "-days",
         "2",
         "-subj",
-        &format!("/CN=skywatch test {tag} CA"),
+        &subject,
         "-keyout",
         &p(&ca_key),
         "-out",
         &p(&ca),
     ]);
-    openssl(&[
-        "req",
-        "-newkey",
-        "rsa:2048",
-        "-nodes",
-        "-subj",
+    // A key and a certificate signed by the authority, with these extensions.
+    let issue = |name: &str, cn: &str, ext: &str| -> (PathBuf, PathBuf) {
+        let (cert, key, csr, cnf) = (
+            f(&format!("{name}.pem")),
+            f(&format!("{name}.key")),
+            f(&format!("{name}.csr")),
+            f(&format!("{name}.cnf")),
+        );
+        openssl(&[
+            "req",
+            "-newkey",
+            "rsa:2048",
+            "-nodes",
+            "-subj",
+            cn,
+            "-keyout",
+            &p(&key),
+            "-out",
+            &p(&csr),
+        ]);
+        std::fs::write(&cnf, ext).unwrap();
+        openssl(&[
+            "x509",
+            "-req",
+            "-in",
+            &p(&csr),
+            "-CA",
+            &p(&ca),
+            "-CAkey",
+            &p(&ca_key),
+            "-CAcreateserial",
+            "-days",
+            "2",
+            "-extfile",
+            &p(&cnf),
+            "-out",
+            &p(&cert),
+        ]);
+        // mosquitto started as root reads them as its own user.
+        for file in [&cert, &key] {
+            std::fs::set_permissions(file, std::os::unix::fs::PermissionsExt::from_mode(0o644))
+                .unwrap();
+        }
+        (cert, key)
+    };
+    let (server_cert, server_key) = issue(
+        "server",
         "/CN=127.0.0.1",
-        "-keyout",
-        &p(&key),
-        "-out",
-        &p(&csr),
-    ]);
-    std::fs::write(&ext, "subjectAltName=IP:127.0.0.1,DNS:localhost\nbasicConstraints=CA:FALSE\nkeyUsage=digitalSignature,keyEncipherment\nextendedKeyUsage=serverAuth\n").unwrap();
-    openssl(&[
-        "x509",
-        "-req",
-        "-in",
-        &p(&csr),
-        "-CA",
-        &p(&ca),
-        "-CAkey",
-        &p(&ca_key),
-        "-CAcreateserial",
-        "-days",
-        "2",
-        "-extfile",
-        &p(&ext),
-        "-out",
-        &p(&cert),
-    ]);
-    // mosquitto started as root reads them as its own user.
-    for file in [&ca, &cert, &key] {
-        std::fs::set_permissions(file, std::os::unix::fs::PermissionsExt::from_mode(0o644))
-            .unwrap();
+        "subjectAltName=IP:127.0.0.1,DNS:localhost\nbasicConstraints=CA:FALSE\nkeyUsage=digitalSignature,keyEncipherment\nextendedKeyUsage=serverAuth\n",
+    );
+    let (client_cert, client_key) = issue(
+        "client",
+        "/CN=skywatch-edge",
+        "basicConstraints=CA:FALSE\nkeyUsage=digitalSignature,keyEncipherment\nextendedKeyUsage=clientAuth\n",
+    );
+    std::fs::set_permissions(&ca, std::os::unix::fs::PermissionsExt::from_mode(0o644)).unwrap();
+    TlsFiles {
+        ca,
+        server_cert,
+        server_key,
+        client_cert,
+        client_key,
     }
-    (ca, cert, key)
 }
 
 #[test]
-fn events_reach_a_tls_broker_whose_certificate_the_configured_authority_signed_and_no_other() {
+fn events_reach_a_tls_broker_whose_certificate_the_configured_authority_signed_and_that_accepts_the_client_certificate(
+) {
     let _g = serial();
     let dir = temp_dir("mqtt-tls");
     let port = free_port();
     let runs = dir.join("runs");
-    let (ca, cert, key) = tls_files(&dir, "site");
-    let (other_ca, _, _) = tls_files(&dir, "other");
+    let site = tls_files(&dir, "site");
+    let other = tls_files(&dir, "other");
     let conf = dir.join("mosquitto-tls.conf");
     std::fs::write(
         &conf,
         format!(
-            "listener {port} 127.0.0.1\ncafile {}\ncertfile {}\nkeyfile {}\nallow_anonymous true\npersistence false\n",
-            ca.display(), cert.display(), key.display()
+            "listener {port} 127.0.0.1\ncafile {}\ncertfile {}\nkeyfile {}\nrequire_certificate true\nallow_anonymous true\npersistence false\n",
+            site.ca.display(), site.server_cert.display(), site.server_key.display()
         ),
     )
     .unwrap();
@@ -486,14 +516,27 @@ fn events_reach_a_tls_broker_whose_certificate_the_configured_authority_signed_a
     let mut sub = std::process::Command::new(MOSQUITTO_SUB)
         .args(["-h", "127.0.0.1", "-p", &port.to_string(), "-v", "-q", "1"])
         .arg("--cafile")
-        .arg(&ca)
+        .arg(&site.ca)
+        .arg("--cert")
+        .arg(&site.client_cert)
+        .arg("--key")
+        .arg(&site.client_key)
         .args(["-t", "skywatch/#"])
         .stdout(std::fs::File::create(&heard).unwrap())
         .stderr(std::process::Stdio::null())
         .spawn()
         .expect("mosquitto_sub starts");
     std::thread::sleep(Duration::from_millis(300));
-    let run = |name: &str, ca_file: &std::path::Path| -> PathBuf {
+    let run = |name: &str, ca_file: &std::path::Path, client: Option<&TlsFiles>| -> PathBuf {
+        let client = client
+            .map(|c| {
+                format!(
+                    "client_cert = \"{}\"\nclient_key = \"{}\"\n",
+                    c.client_cert.display(),
+                    c.client_key.display()
+                )
+            })
+            .unwrap_or_default();
         let cfg = write_config(
             &dir,
             &synthetic_config(
@@ -502,7 +545,7 @@ fn events_reach_a_tls_broker_whose_certificate_the_configured_authority_signed_a
                 2,
                 &runs.join(name),
                 &format!(
-                    "[classifier]\nenabled = false\n\n[mqtt]\nenabled = true\nbroker = \"mqtts://127.0.0.1:{port}\"\nca_file = \"{}\"\nsite = \"{name}\"\n",
+                    "[classifier]\nenabled = false\n\n[mqtt]\nenabled = true\nbroker = \"mqtts://127.0.0.1:{port}\"\nca_file = \"{}\"\n{client}site = \"{name}\"\n",
                     ca_file.display()
                 ),
             ),
@@ -511,9 +554,11 @@ fn events_reach_a_tls_broker_whose_certificate_the_configured_authority_signed_a
         find_run_dir(&runs.join(name), Duration::from_secs(1)).expect("run folder")
     };
     // A broker certificate the configured authority did not sign: refused,
-    // retried, and the pipeline runs on.
-    let refused = run("refused", &other_ca);
-    let accepted = run("accepted", &ca);
+    // retried, and the pipeline runs on. Then the right authority but no client
+    // certificate, which this broker demands; then both.
+    let refused = run("refused", &other.ca, Some(&site));
+    let anonymous = run("anonymous", &site.ca, None);
+    let accepted = run("accepted", &site.ca, Some(&site));
     std::thread::sleep(Duration::from_millis(500));
     let _ = sub.kill();
     let _ = sub.wait();
@@ -535,7 +580,14 @@ fn events_reach_a_tls_broker_whose_certificate_the_configured_authority_signed_a
             .unwrap()
             > 100
     );
-    // The authority that signed it: online and object events, over TLS.
+    assert_eq!(stage_counter(&anonymous, "mqtt", "connects"), 0);
+    let log = std::fs::read_to_string(anonymous.join("logs/mqtt.log")).unwrap_or_default();
+    assert!(log.contains("retrying"), "{log}");
+    assert!(msgs
+        .iter()
+        .all(|(t, _)| !t.starts_with("skywatch/anonymous/")));
+    // The authority that signed it and a client certificate: online and object
+    // events, over mutual TLS.
     assert!(stage_counter(&accepted, "mqtt", "connects") >= 1);
     assert!(msgs
         .iter()

@@ -153,8 +153,9 @@ fn run(cli: &Cli) -> Result<()> {
     let mut source = open_or_wait(&cfg, &cam, &run_dir, &stage, &mut stats);
     let (w, h) = (source.width(), source.height());
     let fps = source.fps();
-    info!("{stage}: {}", source.describe());
+    info!("{stage} ({}): {}", cam.display_name(), source.describe());
     stats.note("source", source.describe());
+    stats.note("camera_name", cam.display_name());
 
     let node = create_node(&format!("skywatch-{}-{stage}", names.namespace()))?;
     let service = open_frames(&node, &names, cam.id, delivery)?;

@@ -264,23 +264,44 @@ impl Publisher {
 /// The system's certificate authorities (Debian's `ca-certificates`).
 const SYSTEM_CA_FILE: &str = "/etc/ssl/certs/ca-certificates.crt";
 
-/// TLS with the certificate authorities of `ca_file` (PEM), or the system's.
-/// The broker's certificate must name the host of `mqtt.broker`.
-fn tls_config(ca_file: &str) -> Result<TlsConfiguration> {
-    let (path, key) = if ca_file.is_empty() {
-        (SYSTEM_CA_FILE, "the system's certificate authorities")
-    } else {
-        (ca_file, "mqtt.ca_file")
+/// TLS with the certificate authorities of `mqtt.ca_file` (PEM), or the
+/// system's, and the client certificate of `mqtt.client_cert` / `client_key`
+/// when set. The broker's certificate must name the host of `mqtt.broker`.
+fn tls_config(m: &skywatch_runtime::MqttSection) -> Result<TlsConfiguration> {
+    let read_pem = |path: &str, key: &str, marker: &str| -> Result<Vec<u8>> {
+        let pem = std::fs::read(path).with_context(|| {
+            format!("{key} {path}: cannot be read (needed for an mqtts:// broker)")
+        })?;
+        if !String::from_utf8_lossy(&pem).contains(marker) {
+            anyhow::bail!("{key} {path}: holds no PEM {}", marker.trim_matches('-'));
+        }
+        Ok(pem)
     };
-    let ca = std::fs::read(path)
-        .with_context(|| format!("{key} {path}: cannot be read (needed for an mqtts:// broker)"))?;
-    if !String::from_utf8_lossy(&ca).contains("-----BEGIN CERTIFICATE-----") {
-        anyhow::bail!("{key} {path}: holds no PEM certificate");
-    }
+    let ca = if m.ca_file.is_empty() {
+        read_pem(
+            SYSTEM_CA_FILE,
+            "the system's certificate authorities",
+            "-----BEGIN CERTIFICATE-----",
+        )?
+    } else {
+        read_pem(&m.ca_file, "mqtt.ca_file", "-----BEGIN CERTIFICATE-----")?
+    };
+    let client_auth = if m.client_cert.is_empty() {
+        None
+    } else {
+        Some((
+            read_pem(
+                &m.client_cert,
+                "mqtt.client_cert",
+                "-----BEGIN CERTIFICATE-----",
+            )?,
+            read_pem(&m.client_key, "mqtt.client_key", "PRIVATE KEY-----")?,
+        ))
+    };
     Ok(TlsConfiguration::Simple {
         ca,
         alpn: None,
-        client_auth: None,
+        client_auth,
     })
 }
 
@@ -308,7 +329,7 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
         QoS::AtLeastOnce
     };
     let tls = if endpoint.tls {
-        Some(tls_config(&m.ca_file)?)
+        Some(tls_config(&m)?)
     } else {
         None
     };

@@ -380,6 +380,10 @@ pub struct MqttSection {
     /// PEM file of the certificate authorities a TLS broker's certificate is
     /// checked against; empty: the system's (`/etc/ssl/certs/ca-certificates.crt`).
     pub ca_file: String,
+    /// PEM client certificate and its private key, for a TLS broker that asks
+    /// for one (mutual TLS); both or neither.
+    pub client_cert: String,
+    pub client_key: String,
     /// Client id; empty: `skywatch-<site>`.
     pub client_id: String,
     /// First topic level: topics are `<topic_prefix>/<site>/...`.
@@ -406,6 +410,8 @@ impl Default for MqttSection {
             enabled: false,
             broker: "127.0.0.1:1883".into(),
             ca_file: String::new(),
+            client_cert: String::new(),
+            client_key: String::new(),
             client_id: String::new(),
             topic_prefix: "skywatch".into(),
             site: String::new(),
@@ -908,8 +914,23 @@ impl PipelineConfig {
             ));
         }
         let q = &self.mqtt;
-        if let Err(e) = MqttEndpoint::parse(&q.broker) {
-            return Err(bad("mqtt.broker", &e));
+        match MqttEndpoint::parse(&q.broker) {
+            Err(e) => return Err(bad("mqtt.broker", &e)),
+            Ok(ep) => {
+                if q.client_cert.is_empty() != q.client_key.is_empty() {
+                    return Err(bad(
+                        "mqtt.client_cert",
+                        "mqtt.client_cert and mqtt.client_key go together: set both or neither",
+                    ));
+                }
+                let tls_settings = !q.ca_file.is_empty() || !q.client_cert.is_empty();
+                if tls_settings && !ep.tls {
+                    return Err(bad(
+                        "mqtt.broker",
+                        "mqtt.ca_file and mqtt.client_cert need a TLS broker (mqtts://host[:port])",
+                    ));
+                }
+            }
         }
         if q.qos > 1 {
             return Err(bad("mqtt.qos", "must be 0 or 1"));
@@ -1269,6 +1290,11 @@ mod tests {
             ),
             ("[mqtt]\nbroker = \"broker.local\"\n", "mqtt.broker"),
             ("[mqtt]\nqos = 2\n", "mqtt.qos"),
+            (
+                "[mqtt]\nbroker = \"mqtts://b\"\nclient_cert = \"c.pem\"\n",
+                "mqtt.client_cert",
+            ),
+            ("[mqtt]\nca_file = \"ca.pem\"\n", "mqtt.broker"),
             ("[mqtt]\ntopic_prefix = \"sky/#\"\n", "mqtt.topic_prefix"),
             ("[mqtt]\nsite = \"a b\"\n", "mqtt.site"),
             ("[bridge]\nmode = \"router\"\n", "bridge.mode"),
