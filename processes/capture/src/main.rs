@@ -72,7 +72,7 @@ fn is_live(cam: &CameraConfig) -> bool {
         && cam
             .path
             .as_deref()
-            .is_some_and(|p| p.contains("://") || p.starts_with("/dev/"))
+            .is_some_and(skywatch_runtime::video::is_stream)
 }
 
 /// Opens the camera's source. A file, a folder or a missing credential that

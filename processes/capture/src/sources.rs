@@ -7,9 +7,9 @@ use std::process::{Child, ChildStdout};
 use anyhow::{bail, Context, Result};
 use skywatch_runtime::secrets::{expand, redact};
 use skywatch_runtime::video::{
-    gray_ffmpeg_command, probe_video, read_frame, relay_stderr, FrameRead, InputOptions,
+    gray_ffmpeg_command, is_stream, probe_video, read_frame, relay_stderr, FrameRead, InputOptions,
 };
-use skywatch_runtime::{decode_gray, CameraConfig, Pace, PipelineConfig};
+use skywatch_runtime::{decode_gray, image_files, CameraConfig, Pace, PipelineConfig};
 use skywatch_sim::{CameraRenderer, Scene};
 
 /// What a source produced.
@@ -124,7 +124,7 @@ impl VideoSource {
         let configured = cam.path.clone().context("video source needs a path")?;
         let url = expand(&configured, &format!("camera {} path", cam.id))?;
         let path = redact(&configured);
-        let is_file = !url.contains("://") && !url.starts_with("/dev/");
+        let is_file = !is_stream(&url);
         if is_file && !Path::new(&url).is_file() {
             bail!("{path}: no such video file");
         }
@@ -263,21 +263,8 @@ pub struct ImagesSource {
 impl ImagesSource {
     pub fn open(cam: &CameraConfig) -> Result<Self> {
         let dir = cam.path.clone().context("images source needs a path")?;
-        let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
-            .with_context(|| format!("{dir}: cannot read image folder"))?
-            .flatten()
-            .map(|e| e.path())
-            .filter(|p| {
-                matches!(
-                    p.extension()
-                        .and_then(|e| e.to_str())
-                        .map(|e| e.to_ascii_lowercase())
-                        .as_deref(),
-                    Some("png" | "jpg" | "jpeg")
-                )
-            })
-            .collect();
-        files.sort();
+        let files = image_files(Path::new(&dir))
+            .with_context(|| format!("{dir}: cannot read image folder"))?;
         // The first decodable image fixes the frame size.
         let mut size = None;
         for f in &files {

@@ -51,7 +51,7 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
     let cameras: BTreeMap<u32, String> = cfg
         .cameras()
         .iter()
-        .map(|c| (c.id, cfg.camera_name(c.id)))
+        .map(|c| (c.id, c.display_name()))
         .collect();
     let counters = Arc::new(http::Counters::default());
     // The server has its own thread; the heartbeat below never waits on a client.
@@ -108,21 +108,26 @@ const LATENCY_BUCKETS_S: [f64; 16] = [
     5.0, 10.0,
 ];
 
+/// The labels of something of `stage` about camera `id`: its configured name in
+/// `camera` (the id where it has none), the id in `camera_id`.
+fn camera_labels(stage: &str, id: u32, cameras: &BTreeMap<u32, String>) -> String {
+    let name = cameras.get(&id).cloned().unwrap_or_else(|| id.to_string());
+    format!(
+        "stage=\"{}\",camera=\"{}\",camera_id=\"{id}\"",
+        label(stage),
+        label(&name)
+    )
+}
+
 /// The labels of a stage instance name: `tracker-3` is stage `tracker` of
-/// camera 3 (its configured name in `camera`, its id in `camera_id`).
+/// camera 3 ([`camera_labels`]).
 fn stage_labels(stage: &str, cameras: &BTreeMap<u32, String>) -> String {
     match stage.rsplit_once('-') {
         Some((kind, id)) if !id.is_empty() && id.bytes().all(|b| b.is_ascii_digit()) => {
-            let name = id
-                .parse::<u32>()
-                .ok()
-                .and_then(|i| cameras.get(&i).cloned())
-                .unwrap_or_else(|| id.to_string());
-            format!(
-                "stage=\"{}\",camera=\"{}\",camera_id=\"{id}\"",
-                label(kind),
-                label(&name)
-            )
+            match id.parse::<u32>() {
+                Ok(id) => camera_labels(kind, id, cameras),
+                Err(_) => format!("stage=\"{}\"", label(stage)),
+            }
         }
         _ => format!("stage=\"{}\"", label(stage)),
     }
@@ -216,20 +221,7 @@ fn prometheus(s: &RunSnapshot, cameras: &BTreeMap<u32, String>) -> String {
         .push(("", l.clone(), n.saturating_sub(1).to_string()));
         for (k, v) in counters {
             let (base, labels) = match per_camera(k) {
-                Some((base, cam)) => {
-                    let name = cameras
-                        .get(&cam)
-                        .cloned()
-                        .unwrap_or_else(|| cam.to_string());
-                    (
-                        base,
-                        format!(
-                            "stage=\"{}\",camera=\"{}\",camera_id=\"{cam}\"",
-                            label(stage),
-                            label(&name)
-                        ),
-                    )
-                }
+                Some((base, cam)) => (base, camera_labels(stage, cam, cameras)),
                 None => (k.as_str(), l.clone()),
             };
             let base = skywatch_runtime::slug(base);

@@ -17,7 +17,7 @@ use std::time::{Duration, Instant};
 use anyhow::Result;
 use serde::Serialize;
 use skywatch_runtime::secrets::{expand, redact};
-use skywatch_runtime::video::{probe_video, InputOptions};
+use skywatch_runtime::video::{is_stream, probe_video, InputOptions};
 use skywatch_runtime::{PipelineConfig, SourceKind};
 
 /// How one check ended.
@@ -81,14 +81,9 @@ fn check_camera(
         )),
         SourceKind::Images => {
             let dir = cam.path.clone().unwrap_or_default();
-            let n = std::fs::read_dir(&dir)
+            let n = skywatch_runtime::image_files(Path::new(&dir))
                 .map_err(|e| failed(format!("{dir}: {e}")))?
-                .flatten()
-                .filter(|e| {
-                    let n = e.file_name().to_string_lossy().to_ascii_lowercase();
-                    n.ends_with(".png") || n.ends_with(".jpg") || n.ends_with(".jpeg")
-                })
-                .count();
+                .len();
             if n == 0 {
                 return Err(failed(format!("{dir}: no PNG/JPEG image")));
             }
@@ -98,7 +93,7 @@ fn check_camera(
             let configured = cam.path.clone().unwrap_or_default();
             let shown = redact(&configured);
             let url = expand(&configured, &format!("camera {} path", cam.id)).map_err(failed)?;
-            let live = url.contains("://") || url.starts_with("/dev/");
+            let live = is_stream(&url);
             if !live && !Path::new(&url).is_file() {
                 return Err(failed(format!("{shown}: no such video file")));
             }

@@ -266,12 +266,10 @@ impl Supervisor<'_> {
     /// source opened)?
     fn has_reported(&self, stage: &Stage) -> bool {
         stage.child.is_some()
-            && stage.pids.last().is_some_and(|pid| {
-                self.run_dir
-                    .stats_dir()
-                    .join(format!("{}.{pid}.json", stage.name))
-                    .exists()
-            })
+            && stage
+                .pids
+                .last()
+                .is_some_and(|&pid| stats_file(&self.run_dir, &stage.name, pid).exists())
     }
 
     /// Waits until the stage has written its first counters (ports are up).
@@ -279,10 +277,7 @@ impl Supervisor<'_> {
         let Some(pid) = stage.pids.last().copied() else {
             return false;
         };
-        let path = self
-            .run_dir
-            .stats_dir()
-            .join(format!("{}.{}.json", stage.name, pid));
+        let path = stats_file(&self.run_dir, &stage.name, pid);
         let t0 = Instant::now();
         while t0.elapsed() < timeout {
             if path.exists() {
@@ -297,6 +292,11 @@ impl Supervisor<'_> {
         }
         false
     }
+}
+
+/// The counters file a stage process writes (its heartbeat).
+fn stats_file(run_dir: &RunDir, stage: &str, pid: u32) -> PathBuf {
+    run_dir.stats_dir().join(format!("{stage}.{pid}.json"))
 }
 
 /// `READY=1` goes to systemd at the latest this long after the last stage was
@@ -570,7 +570,7 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
                 if s.started.elapsed() < watchdog_grace {
                     continue;
                 }
-                let path = run_dir.stats_dir().join(format!("{}.{pid}.json", s.name));
+                let path = stats_file(&run_dir, &s.name, pid);
                 let age = std::fs::metadata(&path)
                     .and_then(|m| m.modified())
                     .ok()

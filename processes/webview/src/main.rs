@@ -157,6 +157,8 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
         "webview: serving http://{addr}/ ({} cameras)",
         cameras.len()
     );
+    let camera_names = CameraNames::of(&cfg);
+    let page = page(&cfg.pipeline.name, &cameras, &camera_names, w.fps);
     let view = Arc::new(Mutex::new(View {
         cams: cameras
             .iter()
@@ -166,7 +168,7 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
             })
             .collect(),
         site: cfg.pipeline.name.clone(),
-        names: CameraNames::of(&cfg),
+        names: camera_names,
         ..View::default()
     }));
     let keep_every_ns = (1e9 / w.fps) as u64;
@@ -180,7 +182,6 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
     let server = {
         let view = view.clone();
         let run_dir = run_dir.clone();
-        let page = page(&cfg.pipeline.name, &cameras, &CameraNames::of(&cfg), w.fps);
         let (width, quality) = (w.width, w.jpeg_quality);
         let counters = counters.clone();
         std::thread::Builder::new()

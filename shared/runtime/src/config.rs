@@ -635,15 +635,6 @@ impl PipelineConfig {
             .collect()
     }
 
-    /// The name of camera `id` (see [`CameraConfig::display_name`]).
-    pub fn camera_name(&self, id: u32) -> String {
-        self.cameras()
-            .iter()
-            .find(|c| c.id == id)
-            .map(|c| c.display_name())
-            .unwrap_or_else(|| format!("cam{id}"))
-    }
-
     /// Checks every value; errors name the key.
     /// The detection and tracking settings of one camera.
     pub fn camera_params(&self) -> CameraParams {

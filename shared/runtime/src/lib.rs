@@ -382,6 +382,25 @@ pub fn live_nodes(prefix: &str) -> Vec<u32> {
     pids
 }
 
+/// The PNG/JPEG files of an image-folder source, in name order.
+pub fn image_files(dir: &std::path::Path) -> std::io::Result<Vec<std::path::PathBuf>> {
+    let mut files: Vec<std::path::PathBuf> = std::fs::read_dir(dir)?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| {
+            matches!(
+                p.extension()
+                    .and_then(|e| e.to_str())
+                    .map(|e| e.to_ascii_lowercase())
+                    .as_deref(),
+                Some("png" | "jpg" | "jpeg")
+            )
+        })
+        .collect();
+    files.sort();
+    Ok(files)
+}
+
 /// Decodes a PNG/JPEG image to 8-bit gray with bounded memory: at most
 /// 8192x8192 pixels and 256 MiB of decoder allocations, whatever the file's header
 /// claims. Used by the image-folder source.

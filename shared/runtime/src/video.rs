@@ -58,6 +58,12 @@ impl InputOptions {
     }
 }
 
+/// Is `path` a network stream (`scheme://…`) or a device (`/dev/…`), which may
+/// answer later, rather than a file that is there or not?
+pub fn is_stream(path: &str) -> bool {
+    path.contains("://") || path.starts_with("/dev/")
+}
+
 /// Size and rate of a video as ffprobe reports it. `path` is the real input
 /// (credentials expanded); messages show it redacted.
 pub fn probe_video(ffprobe: &str, path: &str, input: &InputOptions) -> Result<(usize, usize, f64)> {
