@@ -205,6 +205,11 @@ pub fn stage_counter(run_dir: &Path, stage: &str, key: &str) -> u64 {
             let Ok(text) = std::fs::read_to_string(e.path()) else {
                 continue;
             };
+            // Empty: the heartbeat of a stage that could never write its
+            // counters (a disk full from the start).
+            if text.is_empty() {
+                continue;
+            }
             let v: serde_json::Value = serde_json::from_str(&text).expect("stats file is JSON");
             total += v["counters"][key].as_u64().unwrap_or(0);
         }
@@ -251,4 +256,40 @@ pub fn start_rtsp_server(port: u16, auth: Option<&str>) -> Child {
         .unwrap();
     assert_eq!(line.trim(), "ready", "RTSP server did not start");
     child
+}
+
+/// Pids of the direct children of `pid`.
+pub fn children_of(pid: u32) -> Vec<u32> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(p) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        if let Ok(stat) = std::fs::read_to_string(format!("/proc/{p}/stat")) {
+            if let Some(rest) = stat.rsplit_once(')') {
+                if rest
+                    .1
+                    .split_whitespace()
+                    .nth(1)
+                    .and_then(|x| x.parse::<u32>().ok())
+                    == Some(pid)
+                {
+                    out.push(p);
+                }
+            }
+        }
+    }
+    out
+}
+
+/// `pid` and every process below it.
+pub fn process_tree(pid: u32) -> Vec<u32> {
+    let mut out = vec![pid];
+    let mut i = 0;
+    while i < out.len() {
+        let kids = children_of(out[i]);
+        out.extend(kids);
+        i += 1;
+    }
+    out
 }

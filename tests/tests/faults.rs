@@ -234,30 +234,6 @@ fn killing_the_launcher_stops_every_stage() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// Pids of the direct children of `pid`.
-fn children_of(pid: u32) -> Vec<u32> {
-    let mut out = Vec::new();
-    for e in std::fs::read_dir("/proc").unwrap().flatten() {
-        let Ok(p) = e.file_name().to_string_lossy().parse::<u32>() else {
-            continue;
-        };
-        if let Ok(stat) = std::fs::read_to_string(format!("/proc/{p}/stat")) {
-            if let Some(rest) = stat.rsplit_once(')') {
-                if rest
-                    .1
-                    .split_whitespace()
-                    .nth(1)
-                    .and_then(|x| x.parse::<u32>().ok())
-                    == Some(pid)
-                {
-                    out.push(p);
-                }
-            }
-        }
-    }
-    out
-}
-
 #[test]
 fn a_lost_stream_is_reopened_and_a_stalled_one_is_restarted_by_the_watchdog() {
     if !have_ffmpeg() {

@@ -12,8 +12,9 @@
 //! Every 0.5 s the matcher saves the global id and links of every local track it
 //! holds (`state/matcher_ids.json`); a restarted matcher takes them over, so the
 //! tracks it knew keep their ids, and rebuilds histories and geometry from what it
-//! receives. Ids it hands out itself start in a fresh range (generation × 10⁶ + 1),
-//! so they never collide with earlier ones.
+//! receives. Ids it hands out itself start in a fresh range (the run's base from
+//! `state/run.json` + generation × 10⁶ + 1), so they never collide with earlier
+//! ones of this run or of an earlier run in the same runs folder.
 
 use std::collections::HashSet;
 use std::time::Duration;
@@ -143,8 +144,11 @@ fn run(cli: &Cli) -> Result<()> {
     let delay_ns = (params.assign_delay_s * 1e9) as u64;
     let mut store = TrackStore::new(params.history_len);
     let mut stats = StatsFile::new("matcher", cli.stage.generation);
-    let mut book = IdBook::new(cli.stage.generation as u64 * ID_RANGE + 1)
-        .with_reid(Reid::from_params(&params));
+    // Each run of a runs folder has its own range of ids (state/run.json), so
+    // ids never repeat across runs, a power cut between them included.
+    let mut book =
+        IdBook::new(run_dir.global_id_base() + cli.stage.generation as u64 * ID_RANGE + 1)
+            .with_reid(Reid::from_params(&params));
     // A restarted matcher takes over the ids its predecessor gave (saved every
     // 0.5 s); ids it hands out itself come from its own range.
     let state_path = run_dir.root.join("state").join("matcher_ids.json");
@@ -319,9 +323,10 @@ fn run(cli: &Cli) -> Result<()> {
     stats.set("published", published);
     stats.set("relabels", book.relabels);
     stats.set("drifting_clocks", drifting);
-    stats.save(&run_dir.stats_dir())?;
+    // A failed write (a full disk) is logged once by the runtime.
+    let _ = stats.save(&run_dir.stats_dir());
     for h in [&proc_hist, &e2e, &assoc_hist] {
-        h.save(&run_dir.hist_dir(), "matcher")?;
+        let _ = h.save(&run_dir.hist_dir(), "matcher");
     }
     if let Err(e) = result {
         warn!("matcher: waitset ended: {e:?}");

@@ -11,15 +11,17 @@
 //! been seen for `TRACK_GONE_NS` is appended to `classes.jsonl` and forgotten, so
 //! the monitor's memory stays bounded however long it runs.
 //!
-//! Files are opened in append mode and flushed every second and at exit, so a
-//! restarted monitor continues them and a crash loses at most one second.
+//! Files are opened in append mode and written every half second and at exit,
+//! whole lines only ([`LineFile`]), so a restarted monitor continues them and a
+//! crash loses at most half a second. A full disk costs lines (held, then
+//! dropped and counted as `file_lines_lost`), never the stage; they are written
+//! again as soon as there is space. Past `retention.rotate_mb` a file is
+//! rotated.
 
 use std::collections::{HashMap, HashSet};
-use std::fs::{File, OpenOptions};
-use std::io::{BufWriter, Write};
 use std::time::Duration;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::Parser;
 use iceoryx2::prelude::*;
 use skywatch_classify::{AlertRule, ClassBelief};
@@ -28,8 +30,8 @@ use skywatch_contract::{
 };
 use skywatch_runtime::{
     create_node, die_with_parent, init_logging, mono_ns, release_free_heap, subscribe_all_tracks,
-    subscribe_global, wall_ns, GlobalSubscriber, LatencyHistogram, RunDir, StageArgs, StatsFile,
-    TrackSubscriber,
+    subscribe_global, wall_ns, GlobalSubscriber, LatencyHistogram, LineFile, RunDir, StageArgs,
+    StatsFile, TrackSubscriber,
 };
 use tracing::{error, info, warn};
 
@@ -50,29 +52,16 @@ fn main() {
     }
 }
 
-fn open_append(path: &std::path::Path) -> Result<BufWriter<File>> {
-    let f = OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(path)
-        .with_context(|| format!("opening {}", path.display()))?;
-    Ok(BufWriter::with_capacity(64 * 1024, f))
-}
-
 /// One file per camera of every published track of every batch (the matcher's
 /// input, replayed by `skywatch eval matcher`).
-fn open_track_records(dir: &std::path::Path, cameras: &[u32]) -> Result<Vec<BufWriter<File>>> {
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+fn open_track_records(dir: &std::path::Path, cameras: &[u32], rotate: u64) -> Vec<LineFile> {
+    let _ = std::fs::create_dir_all(dir);
     cameras
         .iter()
         .map(|&c| {
-            let path = dir.join(format!("cam{c}.csv"));
-            let fresh = !path.exists();
-            let mut w = open_append(&path)?;
-            if fresh {
-                writeln!(w, "{}", skywatch_contract::TRACK_RECORD_HEADER)?;
-            }
-            Ok(w)
+            LineFile::open(dir.join(format!("cam{c}.csv")))
+                .rotate_at(rotate)
+                .with_header(skywatch_contract::TRACK_RECORD_HEADER)
         })
         .collect()
 }
@@ -96,20 +85,19 @@ fn run(cli: &Cli) -> Result<()> {
         .notifier_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("monitor: alert notifier: {e:?}"))?;
-    std::fs::create_dir_all(run_dir.root.join("mot_global"))?;
+    let _ = std::fs::create_dir_all(run_dir.root.join("mot_global"));
+    let rotate = cfg.retention.rotate_bytes();
+    let open = |p: std::path::PathBuf| LineFile::open(p).rotate_at(rotate);
     let mut out = Outputs {
         line: String::with_capacity(256),
         mot_global: cameras
             .iter()
-            .map(|&c| open_append(&run_dir.root.join("mot_global").join(format!("cam{c}.txt"))))
-            .collect::<Result<_>>()?,
+            .map(|&c| open(run_dir.root.join("mot_global").join(format!("cam{c}.txt"))))
+            .collect(),
         gid: HashMap::new(),
         gids_seen: HashSet::new(),
-        mot: cameras
-            .iter()
-            .map(|&c| open_append(&run_dir.mot(c)))
-            .collect::<Result<_>>()?,
-        events: open_append(&run_dir.events())?,
+        mot: cameras.iter().map(|&c| open(run_dir.mot(c))).collect(),
+        events: open(run_dir.events()),
         age: LatencyHistogram::new("capture_to_monitor"),
         seen: HashMap::new(),
         batches: HashMap::new(),
@@ -125,18 +113,21 @@ fn run(cli: &Cli) -> Result<()> {
         local_class: HashMap::new(),
         global_class: HashMap::new(),
         classes_path: run_dir.root.join("classes.json"),
-        ended: open_append(&run_dir.root.join("classes.jsonl"))?,
+        ended: open(run_dir.root.join("classes.jsonl")),
         record: match cfg.pipeline.record_tracks {
             false => None,
-            true => Some(open_track_records(&run_dir.root.join("tracks"), &cameras)?),
+            true => Some(open_track_records(
+                &run_dir.root.join("tracks"),
+                &cameras,
+                rotate,
+            )),
         },
     };
-    writeln!(
-        out.events,
+    out.events.push_fmt(format_args!(
         "{{\"wall_ns\":{},\"event\":\"monitor_started\",\"generation\":{}}}",
         wall_ns(),
         cli.stage.generation
-    )?;
+    ));
     let mut stats = StatsFile::new("monitor", cli.stage.generation);
     // The first stats file tells the launcher this stage is connected.
     out.checkpoint(&mut stats, &run_dir);
@@ -155,7 +146,6 @@ fn run(cli: &Cli) -> Result<()> {
     let tick = waitset
         .attach_interval(Duration::from_millis(500))
         .map_err(|e| anyhow::anyhow!("monitor: interval: {e:?}"))?;
-    let mut io_error: Option<std::io::Error> = None;
     let mut ticks = 0u64;
 
     let publish_alerts = |raised: &mut Vec<Alert>| {
@@ -173,18 +163,12 @@ fn run(cli: &Cli) -> Result<()> {
         for (k, g) in guards.iter().enumerate() {
             if id.has_event_from(g) {
                 let _ = listeners[k].try_wait(|_| {});
-                if let Err(e) = out.drain(k, cameras[k], &subs[k]) {
-                    io_error = Some(e);
-                    return CallbackProgression::Stop;
-                }
+                out.drain(k, cameras[k], &subs[k]);
             }
         }
         if id.has_event_from(&global_guard) {
             let _ = global_listener.try_wait(|_| {});
-            if let Err(e) = out.drain_global(&global_sub) {
-                io_error = Some(e);
-                return CallbackProgression::Stop;
-            }
+            out.drain_global(&global_sub);
         }
         publish_alerts(&mut out.raised);
         if id.has_event_from(&tick) {
@@ -198,25 +182,17 @@ fn run(cli: &Cli) -> Result<()> {
     };
     let result = waitset.wait_and_process(on_event);
     // Drain what arrived before the stop, then flush everything.
-    if let Err(e) = out.drain_global(&global_sub) {
-        io_error.get_or_insert(e);
-    }
+    out.drain_global(&global_sub);
     for k in 0..cameras.len() {
-        if let Err(e) = out.drain(k, cameras[k], &subs[k]) {
-            io_error.get_or_insert(e);
-        }
+        out.drain(k, cameras[k], &subs[k]);
     }
-    writeln!(
-        out.events,
+    out.events.push_fmt(format_args!(
         "{{\"wall_ns\":{},\"event\":\"monitor_stopped\"}}",
         wall_ns()
-    )?;
+    ));
     // Every track's final class goes to classes.jsonl.
     out.save_classes(true);
     out.checkpoint(&mut stats, &run_dir);
-    if let Some(e) = io_error {
-        return Err(e).context("monitor: writing outputs");
-    }
     if let Err(e) = result {
         warn!("monitor: waitset ended: {e:?}");
     }
@@ -292,11 +268,9 @@ impl Outputs {
             false
         });
         for v in &lines {
-            if let Err(e) = writeln!(self.ended, "{v}") {
-                warn!("monitor: classes.jsonl: {e}");
-            }
+            self.ended.push_fmt(format_args!("{v}"));
         }
-        let _ = self.ended.flush();
+        self.ended.flush();
         let before = self.seen.len();
         self.seen.retain(|_, t| !gone(*t));
         if self.seen.len() != before {
@@ -326,37 +300,25 @@ impl Outputs {
             "local": local,
         });
         let text = serde_json::to_string_pretty(&doc).unwrap_or_default();
-        if let Err(e) = skywatch_runtime::write_atomic(&self.classes_path, text.as_bytes()) {
-            warn!("monitor: {}: {e}", self.classes_path.display());
-        }
+        // A failed write is logged once (files::track_write); the next tick
+        // writes the file whole again.
+        let _ = skywatch_runtime::files::track_write(
+            &self.classes_path,
+            skywatch_runtime::write_atomic(&self.classes_path, text.as_bytes()),
+        );
     }
-}
-
-/// Writes one whole line: it is formatted first and handed to the buffer in one
-/// piece, so the buffer never writes half a line to the file (a killed monitor
-/// loses its last lines, never leaves a broken one).
-fn put_line(
-    w: &mut BufWriter<File>,
-    line: &mut String,
-    args: std::fmt::Arguments<'_>,
-) -> std::io::Result<()> {
-    use std::fmt::Write as _;
-    line.clear();
-    let _ = line.write_fmt(args);
-    line.push('\n');
-    w.write_all(line.as_bytes())
 }
 
 struct Outputs {
     /// Reused line buffer.
     line: String,
-    mot: Vec<BufWriter<File>>,
+    mot: Vec<LineFile>,
     /// Results with global ids (multi-camera evaluation).
-    mot_global: Vec<BufWriter<File>>,
+    mot_global: Vec<LineFile>,
     /// Latest global id of each local track.
     gid: HashMap<(u32, u64), u64>,
     gids_seen: HashSet<u64>,
-    events: BufWriter<File>,
+    events: LineFile,
     age: LatencyHistogram,
     /// Capture time each confirmed local track was last written at.
     seen: HashMap<(u32, u64), u64>,
@@ -379,9 +341,9 @@ struct Outputs {
     global_class: HashMap<u64, (ClassBelief, u32, u64)>,
     classes_path: std::path::PathBuf,
     /// Final classes of tracks that ended (JSON lines).
-    ended: BufWriter<File>,
+    ended: LineFile,
     /// Every track batch per camera slot (`pipeline.record_tracks`).
-    record: Option<Vec<BufWriter<File>>>,
+    record: Option<Vec<LineFile>>,
 }
 
 /// A track not seen for this long has ended: its class goes to `classes.jsonl`
@@ -390,7 +352,7 @@ const TRACK_GONE_NS: u64 = 10_000_000_000;
 
 impl Outputs {
     /// Writes every pending batch of camera slot `k`.
-    fn drain(&mut self, k: usize, camera: u32, sub: &TrackSubscriber) -> std::io::Result<()> {
+    fn drain(&mut self, k: usize, camera: u32, sub: &TrackSubscriber) {
         loop {
             let sample = match sub.receive() {
                 Ok(Some(s)) => s,
@@ -426,7 +388,7 @@ impl Outputs {
                 for t in tracks {
                     self.line.clear();
                     skywatch_contract::write_track_record(&mut self.line, batch, t);
-                    rec[k].write_all(self.line.as_bytes())?;
+                    rec[k].push(self.line.trim_end_matches('\n'));
                 }
             }
             for t in tracks {
@@ -443,71 +405,62 @@ impl Outputs {
                             a.camera = camera;
                             a.local_id = t.local_id;
                         }));
-                        put_line(&mut self.events, &mut self.line, format_args!("{{\"wall_ns\":{},\"event\":\"alert\",\"class\":\"{}\",\"prob\":{:.3},\"votes\":{},\"camera\":{},\"local_id\":{}}}",
+                        self.events.push_fmt(format_args!("{{\"wall_ns\":{},\"event\":\"alert\",\"class\":\"{}\",\"prob\":{:.3},\"votes\":{},\"camera\":{},\"local_id\":{}}}",
                             wall_ns(),
                             self.rule.class,
                             b.best().map(|(_, p)| p).unwrap_or(0.0),
                             b.votes,
                             camera,
                             t.local_id
-                        ))?;
+                        ));
                     }
                 }
                 if t.state != TrackLifecycle::Confirmed as u32 || t.missed != 0 {
                     continue;
                 }
-                put_line(
-                    &mut self.mot[k],
-                    &mut self.line,
-                    format_args!(
+                self.mot[k].push_fmt(format_args!(
+                    "{},{},{:.2},{:.2},{:.2},{:.2},{:.3},-1,-1,-1",
+                    batch.sequence + 1,
+                    t.local_id,
+                    t.x,
+                    t.y,
+                    t.w,
+                    t.h,
+                    t.score
+                ));
+                self.lines += 1;
+                if let Some(g) = self.gid.get(&(camera, t.local_id)) {
+                    self.mot_global[k].push_fmt(format_args!(
                         "{},{},{:.2},{:.2},{:.2},{:.2},{:.3},-1,-1,-1",
                         batch.sequence + 1,
-                        t.local_id,
+                        g,
                         t.x,
                         t.y,
                         t.w,
                         t.h,
                         t.score
-                    ),
-                )?;
-                self.lines += 1;
-                if let Some(g) = self.gid.get(&(camera, t.local_id)) {
-                    put_line(
-                        &mut self.mot_global[k],
-                        &mut self.line,
-                        format_args!(
-                            "{},{},{:.2},{:.2},{:.2},{:.2},{:.3},-1,-1,-1",
-                            batch.sequence + 1,
-                            g,
-                            t.x,
-                            t.y,
-                            t.w,
-                            t.h,
-                            t.score
-                        ),
-                    )?;
+                    ));
                 }
                 if self
                     .seen
                     .insert((camera, t.local_id), batch.capture_mono_ns)
                     .is_none()
                 {
-                    put_line(&mut self.events, &mut self.line, format_args!("{{\"wall_ns\":{},\"event\":\"track_confirmed\",\"camera\":{},\"local_id\":{},\"frame\":{},\"x\":{:.1},\"y\":{:.1}}}",
+                    self.events.push_fmt(format_args!("{{\"wall_ns\":{},\"event\":\"track_confirmed\",\"camera\":{},\"local_id\":{},\"frame\":{},\"x\":{:.1},\"y\":{:.1}}}",
                         batch.wall_ns,
                         camera,
                         t.local_id,
                         batch.sequence + 1,
                         t.x + t.w / 2.0,
                         t.y + t.h / 2.0
-                    ))?;
+                    ));
                 }
             }
         }
-        Ok(())
     }
 
     /// Takes in the newest global tracks.
-    fn drain_global(&mut self, sub: &GlobalSubscriber) -> std::io::Result<()> {
+    fn drain_global(&mut self, sub: &GlobalSubscriber) {
         loop {
             let sample = match sub.receive() {
                 Ok(Some(s)) => s,
@@ -546,29 +499,28 @@ impl Outputs {
                         .iter()
                         .map(|m| format!("[{},{}]", m.camera, m.local_id))
                         .collect();
-                    put_line(&mut self.events, &mut self.line, format_args!("{{\"wall_ns\":{},\"event\":\"alert\",\"class\":\"{}\",\"prob\":{:.3},\"votes\":{},\"global_id\":{},\"members\":[{}]}}",
+                    self.events.push_fmt(format_args!("{{\"wall_ns\":{},\"event\":\"alert\",\"class\":\"{}\",\"prob\":{:.3},\"votes\":{},\"global_id\":{},\"members\":[{}]}}",
                         wall_ns(),
                         self.rule.class,
                         b.best().map(|(_, p)| p).unwrap_or(0.0),
                         b.votes,
                         g.global_id,
                         members.join(",")
-                    ))?;
+                    ));
                 }
                 if g.member_count >= 2 && self.gids_seen.insert(g.global_id) {
                     let members: Vec<String> = g.members[..g.member_count as usize]
                         .iter()
                         .map(|m| format!("[{},{}]", m.camera, m.local_id))
                         .collect();
-                    put_line(&mut self.events, &mut self.line, format_args!("{{\"wall_ns\":{},\"event\":\"global_track\",\"global_id\":{},\"members\":[{}]}}",
+                    self.events.push_fmt(format_args!("{{\"wall_ns\":{},\"event\":\"global_track\",\"global_id\":{},\"members\":[{}]}}",
                         wall_ns(),
                         g.global_id,
                         members.join(",")
-                    ))?;
+                    ));
                 }
             }
         }
-        Ok(())
     }
 
     /// Flushes the files and writes counters and the histogram.
@@ -579,13 +531,9 @@ impl Outputs {
             .iter_mut()
             .chain(self.mot_global.iter_mut())
             .chain(records)
+            .chain(std::iter::once(&mut self.events))
         {
-            if let Err(e) = m.flush() {
-                warn!("monitor: flushing results: {e}");
-            }
-        }
-        if let Err(e) = self.events.flush() {
-            warn!("monitor: flushing events: {e}");
+            m.flush();
         }
         self.save_classes(false);
         stats.set("alerts", self.alerts);
@@ -594,11 +542,9 @@ impl Outputs {
         for (c, n) in &self.batches {
             stats.set(&format!("batches_cam{c}"), *n);
         }
-        if let Err(e) = stats.save(&run_dir.stats_dir()) {
-            warn!("monitor: stats: {e}");
-        }
-        if let Err(e) = self.age.save(&run_dir.hist_dir(), "monitor") {
-            warn!("monitor: histogram: {e}");
-        }
+        // A failed write is logged once (files::track_write) and tried again
+        // on the next tick.
+        let _ = stats.save(&run_dir.stats_dir());
+        let _ = self.age.save(&run_dir.hist_dir(), "monitor");
     }
 }

@@ -107,6 +107,7 @@ pub fn pipeline(
             quiet: true,
             chaos_kill_every_s: None,
             rss_sample_s: None,
+            retention: false,
         };
         let outcome = supervisor::run_pipeline(&cfg, &opts)?;
         let s = crate::summary::summarise(&cfg, &RunDir::new(&run_dir), &outcome)?;

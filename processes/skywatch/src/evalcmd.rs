@@ -600,6 +600,7 @@ fn pipeline_tracks(
         quiet: true,
         chaos_kill_every_s: None,
         rss_sample_s: None,
+        retention: false,
     };
     let outcome = supervisor::run_pipeline(&cfg, &opts)?;
     let s = crate::summary::summarise(&cfg, &RunDir::new(run_dir), &outcome)?;

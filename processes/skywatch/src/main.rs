@@ -20,6 +20,7 @@ mod evalcmd;
 mod matcheval;
 mod progress;
 mod render;
+mod retention;
 mod sdnotify;
 mod soak;
 mod summary;
@@ -417,6 +418,7 @@ fn run(a: RunArgs) -> Result<i32> {
         quiet: a.json,
         chaos_kill_every_s: None,
         rss_sample_s: None,
+        retention: true,
     };
     if !a.json {
         eprintln!(

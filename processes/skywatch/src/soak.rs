@@ -88,6 +88,7 @@ pub fn run(
         quiet: json,
         chaos_kill_every_s: (kill_every_s > 0.0).then_some(kill_every_s),
         rss_sample_s: Some(5.0),
+        retention: true,
     };
     let outcome = supervisor::run_pipeline(&cfg, &opts)?;
     let s = crate::summary::summarise(&cfg, &RunDir::new(&run_dir), &outcome)?;

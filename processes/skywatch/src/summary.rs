@@ -104,6 +104,51 @@ pub struct Summary {
     pub classification: Option<ClassificationSummary>,
     pub processes: Vec<ProcessSummary>,
     pub stale_nodes_after: usize,
+    /// Number of this run in its runs folder; its global ids start at
+    /// `global_id_base`.
+    pub run_number: u64,
+    pub global_id_base: u64,
+    /// What the stages could not write (a full disk), over all their instances.
+    pub not_written: NotWritten,
+    /// Earlier runs that were cut off (a power cut) and repaired at this start.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub recovered_runs: Vec<String>,
+    /// What retention removed from the runs folder during this run.
+    pub retention: RetentionSummary,
+    /// Times the wall clock was set during the run (NTP, a clock without a
+    /// real-time clock); capture times are monotonic and unaffected.
+    pub wall_clock_jumps: u64,
+}
+
+/// Counters of writes that failed, summed over every stage instance.
+#[derive(Debug, Clone, Serialize, Default, PartialEq)]
+pub struct NotWritten {
+    /// Files (counters, histograms, state, result lines) whose write failed;
+    /// counters and histograms are written again on the next tick.
+    pub file_writes_failed: u64,
+    /// Result, record and event lines dropped because they could not be
+    /// written while a stage held as many as it may.
+    pub file_lines_lost: u64,
+    /// Log bytes that could not be written.
+    pub log_bytes_lost: u64,
+    /// Counter and histogram snapshots a busy disk made a stage skip.
+    pub stats_writes_skipped: u64,
+}
+
+impl NotWritten {
+    pub fn any(&self) -> bool {
+        self.file_writes_failed + self.file_lines_lost + self.log_bytes_lost > 0
+    }
+}
+
+/// What retention removed.
+#[derive(Debug, Clone, Serialize, Default, PartialEq)]
+pub struct RetentionSummary {
+    pub runs_removed: u64,
+    pub files_removed: u64,
+    pub bytes_removed: u64,
+    /// Bytes under the runs folder after the last sweep.
+    pub bytes_left: u64,
 }
 
 /// What the classifier said.
@@ -479,9 +524,36 @@ pub fn summarise(cfg: &PipelineConfig, run_dir: &RunDir, outcome: &RunOutcome) -
             })
             .collect(),
         stale_nodes_after: outcome.stale_nodes_after,
+        run_number: outcome.run_number,
+        global_id_base: run_dir.global_id_base(),
+        not_written: {
+            let all = skywatch_runtime::stats::sum_counters(&run_dir.stats_dir(), "");
+            let n = |k: &str| all.get(k).copied().unwrap_or(0);
+            NotWritten {
+                file_writes_failed: n("file_writes_failed"),
+                file_lines_lost: n("file_lines_lost"),
+                log_bytes_lost: n("log_bytes_lost"),
+                stats_writes_skipped: n("stats_writes_skipped"),
+            }
+        },
+        recovered_runs: outcome.recovered.runs.clone(),
+        retention: RetentionSummary {
+            runs_removed: outcome.retention.runs_removed,
+            files_removed: outcome.retention.files_removed,
+            bytes_removed: outcome.retention.bytes_removed,
+            bytes_left: outcome.retention.total_bytes,
+        },
+        wall_clock_jumps: outcome.wall_jumps,
     };
     let text = serde_json::to_string_pretty(&summary)?;
-    skywatch_runtime::write_atomic(&run_dir.summary(), text.as_bytes())?;
+    // On a full disk the summary is still printed; the file follows when it can.
+    if let Err(e) = skywatch_runtime::write_atomic(&run_dir.summary(), text.as_bytes()) {
+        tracing::warn!("cannot write {}: {e}", run_dir.summary().display());
+    }
+    // Counters and histograms that went to memory while the disk was full.
+    for d in [run_dir.stats_dir(), run_dir.hist_dir()] {
+        skywatch_runtime::files::unspill(&d);
+    }
     Ok(summary)
 }
 
@@ -606,5 +678,34 @@ pub fn render_table(s: &Summary) -> String {
         },
         s.stale_nodes_after
     ));
+    let nw = &s.not_written;
+    if nw.any() {
+        out.push_str(&format!(
+            "not written (disk full or not writable): {} file writes failed, {} result/event lines lost, {} log bytes lost\n",
+            nw.file_writes_failed, nw.file_lines_lost, nw.log_bytes_lost
+        ));
+    }
+    let r = &s.retention;
+    if r.runs_removed + r.files_removed > 0 {
+        out.push_str(&format!(
+            "retention: removed {} runs and {} rotated files ({:.1} MB); {:.1} MB left in the runs folder\n",
+            r.runs_removed,
+            r.files_removed,
+            r.bytes_removed as f64 / 1e6,
+            r.bytes_left as f64 / 1e6
+        ));
+    }
+    if !s.recovered_runs.is_empty() {
+        out.push_str(&format!(
+            "recovered cut-off runs: {}\n",
+            s.recovered_runs.join(", ")
+        ));
+    }
+    if s.wall_clock_jumps > 0 {
+        out.push_str(&format!(
+            "wall clock jumped {} times during the run (capture times are monotonic; see events.jsonl)\n",
+            s.wall_clock_jumps
+        ));
+    }
     out
 }

@@ -25,6 +25,7 @@ use anyhow::{Context, Result};
 use skywatch_runtime::{cleanup_dead_nodes, live_nodes, mono_ns, wall_ns, PipelineConfig, RunDir};
 use tracing::{error, info, warn};
 
+use crate::retention;
 use crate::sdnotify::Notifier;
 
 static STOP: AtomicBool = AtomicBool::new(false);
@@ -149,6 +150,8 @@ pub struct RunOptions {
     pub chaos_kill_every_s: Option<f64>,
     /// Sample the RSS of every stage into `rss.csv` every this many seconds.
     pub rss_sample_s: Option<f64>,
+    /// Keep the runs folder (the run folder's parent) within `[retention]`.
+    pub retention: bool,
 }
 
 /// What a run left behind.
@@ -157,17 +160,40 @@ pub struct RunOutcome {
     pub stages: Vec<Stage>,
     pub elapsed_s: f64,
     pub stale_nodes_after: usize,
+    /// Number of this run in its runs folder (its global ids start at
+    /// `run_number × 10⁹`).
+    pub run_number: u64,
+    /// Cut-off earlier runs repaired before this one started.
+    pub recovered: retention::Recovered,
+    /// What retention removed during the run.
+    pub retention: retention::Swept,
+    /// Times the wall clock jumped during the run.
+    pub wall_jumps: u64,
 }
 
+/// Appends one line to the run's event log in a single write, so it never
+/// interleaves with the monitor's lines; a line that cannot be written (a full
+/// disk) is counted by the runtime and logged once.
 fn event_line(run_dir: &RunDir, json: &str) {
-    if let Ok(mut f) = OpenOptions::new()
+    let path = run_dir.events();
+    let line = format!("{json}\n");
+    let written = OpenOptions::new()
         .create(true)
         .append(true)
-        .open(run_dir.events())
-    {
-        let _ = writeln!(f, "{json}");
-    }
+        .open(&path)
+        .and_then(|mut f| f.write_all(line.as_bytes()));
+    let _ = skywatch_runtime::files::track_write(&path, written);
 }
+
+/// Wall clock minus monotonic clock, ns: constant unless the wall clock is set
+/// (NTP stepping it, a box without a real-time clock after a power cut).
+fn wall_offset_ns() -> i128 {
+    wall_ns() as i128 - mono_ns() as i128
+}
+
+/// The wall clock moved against the monotonic one by more than this: an event
+/// says so.
+const WALL_JUMP_NS: i128 = 1_000_000_000;
 
 /// `SKYWATCH_STAGE_RUNNER`: a command every stage binary is started through,
 /// split at spaces, e.g. `qemu-aarch64 -L /usr/aarch64-linux-gnu` for the
@@ -404,6 +430,34 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
     }
     std::fs::write(run_dir.config(), stored.to_toml())
         .with_context(|| format!("writing {}", run_dir.config().display()))?;
+    let _lock = retention::lock_run(&run_dir.root)
+        .with_context(|| format!("locking run folder {}", run_dir.root.display()))?;
+    let runs_dir = run_dir
+        .root
+        .parent()
+        .map(Path::to_path_buf)
+        .unwrap_or_else(|| PathBuf::from("."));
+    let recovered = retention::recover(&runs_dir, &run_dir.root);
+    let run_number = match retention::next_run_number(&runs_dir) {
+        Ok(n) => n,
+        Err(e) => {
+            // Without the counter, a number from the wall clock's seconds keeps
+            // the ranges apart unless the clock was set back.
+            let n = wall_ns() / 1_000_000_000 % 1_000_000;
+            warn!(
+                "cannot count runs in {}: {e}; global ids of this run start at {}",
+                runs_dir.display(),
+                n * retention::IDS_PER_RUN
+            );
+            n
+        }
+    };
+    run_dir
+        .write_run_info(run_number, retention::IDS_PER_RUN)
+        .with_context(|| format!("writing {}", run_dir.run_info().display()))?;
+    let mut keeper = opts
+        .retention
+        .then(|| retention::Retention::new(&cfg.retention, &runs_dir, &run_dir.root));
     let cleaned = cleanup_dead_nodes();
     if cleaned > 0 {
         info!("removed resources of {cleaned} dead iceoryx2 nodes");
@@ -455,12 +509,40 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
     event_line(
         &run_dir,
         &format!(
-            "{{\"wall_ns\":{},\"event\":\"run_started\",\"cameras\":{},\"namespace\":\"{}\"}}",
+            "{{\"wall_ns\":{},\"event\":\"run_started\",\"cameras\":{},\"namespace\":\"{}\",\"run_number\":{run_number}}}",
             wall_ns(),
             cameras.len(),
             opts.namespace
         ),
     );
+    for name in &recovered.runs {
+        event_line(
+            &run_dir,
+            &format!(
+                "{{\"wall_ns\":{},\"event\":\"run_recovered\",\"run\":\"{name}\"}}",
+                wall_ns()
+            ),
+        );
+    }
+    let mut retention_sweep = |now_wall: std::time::SystemTime| {
+        if let Some(k) = keeper.as_mut() {
+            let s = k.sweep(now_wall);
+            if s.runs_removed + s.files_removed > 0 {
+                event_line(
+                    &run_dir,
+                    &format!(
+                        "{{\"wall_ns\":{},\"event\":\"retention\",\"runs_removed\":{},\"files_removed\":{},\"bytes_removed\":{},\"bytes_left\":{}}}",
+                        wall_ns(),
+                        s.runs_removed,
+                        s.files_removed,
+                        s.bytes_removed,
+                        s.total_bytes
+                    ),
+                );
+            }
+        }
+    };
+    retention_sweep(std::time::SystemTime::now());
     // Start in dependency order, each kind awaited before the next.
     for kind in [
         Kind::Monitor,
@@ -498,6 +580,10 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
     let mut last_chaos = Instant::now();
     let mut chaos_rng = std::process::id() as u64 ^ 0x5eed;
     let mut last_rss = Instant::now();
+    let mut last_sweep = Instant::now();
+    let sweep_every = Duration::from_secs_f64(cfg.retention.every_s);
+    let mut wall_offset = wall_offset_ns();
+    let mut wall_jumps = 0u64;
     let mut rss_file = match opts.rss_sample_s {
         Some(_) => Some(std::io::BufWriter::new(
             std::fs::File::create(run_dir.root.join("rss.csv")).context("creating rss.csv")?,
@@ -547,6 +633,24 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
                 }
             }
         }
+        let offset = wall_offset_ns();
+        if (offset - wall_offset).abs() > WALL_JUMP_NS {
+            let by_s = (offset - wall_offset) as f64 / 1e9;
+            wall_jumps += 1;
+            warn!("the wall clock jumped by {by_s:+.1} s; capture times are monotonic and unaffected, wall times follow the new clock");
+            event_line(
+                &run_dir,
+                &format!(
+                    "{{\"wall_ns\":{},\"event\":\"wall_clock_jumped\",\"by_s\":{by_s:.3}}}",
+                    wall_ns()
+                ),
+            );
+            wall_offset = offset;
+        }
+        if last_sweep.elapsed() >= sweep_every {
+            last_sweep = Instant::now();
+            retention_sweep(std::time::SystemTime::now());
+        }
         if let (Some(every), Some(f)) = (opts.rss_sample_s, rss_file.as_mut()) {
             if last_rss.elapsed().as_secs_f64() >= every {
                 last_rss = Instant::now();
@@ -554,11 +658,11 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
                 for st in stages.iter() {
                     if let Some(c) = st.child.as_ref() {
                         if let Some(kb) = status_kb(c.id(), "VmRSS:") {
-                            writeln!(f, "{t:.1},{},{},{kb}", st.name, c.id())?;
+                            let _ = writeln!(f, "{t:.1},{},{},{kb}", st.name, c.id());
                         }
                     }
                 }
-                f.flush()?;
+                let _ = f.flush();
             }
         }
         if watchdog > Duration::ZERO && last_watchdog.elapsed() > Duration::from_millis(100) {
@@ -752,6 +856,10 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
         stages,
         elapsed_s,
         stale_nodes_after: stale,
+        run_number,
+        recovered,
+        retention: keeper.map(|k| k.totals).unwrap_or_default(),
+        wall_jumps,
     })
 }
 

@@ -202,6 +202,48 @@ impl Default for SupervisorSection {
     }
 }
 
+/// What the run folders may take on disk (Frigate's `retain` settings are the
+/// model). The launcher removes, oldest first, whole earlier runs and the
+/// rotated files of the current one: first those without alerts, past
+/// `max_age_days` or while everything under `pipeline.runs_dir` is over
+/// `max_mb`; runs with alerts only past `alerts_max_age_days` or when nothing
+/// else is left to remove. The files the current run is writing are never
+/// removed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RetentionSection {
+    /// Cap on everything under `pipeline.runs_dir`, MB (0 = no cap).
+    pub max_mb: f64,
+    /// Runs and rotated files without alerts older than this go, days (0 = kept).
+    pub max_age_days: f64,
+    /// Runs with alerts older than this go, days (0 = kept).
+    pub alerts_max_age_days: f64,
+    /// A result, track-record or event file past this size is moved aside as
+    /// `<name>.<n>.<ext>` and started afresh, MB (0 = never).
+    pub rotate_mb: f64,
+    /// How often the launcher checks, s.
+    pub every_s: f64,
+}
+
+impl Default for RetentionSection {
+    fn default() -> Self {
+        Self {
+            max_mb: 2048.0,
+            max_age_days: 14.0,
+            alerts_max_age_days: 30.0,
+            rotate_mb: 64.0,
+            every_s: 10.0,
+        }
+    }
+}
+
+impl RetentionSection {
+    /// `rotate_mb` in bytes (0 = never).
+    pub fn rotate_bytes(&self) -> u64 {
+        (self.rotate_mb * 1e6) as u64
+    }
+}
+
 /// Capture-stage settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -532,6 +574,8 @@ pub struct StagePrograms {
 pub struct PipelineConfig {
     pub pipeline: PipelineSection,
     pub supervisor: SupervisorSection,
+    /// What the run folders may take on disk.
+    pub retention: RetentionSection,
     pub scene: SceneConfig,
     pub capture: CaptureSection,
     pub detector: DetectorParams,
@@ -678,6 +722,26 @@ impl PipelineConfig {
         }
         if p.runs_dir.is_empty() {
             return Err(bad("pipeline.runs_dir", "must not be empty"));
+        }
+        let r = &self.retention;
+        for (key, v) in [
+            ("retention.max_mb", r.max_mb),
+            ("retention.max_age_days", r.max_age_days),
+            ("retention.alerts_max_age_days", r.alerts_max_age_days),
+            ("retention.rotate_mb", r.rotate_mb),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(bad(key, "must be a number >= 0 (0 = off)"));
+            }
+        }
+        if r.max_mb > 0.0 && r.rotate_mb > r.max_mb / 4.0 {
+            return Err(bad(
+                "retention.rotate_mb",
+                "must be at most a quarter of retention.max_mb (or 0 = off), so rotated files can be removed one by one",
+            ));
+        }
+        if !(r.every_s.is_finite() && r.every_s >= 0.1) {
+            return Err(bad("retention.every_s", "must be >= 0.1"));
         }
         self.scene
             .validate()

@@ -18,14 +18,161 @@ use tracing::warn;
 
 use crate::write_atomic;
 
+/// Files of this process that could not be written (a full disk, a missing
+/// folder) since it started; a stage's counters carry it as
+/// `file_writes_failed`.
+static WRITES_FAILED: AtomicU64 = AtomicU64::new(0);
+/// Set while writes fail, so a full disk is logged once when it starts and once
+/// when it ends, not on every attempt.
+static FAILING: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Files of this process that could not be written so far.
+pub fn writes_failed() -> u64 {
+    WRITES_FAILED.load(Ordering::Relaxed)
+}
+
+/// Takes note of one file write of this process: the first failure after a
+/// success is logged with the file and the reason, later ones are only counted,
+/// and the first success after failures logs that writing resumed. Returns
+/// `result` unchanged.
+pub fn track_write<T>(path: &std::path::Path, result: std::io::Result<T>) -> std::io::Result<T> {
+    match &result {
+        Ok(_) => {
+            if FAILING.swap(false, Ordering::Relaxed) {
+                tracing::info!(
+                    "files can be written again ({}); {} writes failed so far",
+                    path.display(),
+                    writes_failed()
+                );
+            }
+        }
+        Err(e) => {
+            WRITES_FAILED.fetch_add(1, Ordering::Relaxed);
+            if !FAILING.swap(true, Ordering::Relaxed) {
+                warn!(
+                    "cannot write {}: {e}; further failed writes are counted (file_writes_failed), not logged",
+                    path.display()
+                );
+            }
+        }
+    }
+    result
+}
+
 /// Snapshots queued at most (a stage writes a handful per period).
 const QUEUE: usize = 32;
+
+/// One file for the writer thread: path, bytes, and whether it is a heartbeat
+/// (see [`touch`]).
+type Job = (PathBuf, Vec<u8>, bool);
+
+/// Sets the modification time of `path` to now, creating it empty if it is not
+/// there: what a stage's counters file must show when it cannot be written
+/// (a full disk), since the launcher's watchdog reads that time as the
+/// stage's heartbeat. Needs no free blocks.
+pub fn touch(path: &std::path::Path) -> std::io::Result<()> {
+    std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(path)?
+        .set_modified(std::time::SystemTime::now())
+}
+
+/// Where a counters or histogram file goes while the run folder cannot take
+/// it (a full disk): the same name under `$SKYWATCH_SPILL_DIR` (default
+/// `/dev/shm`, memory) in `skywatch-spill/<hash of the folder>/`. The readers
+/// ([`listing`]) take a spilled file over the one in the run folder, so the
+/// metrics endpoint and the summary stay current.
+pub fn spill_path(path: &std::path::Path) -> Option<PathBuf> {
+    let dir = path.parent()?;
+    let dir = std::fs::canonicalize(dir).unwrap_or_else(|_| dir.to_path_buf());
+    let hash = dir
+        .as_os_str()
+        .as_encoded_bytes()
+        .iter()
+        .fold(0xCBF2_9CE4_8422_2325u64, |h, &b| {
+            (h ^ b as u64).wrapping_mul(0x100_0000_01B3)
+        });
+    let root = std::env::var_os("SKYWATCH_SPILL_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from("/dev/shm"));
+    Some(
+        root.join("skywatch-spill")
+            .join(format!("{hash:016x}"))
+            .join(path.file_name()?),
+    )
+}
+
+/// At the end of a run: moves what was spilled for the run folder sub-folder
+/// `dir` back into it where the disk takes it now, and frees the spill
+/// folder either way. Returns the files moved back.
+pub fn unspill(dir: &std::path::Path) -> usize {
+    let Some(d) = spill_path(&dir.join("x")).and_then(|p| p.parent().map(PathBuf::from)) else {
+        return 0;
+    };
+    let mut moved = 0;
+    for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
+        if let Ok(bytes) = std::fs::read(e.path()) {
+            if write_atomic(&dir.join(e.file_name()), &bytes).is_ok() {
+                moved += 1;
+            }
+        }
+    }
+    let _ = std::fs::remove_dir_all(d);
+    moved
+}
+
+/// The files of `dir`, with the spilled copy ([`spill_path`]) in place of a
+/// file of the same name, sorted.
+pub fn listing(dir: &std::path::Path) -> Vec<PathBuf> {
+    let mut by_name: std::collections::BTreeMap<std::ffi::OsString, PathBuf> =
+        std::fs::read_dir(dir)
+            .into_iter()
+            .flatten()
+            .flatten()
+            .map(|e| (e.file_name(), e.path()))
+            .collect();
+    if let Some(spill) = spill_path(&dir.join("x")).and_then(|p| p.parent().map(PathBuf::from)) {
+        for e in std::fs::read_dir(spill).into_iter().flatten().flatten() {
+            by_name.insert(e.file_name(), e.path());
+        }
+    }
+    by_name.into_values().collect()
+}
+
+/// Writes a stage's counters or histogram file atomically. When the run folder
+/// cannot take it (a full disk), the file goes to its spill place instead and
+/// the old file's time is renewed, since the launcher's watchdog reads that
+/// time as the stage's heartbeat; once the run folder takes it again, the
+/// spilled copy is removed.
+pub fn write_heartbeat(path: &std::path::Path, bytes: &[u8]) -> std::io::Result<()> {
+    let r = track_write(path, write_atomic(path, bytes));
+    let spill = spill_path(path);
+    match (&r, spill) {
+        (Ok(()), Some(s)) => {
+            let _ = std::fs::remove_file(s);
+        }
+        (Err(_), Some(s)) => {
+            let _ = touch(path);
+            if let Some(d) = s.parent() {
+                let _ = std::fs::create_dir_all(d);
+            }
+            let _ = write_atomic(&s, bytes);
+        }
+        (Err(_), None) => {
+            let _ = touch(path);
+        }
+        (Ok(()), None) => {}
+    }
+    r
+}
 
 /// A thread that writes whole files atomically ([`write_atomic`]), in the order
 /// they were submitted.
 #[derive(Debug)]
 pub struct FileWriter {
-    tx: Option<Sender<(PathBuf, Vec<u8>)>>,
+    tx: Option<Sender<Job>>,
     thread: Option<JoinHandle<()>>,
     skipped: Arc<AtomicU64>,
 }
@@ -33,13 +180,14 @@ pub struct FileWriter {
 impl FileWriter {
     /// Starts the writer thread (named `<stage>-files`).
     pub fn spawn(stage: &str) -> std::io::Result<Self> {
-        let (tx, rx) = bounded::<(PathBuf, Vec<u8>)>(QUEUE);
+        let (tx, rx) = bounded::<Job>(QUEUE);
         let name = format!("{stage}-files");
-        let label = stage.to_string();
         let thread = std::thread::Builder::new().name(name).spawn(move || {
-            for (path, bytes) in rx {
-                if let Err(e) = write_atomic(&path, &bytes) {
-                    warn!("{label}: cannot write {}: {e}", path.display());
+            for (path, bytes, heartbeat) in rx {
+                if heartbeat {
+                    let _ = write_heartbeat(&path, &bytes);
+                } else {
+                    let _ = track_write(&path, write_atomic(&path, &bytes));
                 }
             }
         })?;
@@ -53,11 +201,20 @@ impl FileWriter {
     /// Queues `bytes` for `path` without waiting; returns false (and counts it)
     /// when the queue is full or the writer has finished.
     pub fn submit(&self, path: PathBuf, bytes: Vec<u8>) -> bool {
+        self.queue((path, bytes, false))
+    }
+
+    /// [`FileWriter::submit`] for a heartbeat file ([`write_heartbeat`]).
+    pub fn submit_heartbeat(&self, path: PathBuf, bytes: Vec<u8>) -> bool {
+        self.queue((path, bytes, true))
+    }
+
+    fn queue(&self, job: Job) -> bool {
         let Some(tx) = &self.tx else {
             self.skipped.fetch_add(1, Ordering::Relaxed);
             return false;
         };
-        match tx.try_send((path, bytes)) {
+        match tx.try_send(job) {
             Ok(()) => true,
             Err(TrySendError::Full(_) | TrySendError::Disconnected(_)) => {
                 self.skipped.fetch_add(1, Ordering::Relaxed);

@@ -19,6 +19,7 @@
 pub mod config;
 pub mod files;
 pub mod http;
+pub mod lines;
 pub mod secrets;
 pub mod stats;
 #[cfg(feature = "onnx")]
@@ -51,6 +52,7 @@ pub use config::{
     MqttSection, Pace, PipelineConfig, SourceKind, StagePrograms, WebviewSection,
 };
 pub use files::FileWriter;
+pub use lines::LineFile;
 pub use stats::{LatencyHistogram, StatsFile};
 
 /// `name` as an identifier part (a metric name, an MQTT topic segment): ASCII
@@ -140,9 +142,36 @@ pub fn init_logging() {
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
-        .with_writer(std::io::stderr)
+        .with_writer(|| LossyStderr)
         .with_target(false)
         .try_init();
+}
+
+/// Bytes of log lines that could not be written (stderr on a full disk, a
+/// closed pipe), since the process started.
+pub fn log_bytes_lost() -> u64 {
+    LOG_BYTES_LOST.load(std::sync::atomic::Ordering::Relaxed)
+}
+
+static LOG_BYTES_LOST: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+
+/// Standard error that never fails: a stage's log is its `logs/<stage>.log` in
+/// the run folder, and a full disk must cost log lines, not the stage (the
+/// logging library reports a failed write through `eprintln!`, which panics).
+/// What could not be written is counted ([`log_bytes_lost`]).
+struct LossyStderr;
+
+impl std::io::Write for LossyStderr {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        if std::io::stderr().write_all(buf).is_err() {
+            LOG_BYTES_LOST.fetch_add(buf.len() as u64, std::sync::atomic::Ordering::Relaxed);
+        }
+        Ok(buf.len())
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        let _ = std::io::stderr().flush();
+        Ok(())
+    }
 }
 
 /// Asks the kernel to send SIGTERM to this process when its parent dies, and exits
@@ -426,7 +455,7 @@ impl RunDir {
     }
     /// Creates the sub-folders.
     pub fn create(&self) -> std::io::Result<()> {
-        for d in ["mot", "gt", "hist", "stats", "logs"] {
+        for d in ["mot", "gt", "hist", "stats", "logs", "state"] {
             std::fs::create_dir_all(self.root.join(d))?;
         }
         Ok(())
@@ -455,17 +484,48 @@ impl RunDir {
     pub fn config(&self) -> PathBuf {
         self.root.join("config.toml")
     }
+    pub fn state_dir(&self) -> PathBuf {
+        self.root.join("state")
+    }
+    /// `state/run.json`: the run's number in its runs folder and the first
+    /// global id of its range, written by the launcher before any stage starts.
+    pub fn run_info(&self) -> PathBuf {
+        self.state_dir().join("run.json")
+    }
+    /// Writes [`RunDir::run_info`] for run number `n` (global ids from
+    /// `n * ids_per_run`).
+    pub fn write_run_info(&self, n: u64, ids_per_run: u64) -> std::io::Result<()> {
+        std::fs::create_dir_all(self.state_dir())?;
+        let doc = format!(
+            "{{\"run_number\":{n},\"global_id_base\":{}}}\n",
+            n.saturating_mul(ids_per_run)
+        );
+        write_atomic(&self.run_info(), doc.as_bytes())
+    }
+    /// The run's first global id ([`RunDir::run_info`]); 0 when the file is
+    /// missing or unreadable (a run started without the launcher).
+    pub fn global_id_base(&self) -> u64 {
+        std::fs::read_to_string(self.run_info())
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .and_then(|v| v.get("global_id_base").and_then(|b| b.as_u64()))
+            .unwrap_or(0)
+    }
 }
 
 /// Writes `bytes` to `path` atomically (temporary file + rename), so a reader or a
-/// crash never sees half a file.
+/// crash never sees half a file. A write that fails (a full disk) removes its
+/// temporary file and leaves the previous `path` as it was.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
     let tmp = path.with_extension(format!(
         "{}.tmp",
         path.extension().and_then(|e| e.to_str()).unwrap_or("")
     ));
-    std::fs::write(&tmp, bytes)?;
-    std::fs::rename(&tmp, path)
+    let done = std::fs::write(&tmp, bytes).and_then(|()| std::fs::rename(&tmp, path));
+    if done.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    done
 }
 
 /// `path` resolved as [`repo_file`] does, or as given when no such file exists

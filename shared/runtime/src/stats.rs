@@ -12,7 +12,7 @@ use hdrhistogram::serialization::{Deserializer, Serializer, V2Serializer};
 use hdrhistogram::Histogram;
 use serde::Serialize;
 
-use crate::{write_atomic, FileWriter};
+use crate::FileWriter;
 
 /// Percentiles of a latency distribution, milliseconds.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Default)]
@@ -86,13 +86,13 @@ impl LatencyHistogram {
     /// Writes `dir/<stage>.<pid>.<metric>.hdr`.
     pub fn save(&self, dir: &Path, stage: &str) -> std::io::Result<()> {
         let (path, buf) = self.encode(dir, stage)?;
-        write_atomic(&path, &buf)
+        crate::files::write_heartbeat(&path, &buf)
     }
 
     /// Hands the file [`LatencyHistogram::save`] writes to `writer` instead.
     pub fn save_via(&self, writer: &FileWriter, dir: &Path, stage: &str) -> std::io::Result<()> {
         let (path, buf) = self.encode(dir, stage)?;
-        writer.submit(path, buf);
+        writer.submit_heartbeat(path, buf);
         Ok(())
     }
 
@@ -127,13 +127,8 @@ pub fn merge_histograms(
 ) -> (Option<Histogram<u64>>, Vec<PathBuf>) {
     let mut merged: Option<Histogram<u64>> = None;
     let mut bad = Vec::new();
-    let Ok(entries) = std::fs::read_dir(dir) else {
-        return (None, bad);
-    };
     let suffix = format!(".{metric}.hdr");
-    let mut paths: Vec<PathBuf> = entries.flatten().map(|e| e.path()).collect();
-    paths.sort();
-    for path in paths {
+    for path in crate::files::listing(dir) {
         let Some(name) = path.file_name().and_then(|n| n.to_str()) else {
             continue;
         };
@@ -250,16 +245,17 @@ impl StatsFile {
     pub fn note(&mut self, key: &str, v: impl Into<String>) {
         self.notes.insert(key.to_string(), v.into());
     }
-    /// Writes the file atomically.
+    /// Writes the file atomically; when it cannot be written (a full disk),
+    /// renews the old file's time, the stage's heartbeat.
     pub fn save(&mut self, dir: &Path) -> std::io::Result<()> {
         let (path, text) = self.encode(dir)?;
-        write_atomic(&path, &text)
+        crate::files::write_heartbeat(&path, &text)
     }
 
     /// Hands the file [`StatsFile::save`] writes to `writer` instead.
     pub fn save_via(&mut self, writer: &FileWriter, dir: &Path) -> std::io::Result<()> {
         let (path, text) = self.encode(dir)?;
-        writer.submit(path, text);
+        writer.submit_heartbeat(path, text);
         Ok(())
     }
 
@@ -267,6 +263,16 @@ impl StatsFile {
         self.updated_mono_ns = crate::mono_ns();
         if let Some((cpu, rss)) = self_usage() {
             (self.cpu_s, self.rss_bytes) = (cpu, rss);
+        }
+        // What this process could not write (a full disk), for the summary.
+        for (key, n) in [
+            ("file_writes_failed", crate::files::writes_failed()),
+            ("file_lines_lost", crate::lines::lines_lost()),
+            ("log_bytes_lost", crate::log_bytes_lost()),
+        ] {
+            if n > 0 {
+                self.set(key, n);
+            }
         }
         let path = dir.join(format!("{}.{}.json", self.stage, self.pid));
         let text = serde_json::to_vec_pretty(self).map_err(std::io::Error::other)?;
@@ -295,17 +301,13 @@ pub fn save_stage(
         Some(f) => stats.save_via(f, &sd),
         None => stats.save(&sd),
     };
-    if let Err(e) = saved {
-        tracing::warn!("{stage}: cannot write stats: {e}");
-    }
+    // A failed write is logged once by `files::track_write`.
+    let _ = saved;
     for h in hists {
-        let saved = match files {
+        let _ = match files {
             Some(f) => h.save_via(f, &hd, stage),
             None => h.save(&hd, stage),
         };
-        if let Err(e) = saved {
-            tracing::warn!("{stage}: cannot write histogram: {e}");
-        }
     }
 }
 
@@ -322,14 +324,11 @@ pub fn sum_counters(dir: &Path, stage_prefix: &str) -> BTreeMap<String, u64> {
     out
 }
 
-/// Every stats file of stages starting with `stage_prefix`, parsed.
+/// Every stats file of stages starting with `stage_prefix` (every stage when
+/// it is empty), parsed.
 pub fn read_stats(dir: &Path, stage_prefix: &str) -> Vec<serde_json::Value> {
     let mut out = Vec::new();
-    let Ok(entries) = std::fs::read_dir(dir) else {
-        return out;
-    };
-    for e in entries.flatten() {
-        let path = e.path();
+    for path in crate::files::listing(dir) {
         let Some(name) = path.file_name().and_then(|n| n.to_str()) else {
             continue;
         };
@@ -340,7 +339,10 @@ pub fn read_stats(dir: &Path, stage_prefix: &str) -> Vec<serde_json::Value> {
         let Some((stage, _pid)) = stem.rsplit_once('.') else {
             continue;
         };
-        if stage != stage_prefix && !stage.starts_with(&format!("{stage_prefix}-")) {
+        if !stage_prefix.is_empty()
+            && stage != stage_prefix
+            && !stage.starts_with(&format!("{stage_prefix}-"))
+        {
             continue;
         }
         if let Ok(text) = std::fs::read_to_string(&path) {
@@ -447,11 +449,7 @@ pub fn collect_run(run_dir: &crate::RunDir) -> RunSnapshot {
 }
 
 fn files(dir: &Path) -> Vec<std::path::PathBuf> {
-    let mut v: Vec<_> = std::fs::read_dir(dir)
-        .map(|d| d.flatten().map(|e| e.path()).collect())
-        .unwrap_or_default();
-    v.sort();
-    v
+    crate::files::listing(dir)
 }
 
 #[cfg(test)]

@@ -149,8 +149,8 @@ impl CameraRenderer {
         let r = Self::new(scene, cam)?;
         let _ = std::fs::create_dir_all(dir);
         let tmp = path.with_extension(format!("tmp{}", std::process::id()));
-        if std::fs::write(&tmp, r.to_cache(key)).is_ok() {
-            let _ = std::fs::rename(&tmp, &path);
+        if std::fs::write(&tmp, r.to_cache(key)).is_err() || std::fs::rename(&tmp, &path).is_err() {
+            let _ = std::fs::remove_file(&tmp);
         }
         Some(r)
     }
