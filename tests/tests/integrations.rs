@@ -1348,3 +1348,152 @@ path = "rtsp://viewer:{{SKYWATCH_NOT_SET_ANYWHERE}}@127.0.0.1:9/cam"
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// An address of this machine that is not loopback (None on a box without one).
+fn non_loopback_ip() -> Option<std::net::IpAddr> {
+    let s = std::net::UdpSocket::bind("0.0.0.0:0").ok()?;
+    s.connect("192.0.2.1:9").ok()?;
+    let ip = s.local_addr().ok()?.ip();
+    (!ip.is_loopback() && !ip.is_unspecified()).then_some(ip)
+}
+
+/// GET `path` from `ip:port` with extra header lines; the status code.
+fn status_of(ip: std::net::IpAddr, port: u16, path: &str, headers: &str) -> u16 {
+    let mut s = std::net::TcpStream::connect((ip, port)).expect("listener answers");
+    s.set_read_timeout(Some(Duration::from_secs(5))).unwrap();
+    write!(s, "GET {path} HTTP/1.1\r\nHost: x\r\n{headers}\r\n").unwrap();
+    let mut text = String::new();
+    let _ = s.read_to_string(&mut text);
+    text.split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or(0)
+}
+
+#[test]
+fn listeners_beyond_loopback_refuse_to_start_without_a_credential_and_ask_remote_clients_for_it() {
+    let _g = serial();
+    let dir = temp_dir("listen-auth");
+    let runs = dir.join("runs");
+    let (mport, wport) = (free_port(), free_port());
+    // No credential: the configuration is refused, naming the key.
+    let open = write_config(
+        &dir,
+        &synthetic_config(
+            "auth",
+            5,
+            1,
+            &runs,
+            &format!("[metrics]\nenabled = true\nlisten = \"0.0.0.0:{mport}\"\n"),
+        ),
+    );
+    let out = run_launcher(&["run", open.to_str().unwrap()]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("metrics.listen") && err.contains("metrics.token"),
+        "{err}"
+    );
+    // A placeholder whose value is not there: the stage does not start.
+    let cfg = synthetic_config(
+        "auth",
+        12,
+        1,
+        &runs,
+        &format!(
+            "[classifier]\nenabled = false\n\n[metrics]\nenabled = true\nlisten = \"0.0.0.0:{mport}\"\ntoken = \"{{SKYWATCH_TEST_METRICS_TOKEN}}\"\n\n[webview]\nenabled = true\nlisten = \"0.0.0.0:{wport}\"\nusername = \"ops\"\npassword = \"{{SKYWATCH_TEST_WEB_PASSWORD}}\"\n"
+        ),
+    );
+    let path = write_config(&dir, &cfg);
+    let child = launcher_command(&["run", path.to_str().unwrap()])
+        .env("SKYWATCH_TEST_METRICS_TOKEN", "m-token-1")
+        .env("SKYWATCH_TEST_WEB_PASSWORD", "w-pass-2")
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let run_dir = find_run_dir(&runs, Duration::from_secs(10)).expect("run folder");
+    stage_pid(&run_dir, "metrics", Duration::from_secs(15)).expect("metrics runs");
+    stage_pid(&run_dir, "webview", Duration::from_secs(15)).expect("webview runs");
+    std::thread::sleep(Duration::from_secs(2));
+    // Local tools need nothing.
+    let lo: std::net::IpAddr = "127.0.0.1".parse().unwrap();
+    assert_eq!(status_of(lo, mport, "/metrics", ""), 200);
+    assert_eq!(status_of(lo, wport, "/state.json", ""), 200);
+    let remote = non_loopback_ip();
+    if let Some(ip) = remote {
+        assert_eq!(status_of(ip, mport, "/metrics", ""), 401);
+        assert_eq!(
+            status_of(ip, mport, "/metrics", "Authorization: Bearer nope\r\n"),
+            401
+        );
+        assert_eq!(
+            status_of(ip, mport, "/metrics", "Authorization: Bearer m-token-1\r\n"),
+            200
+        );
+        assert_eq!(status_of(ip, wport, "/", ""), 401);
+        // base64("ops:w-pass-2")
+        assert_eq!(
+            status_of(
+                ip,
+                wport,
+                "/state.json",
+                "Authorization: Basic b3BzOnctcGFzcy0y\r\n"
+            ),
+            200
+        );
+    } else {
+        eprintln!("no address beside loopback: the remote-client half is not run here");
+    }
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // The credentials are in no file of the run.
+    for f in ["config.toml", "logs/metrics.log", "logs/webview.log"] {
+        let text = std::fs::read_to_string(run_dir.join(f)).unwrap();
+        assert!(
+            !text.contains("m-token-1") && !text.contains("w-pass-2"),
+            "{f}"
+        );
+    }
+    if remote.is_some() {
+        assert!(stage_counter(&run_dir, "metrics", "http_unauthorized") >= 2);
+        assert!(stage_counter(&run_dir, "webview", "http_unauthorized") >= 1);
+    }
+    // Missing value: the listener refuses to start, the pipeline runs without it.
+    let runs2 = dir.join("runs2");
+    let cfg2 = write_config(
+        &dir,
+        &cfg.replace(&runs.display().to_string(), &runs2.display().to_string())
+            .replace("seconds = 12", "seconds = 4"),
+    );
+    let out = launcher_command(&["run", cfg2.to_str().unwrap()])
+        .env_remove("SKYWATCH_TEST_METRICS_TOKEN")
+        .env("SKYWATCH_TEST_WEB_PASSWORD", "w-pass-2")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s = read_summary(&find_run_dir(&runs2, Duration::from_secs(1)).unwrap());
+    let m = summary_process(&s, "metrics");
+    assert!(
+        m["failed"]
+            .as_str()
+            .is_some_and(|f| f.contains("cannot start")),
+        "{m}"
+    );
+    let log = std::fs::read_to_string(
+        find_run_dir(&runs2, Duration::from_secs(1))
+            .unwrap()
+            .join("logs/metrics.log"),
+    )
+    .unwrap();
+    assert!(log.contains("SKYWATCH_TEST_METRICS_TOKEN"), "{log}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -434,3 +434,139 @@ fn run_folders_or_none(runs: &Path) -> HashSet<PathBuf> {
     }
     run_folders(runs).into_iter().collect()
 }
+
+/// Bytes of every file under `dir`.
+fn bytes_under(dir: &Path) -> u64 {
+    files_under(dir)
+        .iter()
+        .filter_map(|p| std::fs::symlink_metadata(p).ok())
+        .map(|m| m.len())
+        .sum()
+}
+
+/// A finished run folder of `bytes` written `age_days` ago.
+fn old_run(runs: &Path, name: &str, bytes: usize, alerts: bool, age_days: f64) -> PathBuf {
+    let r = runs.join(name);
+    std::fs::create_dir_all(r.join("mot")).unwrap();
+    std::fs::write(r.join("config.toml"), "").unwrap();
+    std::fs::write(r.join("summary.json"), "{}").unwrap();
+    let line = "1,1,10.00,10.00,4.00,4.00,1.000,-1,-1,-1\n";
+    std::fs::write(
+        r.join("mot").join("cam0.txt"),
+        line.repeat(bytes / line.len()),
+    )
+    .unwrap();
+    let ev = if alerts {
+        "{\"event\":\"alert\"}\n"
+    } else {
+        "{\"event\":\"run_started\"}\n"
+    };
+    std::fs::write(r.join("events.jsonl"), ev).unwrap();
+    let t = std::time::SystemTime::now() - Duration::from_secs_f64(age_days * 86_400.0);
+    for p in files_under(&r) {
+        std::fs::File::options()
+            .write(true)
+            .open(&p)
+            .unwrap()
+            .set_modified(t)
+            .unwrap();
+    }
+    r
+}
+
+#[test]
+fn a_run_writing_far_past_the_retention_cap_keeps_the_runs_folder_under_it_and_alerts_longest() {
+    let _g = serial();
+    let dir = temp_dir("retention");
+    let runs = dir.join("runs");
+    let (cap_mb, rotate_mb) = (1.5, 0.1);
+    let mut fillers = Vec::new();
+    for d in 1..=4 {
+        fillers.push(old_run(
+            &runs,
+            &format!("old-{d}"),
+            1_000_000,
+            false,
+            d as f64,
+        ));
+    }
+    let alerted = old_run(&runs, "old-alert", 200_000, true, 5.0);
+    let ancient = old_run(&runs, "ancient", 10_000, false, 20.0);
+    let cfg = write_config(
+        &dir,
+        &synthetic_config(
+            "retention",
+            20,
+            2,
+            &runs,
+            &format!(
+                "[classifier]\nenabled = false\n\n[retention]\nmax_mb = {cap_mb}\nrotate_mb = {rotate_mb}\nevery_s = 0.5\n"
+            ),
+        )
+        .replace("[scene]", "record_tracks = true\n\n[scene]"),
+    );
+    let mut child = spawn_launcher(&["run", cfg.to_str().unwrap()]);
+    let mut peak = 0u64;
+    let t0 = Instant::now();
+    // The first sweep runs before any stage starts.
+    std::thread::sleep(Duration::from_millis(1500));
+    while child.try_wait().unwrap().is_none() && t0.elapsed() < Duration::from_secs(60) {
+        peak = peak.max(bytes_under(&runs));
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let limit = ((cap_mb + rotate_mb) * 1e6) as u64;
+    assert!(
+        peak <= limit,
+        "the runs folder reached {peak} bytes, cap {limit}"
+    );
+    assert!(!ancient.exists(), "a run past max_age_days is kept");
+    assert!(
+        fillers.iter().all(|f| !f.exists()),
+        "older runs without alerts are kept"
+    );
+    assert!(
+        alerted.exists(),
+        "the run with alerts went before the others"
+    );
+    let run = runs.join(std::fs::read_link(runs.join("latest")).expect("runs/latest"));
+    let s = read_summary(&run);
+    assert!(
+        s["retention"]["runs_removed"].as_u64().unwrap() >= 5,
+        "{}",
+        s["retention"]
+    );
+    // The run wrote past the cap: its older rotated files went too.
+    let written =
+        bytes_under(&run) + s["retention"]["bytes_removed"].as_u64().unwrap() - 4_000_000 - 10_000;
+    let rotated: Vec<PathBuf> = files_under(&run.join("tracks"))
+        .into_iter()
+        .filter(|p| {
+            p.file_name()
+                .unwrap()
+                .to_string_lossy()
+                .matches('.')
+                .count()
+                == 2
+        })
+        .collect();
+    assert!(!rotated.is_empty(), "no rotated track records");
+    assert!(
+        s["retention"]["files_removed"].as_u64().unwrap() > 0,
+        "{}",
+        s["retention"]
+    );
+    assert_every_output_parses(&run);
+    eprintln!(
+        "retention: cap {cap_mb} MB, rotation {rotate_mb} MB: peak {:.2} MB; {}; this run wrote {:.2} MB",
+        peak as f64 / 1e6,
+        s["retention"],
+        written as f64 / 1e6
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -58,7 +58,7 @@ fn open_source(
     run_dir: &RunDir,
 ) -> Result<Box<dyn FrameSource>> {
     Ok(match cam.source {
-        SourceKind::Sim => Box::new(SimSource::new(cfg, cam.id, &run_dir.root.join("cache"))?),
+        SourceKind::Sim => Box::new(SimSource::new(cfg, cam.id, &run_dir.cache_dir())?),
         SourceKind::Video => Box::new(VideoSource::open(cfg, cam)?),
         SourceKind::Images => Box::new(ImagesSource::open(cam)?),
     })

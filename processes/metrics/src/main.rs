@@ -44,8 +44,17 @@ fn main() {
 fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
     let cfg = cli.stage.load_config()?;
     let run_dir = RunDir::new(&cli.stage.run_dir);
-    let (listener, addr) = http::bind(&cfg.metrics.listen)?;
-    info!("metrics: serving http://{addr}/metrics and /metrics.json");
+    let m = &cfg.metrics;
+    let auth = http::Auth::from_section("metrics", &m.token, &m.username, &m.password)?;
+    let (listener, addr) = http::bind(&m.listen)?;
+    info!(
+        "metrics: serving http://{addr}/metrics and /metrics.json{}",
+        if auth.is_open() {
+            ""
+        } else {
+            " (clients not on loopback must authenticate)"
+        }
+    );
     let mut stats = StatsFile::new("metrics", cli.stage.generation);
     stats.note("listen", addr.to_string());
     let cameras: BTreeMap<u32, String> = cfg
@@ -72,7 +81,7 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
                     ),
                     _ => Response::not_found("try /metrics or /metrics.json"),
                 };
-                http::serve(&listener, stop, &counters, handler)
+                http::serve(&listener, stop, &counters, &auth, handler)
             })?
     };
     while !stop.load(Ordering::SeqCst) && !server.is_finished() {

@@ -839,7 +839,7 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
     stop_kind(&mut stages, Kind::Mqtt, grace);
     stop_kind(&mut stages, Kind::Bridge, grace);
     // Restart caches of the stages (the synthetic renderer's precomputation).
-    let _ = std::fs::remove_dir_all(run_dir.root.join("cache"));
+    let _ = std::fs::remove_dir_all(run_dir.cache_dir());
     let _ = cleanup_dead_nodes();
     let stale = live_nodes(&format!("skywatch-{}-", opts.namespace)).len();
     if stale > 0 {

@@ -152,10 +152,16 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
     let (global_sub, global_listener) = subscribe_global(&node, &names, "webview")?;
     let (alert_sub, alert_listener) = subscribe_alerts(&node, &names, "webview")?;
 
+    let auth = http::Auth::from_section("webview", &w.token, &w.username, &w.password)?;
     let (listener, addr) = http::bind(&w.listen)?;
     info!(
-        "webview: serving http://{addr}/ ({} cameras)",
-        cameras.len()
+        "webview: serving http://{addr}/ ({} cameras){}",
+        cameras.len(),
+        if auth.is_open() {
+            ""
+        } else {
+            "; clients not on loopback must authenticate"
+        }
     );
     let camera_names = CameraNames::of(&cfg);
     let page = page(&cfg.pipeline.name, &cameras, &camera_names, w.fps);
@@ -225,7 +231,7 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
                         None => Response::not_found("try /, /state.json or /frame/<camera>.jpg"),
                     },
                 };
-                http::serve(&listener, stop, &counters, handler)
+                http::serve(&listener, stop, &counters, &auth, handler)
             })?
     };
 

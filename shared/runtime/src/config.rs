@@ -366,8 +366,15 @@ impl Default for ClassifierSection {
 pub struct MetricsSection {
     /// Run the metrics stage (no network listener otherwise).
     pub enabled: bool,
-    /// Address it listens on; loopback unless set otherwise.
+    /// Address it listens on; loopback unless set otherwise. Beyond loopback a
+    /// `token` or `username` + `password` is required.
     pub listen: String,
+    /// Bearer token clients not on loopback must send (a `{SKYWATCH_…}`
+    /// placeholder, from the environment or a systemd credential).
+    pub token: String,
+    /// Basic-auth user and password clients not on loopback may send instead.
+    pub username: String,
+    pub password: String,
 }
 
 impl Default for MetricsSection {
@@ -375,6 +382,9 @@ impl Default for MetricsSection {
         Self {
             enabled: false,
             listen: "127.0.0.1:9464".into(),
+            token: String::new(),
+            username: String::new(),
+            password: String::new(),
         }
     }
 }
@@ -385,8 +395,16 @@ impl Default for MetricsSection {
 pub struct WebviewSection {
     /// Run the web view stage (no listener otherwise).
     pub enabled: bool,
-    /// Address it listens on; loopback unless set otherwise.
+    /// Address it listens on; loopback unless set otherwise. Beyond loopback a
+    /// `token` or `username` + `password` is required.
     pub listen: String,
+    /// Bearer token clients not on loopback must send (a `{SKYWATCH_…}`
+    /// placeholder).
+    pub token: String,
+    /// Basic-auth user and password clients not on loopback may send instead
+    /// (what a browser asks for).
+    pub username: String,
+    pub password: String,
     /// Width of the served camera pictures, pixels (the height keeps the aspect).
     pub width: u32,
     /// Pictures per second and camera it prepares at most.
@@ -402,6 +420,9 @@ impl Default for WebviewSection {
         Self {
             enabled: false,
             listen: "127.0.0.1:8090".into(),
+            token: String::new(),
+            username: String::new(),
+            password: String::new(),
             width: 480,
             fps: 5.0,
             jpeg_quality: 75,
@@ -651,11 +672,18 @@ impl PipelineConfig {
                 path.replace_range(range, &format!("{{{name}}}"));
             }
         }
-        let pw = &mut cfg.mqtt.password;
-        if !pw.is_empty() && !crate::secrets::is_placeholder_only(pw) {
-            let name = format!("{}MQTT_PASSWORD", crate::secrets::PREFIX);
-            values.push((name.clone(), std::mem::take(pw)));
-            *pw = format!("{{{name}}}");
+        for (key, pw) in [
+            ("MQTT_PASSWORD", &mut cfg.mqtt.password),
+            ("METRICS_TOKEN", &mut cfg.metrics.token),
+            ("METRICS_PASSWORD", &mut cfg.metrics.password),
+            ("WEBVIEW_TOKEN", &mut cfg.webview.token),
+            ("WEBVIEW_PASSWORD", &mut cfg.webview.password),
+        ] {
+            if !pw.is_empty() && !crate::secrets::is_placeholder_only(pw) {
+                let name = format!("{}{key}", crate::secrets::PREFIX);
+                values.push((name.clone(), std::mem::take(pw)));
+                *pw = format!("{{{name}}}");
+            }
         }
         (cfg, values)
     }
@@ -722,6 +750,40 @@ impl PipelineConfig {
         }
         if p.runs_dir.is_empty() {
             return Err(bad("pipeline.runs_dir", "must not be empty"));
+        }
+        for (section, on, listen, token, user, pw) in [
+            (
+                "metrics",
+                self.metrics.enabled,
+                &self.metrics.listen,
+                &self.metrics.token,
+                &self.metrics.username,
+                &self.metrics.password,
+            ),
+            (
+                "webview",
+                self.webview.enabled,
+                &self.webview.listen,
+                &self.webview.token,
+                &self.webview.username,
+                &self.webview.password,
+            ),
+        ] {
+            if user.is_empty() != pw.is_empty() {
+                return Err(bad(
+                    &format!("{section}.username"),
+                    &format!("{section}.username and {section}.password go together"),
+                ));
+            }
+            if on && !crate::http::is_loopback(listen) && token.is_empty() && user.is_empty() {
+                return Err(bad(
+                    &format!("{section}.listen"),
+                    &format!(
+                        "{listen} is reachable from the network: set {section}.token (or {section}.username and {section}.password), e.g. token = \"{{SKYWATCH_{}_TOKEN}}\" with the value in the environment or a systemd credential",
+                        section.to_uppercase()
+                    ),
+                ));
+            }
         }
         let r = &self.retention;
         for (key, v) in [

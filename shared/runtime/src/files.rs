@@ -85,15 +85,7 @@ pub fn touch(path: &std::path::Path) -> std::io::Result<()> {
 /// ([`listing`]) take a spilled file over the one in the run folder, so the
 /// metrics endpoint and the summary stay current.
 pub fn spill_path(path: &std::path::Path) -> Option<PathBuf> {
-    let dir = path.parent()?;
-    let dir = std::fs::canonicalize(dir).unwrap_or_else(|_| dir.to_path_buf());
-    let hash = dir
-        .as_os_str()
-        .as_encoded_bytes()
-        .iter()
-        .fold(0xCBF2_9CE4_8422_2325u64, |h, &b| {
-            (h ^ b as u64).wrapping_mul(0x100_0000_01B3)
-        });
+    let hash = folder_hash(path.parent()?);
     let root = std::env::var_os("SKYWATCH_SPILL_DIR")
         .map(PathBuf::from)
         .unwrap_or_else(|| PathBuf::from("/dev/shm"));
@@ -102,6 +94,18 @@ pub fn spill_path(path: &std::path::Path) -> Option<PathBuf> {
             .join(format!("{hash:016x}"))
             .join(path.file_name()?),
     )
+}
+
+/// A 64-bit hash of the folder `dir` (its canonical form when it exists), to
+/// name places outside it that belong to it.
+pub fn folder_hash(dir: &std::path::Path) -> u64 {
+    let dir = std::fs::canonicalize(dir).unwrap_or_else(|_| dir.to_path_buf());
+    dir.as_os_str()
+        .as_encoded_bytes()
+        .iter()
+        .fold(0xCBF2_9CE4_8422_2325u64, |h, &b| {
+            (h ^ b as u64).wrapping_mul(0x100_0000_01B3)
+        })
 }
 
 /// At the end of a run: moves what was spilled for the run folder sub-folder

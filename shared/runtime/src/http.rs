@@ -36,10 +36,12 @@ pub struct BindError {
 }
 
 /// Exit code of a serving stage that failed with `e`: 3 when its address
-/// cannot be bound (that does not heal by restarting; the launcher does not
-/// restart it), else 2.
+/// cannot be bound or its credential is missing (that does not heal by
+/// restarting; the launcher does not restart it), else 2.
 pub fn exit_code(e: &anyhow::Error) -> i32 {
-    if e.downcast_ref::<BindError>().is_some() {
+    if e.downcast_ref::<BindError>().is_some()
+        || e.downcast_ref::<crate::secrets::SecretError>().is_some()
+    {
         3
     } else {
         2
@@ -126,6 +128,135 @@ pub fn bind(addr: &str) -> Result<(TcpListener, SocketAddr), BindError> {
     Ok((listener, local))
 }
 
+/// Who may ask: everyone (a loopback listener), or clients that present a
+/// bearer token or a basic-auth user and password. Clients connecting from
+/// loopback never need one, so local tools keep working.
+#[derive(Clone, Default, PartialEq, Eq)]
+pub struct Auth {
+    /// `Bearer <token>`.
+    bearer: Option<String>,
+    /// `Basic <base64(user:password)>`.
+    basic: Option<String>,
+    /// Ask loopback clients too.
+    everywhere: bool,
+}
+
+impl std::fmt::Debug for Auth {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Auth")
+            .field("bearer", &self.bearer.as_ref().map(|_| "<redacted>"))
+            .field("basic", &self.basic.as_ref().map(|_| "<redacted>"))
+            .finish()
+    }
+}
+
+impl Auth {
+    /// No credential asked.
+    pub fn open() -> Self {
+        Self::default()
+    }
+
+    /// A bearer token and/or a user and password (empty = not used).
+    pub fn new(token: &str, username: &str, password: &str) -> Self {
+        Self {
+            bearer: (!token.is_empty()).then(|| token.to_string()),
+            basic: (!username.is_empty())
+                .then(|| base64(format!("{username}:{password}").as_bytes())),
+            everywhere: false,
+        }
+    }
+
+    /// The credential of a listener's section (`metrics`, `webview`), with
+    /// `{SKYWATCH_…}` placeholders filled in from the environment or systemd
+    /// credentials.
+    pub fn from_section(
+        section: &str,
+        token: &str,
+        username: &str,
+        password: &str,
+    ) -> Result<Self, crate::secrets::SecretError> {
+        use crate::secrets::expand;
+        Ok(Self::new(
+            &expand(token, &format!("{section}.token"))?,
+            &expand(username, &format!("{section}.username"))?,
+            &expand(password, &format!("{section}.password"))?,
+        ))
+    }
+
+    /// Asks clients on loopback too.
+    pub fn everywhere(mut self) -> Self {
+        self.everywhere = true;
+        self
+    }
+
+    pub fn is_open(&self) -> bool {
+        self.bearer.is_none() && self.basic.is_none()
+    }
+
+    /// Does the request head carry an accepted `Authorization` header?
+    fn allows(&self, head: &[u8]) -> bool {
+        let Ok(text) = std::str::from_utf8(head) else {
+            return false;
+        };
+        text.split("\r\n").skip(1).any(|line| {
+            let Some((name, value)) = line.split_once(':') else {
+                return false;
+            };
+            if !name.trim().eq_ignore_ascii_case("authorization") {
+                return false;
+            }
+            let value = value.trim();
+            let (scheme, cred) = value.split_once(' ').unwrap_or((value, ""));
+            let cred = cred.trim();
+            let wanted = if scheme.eq_ignore_ascii_case("bearer") {
+                self.bearer.as_deref()
+            } else if scheme.eq_ignore_ascii_case("basic") {
+                self.basic.as_deref()
+            } else {
+                None
+            };
+            wanted.is_some_and(|w| same(w.as_bytes(), cred.as_bytes()))
+        })
+    }
+}
+
+/// Compares in time that depends on the lengths only.
+fn same(a: &[u8], b: &[u8]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+/// Standard base64 with padding.
+fn base64(bytes: &[u8]) -> String {
+    const ABC: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    let mut out = String::with_capacity(bytes.len().div_ceil(3) * 4);
+    for chunk in bytes.chunks(3) {
+        let b = [
+            chunk[0],
+            *chunk.get(1).unwrap_or(&0),
+            *chunk.get(2).unwrap_or(&0),
+        ];
+        let n = (b[0] as u32) << 16 | (b[1] as u32) << 8 | b[2] as u32;
+        for i in 0..4 {
+            if i <= chunk.len() {
+                out.push(ABC[(n >> (18 - 6 * i) & 63) as usize] as char);
+            } else {
+                out.push('=');
+            }
+        }
+    }
+    out
+}
+
+/// Is `listen` (an `addr:port`) a loopback address?
+pub fn is_loopback(listen: &str) -> bool {
+    if let Ok(a) = listen.parse::<SocketAddr>() {
+        return a.ip().is_loopback();
+    }
+    listen
+        .rsplit_once(':')
+        .is_some_and(|(host, _)| host.eq_ignore_ascii_case("localhost"))
+}
+
 /// Counters of a serving loop, readable from another thread while it runs.
 #[derive(Debug, Default)]
 pub struct Counters {
@@ -134,6 +265,7 @@ pub struct Counters {
     timed_out: AtomicU64,
     evicted: AtomicU64,
     open: AtomicU64,
+    unauthorized: AtomicU64,
 }
 
 /// A reading of [`Counters`].
@@ -149,6 +281,8 @@ pub struct ServeCounters {
     pub evicted: u64,
     /// Connections open now.
     pub open: u64,
+    /// Requests without an accepted credential (answered 401).
+    pub unauthorized: u64,
 }
 
 impl Counters {
@@ -159,6 +293,7 @@ impl Counters {
             timed_out: self.timed_out.load(Ordering::Relaxed),
             evicted: self.evicted.load(Ordering::Relaxed),
             open: self.open.load(Ordering::Relaxed),
+            unauthorized: self.unauthorized.load(Ordering::Relaxed),
         }
     }
 
@@ -175,6 +310,7 @@ impl ServeCounters {
         stats.set("http_timed_out", self.timed_out);
         stats.set("http_evicted", self.evicted);
         stats.set("http_open", self.open);
+        stats.set("http_unauthorized", self.unauthorized);
     }
 }
 
@@ -186,6 +322,8 @@ struct Conn {
     head: Vec<u8>,
     /// The answer and how much of it is sent; `None` while reading the head.
     out: Option<(Vec<u8>, usize)>,
+    /// The client connected from loopback (needs no credential).
+    local: bool,
 }
 
 enum Progress {
@@ -200,6 +338,7 @@ impl Conn {
         &mut self,
         handler: &mut impl FnMut(&Request) -> Response,
         counters: &Counters,
+        auth: &Auth,
     ) -> Progress {
         let mut buf = [0u8; 4096];
         loop {
@@ -210,6 +349,19 @@ impl Conn {
                     let from = self.head.len().saturating_sub(3);
                     self.head.extend_from_slice(&buf[..n]);
                     if self.head[from..].windows(4).any(|w| w == b"\r\n\r\n") {
+                        if !(self.local && !auth.everywhere)
+                            && !auth.is_open()
+                            && !auth.allows(&self.head)
+                        {
+                            Counters::bump(&counters.unauthorized);
+                            let mut r =
+                                Response::status("401 Unauthorized", "credentials required");
+                            r.headers.push((
+                                "WWW-Authenticate",
+                                "Basic realm=\"skywatch\", charset=\"UTF-8\"".into(),
+                            ));
+                            return self.start_answer(r);
+                        }
                         let r = answer(&self.head, handler);
                         if r.status.starts_with("200") || r.status.starts_with("404") {
                             Counters::bump(&counters.requests);
@@ -285,10 +437,12 @@ fn answer(head: &[u8], handler: &mut impl FnMut(&Request) -> Response) -> Respon
 }
 
 /// Accepts and answers requests until `stop` is set. Never blocks on a client.
+/// Clients not on loopback must satisfy `auth`.
 pub fn serve(
     listener: &TcpListener,
     stop: &AtomicBool,
     counters: &Counters,
+    auth: &Auth,
     mut handler: impl FnMut(&Request) -> Response,
 ) {
     let _ = listener.set_nonblocking(true);
@@ -347,7 +501,7 @@ pub fn serve(
             let p = if c.out.is_some() {
                 c.write()
             } else if rev & (libc::POLLIN | libc::POLLHUP | libc::POLLERR) != 0 {
-                c.read(&mut handler, counters)
+                c.read(&mut handler, counters, auth)
             } else {
                 Progress::Open
             };
@@ -382,7 +536,7 @@ pub fn serve(
 fn accept_all(listener: &TcpListener, conns: &mut Vec<Conn>, counters: &Counters) {
     loop {
         match listener.accept() {
-            Ok((stream, _)) => {
+            Ok((stream, peer)) => {
                 if stream.set_nonblocking(true).is_err() {
                     continue;
                 }
@@ -413,6 +567,7 @@ fn accept_all(listener: &TcpListener, conns: &mut Vec<Conn>, counters: &Counters
                     deadline: now + HEAD_DEADLINE,
                     head: Vec::with_capacity(512),
                     out: None,
+                    local: peer.ip().is_loopback(),
                 });
             }
             Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => return,
@@ -464,12 +619,16 @@ mod tests {
 
     /// A server on a free loopback port answering `/echo` with its query.
     fn echo_server() -> Echo {
+        echo_server_with(Auth::open())
+    }
+
+    fn echo_server_with(auth: Auth) -> Echo {
         let (listener, addr) = bind("127.0.0.1:0").unwrap();
         let stop = Arc::new(AtomicBool::new(false));
         let counters = Arc::new(Counters::default());
         let (s2, c2) = (stop.clone(), counters.clone());
         let thread = std::thread::spawn(move || {
-            serve(&listener, &s2, &c2, |r| {
+            serve(&listener, &s2, &c2, &auth, |r| {
                 if r.path == "/echo" {
                     Response::ok("text/plain", format!("q={}", r.query).into_bytes())
                 } else {
@@ -574,5 +733,45 @@ mod tests {
             "{c:?}"
         );
         assert_eq!(c.open, 0);
+    }
+
+    #[test]
+    fn a_listener_with_credentials_answers_401_without_them_and_200_with_a_token_or_basic_auth() {
+        let e = echo_server_with(Auth::new("s3cret-token", "ops", "pa:ss").everywhere());
+        let ask = |auth: &str| {
+            raw_answer(
+                e.addr,
+                format!("GET /echo?x HTTP/1.1\r\nHost: a\r\n{auth}\r\n").as_bytes(),
+            )
+        };
+        let none = ask("");
+        assert!(none.starts_with("HTTP/1.1 401"), "{none}");
+        assert!(none.contains("WWW-Authenticate: Basic"), "{none}");
+        assert!(!none.contains("q=x"));
+        assert!(ask("Authorization: Bearer wrong\r\n").starts_with("HTTP/1.1 401"));
+        assert!(ask("Authorization: Bearer s3cret-token\r\n").starts_with("HTTP/1.1 200"));
+        // base64("ops:pa:ss")
+        assert!(ask("authorization: basic b3BzOnBhOnNz\r\n").starts_with("HTTP/1.1 200"));
+        assert!(ask("Authorization: Basic b3BzOnBhOnN6\r\n").starts_with("HTTP/1.1 401"));
+        let c = e.end();
+        assert_eq!(c.unauthorized, 3);
+        assert_eq!(c.requests, 2);
+        assert_eq!(base64(b"ops:pa:ss"), "b3BzOnBhOnNz");
+        assert_eq!(base64(b"ab"), "YWI=");
+        assert_eq!(base64(b"a"), "YQ==");
+    }
+
+    #[test]
+    fn loopback_clients_need_no_credential_unless_asked_everywhere() {
+        let e = echo_server_with(Auth::new("t", "", ""));
+        let a = raw_answer(e.addr, b"GET /echo?y HTTP/1.1\r\nHost: a\r\n\r\n");
+        assert!(a.starts_with("HTTP/1.1 200"), "{a}");
+        e.end();
+        assert!(
+            is_loopback("127.0.0.1:9464") && is_loopback("[::1]:80") && is_loopback("localhost:1")
+        );
+        assert!(
+            !is_loopback("0.0.0.0:9464") && !is_loopback("192.0.2.7:80") && !is_loopback("box:80")
+        );
     }
 }

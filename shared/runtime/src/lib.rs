@@ -484,6 +484,16 @@ impl RunDir {
     pub fn config(&self) -> PathBuf {
         self.root.join("config.toml")
     }
+    /// Restart caches of the run's stages (the synthetic renderer's
+    /// precomputation, megabytes per camera): in the system's temporary
+    /// folder, not the run folder, so they never count against retention;
+    /// removed by the launcher at the end of the run.
+    pub fn cache_dir(&self) -> PathBuf {
+        std::env::temp_dir().join(format!(
+            "skywatch-cache-{:016x}",
+            files::folder_hash(&self.root)
+        ))
+    }
     pub fn state_dir(&self) -> PathBuf {
         self.root.join("state")
     }
