@@ -570,3 +570,87 @@ fn a_run_writing_far_past_the_retention_cap_keeps_the_runs_folder_under_it_and_a
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_wall_clock_set_an_hour_forwards_and_back_changes_no_track_and_no_latency_and_is_an_event() {
+    let _g = serial();
+    let dir = temp_dir("clock-step");
+    let scene = |runs: &Path| {
+        synthetic_config("clock", 16, 2, runs, "[classifier]\nenabled = false\n")
+            .replace("[scene]", "lossless = true\n\n[scene]")
+    };
+    // The same scene without a step, for comparison.
+    let runs_a = dir.join("steady");
+    let cfg_a = write_config(&dir, &scene(&runs_a));
+    let (_, steady) = finished_run(run_launcher(&["run", cfg_a.to_str().unwrap()]), &runs_a);
+    // With the wall clock set +1 h at about 6 s and back at about 11 s.
+    let offset = dir.join("offset");
+    std::fs::write(&offset, "0").unwrap();
+    let runs_b = dir.join("stepped");
+    let cfg_b = write_config(&dir, &scene(&runs_b));
+    let child = launcher_command(&["run", cfg_b.to_str().unwrap()])
+        .env("SKYWATCH_WALL_OFFSET_FILE", &offset)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let run = find_run_dir(&runs_b, Duration::from_secs(10)).expect("run folder");
+    stage_pid(&run, "capture-1", Duration::from_secs(15)).expect("pipeline runs");
+    std::thread::sleep(Duration::from_secs(5));
+    std::fs::write(&offset, "+3600").unwrap();
+    std::thread::sleep(Duration::from_secs(5));
+    std::fs::write(&offset, "0").unwrap();
+    let (run, stepped) = finished_run(child.wait_with_output().unwrap(), &runs_b);
+
+    assert_eq!(
+        stepped["wall_clock_jumps"], 2,
+        "{}",
+        stepped["wall_clock_jumps"]
+    );
+    let events: Vec<serde_json::Value> = std::fs::read_to_string(run.join("events.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let jumps: Vec<f64> = events
+        .iter()
+        .filter(|e| e["event"] == "wall_clock_jumped")
+        .map(|e| e["by_s"].as_f64().unwrap())
+        .collect();
+    assert_eq!(jumps.len(), 2);
+    assert!(
+        (jumps[0] - 3600.0).abs() < 1.0 && (jumps[1] + 3600.0).abs() < 1.0,
+        "{jumps:?}"
+    );
+    // Wall times follow the clock: events in between carry the hour.
+    let started = events[0]["wall_ns"].as_u64().unwrap();
+    assert!(
+        events.iter().any(|e| e["event"] == "track_confirmed"
+            && e["wall_ns"].as_u64().unwrap() > started + 3_500_000_000_000),
+        "no event carries the stepped wall time"
+    );
+    for p in stepped["processes"].as_array().unwrap() {
+        assert_eq!(p["restarts"], 0, "{} restarted", p["name"]);
+    }
+    // Tracks and latencies as without the step.
+    for (a, b) in steady["cameras"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(stepped["cameras"].as_array().unwrap())
+    {
+        let (fa, fb) = (a["idf1"].as_f64().unwrap(), b["idf1"].as_f64().unwrap());
+        assert!((fa - fb).abs() < 0.05, "IDF1 {fa} steady, {fb} stepped");
+        let (sa, sb) = (a["idsw"].as_u64().unwrap(), b["idsw"].as_u64().unwrap());
+        assert!(sb <= sa + 1, "identity switches {sa} steady, {sb} stepped");
+        assert_eq!(b["frames_dropped"], 0);
+    }
+    let lat = &stepped["latency_ms"]["capture_to_tracks"];
+    assert!(
+        lat["max"].as_f64().unwrap() < 100.0,
+        "capture to tracks {lat}"
+    );
+    assert!(stepped["budget_ok"].as_bool().unwrap());
+    assert_every_output_parses(&run);
+    let _ = std::fs::remove_dir_all(&dir);
+}

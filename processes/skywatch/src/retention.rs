@@ -23,6 +23,8 @@ const LOCK: &str = ".lock";
 const RECOVERED: &str = "recovered.json";
 /// The run counter of a runs folder.
 const COUNTER: &str = ".run-counter";
+/// 2024-01-01: wall times before it come from a clock that was not set.
+const SANE_EPOCH_S: u64 = 1_704_067_200;
 /// Global ids of run n start at n × this (the matcher adds its generation × 10⁶).
 pub const IDS_PER_RUN: u64 = 1_000_000_000;
 
@@ -317,7 +319,15 @@ impl Retention {
         };
         let mut swept = Swept::default();
         let mut gone: Vec<Unit> = Vec::new();
+        // A clock that was never set (a box without a real-time clock after a
+        // power cut reads 1970) or files written while it was wrong say nothing
+        // about age: age removes nothing then, the size cap still holds.
+        let sane = |t: SystemTime| t >= SystemTime::UNIX_EPOCH + Duration::from_secs(SANE_EPOCH_S);
+        let clock_ok = sane(now);
         units.retain(|u| {
+            if !clock_ok || !sane(u.newest) {
+                return true;
+            }
             let max = if u.alerts {
                 self.policy.alerts_max_age_days
             } else {
@@ -534,6 +544,35 @@ mod tests {
         let mut r = Retention::new(&RetentionSection::default(), &d, &cur);
         r.sweep(SystemTime::now());
         assert!(live.exists());
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn a_wall_clock_that_was_never_set_removes_nothing_by_age() {
+        let d = dir("clock");
+        let cur = run(&d, "cur", 10, false, 0.0);
+        let old = run(&d, "old", 10, false, 20.0);
+        let mut r = Retention::new(&RetentionSection::default(), &d, &cur);
+        // 1970 plus a day: every file looks like it is from the future.
+        let s = r.sweep(SystemTime::UNIX_EPOCH + Duration::from_secs(86_400));
+        assert_eq!(s.runs_removed, 0);
+        // A run written while the clock read 1970, seen once it is set.
+        let t = SystemTime::UNIX_EPOCH + Duration::from_secs(3_600);
+        for p in [
+            old.join("config.toml"),
+            old.join("events.jsonl"),
+            old.join("mot/cam0.txt"),
+        ] {
+            File::options()
+                .write(true)
+                .open(&p)
+                .unwrap()
+                .set_modified(t)
+                .unwrap();
+        }
+        let mut r = Retention::new(&RetentionSection::default(), &d, &cur);
+        assert_eq!(r.sweep(SystemTime::now()).runs_removed, 0);
+        assert!(old.exists());
         std::fs::remove_dir_all(&d).unwrap();
     }
 

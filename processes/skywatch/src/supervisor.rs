@@ -112,6 +112,10 @@ pub struct Stage {
     /// read from /proc just before the stop.
     pub cpu_s: f64,
     pub peak_rss_kb: u64,
+    /// The last modification time seen on the instance's counters file and
+    /// when (monotonic) it was seen to change: the heartbeat, read so that a
+    /// wall clock set forwards or backwards never looks like a hang.
+    beat: Option<(PathBuf, std::time::SystemTime, Instant)>,
 }
 
 /// CPU seconds (user + system) and peak RSS (kB) of a live process, from /proc.
@@ -367,6 +371,7 @@ fn new_stage(name: String, kind: Kind, camera: Option<u32>, backoff: Duration) -
         failed: None,
         cpu_s: 0.0,
         peak_rss_kb: 0,
+        beat: None,
     }
 }
 
@@ -675,11 +680,23 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
                     continue;
                 }
                 let path = stats_file(&run_dir, &s.name, pid);
-                let age = std::fs::metadata(&path)
-                    .and_then(|m| m.modified())
-                    .ok()
-                    .and_then(|t| t.elapsed().ok());
-                if age.is_none_or(|a| a > watchdog) {
+                let now = Instant::now();
+                if let Ok(t) = std::fs::metadata(&path).and_then(|m| m.modified()) {
+                    let changed = match &s.beat {
+                        Some((p, seen, _)) => p != &path || *seen != t,
+                        None => true,
+                    };
+                    if changed {
+                        s.beat = Some((path.clone(), t, now));
+                    }
+                }
+                // Silent since the counters file last changed (or since the
+                // instance started, when it never wrote one).
+                let age = match &s.beat {
+                    Some((p, _, at)) if p == &path => now.duration_since(*at),
+                    _ => s.started.elapsed(),
+                };
+                if age > watchdog {
                     warn!("{} gave no heartbeat for {watchdog:?}: killing it", s.name);
                     event_line(
                         &run_dir,
@@ -687,7 +704,7 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
                             "{{\"wall_ns\":{},\"event\":\"stage_hung\",\"stage\":\"{}\",\"pid\":{pid},\"silent_ms\":{}}}",
                             wall_ns(),
                             s.name,
-                            age.map(|a| a.as_millis()).unwrap_or(0)
+                            age.as_millis()
                         ),
                     );
                     signal_stage(s, libc::SIGKILL);

@@ -80,12 +80,52 @@ pub fn mono_ns() -> u64 {
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
-/// Wall-clock time now, ns since the UNIX epoch.
+/// Wall-clock time now, ns since the UNIX epoch: the one clock every wall time
+/// of skywatch (events, files, MQTT) is read from. Capture times and every
+/// duration use [`mono_ns`] instead, so setting the wall clock changes no
+/// track and no latency.
+///
+/// `SKYWATCH_WALL_OFFSET_FILE` names a file holding a signed number of seconds
+/// added to the system's wall clock, read again every 250 ms: it sets the wall
+/// clock of a pipeline forwards and backwards as NTP or a box without a
+/// real-time clock would, without touching the machine's clock (for tests).
 pub fn wall_ns() -> u64 {
-    std::time::SystemTime::now()
+    let real = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_nanos() as u64)
-        .unwrap_or(0)
+        .map(|d| d.as_nanos() as i128)
+        .unwrap_or(0);
+    (real + wall_offset::get() as i128).max(0) as u64
+}
+
+mod wall_offset {
+    use std::sync::atomic::{AtomicI64, AtomicU64, Ordering};
+    use std::sync::OnceLock;
+
+    static FILE: OnceLock<Option<std::path::PathBuf>> = OnceLock::new();
+    static OFFSET_NS: AtomicI64 = AtomicI64::new(0);
+    static READ_AT: AtomicU64 = AtomicU64::new(0);
+
+    /// The offset of `SKYWATCH_WALL_OFFSET_FILE`, ns (0 without it).
+    pub fn get() -> i64 {
+        let Some(path) = FILE
+            .get_or_init(|| std::env::var_os("SKYWATCH_WALL_OFFSET_FILE").map(Into::into))
+            .as_ref()
+        else {
+            return 0;
+        };
+        let now = super::mono_ns();
+        let at = READ_AT.load(Ordering::Relaxed);
+        if at == 0 || now.saturating_sub(at) > 250_000_000 {
+            READ_AT.store(now, Ordering::Relaxed);
+            if let Some(s) = std::fs::read_to_string(path)
+                .ok()
+                .and_then(|t| t.trim().trim_start_matches('+').parse::<f64>().ok())
+            {
+                OFFSET_NS.store((s * 1e9) as i64, Ordering::Relaxed);
+            }
+        }
+        OFFSET_NS.load(Ordering::Relaxed)
+    }
 }
 
 /// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` (returns at once if past).
