@@ -297,3 +297,114 @@ fn an_rtsp_camera_that_is_down_when_the_pipeline_starts_is_waited_for_and_read_o
     assert!(longest_track_len(&run_dir) > 60, "the ball was not tracked");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// An H.264 transport stream of `seconds` at `w`x`h`, 30 fps, with a dark box
+/// crossing a gray sky.
+fn ts_segment(path: &Path, w: u32, h: u32, seconds: u32) {
+    let st = Command::new("ffmpeg")
+        .args(["-loglevel", "error", "-y", "-f", "lavfi", "-i"])
+        .arg(format!(
+            "color=c=0xa0a0a0:s={w}x{h}:r=30:d={seconds}[bg];color=c=0x282828:s=8x8:r=30:d={seconds}[b];[bg][b]overlay=x=40+4*n:y={}",
+            h / 2 - 4
+        ))
+        .args(["-c:v", "libx264", "-pix_fmt", "yuv420p", "-g", "30", "-f", "mpegts"])
+        .arg(path)
+        .status()
+        .unwrap();
+    assert!(st.success(), "ffmpeg could not write {}", path.display());
+}
+
+#[test]
+fn a_camera_whose_stream_changes_resolution_is_read_on_at_the_new_size_and_only_its_tracker_resets()
+{
+    if !have_ffmpeg() {
+        panic!("ffmpeg is required (./launch/skywatch setup installs it)");
+    }
+    let _g = serial();
+    let dir = temp_dir("reformat");
+    // A live camera: 720p, then 1080p (a firmware update), then 720p again,
+    // 4 s each.
+    let mut segs = Vec::new();
+    for (i, (w, h)) in [(1280, 720), (1920, 1080), (1280, 720)]
+        .into_iter()
+        .enumerate()
+    {
+        let seg = dir.join(format!("seg{i}.ts"));
+        ts_segment(&seg, w, h, 4);
+        segs.push(seg);
+    }
+    let port = free_port();
+    let mut server = Command::new("/usr/bin/python3")
+        .arg(repo_root().join("tests/tools/live_ts_server.py"))
+        .args([port.to_string(), "4".to_string()])
+        .args(&segs)
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("the live camera server starts");
+    {
+        use std::io::BufRead;
+        let mut line = String::new();
+        std::io::BufReader::new(server.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        assert_eq!(line.trim(), "ready");
+    }
+    let frames = dir.join("frames");
+    write_frames(&frames);
+    let runs = dir.join("runs");
+    let cfg = format!(
+        "[pipeline]\nname = \"reformat\"\nseconds = 14\nruns_dir = \"{}\"\n\n[detector]\ndilate_iterations = 4\n\n[classifier]\nenabled = false\n\n[[camera]]\nid = 0\nsource = \"video\"\npath = \"http://127.0.0.1:{port}/live.ts\"\nreopen = true\n\n[[camera]]\nid = 1\nsource = \"images\"\npath = \"{}\"\npace = \"source\"\nfps = 5\n",
+        runs.display(),
+        frames.display()
+    );
+    let cfg = write_config(&dir, &cfg);
+    let out = run_launcher(&["run", cfg.to_str().unwrap()]);
+    let _ = server.kill();
+    let _ = server.wait();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run_dir = find_run_dir(&runs, Duration::from_secs(1)).unwrap();
+    let s = read_summary(&run_dir);
+    for p in s["processes"].as_array().unwrap() {
+        assert_eq!(p["restarts"], 0, "{} restarted", p["name"]);
+    }
+    assert_eq!(stage_counter(&run_dir, "capture-0", "format_changes"), 2);
+    let processed = s["cameras"][0]["frames_processed"].as_u64().unwrap();
+    assert!(processed > 240, "{processed} of 360 frames");
+    assert!(stage_counter(&run_dir, "tracker-0", "resets") >= 2);
+    // The other camera never noticed.
+    assert_eq!(
+        s["cameras"][1]["frames_processed"].as_u64(),
+        Some(FRAMES as u64)
+    );
+    assert_eq!(s["cameras"][1]["frames_dropped"].as_u64(), Some(0));
+    assert_eq!(stage_counter(&run_dir, "tracker-1", "resets"), 0);
+    let changes: Vec<serde_json::Value> = std::fs::read_to_string(run_dir.join("events.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .filter(|e| e["event"] == "camera_format_changed")
+        .collect();
+    assert_eq!(changes.len(), 2, "{changes:?}");
+    assert_eq!(changes[0]["camera"], 0);
+    assert_eq!(changes[0]["to"], serde_json::json!([1920, 1080]));
+    assert_eq!(changes[1]["to"], serde_json::json!([1280, 720]));
+    // Results of the 1080p part are in its own pixels: the box crosses at y = 540.
+    let first_1080 = changes[0]["frame"].as_u64().unwrap();
+    let last_1080 = changes[1]["frame"].as_u64().unwrap();
+    let rows = skywatch_eval::read_mot(&run_dir.join("mot/cam0.txt"), false).unwrap();
+    let mid: Vec<_> = rows
+        .iter()
+        .filter(|r| r.frame >= first_1080 && r.frame < last_1080)
+        .collect();
+    assert!(!mid.is_empty(), "no result in the 1080p part");
+    assert!(
+        mid.iter().all(|r| (r.y + r.h / 2.0 - 540.0).abs() < 12.0),
+        "{:?}",
+        &mid[..mid.len().min(5)]
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

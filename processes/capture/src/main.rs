@@ -94,7 +94,23 @@ fn open_or_wait(
     let max = Duration::from_millis(cfg.capture.reopen_backoff_max_ms);
     let mut attempts = 0u64;
     loop {
-        match open_source(cfg, cam, run_dir) {
+        // Opening a live stream can take seconds (ffprobe reads until it knows
+        // the format): the heartbeat goes on meanwhile.
+        let _ = stats.save(&run_dir.stats_dir());
+        let beat = stats.path(&run_dir.stats_dir());
+        let opening = std::sync::atomic::AtomicBool::new(true);
+        let opened = std::thread::scope(|s| {
+            s.spawn(|| {
+                while opening.load(std::sync::atomic::Ordering::Relaxed) {
+                    let _ = skywatch_runtime::files::touch(&beat);
+                    std::thread::sleep(Duration::from_millis(200));
+                }
+            });
+            let r = open_source(cfg, cam, run_dir);
+            opening.store(false, std::sync::atomic::Ordering::Relaxed);
+            r
+        });
+        match opened {
             Ok(s) => {
                 if attempts > 0 {
                     info!("{stage}: source answered after {attempts} failed attempts");
@@ -151,7 +167,7 @@ fn run(cli: &Cli) -> Result<()> {
     let delivery = cfg.delivery();
 
     let mut source = open_or_wait(&cfg, &cam, &run_dir, &stage, &mut stats);
-    let (w, h) = (source.width(), source.height());
+    let (mut w, mut h) = (source.width(), source.height());
     let fps = source.fps();
     info!("{stage} ({}): {}", cam.display_name(), source.describe());
     stats.note("source", source.describe());
@@ -205,6 +221,7 @@ fn run(cli: &Cli) -> Result<()> {
     let mut skipped = 0u64;
     let mut copied = 0u64;
     let mut reopens = 0u64;
+    let mut format_changes = 0u64;
     let mut backoff_ms = cfg.capture.reopen_backoff_ms;
     let mut discontinuity = cli.stage.generation > 0;
     // Clock-driven sources start at the frame the run clock is at now.
@@ -279,6 +296,18 @@ fn run(cli: &Cli) -> Result<()> {
                 skipped += 1;
                 warn!("{stage}: frame skipped: {reason}");
                 next_seq += 1;
+            }
+            Pull::FormatChanged { reason } => {
+                // Frames of the new size from the next loan on (the publisher's
+                // pool grows as needed); the tracker resets on the new size and
+                // the discontinuity.
+                drop(sample);
+                (w, h) = (source.width(), source.height());
+                format_changes += 1;
+                discontinuity = true;
+                warn!("{stage}: {reason}; frames are now {w}x{h}");
+                stats.note("source", source.describe());
+                stats.set("format_changes", format_changes);
             }
             Pull::End { reason } => {
                 drop(sample);

@@ -7,7 +7,8 @@ use std::process::{Child, ChildStdout};
 use anyhow::{bail, Context, Result};
 use skywatch_runtime::secrets::{expand, redact};
 use skywatch_runtime::video::{
-    gray_ffmpeg_command, is_stream, probe_video, read_frame, relay_stderr, FrameRead, InputOptions,
+    gray_ffmpeg_command, is_stream, probe_video, read_frame, relay_stderr_into, FrameRead,
+    InputOptions, StreamWatch,
 };
 use skywatch_runtime::{decode_gray, image_files, CameraConfig, Pace, PipelineConfig};
 use skywatch_sim::{CameraRenderer, Scene};
@@ -21,6 +22,11 @@ pub enum Pull {
     Skip { reason: String },
     /// The source ended.
     End { reason: String },
+    /// The stream changed its resolution, pixel format or frame rate (a
+    /// firmware update, a user's setting): the source now delivers frames of
+    /// its new [`FrameSource::width`] × [`FrameSource::height`]; nothing was
+    /// written.
+    FormatChanged { reason: String },
 }
 
 /// A camera's frame source.
@@ -115,6 +121,10 @@ pub struct VideoSource {
     pace: Pace,
     child: Option<Child>,
     stdout: Option<ChildStdout>,
+    /// The format ffmpeg reports for the running child.
+    watch: Option<std::sync::Arc<StreamWatch>>,
+    /// A file whose format changed (logged once; its frames are scaled).
+    file_reformat_seen: bool,
     next_sequence: u64,
     is_file: bool,
 }
@@ -141,6 +151,8 @@ impl VideoSource {
             pace: cam.pace,
             child: None,
             stdout: None,
+            watch: None,
+            file_reformat_seen: false,
             next_sequence: 0,
             is_file,
         };
@@ -161,10 +173,30 @@ impl VideoSource {
         let mut child = cmd
             .spawn()
             .with_context(|| format!("starting {} for {}", self.ffmpeg, self.path))?;
-        relay_stderr(&mut child);
+        let watch = std::sync::Arc::new(StreamWatch::expecting(self.width, self.height));
+        self.watch = Some(relay_stderr_into(&mut child, watch));
         self.stdout = child.stdout.take();
         self.child = Some(child);
         Ok(())
+    }
+
+    /// Takes the stream's new format: ffmpeg is started again for it (the
+    /// stream is joined anew, as after a drop).
+    fn reformat(&mut self, to: &skywatch_runtime::video::StreamFormat) -> Result<String> {
+        let before = format!("{}x{} @ {:.2} fps", self.width, self.height, self.fps);
+        self.width = to.width;
+        self.height = to.height;
+        if to.fps > 0.0 {
+            self.fps = to.fps;
+        }
+        if self.width == 0 || self.height == 0 || self.width > 8192 || self.height > 8192 {
+            bail!("{}: stream changed to an unusable size {to}", self.path);
+        }
+        self.spawn()?;
+        Ok(format!(
+            "{}: stream format changed from {before} to {to}",
+            self.path
+        ))
     }
 
     fn kill(&mut self) {
@@ -207,6 +239,28 @@ impl FrameSource for VideoSource {
         false
     }
     fn pull(&mut self, _sequence: u64, out: &mut [u8]) -> Pull {
+        if let Some(to) = self.watch.as_ref().and_then(|w| w.changed()) {
+            if self.is_file {
+                // A recording cannot be joined where it was without a frame-exact
+                // seek: its frames go on, scaled to the size it started with.
+                if !self.file_reformat_seen {
+                    self.file_reformat_seen = true;
+                    tracing::warn!(
+                        "{}: the video's format changed to {to}; its frames are scaled to {}x{}",
+                        self.path,
+                        self.width,
+                        self.height
+                    );
+                }
+            } else {
+                return match self.reformat(&to) {
+                    Ok(reason) => Pull::FormatChanged { reason },
+                    Err(e) => Pull::End {
+                        reason: format!("{e:#}"),
+                    },
+                };
+            }
+        }
         let Some(stdout) = self.stdout.as_mut() else {
             return Pull::End {
                 reason: format!("{}: not open", self.path),

@@ -101,6 +101,7 @@ fn run(cli: &Cli) -> Result<()> {
         age: LatencyHistogram::new("capture_to_monitor"),
         seen: HashMap::new(),
         batches: HashMap::new(),
+        sizes: HashMap::new(),
         lines: 0,
         bad: 0,
         period_ns: (1e9 / cfg.scene.fps) as u64,
@@ -323,6 +324,8 @@ struct Outputs {
     /// Capture time each confirmed local track was last written at.
     seen: HashMap<(u32, u64), u64>,
     batches: HashMap<u32, u64>,
+    /// Frame size each camera's batches last reported.
+    sizes: HashMap<u32, (u32, u32)>,
     lines: u64,
     bad: u64,
     period_ns: u64,
@@ -380,6 +383,20 @@ impl Outputs {
                 continue;
             }
             *self.batches.entry(camera).or_default() += 1;
+            let size = (batch.frame_width, batch.frame_height);
+            if let Some(old) = self.sizes.insert(camera, size) {
+                if old != size {
+                    self.events.push_fmt(format_args!(
+                        "{{\"wall_ns\":{},\"event\":\"camera_format_changed\",\"camera\":{camera},\"frame\":{},\"from\":[{},{}],\"to\":[{},{}]}}",
+                        batch.wall_ns,
+                        batch.sequence + 1,
+                        old.0,
+                        old.1,
+                        size.0,
+                        size.1
+                    ));
+                }
+            }
             self.age.record_ns_corrected(
                 mono_ns().saturating_sub(batch.capture_mono_ns),
                 self.period_ns,

@@ -259,6 +259,11 @@ impl StatsFile {
         Ok(())
     }
 
+    /// The file [`StatsFile::save`] writes into `dir`.
+    pub fn path(&self, dir: &Path) -> PathBuf {
+        dir.join(format!("{}.{}.json", self.stage, self.pid))
+    }
+
     fn encode(&mut self, dir: &Path) -> std::io::Result<(PathBuf, Vec<u8>)> {
         self.updated_mono_ns = crate::mono_ns();
         if let Some((cpu, rss)) = self_usage() {
@@ -274,7 +279,7 @@ impl StatsFile {
                 self.set(key, n);
             }
         }
-        let path = dir.join(format!("{}.{}.json", self.stage, self.pid));
+        let path = self.path(dir);
         let text = serde_json::to_vec_pretty(self).map_err(std::io::Error::other)?;
         Ok((path, text))
     }

@@ -50,6 +50,19 @@ impl InputOptions {
         if path.starts_with("/dev/video") && !self.input_args.iter().any(|x| x == "-f") {
             a.extend(["-f".into(), "v4l2".into()]);
         }
+        // A live stream arrives in real time: ffmpeg's default of analysing
+        // 5 s of it before the first frame would hold the camera (and its
+        // heartbeat) that long at every start and reconnect. One second finds
+        // the format of any stream with a keyframe a second.
+        if is_stream(path)
+            && !self
+                .input_args
+                .iter()
+                .any(|x| x == "-analyzeduration" || x == "-probesize")
+        {
+            a.extend(["-analyzeduration".into(), "1000000".into()]);
+            a.extend(["-probesize".into(), "1000000".into()]);
+        }
         if decode {
             a.extend(self.hwaccel_args.iter().cloned());
         }
@@ -136,7 +149,15 @@ pub fn gray_ffmpeg_command(
     input: &InputOptions,
 ) -> Command {
     let mut cmd = Command::new(ffmpeg);
-    cmd.args(["-nostdin", "-hide_banner", "-loglevel", "error"]);
+    // Verbose with level tags: errors are relayed, and the filter graph's
+    // input line tells when the stream's format changes (see `relay_stderr`).
+    cmd.args([
+        "-nostdin",
+        "-hide_banner",
+        "-nostats",
+        "-loglevel",
+        "+level+verbose",
+    ]);
     if realtime {
         cmd.arg("-re");
     }
@@ -166,13 +187,126 @@ pub fn gray_ffmpeg_command(
     cmd
 }
 
-/// Copies the child's stderr, line by line with URL passwords masked
+/// The format of a decoded stream as ffmpeg's filter graph receives it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StreamFormat {
+    pub width: usize,
+    pub height: usize,
+    pub pixfmt: String,
+    /// Frames per second (0 when ffmpeg does not say).
+    pub fps: f64,
+}
+
+impl std::fmt::Display for StreamFormat {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{}x{} {} @ {:.2} fps",
+            self.width, self.height, self.pixfmt, self.fps
+        )
+    }
+}
+
+impl StreamFormat {
+    /// Parses ffmpeg's `[graph 0 input from stream 0:0 @ …] [verbose] w:1920
+    /// h:1080 pixfmt:yuv420p tb:1/90000 fr:30/1 sar:1/1` line.
+    pub fn from_graph_line(line: &str) -> Option<Self> {
+        if !line.starts_with("[graph") || !line.contains("input from stream") {
+            return None;
+        }
+        let field = |k: &str| {
+            line.split_whitespace()
+                .find_map(|w| w.strip_prefix(k))
+                .map(str::to_string)
+        };
+        let fps = field("fr:")
+            .and_then(|r| {
+                let (n, d) = r.split_once('/')?;
+                let (n, d): (f64, f64) = (n.parse().ok()?, d.parse().ok()?);
+                (d > 0.0).then_some(n / d)
+            })
+            .unwrap_or(0.0);
+        Some(Self {
+            width: field("w:")?.parse().ok()?,
+            height: field("h:")?.parse().ok()?,
+            pixfmt: field("pixfmt:").unwrap_or_default(),
+            fps,
+        })
+    }
+}
+
+/// What the stderr relay of one ffmpeg child saw of its stream's format.
+#[derive(Debug, Default)]
+pub struct StreamWatch {
+    first: std::sync::Mutex<Option<StreamFormat>>,
+    changed: std::sync::Mutex<Option<StreamFormat>>,
+    /// The frame size the reader expects; a first format of another size is
+    /// already a change.
+    expect: Option<(usize, usize)>,
+}
+
+impl StreamWatch {
+    /// A watch for a reader of `width` x `height` frames.
+    pub fn expecting(width: usize, height: usize) -> Self {
+        Self {
+            expect: Some((width, height)),
+            ..Self::default()
+        }
+    }
+
+    /// The new format, once the stream changed from the one it started with
+    /// (resolution, pixel format or frame rate).
+    pub fn changed(&self) -> Option<StreamFormat> {
+        self.changed.lock().ok()?.clone()
+    }
+
+    /// The format the stream started with.
+    pub fn first(&self) -> Option<StreamFormat> {
+        self.first.lock().ok()?.clone()
+    }
+
+    fn saw(&self, f: StreamFormat) {
+        let Ok(mut first) = self.first.lock() else {
+            return;
+        };
+        match first.as_ref() {
+            None => {
+                if self.expect.is_some_and(|e| e != (f.width, f.height)) {
+                    if let Ok(mut c) = self.changed.lock() {
+                        *c = Some(f.clone());
+                    }
+                }
+                *first = Some(f);
+            }
+            Some(a) if *a != f => {
+                if let Ok(mut c) = self.changed.lock() {
+                    if c.is_none() {
+                        *c = Some(f);
+                    }
+                }
+            }
+            Some(_) => {}
+        }
+    }
+}
+
+/// Copies the child's error messages, line by line with URL passwords masked
 /// ([`crate::secrets::redact`]), to this process's stderr, on a thread that ends
-/// with the child's stderr.
-pub fn relay_stderr(child: &mut Child) {
+/// with the child's stderr; watches the stream's format on the way
+/// ([`StreamWatch`]).
+pub fn relay_stderr(child: &mut Child) -> std::sync::Arc<StreamWatch> {
+    relay_stderr_into(child, std::sync::Arc::new(StreamWatch::default()))
+}
+
+/// [`relay_stderr`] reporting into `watch`.
+pub fn relay_stderr_into(
+    child: &mut Child,
+    watch: std::sync::Arc<StreamWatch>,
+) -> std::sync::Arc<StreamWatch> {
     let Some(err) = child.stderr.take() else {
-        return;
+        return watch;
     };
+    let w = watch.clone();
     let _ = std::thread::Builder::new()
         .name("ffmpeg-stderr".into())
         .spawn(move || {
@@ -186,11 +320,27 @@ pub fn relay_stderr(child: &mut Child) {
                     Ok(0) | Err(_) => return,
                     Ok(_) => {
                         let text = String::from_utf8_lossy(&line);
-                        eprintln!("ffmpeg: {}", crate::secrets::redact(text.trim_end()));
+                        let text = text.trim_end();
+                        if let Some(f) = StreamFormat::from_graph_line(text) {
+                            w.saw(f);
+                        } else if ["[error]", "[fatal]", "[panic]"]
+                            .iter()
+                            .any(|t| text.contains(t))
+                        {
+                            // Never panics (a full disk under the log): the
+                            // pipe must keep being drained.
+                            use std::io::Write as _;
+                            let _ = writeln!(
+                                std::io::stderr(),
+                                "ffmpeg: {}",
+                                crate::secrets::redact(text)
+                            );
+                        }
                     }
                 }
             }
         });
+    watch
 }
 
 /// Result of reading one frame.
@@ -244,7 +394,7 @@ impl GrayVideo {
         let mut child = gray_ffmpeg_command(ffmpeg, path, width, height, false, &input)
             .spawn()
             .with_context(|| format!("starting {ffmpeg} for {path}"))?;
-        relay_stderr(&mut child);
+        let _ = relay_stderr(&mut child);
         let stdout = child.stdout.take().context("ffmpeg stdout")?;
         Ok(Self {
             width,
@@ -311,5 +461,43 @@ impl Drop for GrayVideo {
     fn drop(&mut self) {
         let _ = self.child.kill();
         let _ = self.child.wait();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_filter_graph_line_gives_the_stream_format_and_a_change_is_seen_once() {
+        let a = "[graph 0 input from stream 0:0 @ 0x55662548f3c0] [verbose] w:1280 h:720 pixfmt:yuv420p tb:1/90000 fr:30/1 sar:1/1";
+        let b = "[graph 0 input from stream 0:0 @ 0x556625464d00] [verbose] w:1920 h:1080 pixfmt:yuv420p tb:1/90000 fr:30000/1001 sar:1/1";
+        let fa = StreamFormat::from_graph_line(a).unwrap();
+        assert_eq!(
+            (fa.width, fa.height, fa.pixfmt.as_str()),
+            (1280, 720, "yuv420p")
+        );
+        assert!((fa.fps - 30.0).abs() < 1e-9);
+        let fb = StreamFormat::from_graph_line(b).unwrap();
+        assert!((fb.fps - 29.97).abs() < 0.01);
+        assert!(StreamFormat::from_graph_line(
+            "[h264 @ 0x1] [verbose] Reinit context to 1920x1088"
+        )
+        .is_none());
+        let w = StreamWatch::default();
+        w.saw(fa.clone());
+        w.saw(fa.clone());
+        assert!(w.changed().is_none());
+        w.saw(fb.clone());
+        w.saw(fa.clone());
+        assert_eq!(w.changed(), Some(fb.clone()));
+        assert_eq!(w.first(), Some(fa.clone()));
+        // A reader set up for 1080p that gets 720p sees the change at once.
+        let w = StreamWatch::expecting(1920, 1080);
+        w.saw(fa.clone());
+        assert_eq!(w.changed(), Some(fa));
+        let w = StreamWatch::expecting(1920, 1080);
+        w.saw(fb);
+        assert!(w.changed().is_none());
     }
 }
