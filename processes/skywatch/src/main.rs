@@ -23,6 +23,7 @@ mod render;
 mod retention;
 mod sdnotify;
 mod soak;
+mod starve;
 mod summary;
 mod supervisor;
 
@@ -123,6 +124,39 @@ enum Cmd {
         /// Memory growth is measured from this long after each process started, s.
         #[arg(long, default_value_t = 60.0)]
         warmup: f64,
+        /// Frame rate of the synthetic cameras: above 30 the run is time-compressed
+        /// (60 = two hours of frames in an hour).
+        #[arg(long)]
+        fps: Option<f64>,
+        /// Configuration (default: launch/configs/demo.toml).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Run the demo on a starved box: busy threads at the stages' priority for
+    /// a window of the run, optionally under a memory limit (a cgroup; needs
+    /// root); report drops, recovery, latency and memory.
+    Starve {
+        /// Length of the run, s.
+        #[arg(long, default_value_t = 40.0)]
+        seconds: f64,
+        /// The hog starts this long into the run, s.
+        #[arg(long, default_value_t = 12.0)]
+        hog_at: f64,
+        /// and runs this long, s.
+        #[arg(long, default_value_t = 15.0)]
+        hog_for: f64,
+        /// Busy threads (2 = both cores of the reference box).
+        #[arg(long, default_value_t = 2)]
+        hog_threads: usize,
+        /// Niceness of the busy threads (0 = the frame path's own; negative =
+        /// higher priority, needs root).
+        #[arg(long, default_value_t = 0, allow_hyphen_values = true)]
+        hog_nice: i32,
+        /// Put the pipeline in a cgroup with this memory limit, MB.
+        #[arg(long)]
+        memory_mb: Option<u64>,
         /// Configuration (default: launch/configs/demo.toml).
         #[arg(long)]
         config: Option<PathBuf>,
@@ -267,9 +301,29 @@ fn main() {
             minutes,
             kill_every,
             warmup,
+            fps,
             config,
             json,
-        } => soak::run(minutes, kill_every, warmup, config.as_deref(), json),
+        } => soak::run(minutes, kill_every, warmup, fps, config.as_deref(), json),
+        Cmd::Starve {
+            seconds,
+            hog_at,
+            hog_for,
+            hog_threads,
+            hog_nice,
+            memory_mb,
+            config,
+            json,
+        } => starve::run(&starve::Options {
+            seconds,
+            hog_at_s: hog_at,
+            hog_for_s: hog_for,
+            hog_threads,
+            hog_nice,
+            memory_mb,
+            config,
+            json,
+        }),
         Cmd::Bench(b) => match b.what {
             Some(BenchCmd::Detect {
                 vs_opencv,

@@ -24,6 +24,10 @@ struct StageMemory {
     max_growth_pct: Option<f64>,
     first_kb: u64,
     last_kb: u64,
+    /// Largest change of one instance's open file descriptors and threads
+    /// from warm-up to its last sample.
+    max_fd_growth: Option<i64>,
+    max_thread_growth: Option<i64>,
 }
 
 #[derive(Debug, Serialize)]
@@ -37,6 +41,8 @@ struct SoakReport {
     frames_lost_per_kill: f64,
     memory: Vec<StageMemory>,
     memory_flat: bool,
+    /// No instance opened more file descriptors or threads after warm-up.
+    fds_and_threads_constant: bool,
     stale_shm_files_after: usize,
     stale_nodes_after: usize,
     run_dir: String,
@@ -64,6 +70,7 @@ pub fn run(
     minutes: f64,
     kill_every_s: f64,
     warmup_s: f64,
+    fps: Option<f64>,
     config: Option<&Path>,
     json: bool,
 ) -> Result<i32> {
@@ -75,6 +82,12 @@ pub fn run(
         },
     };
     cfg.pipeline.seconds = minutes * 60.0;
+    if let Some(f) = fps {
+        cfg.scene.fps = f;
+        for c in &mut cfg.camera {
+            c.fps = f;
+        }
+    }
     cfg.pipeline.name = "soak".into();
     // Half an hour of recorded track batches is ~200 MB nobody replays.
     cfg.pipeline.record_tracks = false;
@@ -99,10 +112,25 @@ pub fn run(
         .count();
     let rss = std::fs::read_to_string(run_dir.join("rss.csv")).context("reading rss.csv")?;
     let mut series: Series = BTreeMap::new();
+    // stage → pid → [(time s, fds, threads)]
+    let mut handles: BTreeMap<String, BTreeMap<u32, Vec<(f64, i64, i64)>>> = BTreeMap::new();
     for line in rss.lines().skip(1) {
         let f: Vec<&str> = line.split(',').collect();
-        if f.len() != 4 {
+        if f.len() < 4 {
             continue;
+        }
+        if let (Some(Ok(t)), Some(Ok(pid)), Some(Ok(fds)), Some(Ok(th))) = (
+            f.first().map(|x| x.parse::<f64>()),
+            f.get(2).map(|x| x.parse::<u32>()),
+            f.get(4).map(|x| x.parse::<i64>()),
+            f.get(5).map(|x| x.parse::<i64>()),
+        ) {
+            handles
+                .entry(f[1].to_string())
+                .or_default()
+                .entry(pid)
+                .or_default()
+                .push((t, fds, th));
         }
         let (Ok(t), Ok(pid), Ok(kb)) = (
             f[0].parse::<f64>(),
@@ -132,12 +160,26 @@ pub fn run(
             }
         }
         let all: Vec<&(f64, u64)> = per_pid.values().flatten().collect();
+        let (mut fd_growth, mut thread_growth): (Option<i64>, Option<i64>) = (None, None);
+        for pts in handles.get(stage).map(|m| m.values()).into_iter().flatten() {
+            let t0 = pts.first().map(|p| p.0).unwrap_or(0.0);
+            let warm = pts.iter().find(|p| p.0 - t0 >= warmup_s);
+            if let (Some(w), Some(last)) = (warm, pts.last()) {
+                if last.0 - w.0 >= warmup_s {
+                    fd_growth = Some(fd_growth.map_or(last.1 - w.1, |g| g.max(last.1 - w.1)));
+                    thread_growth =
+                        Some(thread_growth.map_or(last.2 - w.2, |g| g.max(last.2 - w.2)));
+                }
+            }
+        }
         memory.push(StageMemory {
             stage: stage.clone(),
             instances: per_pid.len(),
             max_growth_pct: growth,
             first_kb: all.first().map(|p| p.1).unwrap_or(0),
             last_kb: all.last().map(|p| p.1).unwrap_or(0),
+            max_fd_growth: fd_growth,
+            max_thread_growth: thread_growth,
         });
     }
     std::fs::write(run_dir.join("rss.svg"), plot(&series))?;
@@ -154,6 +196,9 @@ pub fn run(
         memory_flat: memory
             .iter()
             .all(|m| m.max_growth_pct.is_none_or(|g| g <= 5.0)),
+        fds_and_threads_constant: memory.iter().all(|m| {
+            m.max_fd_growth.is_none_or(|g| g <= 0) && m.max_thread_growth.is_none_or(|g| g <= 0)
+        }),
         memory,
         stale_shm_files_after: shm_files_since(started),
         stale_nodes_after: s.stale_nodes_after,
@@ -172,22 +217,28 @@ pub fn run(
             "frames published {}, lost {} ({:.1} per kill)",
             report.frames_published, report.frames_dropped, report.frames_lost_per_kill
         );
-        println!("stage          instances  RSS first MB  last MB  max growth after warm-up");
+        println!("stage          instances  RSS first MB  last MB  max growth after warm-up  fds  threads");
         for m in &report.memory {
+            let opt = |v: Option<i64>| v.map(|g| format!("{g:+}")).unwrap_or("-".into());
             println!(
-                "{:<14} {:>9}  {:>12.1}  {:>7.1}  {}",
+                "{:<14} {:>9}  {:>12.1}  {:>7.1}  {:<24}  {:>3}  {:>7}",
                 m.stage,
                 m.instances,
                 m.first_kb as f64 / 1024.0,
                 m.last_kb as f64 / 1024.0,
                 m.max_growth_pct
                     .map(|g| format!("{g:.1} %"))
-                    .unwrap_or("- (no instance lived long enough)".into())
+                    .unwrap_or("- (too short-lived)".into()),
+                opt(m.max_fd_growth),
+                opt(m.max_thread_growth)
             );
         }
         println!(
-            "memory flat (<= 5 % growth): {}; stale shm files after: {}; stale nodes: {}",
-            report.memory_flat, report.stale_shm_files_after, report.stale_nodes_after
+            "memory flat (<= 5 % growth): {}; file descriptors and threads constant: {}; stale shm files after: {}; stale nodes: {}",
+            report.memory_flat,
+            report.fds_and_threads_constant,
+            report.stale_shm_files_after,
+            report.stale_nodes_after
         );
         println!(
             "report: {}  plot: {}",

@@ -116,6 +116,12 @@ pub struct Stage {
     /// when (monotonic) it was seen to change: the heartbeat, read so that a
     /// wall clock set forwards or backwards never looks like a hang.
     beat: Option<(PathBuf, std::time::SystemTime, Instant)>,
+    /// CPU seconds of the instance when its heartbeat last changed.
+    beat_cpu_s: f64,
+    /// The instance has been killed by the watchdog (not signalled again).
+    killed: bool,
+    /// The instance is silent because it gets no CPU (said once per episode).
+    starving: bool,
 }
 
 /// CPU seconds (user + system) and peak RSS (kB) of a live process, from /proc.
@@ -268,9 +274,17 @@ impl Supervisor<'_> {
         let child = cmd
             .spawn()
             .with_context(|| format!("starting {} ({})", stage.name, bin.display()))?;
+        // Under memory pressure the kernel's OOM killer takes the classifier
+        // and the side stages before any stage of the frame path.
+        if stage.kind == Kind::Classifier || stage.kind.is_side() {
+            let _ = std::fs::write(format!("/proc/{}/oom_score_adj", child.id()), "500");
+        }
         stage.pids.push(child.id());
         stage.child = Some(child);
         stage.started = Instant::now();
+        stage.killed = false;
+        stage.starving = false;
+        stage.beat = None;
         Ok(())
     }
 
@@ -372,7 +386,19 @@ fn new_stage(name: String, kind: Kind, camera: Option<u32>, backoff: Duration) -
         cpu_s: 0.0,
         peak_rss_kb: 0,
         beat: None,
+        beat_cpu_s: 0.0,
+        killed: false,
+        starving: false,
     }
+}
+
+/// Scheduler state letter (`R` runnable, `S` sleeping, `T` stopped, …) and CPU
+/// seconds of a live process.
+fn proc_state(pid: u32) -> Option<(char, f64)> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let rest = stat.rsplit_once(')')?.1;
+    let state = rest.split_whitespace().next()?.chars().next()?;
+    Some((state, proc_usage(pid)?.0))
 }
 
 fn signal_stage(stage: &mut Stage, sig: libc::c_int) {
@@ -596,7 +622,7 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
         None => None,
     };
     if let Some(f) = rss_file.as_mut() {
-        writeln!(f, "t_s,stage,pid,rss_kb")?;
+        writeln!(f, "t_s,stage,pid,rss_kb,fds,threads")?;
     }
     loop {
         if stop_requested() {
@@ -663,7 +689,12 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
                 for st in stages.iter() {
                     if let Some(c) = st.child.as_ref() {
                         if let Some(kb) = status_kb(c.id(), "VmRSS:") {
-                            let _ = writeln!(f, "{t:.1},{},{},{kb}", st.name, c.id());
+                            let fds = std::fs::read_dir(format!("/proc/{}/fd", c.id()))
+                                .map(|d| d.count())
+                                .unwrap_or(0);
+                            let threads = status_kb(c.id(), "Threads:").unwrap_or(0);
+                            let _ =
+                                writeln!(f, "{t:.1},{},{},{kb},{fds},{threads}", st.name, c.id());
                         }
                     }
                 }
@@ -676,7 +707,7 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
                 let Some(pid) = s.child.as_ref().map(|c| c.id()) else {
                     continue;
                 };
-                if s.started.elapsed() < watchdog_grace {
+                if s.started.elapsed() < watchdog_grace || s.killed {
                     continue;
                 }
                 let path = stats_file(&run_dir, &s.name, pid);
@@ -688,6 +719,8 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
                     };
                     if changed {
                         s.beat = Some((path.clone(), t, now));
+                        s.beat_cpu_s = proc_state(pid).map(|(_, c)| c).unwrap_or(0.0);
+                        s.starving = false;
                     }
                 }
                 // Silent since the counters file last changed (or since the
@@ -697,6 +730,28 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
                     _ => s.started.elapsed(),
                 };
                 if age > watchdog {
+                    // Runnable but hardly on a CPU since its last heartbeat: the
+                    // box is starved (another process takes the CPU), the stage
+                    // is not hung. Killing it would only cost its restart.
+                    if let Some((state, cpu)) = proc_state(pid) {
+                        if state == 'R' && cpu - s.beat_cpu_s < 0.5 * age.as_secs_f64() {
+                            if !s.starving {
+                                s.starving = true;
+                                warn!("{} is runnable but gets no CPU (silent {age:?}): starved, not hung", s.name);
+                                event_line(
+                                    &run_dir,
+                                    &format!(
+                                        "{{\"wall_ns\":{},\"event\":\"stage_starved\",\"stage\":\"{}\",\"pid\":{pid},\"silent_ms\":{}}}",
+                                        wall_ns(),
+                                        s.name,
+                                        age.as_millis()
+                                    ),
+                                );
+                            }
+                            continue;
+                        }
+                    }
+                    s.killed = true;
                     warn!("{} gave no heartbeat for {watchdog:?}: killing it", s.name);
                     event_line(
                         &run_dir,
