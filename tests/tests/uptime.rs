@@ -174,7 +174,7 @@ fn a_disk_that_fills_mid_run_costs_file_lines_only_and_files_resume_when_space_r
         )
         .replace("[scene]", "record_tracks = true\n\n[scene]"),
     );
-    let mut child = spawn_launcher(&["run", cfg.to_str().unwrap()]);
+    let child = spawn_launcher(&["run", cfg.to_str().unwrap()]);
     let run = find_run_dir(&runs, Duration::from_secs(10)).expect("run folder");
     stage_pid(&run, "metrics", Duration::from_secs(15)).expect("metrics runs");
     stage_pid(&run, "capture-1", Duration::from_secs(15)).expect("capture runs");

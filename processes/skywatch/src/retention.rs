@@ -127,6 +127,11 @@ pub fn recover(runs_dir: &Path, current: &Path) -> Recovered {
         {
             continue;
         }
+        if !run.join("config.toml").is_file() {
+            // An evaluation's folder: its runs are repaired by the launcher
+            // that writes into it.
+            continue;
+        }
         let (mut cut, mut bytes, mut tmp) = (0u64, 0u64, 0u64);
         walk(&run, &mut |p, _| {
             let name = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
@@ -169,12 +174,22 @@ pub fn recover(runs_dir: &Path, current: &Path) -> Recovered {
 /// Folders of `runs_dir` that hold a run (a `config.toml`), or runs nested one
 /// level down (evaluations).
 fn run_folders(runs_dir: &Path) -> Vec<PathBuf> {
+    let is_run = |p: &Path| p.join("config.toml").is_file();
     let mut out: Vec<PathBuf> = std::fs::read_dir(runs_dir)
         .into_iter()
         .flatten()
         .flatten()
         .map(|e| e.path())
         .filter(|p| !p.is_symlink() && p.is_dir())
+        .filter(|p| {
+            // Anything else a user keeps in the runs folder is left alone.
+            is_run(p)
+                || std::fs::read_dir(p)
+                    .into_iter()
+                    .flatten()
+                    .flatten()
+                    .any(|e| e.path().is_dir() && is_run(&e.path()))
+        })
         .collect();
     out.sort();
     out
@@ -340,7 +355,7 @@ impl Retention {
             !old
         });
         // Oldest first; runs and files with alerts after all others.
-        units.sort_by(|a, b| (a.alerts, a.newest).cmp(&(b.alerts, b.newest)));
+        units.sort_by_key(|u| (u.alerts, u.newest));
         let cap = (self.policy.max_mb * 1e6) as u64;
         let mut left = total - gone.iter().map(|u| u.bytes).sum::<u64>().min(total);
         let mut queue = units.into_iter();
@@ -573,6 +588,30 @@ mod tests {
         let mut r = Retention::new(&RetentionSection::default(), &d, &cur);
         assert_eq!(r.sweep(SystemTime::now()).runs_removed, 0);
         assert!(old.exists());
+        std::fs::remove_dir_all(&d).unwrap();
+    }
+
+    #[test]
+    fn folders_that_hold_no_run_are_neither_repaired_nor_removed() {
+        let d = dir("other");
+        let cur = run(&d, "cur", 10, false, 0.0);
+        let notes = d.join("notes");
+        std::fs::create_dir_all(&notes).unwrap();
+        std::fs::write(notes.join("todo.txt"), "no newline at the end").unwrap();
+        let t = SystemTime::now() - Duration::from_secs(100 * 86_400);
+        File::options()
+            .write(true)
+            .open(notes.join("todo.txt"))
+            .unwrap()
+            .set_modified(t)
+            .unwrap();
+        assert!(recover(&d, &cur).runs.is_empty());
+        let mut r = Retention::new(&RetentionSection::default(), &d, &cur);
+        assert_eq!(r.sweep(SystemTime::now()).runs_removed, 0);
+        assert_eq!(
+            std::fs::read_to_string(notes.join("todo.txt")).unwrap(),
+            "no newline at the end"
+        );
         std::fs::remove_dir_all(&d).unwrap();
     }
 

@@ -14,6 +14,8 @@ use crate::supervisor;
 
 /// RSS samples: stage → pid → [(time s, kB)].
 type Series = BTreeMap<String, BTreeMap<u32, Vec<(f64, u64)>>>;
+/// Open file descriptors and threads: stage → pid → [(time s, fds, threads)].
+type Handles = BTreeMap<String, BTreeMap<u32, Vec<(f64, i64, i64)>>>;
 
 #[derive(Debug, Serialize)]
 struct StageMemory {
@@ -112,8 +114,7 @@ pub fn run(
         .count();
     let rss = std::fs::read_to_string(run_dir.join("rss.csv")).context("reading rss.csv")?;
     let mut series: Series = BTreeMap::new();
-    // stage → pid → [(time s, fds, threads)]
-    let mut handles: BTreeMap<String, BTreeMap<u32, Vec<(f64, i64, i64)>>> = BTreeMap::new();
+    let mut handles: Handles = BTreeMap::new();
     for line in rss.lines().skip(1) {
         let f: Vec<&str> = line.split(',').collect();
         if f.len() < 4 {

@@ -349,10 +349,8 @@ impl Conn {
                     let from = self.head.len().saturating_sub(3);
                     self.head.extend_from_slice(&buf[..n]);
                     if self.head[from..].windows(4).any(|w| w == b"\r\n\r\n") {
-                        if !(self.local && !auth.everywhere)
-                            && !auth.is_open()
-                            && !auth.allows(&self.head)
-                        {
+                        let asked = !self.local || auth.everywhere;
+                        if asked && !auth.is_open() && !auth.allows(&self.head) {
                             Counters::bump(&counters.unauthorized);
                             let mut r =
                                 Response::status("401 Unauthorized", "credentials required");
