@@ -243,6 +243,38 @@ pub fn check(config: &Path, runs_dir: Option<&Path>) -> Report {
     if cfg.mqtt.enabled {
         push(&mut checks, "mqtt broker", check_broker(&cfg));
     }
+    for (section, on, listen, token, user, pw) in [
+        (
+            "metrics",
+            cfg.metrics.enabled,
+            &cfg.metrics.listen,
+            &cfg.metrics.token,
+            &cfg.metrics.username,
+            &cfg.metrics.password,
+        ),
+        (
+            "webview",
+            cfg.webview.enabled,
+            &cfg.webview.listen,
+            &cfg.webview.token,
+            &cfg.webview.username,
+            &cfg.webview.password,
+        ),
+    ] {
+        if !on {
+            continue;
+        }
+        let credential = skywatch_runtime::http::Auth::from_section(section, token, user, pw)
+            .map(|a| {
+                if a.is_open() {
+                    format!("{listen}, loopback only")
+                } else {
+                    format!("{listen}, clients not on loopback authenticate")
+                }
+            })
+            .map_err(|e| failed(e.to_string()));
+        push(&mut checks, &format!("{section} listener"), credential);
+    }
     let passed = checks.iter().all(|c| c.verdict != Verdict::Failed);
     Report {
         config: shown,
