@@ -1445,12 +1445,7 @@ fn listeners_beyond_loopback_refuse_to_start_without_a_credential_and_ask_remote
     } else {
         eprintln!("no address beside loopback: the remote-client half is not run here");
     }
-    let out = child.wait_with_output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    succeeded(child.wait_with_output().unwrap());
     // The credentials are in no file of the run.
     for f in ["config.toml", "logs/metrics.log", "logs/webview.log"] {
         let text = std::fs::read_to_string(run_dir.join(f)).unwrap();
@@ -1475,12 +1470,7 @@ fn listeners_beyond_loopback_refuse_to_start_without_a_credential_and_ask_remote
         .env("SKYWATCH_TEST_WEB_PASSWORD", "w-pass-2")
         .output()
         .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let s = read_summary(&find_run_dir(&runs2, Duration::from_secs(1)).unwrap());
+    let (run2, s) = finished_run(out, &runs2);
     let m = summary_process(&s, "metrics");
     assert!(
         m["failed"]
@@ -1488,12 +1478,7 @@ fn listeners_beyond_loopback_refuse_to_start_without_a_credential_and_ask_remote
             .is_some_and(|f| f.contains("cannot start")),
         "{m}"
     );
-    let log = std::fs::read_to_string(
-        find_run_dir(&runs2, Duration::from_secs(1))
-            .unwrap()
-            .join("logs/metrics.log"),
-    )
-    .unwrap();
+    let log = std::fs::read_to_string(run2.join("logs/metrics.log")).unwrap();
     assert!(log.contains("SKYWATCH_TEST_METRICS_TOKEN"), "{log}");
     let _ = std::fs::remove_dir_all(&dir);
 }

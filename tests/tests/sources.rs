@@ -361,13 +361,7 @@ fn a_camera_whose_stream_changes_resolution_is_read_on_at_the_new_size_and_only_
     let out = run_launcher(&["run", cfg.to_str().unwrap()]);
     let _ = server.kill();
     let _ = server.wait();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let run_dir = find_run_dir(&runs, Duration::from_secs(1)).unwrap();
-    let s = read_summary(&run_dir);
+    let (run_dir, s) = finished_run(out, &runs);
     for p in s["processes"].as_array().unwrap() {
         assert_eq!(p["restarts"], 0, "{} restarted", p["name"]);
     }

@@ -215,11 +215,7 @@ fn a_disk_that_fills_mid_run_costs_file_lines_only_and_files_resume_when_space_r
     );
 
     let out = child.wait_with_output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let out = succeeded(out);
     let s = read_summary(&run);
     for p in s["processes"].as_array().unwrap() {
         assert_eq!(
@@ -375,11 +371,7 @@ fn power_cuts_at_random_moments_leave_parseable_files_clean_starts_and_distinct_
             .replace("seconds = 3600", "seconds = 6"),
     );
     let out = run_launcher(&["run", cfg_final.to_str().unwrap()]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    succeeded(out);
     let last = run_folders_or_none(&runs)
         .difference(&before)
         .next()
@@ -515,11 +507,7 @@ fn a_run_writing_far_past_the_retention_cap_keeps_the_runs_folder_under_it_and_a
         std::thread::sleep(Duration::from_millis(100));
     }
     let out = child.wait_with_output().unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    succeeded(out);
     let limit = ((cap_mb + rotate_mb) * 1e6) as u64;
     assert!(
         peak <= limit,

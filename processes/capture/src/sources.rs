@@ -121,10 +121,9 @@ pub struct VideoSource {
     pace: Pace,
     child: Option<Child>,
     stdout: Option<ChildStdout>,
-    /// The format ffmpeg reports for the running child.
+    /// The format ffmpeg reports for the running child (a recording whose
+    /// format changed is not watched further: its frames are scaled).
     watch: Option<std::sync::Arc<StreamWatch>>,
-    /// A file whose format changed (logged once; its frames are scaled).
-    file_reformat_seen: bool,
     next_sequence: u64,
     is_file: bool,
 }
@@ -152,7 +151,6 @@ impl VideoSource {
             child: None,
             stdout: None,
             watch: None,
-            file_reformat_seen: false,
             next_sequence: 0,
             is_file,
         };
@@ -243,15 +241,14 @@ impl FrameSource for VideoSource {
             if self.is_file {
                 // A recording cannot be joined where it was without a frame-exact
                 // seek: its frames go on, scaled to the size it started with.
-                if !self.file_reformat_seen {
-                    self.file_reformat_seen = true;
-                    tracing::warn!(
-                        "{}: the video's format changed to {to}; its frames are scaled to {}x{}",
-                        self.path,
-                        self.width,
-                        self.height
-                    );
-                }
+                // Said once; this ffmpeg is not watched any more.
+                tracing::warn!(
+                    "{}: the video's format changed to {to}; its frames are scaled to {}x{}",
+                    self.path,
+                    self.width,
+                    self.height
+                );
+                self.watch = None;
             } else {
                 return match self.reformat(&to) {
                     Ok(reason) => Pull::FormatChanged { reason },

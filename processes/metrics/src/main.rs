@@ -45,7 +45,7 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
     let cfg = cli.stage.load_config()?;
     let run_dir = RunDir::new(&cli.stage.run_dir);
     let m = &cfg.metrics;
-    let auth = http::Auth::from_section("metrics", &m.token, &m.username, &m.password)?;
+    let auth = http::Auth::of(&m.listener())?;
     let (listener, addr) = http::bind(&m.listen)?;
     info!(
         "metrics: serving http://{addr}/metrics and /metrics.json{}",

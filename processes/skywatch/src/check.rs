@@ -243,37 +243,17 @@ pub fn check(config: &Path, runs_dir: Option<&Path>) -> Report {
     if cfg.mqtt.enabled {
         push(&mut checks, "mqtt broker", check_broker(&cfg));
     }
-    for (section, on, listen, token, user, pw) in [
-        (
-            "metrics",
-            cfg.metrics.enabled,
-            &cfg.metrics.listen,
-            &cfg.metrics.token,
-            &cfg.metrics.username,
-            &cfg.metrics.password,
-        ),
-        (
-            "webview",
-            cfg.webview.enabled,
-            &cfg.webview.listen,
-            &cfg.webview.token,
-            &cfg.webview.username,
-            &cfg.webview.password,
-        ),
-    ] {
-        if !on {
-            continue;
-        }
-        let credential = skywatch_runtime::http::Auth::from_section(section, token, user, pw)
+    for l in cfg.listeners().iter().filter(|l| l.enabled) {
+        let credential = skywatch_runtime::http::Auth::of(l)
             .map(|a| {
                 if a.is_open() {
-                    format!("{listen}, loopback only")
+                    format!("{}, loopback only", l.listen)
                 } else {
-                    format!("{listen}, clients not on loopback authenticate")
+                    format!("{}, clients not on loopback authenticate", l.listen)
                 }
             })
             .map_err(|e| failed(e.to_string()));
-        push(&mut checks, &format!("{section} listener"), credential);
+        push(&mut checks, format!("{} listener", l.section), credential);
     }
     let passed = checks.iter().all(|c| c.verdict != Verdict::Failed);
     Report {

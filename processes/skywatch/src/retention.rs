@@ -247,10 +247,15 @@ pub struct Retention {
     pub totals: Swept,
 }
 
-fn has_alerts(events: &Path) -> bool {
-    std::fs::read_to_string(events)
-        .map(|t| t.contains("\"event\":\"alert\""))
-        .unwrap_or(false)
+/// Is `p` an event log (`events.jsonl` or a rotated `events.<n>.jsonl`) with an
+/// alert in it?
+fn has_alerts(p: &Path) -> bool {
+    let name = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
+    name.starts_with("events")
+        && name.ends_with(".jsonl")
+        && std::fs::read_to_string(p)
+            .map(|t| t.contains("\"event\":\"alert\""))
+            .unwrap_or(false)
 }
 
 impl Retention {
@@ -279,10 +284,7 @@ impl Retention {
                             path: p.to_path_buf(),
                             bytes: m.len(),
                             newest: m.modified().unwrap_or(now),
-                            alerts: p.extension().is_some_and(|e| e == "jsonl")
-                                && p.file_name()
-                                    .is_some_and(|n| n.to_string_lossy().starts_with("events."))
-                                && has_alerts(p),
+                            alerts: has_alerts(p),
                         });
                         units.push(u.clone());
                     }
@@ -299,10 +301,7 @@ impl Retention {
                 walk(&run, &mut |p, m| {
                     bytes += m.len();
                     newest = newest.max(m.modified().unwrap_or(SystemTime::UNIX_EPOCH));
-                    let name = p.file_name().and_then(|n| n.to_str()).unwrap_or("");
-                    if !alerts && name.starts_with("events") && name.ends_with(".jsonl") {
-                        alerts = has_alerts(p);
-                    }
+                    alerts = alerts || has_alerts(p);
                 });
                 Unit {
                     path: run.clone(),
@@ -376,7 +375,10 @@ impl Retention {
             gone.push(u);
         }
         for u in gone {
-            let removed = if u.path.is_dir() {
+            // A unit directly in the runs folder is a run (or an evaluation's
+            // folder of runs); anything deeper is a rotated file of this run.
+            let is_run = u.path.parent() == Some(self.runs_dir.as_path());
+            let removed = if is_run {
                 std::fs::remove_dir_all(&u.path)
             } else {
                 std::fs::remove_file(&u.path)
@@ -390,7 +392,7 @@ impl Retention {
                         u.bytes as f64 / 1e6,
                         if u.alerts { ", with alerts" } else { "" }
                     );
-                    if u.path.is_dir() || u.path.parent() == Some(self.runs_dir.as_path()) {
+                    if is_run {
                         swept.runs_removed += 1;
                     } else {
                         swept.files_removed += 1;
@@ -432,6 +434,16 @@ mod tests {
         d
     }
 
+    /// Sets the modification time of `p`.
+    fn backdate(p: &Path, t: SystemTime) {
+        File::options()
+            .write(true)
+            .open(p)
+            .unwrap()
+            .set_modified(t)
+            .unwrap();
+    }
+
     fn run(root: &Path, name: &str, bytes: usize, alerts: bool, age_days: f64) -> PathBuf {
         let r = root.join(name);
         std::fs::create_dir_all(r.join("mot")).unwrap();
@@ -449,12 +461,7 @@ mod tests {
             r.join("events.jsonl"),
             r.join("mot/cam0.txt"),
         ] {
-            File::options()
-                .write(true)
-                .open(&p)
-                .unwrap()
-                .set_modified(t)
-                .unwrap();
+            backdate(&p, t);
         }
         r
     }
@@ -509,12 +516,7 @@ mod tests {
             let p = cur.join("mot").join(format!("cam0.{n}.txt"));
             std::fs::write(&p, vec![b'z'; 300_000]).unwrap();
             let t = SystemTime::now() - Duration::from_secs(100 - n);
-            File::options()
-                .write(true)
-                .open(&p)
-                .unwrap()
-                .set_modified(t)
-                .unwrap();
+            backdate(&p, t);
         }
         let policy = RetentionSection {
             max_mb: 1.0,
@@ -578,12 +580,7 @@ mod tests {
             old.join("events.jsonl"),
             old.join("mot/cam0.txt"),
         ] {
-            File::options()
-                .write(true)
-                .open(&p)
-                .unwrap()
-                .set_modified(t)
-                .unwrap();
+            backdate(&p, t);
         }
         let mut r = Retention::new(&RetentionSection::default(), &d, &cur);
         assert_eq!(r.sweep(SystemTime::now()).runs_removed, 0);
@@ -599,12 +596,7 @@ mod tests {
         std::fs::create_dir_all(&notes).unwrap();
         std::fs::write(notes.join("todo.txt"), "no newline at the end").unwrap();
         let t = SystemTime::now() - Duration::from_secs(100 * 86_400);
-        File::options()
-            .write(true)
-            .open(notes.join("todo.txt"))
-            .unwrap()
-            .set_modified(t)
-            .unwrap();
+        backdate(&notes.join("todo.txt"), t);
         assert!(recover(&d, &cur).runs.is_empty());
         let mut r = Retention::new(&RetentionSection::default(), &d, &cur);
         assert_eq!(r.sweep(SystemTime::now()).runs_removed, 0);

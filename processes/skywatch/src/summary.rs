@@ -356,7 +356,14 @@ pub fn summarise(cfg: &PipelineConfig, run_dir: &RunDir, outcome: &RunOutcome) -
                     None => range,
                     Some((a, b)) => (a.min(range.0), b.max(range.1)),
                 });
-                Some(write_sim_gt(scene, cam.id, range, &run_dir.gt(cam.id))?)
+                let gt = write_sim_gt(scene, cam.id, range, &run_dir.gt(cam.id))?;
+                // Written in one go at the end (megabytes for a long run): the
+                // runs folder is brought back under the retention cap at once.
+                if let Some((policy, runs)) = &outcome.keep {
+                    crate::retention::Retention::new(policy, runs, &run_dir.root)
+                        .sweep(std::time::SystemTime::now());
+                }
+                Some(gt)
             }
             (_, Some(path), _, _) => Some(read_mot(Path::new(path), true)?),
             _ => None,

@@ -112,10 +112,11 @@ pub struct Stage {
     /// read from /proc just before the stop.
     pub cpu_s: f64,
     pub peak_rss_kb: u64,
-    /// The last modification time seen on the instance's counters file and
-    /// when (monotonic) it was seen to change: the heartbeat, read so that a
-    /// wall clock set forwards or backwards never looks like a hang.
-    beat: Option<(PathBuf, std::time::SystemTime, Instant)>,
+    /// The last modification time seen on the running instance's counters file
+    /// and when (monotonic) it was seen to change: the heartbeat, read so that
+    /// a wall clock set forwards or backwards never looks like a hang. Cleared
+    /// when an instance is started.
+    beat: Option<(std::time::SystemTime, Instant)>,
     /// CPU seconds of the instance when its heartbeat last changed.
     beat_cpu_s: f64,
     /// The instance has been killed by the watchdog (not signalled again).
@@ -126,15 +127,23 @@ pub struct Stage {
 
 /// CPU seconds (user + system) and peak RSS (kB) of a live process, from /proc.
 pub fn proc_usage(pid: u32) -> Option<(f64, u64)> {
+    Some((proc_state(pid)?.1, status_kb(pid, "VmHWM:")?))
+}
+
+/// Scheduler state letter (`R` runnable, `S` sleeping, `T` stopped, …) and CPU
+/// seconds (user + system) of a live process, from one read of its
+/// `/proc/<pid>/stat`.
+fn proc_state(pid: u32) -> Option<(char, f64)> {
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
     // Fields after the command name (which may hold spaces) start after ')'.
     let rest = stat.rsplit_once(')')?.1;
     let f: Vec<&str> = rest.split_whitespace().collect();
+    let state = f.first()?.chars().next()?;
     // utime and stime are fields 14 and 15 of the whole line: 12 and 13 here.
     let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
     // SAFETY: sysconf has no preconditions.
     let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) }.max(1) as f64;
-    Some((ticks / hz, status_kb(pid, "VmHWM:")?))
+    Some((state, ticks / hz))
 }
 
 /// A `kB` field of `/proc/<pid>/status` (`VmRSS:`, `VmHWM:`).
@@ -177,6 +186,9 @@ pub struct RunOutcome {
     pub recovered: retention::Recovered,
     /// What retention removed during the run.
     pub retention: retention::Swept,
+    /// The retention policy and runs folder when the run keeps to one (the
+    /// summary sweeps again after writing a synthetic run's ground truth).
+    pub keep: Option<(skywatch_runtime::config::RetentionSection, PathBuf)>,
     /// Times the wall clock jumped during the run.
     pub wall_jumps: u64,
 }
@@ -390,15 +402,6 @@ fn new_stage(name: String, kind: Kind, camera: Option<u32>, backoff: Duration) -
         killed: false,
         starving: false,
     }
-}
-
-/// Scheduler state letter (`R` runnable, `S` sleeping, `T` stopped, …) and CPU
-/// seconds of a live process.
-fn proc_state(pid: u32) -> Option<(char, f64)> {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    let rest = stat.rsplit_once(')')?.1;
-    let state = rest.split_whitespace().next()?.chars().next()?;
-    Some((state, proc_usage(pid)?.0))
 }
 
 fn signal_stage(stage: &mut Stage, sig: libc::c_int) {
@@ -713,21 +716,17 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
                 let path = stats_file(&run_dir, &s.name, pid);
                 let now = Instant::now();
                 if let Ok(t) = std::fs::metadata(&path).and_then(|m| m.modified()) {
-                    let changed = match &s.beat {
-                        Some((p, seen, _)) => p != &path || *seen != t,
-                        None => true,
-                    };
-                    if changed {
-                        s.beat = Some((path.clone(), t, now));
+                    if s.beat.is_none_or(|(seen, _)| seen != t) {
+                        s.beat = Some((t, now));
                         s.beat_cpu_s = proc_state(pid).map(|(_, c)| c).unwrap_or(0.0);
                         s.starving = false;
                     }
                 }
                 // Silent since the counters file last changed (or since the
                 // instance started, when it never wrote one).
-                let age = match &s.beat {
-                    Some((p, _, at)) if p == &path => now.duration_since(*at),
-                    _ => s.started.elapsed(),
+                let age = match s.beat {
+                    Some((_, at)) => now.duration_since(at),
+                    None => s.started.elapsed(),
                 };
                 if age > watchdog {
                     // Runnable but hardly on a CPU since its last heartbeat: the
@@ -902,6 +901,10 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
     }
     let grace = Duration::from_secs(5);
     stop_kind(&mut stages, Kind::Capture, grace);
+    // The stages flush what they hold while they stop: retention keeps the
+    // cap through the shutdown too, once no new frame comes and once every
+    // file is written.
+    retention_sweep(std::time::SystemTime::now());
     stop_kind(&mut stages, Kind::Tracker, grace);
     stop_kind(&mut stages, Kind::Matcher, grace);
     stop_kind(&mut stages, Kind::Classifier, grace);
@@ -910,6 +913,7 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
     stop_kind(&mut stages, Kind::Webview, grace);
     stop_kind(&mut stages, Kind::Mqtt, grace);
     stop_kind(&mut stages, Kind::Bridge, grace);
+    retention_sweep(std::time::SystemTime::now());
     // Restart caches of the stages (the synthetic renderer's precomputation).
     let _ = std::fs::remove_dir_all(run_dir.cache_dir());
     let _ = cleanup_dead_nodes();
@@ -931,6 +935,9 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
         run_number,
         recovered,
         retention: keeper.map(|k| k.totals).unwrap_or_default(),
+        keep: opts
+            .retention
+            .then(|| (cfg.retention.clone(), runs_dir.clone())),
         wall_jumps,
     })
 }

@@ -152,7 +152,7 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
     let (global_sub, global_listener) = subscribe_global(&node, &names, "webview")?;
     let (alert_sub, alert_listener) = subscribe_alerts(&node, &names, "webview")?;
 
-    let auth = http::Auth::from_section("webview", &w.token, &w.username, &w.password)?;
+    let auth = http::Auth::of(&w.listener())?;
     let (listener, addr) = http::bind(&w.listen)?;
     info!(
         "webview: serving http://{addr}/ ({} cameras){}",

@@ -431,6 +431,44 @@ impl Default for WebviewSection {
     }
 }
 
+/// A network listener of the pipeline (the metrics endpoint, the web view): its
+/// section, address and the credential clients not on loopback must send.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Listener<'a> {
+    pub section: &'static str,
+    pub enabled: bool,
+    pub listen: &'a str,
+    pub token: &'a str,
+    pub username: &'a str,
+    pub password: &'a str,
+}
+
+impl MetricsSection {
+    pub fn listener(&self) -> Listener<'_> {
+        Listener {
+            section: "metrics",
+            enabled: self.enabled,
+            listen: &self.listen,
+            token: &self.token,
+            username: &self.username,
+            password: &self.password,
+        }
+    }
+}
+
+impl WebviewSection {
+    pub fn listener(&self) -> Listener<'_> {
+        Listener {
+            section: "webview",
+            enabled: self.enabled,
+            listen: &self.listen,
+            token: &self.token,
+            username: &self.username,
+            password: &self.password,
+        }
+    }
+}
+
 /// The MQTT publisher stage: alerts and global-track events to a broker.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -693,6 +731,11 @@ impl PipelineConfig {
         toml::to_string(self).unwrap_or_default()
     }
 
+    /// Every network listener of the pipeline, enabled or not.
+    pub fn listeners(&self) -> [Listener<'_>; 2] {
+        [self.metrics.listener(), self.webview.listener()]
+    }
+
     /// The cameras of the run (the explicit list, or the synthetic ones).
     pub fn cameras(&self) -> Vec<CameraConfig> {
         if !self.camera.is_empty() {
@@ -751,31 +794,19 @@ impl PipelineConfig {
         if p.runs_dir.is_empty() {
             return Err(bad("pipeline.runs_dir", "must not be empty"));
         }
-        for (section, on, listen, token, user, pw) in [
-            (
-                "metrics",
-                self.metrics.enabled,
-                &self.metrics.listen,
-                &self.metrics.token,
-                &self.metrics.username,
-                &self.metrics.password,
-            ),
-            (
-                "webview",
-                self.webview.enabled,
-                &self.webview.listen,
-                &self.webview.token,
-                &self.webview.username,
-                &self.webview.password,
-            ),
-        ] {
-            if user.is_empty() != pw.is_empty() {
+        for l in self.listeners() {
+            let (section, listen) = (l.section, l.listen);
+            if l.username.is_empty() != l.password.is_empty() {
                 return Err(bad(
                     &format!("{section}.username"),
                     &format!("{section}.username and {section}.password go together"),
                 ));
             }
-            if on && !crate::http::is_loopback(listen) && token.is_empty() && user.is_empty() {
+            if l.enabled
+                && !crate::http::is_loopback(listen)
+                && l.token.is_empty()
+                && l.username.is_empty()
+            {
                 return Err(bad(
                     &format!("{section}.listen"),
                     &format!(

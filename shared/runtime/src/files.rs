@@ -85,16 +85,21 @@ pub fn touch(path: &std::path::Path) -> std::io::Result<()> {
 /// ([`listing`]) take a spilled file over the one in the run folder, so the
 /// metrics endpoint and the summary stay current.
 pub fn spill_path(path: &std::path::Path) -> Option<PathBuf> {
-    let hash = folder_hash(path.parent()?);
+    Some(spill_dir(path.parent()?).join(path.file_name()?))
+}
+
+/// The spill folder of the run folder sub-folder `dir` (see [`spill_path`]).
+fn spill_dir(dir: &std::path::Path) -> PathBuf {
     let root = std::env::var_os("SKYWATCH_SPILL_DIR")
         .map(PathBuf::from)
         .unwrap_or_else(|| PathBuf::from("/dev/shm"));
-    Some(
-        root.join("skywatch-spill")
-            .join(format!("{hash:016x}"))
-            .join(path.file_name()?),
-    )
+    root.join("skywatch-spill")
+        .join(format!("{:016x}", folder_hash(dir)))
 }
+
+/// This process has spilled a file (so a later successful write has a spilled
+/// copy to remove).
+static SPILLED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
 
 /// A 64-bit hash of the folder `dir` (its canonical form when it exists), to
 /// name places outside it that belong to it.
@@ -112,9 +117,7 @@ pub fn folder_hash(dir: &std::path::Path) -> u64 {
 /// `dir` back into it where the disk takes it now, and frees the spill
 /// folder either way. Returns the files moved back.
 pub fn unspill(dir: &std::path::Path) -> usize {
-    let Some(d) = spill_path(&dir.join("x")).and_then(|p| p.parent().map(PathBuf::from)) else {
-        return 0;
-    };
+    let d = spill_dir(dir);
     let mut moved = 0;
     for e in std::fs::read_dir(&d).into_iter().flatten().flatten() {
         if let Ok(bytes) = std::fs::read(e.path()) {
@@ -137,10 +140,12 @@ pub fn listing(dir: &std::path::Path) -> Vec<PathBuf> {
             .flatten()
             .map(|e| (e.file_name(), e.path()))
             .collect();
-    if let Some(spill) = spill_path(&dir.join("x")).and_then(|p| p.parent().map(PathBuf::from)) {
-        for e in std::fs::read_dir(spill).into_iter().flatten().flatten() {
-            by_name.insert(e.file_name(), e.path());
-        }
+    for e in std::fs::read_dir(spill_dir(dir))
+        .into_iter()
+        .flatten()
+        .flatten()
+    {
+        by_name.insert(e.file_name(), e.path());
     }
     by_name.into_values().collect()
 }
@@ -152,22 +157,20 @@ pub fn listing(dir: &std::path::Path) -> Vec<PathBuf> {
 /// spilled copy is removed.
 pub fn write_heartbeat(path: &std::path::Path, bytes: &[u8]) -> std::io::Result<()> {
     let r = track_write(path, write_atomic(path, bytes));
-    let spill = spill_path(path);
-    match (&r, spill) {
-        (Ok(()), Some(s)) => {
-            let _ = std::fs::remove_file(s);
-        }
-        (Err(_), Some(s)) => {
-            let _ = touch(path);
+    if r.is_err() {
+        let _ = touch(path);
+        if let Some(s) = spill_path(path) {
             if let Some(d) = s.parent() {
                 let _ = std::fs::create_dir_all(d);
             }
-            let _ = write_atomic(&s, bytes);
+            if write_atomic(&s, bytes).is_ok() {
+                SPILLED.store(true, Ordering::Relaxed);
+            }
         }
-        (Err(_), None) => {
-            let _ = touch(path);
+    } else if SPILLED.load(Ordering::Relaxed) {
+        if let Some(s) = spill_path(path) {
+            let _ = std::fs::remove_file(s);
         }
-        (Ok(()), None) => {}
     }
     r
 }

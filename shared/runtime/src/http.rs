@@ -166,20 +166,16 @@ impl Auth {
         }
     }
 
-    /// The credential of a listener's section (`metrics`, `webview`), with
+    /// The credential of a listener (`metrics`, `webview`), with
     /// `{SKYWATCH_…}` placeholders filled in from the environment or systemd
     /// credentials.
-    pub fn from_section(
-        section: &str,
-        token: &str,
-        username: &str,
-        password: &str,
-    ) -> Result<Self, crate::secrets::SecretError> {
+    pub fn of(l: &crate::config::Listener<'_>) -> Result<Self, crate::secrets::SecretError> {
         use crate::secrets::expand;
+        let key = |k: &str| format!("{}.{k}", l.section);
         Ok(Self::new(
-            &expand(token, &format!("{section}.token"))?,
-            &expand(username, &format!("{section}.username"))?,
-            &expand(password, &format!("{section}.password"))?,
+            &expand(l.token, &key("token"))?,
+            &expand(l.username, &key("username"))?,
+            &expand(l.password, &key("password"))?,
         ))
     }
 
