@@ -48,6 +48,11 @@ struct Cli {
 /// Global ids of one matcher instance start at `generation * ID_RANGE + 1`.
 const ID_RANGE: u64 = 1_000_000;
 
+/// How often the matcher writes its counters and saves its ids.
+const STATS_EVERY: Duration = Duration::from_millis(500);
+/// Freed heap is handed back to the system every this many stats ticks (10 s).
+const RELEASE_HEAP_EVERY_TICKS: u64 = 20;
+
 fn main() {
     init_logging();
     let cli = Cli::parse();
@@ -199,7 +204,7 @@ fn run(cli: &Cli) -> Result<()> {
         .attach_interval(round_every)
         .map_err(|e| anyhow::anyhow!("matcher: interval: {e:?}"))?;
     let stats_tick = waitset
-        .attach_interval(Duration::from_millis(500))
+        .attach_interval(STATS_EVERY)
         .map_err(|e| anyhow::anyhow!("matcher: interval: {e:?}"))?;
 
     let on_event = |id: WaitSetAttachmentId<Ipc>| {
@@ -287,7 +292,7 @@ fn run(cli: &Cli) -> Result<()> {
         }
         if id.has_event_from(&stats_tick) {
             ticks += 1;
-            if ticks.is_multiple_of(20) {
+            if ticks.is_multiple_of(RELEASE_HEAP_EVERY_TICKS) {
                 release_free_heap();
             }
             let (ids, links) = (book.export(&store.tracks), book.export_links(&store.tracks));

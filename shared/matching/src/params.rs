@@ -1,0 +1,118 @@
+//! What the association is tuned by: the affinity used, windows, thresholds and
+//! cadences ([`MatcherParams`]).
+use serde::{Deserialize, Serialize};
+
+/// Which affinity the association uses (the columns of seed 000's Table 1).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// Appearance only.
+    App,
+    /// Homography transfer error only.
+    H,
+    /// Fundamental-matrix (Sampson) error only.
+    F,
+    /// Appearance + homography.
+    AppH,
+    /// Appearance + fundamental matrix.
+    AppF,
+}
+
+impl Mode {
+    /// Every mode, in the column order of seed 000's Table 1.
+    pub const ALL: [Mode; 5] = [Mode::App, Mode::H, Mode::F, Mode::AppH, Mode::AppF];
+
+    /// The configuration name (`app`, `h`, `f`, `app_h`, `app_f`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Mode::App => "app",
+            Mode::H => "h",
+            Mode::F => "f",
+            Mode::AppH => "app_h",
+            Mode::AppF => "app_f",
+        }
+    }
+}
+
+/// Matcher parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MatcherParams {
+    /// Camera every other camera is matched against.
+    pub reference_camera: u32,
+    /// Also match every pair of non-reference cameras.
+    pub all_pairs: bool,
+    pub mode: Mode,
+    /// Length of the trailing window, frames.
+    pub window_frames: u32,
+    /// Re-run the association every this many frames.
+    pub every_frames: u32,
+    /// Box size (pixels, larger side) at which appearance gets full weight.
+    pub lambda_box: f64,
+    /// Cost of leaving a track unmatched (dustbin); pairs must cost less.
+    pub dustbin_cost: f64,
+    /// Co-occurring detections a pair needs.
+    pub min_overlap: usize,
+    /// Detections of two cameras co-occur when captured this close, ms.
+    pub sync_tolerance_ms: f64,
+    /// Geometric error at which Ψ_geo saturates at 1, px.
+    pub geo_scale_px: f64,
+    /// RANSAC inlier thresholds, px.
+    pub h_threshold_px: f64,
+    pub f_threshold_px: f64,
+    pub ransac_iterations: usize,
+    /// Correspondences used per pair at most (evenly subsampled).
+    pub max_points_per_pair: usize,
+    /// Learn one fundamental matrix per camera pair from accepted matches (F modes).
+    pub learn_geometry: bool,
+    /// Correspondences needed to fit a pair's geometry.
+    pub min_points_geometry: usize,
+    /// A confirmed track unmatched this long gets an id of its own, s.
+    pub assign_delay_s: f64,
+    /// Tracks not seen for this long are forgotten, s.
+    pub track_timeout_s: f64,
+    /// Observations kept per track.
+    pub history_len: usize,
+    /// Largest time offset between cameras searched when learning geometry, frames.
+    pub max_offset_frames: u32,
+    /// An object that was out of every view for at most this long gets its id
+    /// back when it reappears close to where a camera last saw it, s (0: off).
+    pub reid_window_s: f64,
+    /// Distance from that last position a reappearing object may have, px, plus
+    /// `reid_gate_px_per_s` for every second it was away.
+    pub reid_gate_px: f64,
+    pub reid_gate_px_per_s: f64,
+}
+
+impl Default for MatcherParams {
+    fn default() -> Self {
+        Self {
+            reference_camera: 0,
+            all_pairs: true,
+            // The best of the five modes measured on the default demo.
+            mode: Mode::AppF,
+            window_frames: 300,
+            every_frames: 15,
+            lambda_box: 60.0,
+            dustbin_cost: 0.5,
+            min_overlap: 12,
+            sync_tolerance_ms: 20.0,
+            geo_scale_px: 10.0,
+            h_threshold_px: 6.0,
+            f_threshold_px: 3.0,
+            ransac_iterations: 120,
+            max_points_per_pair: 60,
+            learn_geometry: true,
+            min_points_geometry: 80,
+            assign_delay_s: 1.0,
+            track_timeout_s: 2.0,
+            history_len: 600,
+            max_offset_frames: 6,
+            // Off: in a scene where objects leave for good and new ones enter
+            // (the demo), a newcomer near an exit would take a gone object's id.
+            reid_window_s: 0.0,
+            reid_gate_px: 60.0,
+            reid_gate_px_per_s: 60.0,
+        }
+    }
+}
