@@ -147,6 +147,10 @@ fn open_or_wait(
     }
 }
 
+#[expect(
+    clippy::too_many_lines,
+    reason = "the stage's set-up and WaitSet loop in one place; the set-up is to move into a shared stage skeleton"
+)]
 fn run(cli: &Cli) -> Result<()> {
     let cfg = cli.stage.load_config()?;
     let cam = cfg

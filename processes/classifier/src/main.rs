@@ -54,6 +54,10 @@ struct Pending {
     pixels: Vec<u8>,
 }
 
+#[expect(
+    clippy::too_many_lines,
+    reason = "the stage's set-up and WaitSet loop in one place; the set-up is to move into a shared stage skeleton"
+)]
 fn run(cli: &Cli) -> Result<()> {
     let cfg = cli.stage.load_config()?;
     let run_dir = RunDir::new(&cli.stage.run_dir);

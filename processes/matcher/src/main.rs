@@ -77,6 +77,10 @@ struct Outcome {
     drifting: u64,
 }
 
+#[expect(
+    clippy::too_many_lines,
+    reason = "the stage's set-up and WaitSet loop in one place; the set-up is to move into a shared stage skeleton"
+)]
 fn run(cli: &Cli) -> Result<()> {
     let cfg = cli.stage.load_config()?;
     let params = cfg.matcher;

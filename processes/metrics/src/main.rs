@@ -193,6 +193,10 @@ fn num(v: f64) -> String {
 /// The run's counters, gauges, process usage and latency histograms in the
 /// Prometheus text exposition format (0.0.4), following its naming guide:
 /// running totals end in `_total`, latencies are histograms in seconds.
+#[expect(
+    clippy::too_many_lines,
+    reason = "the Prometheus text written metric by metric"
+)]
 fn prometheus(s: &RunSnapshot, cameras: &BTreeMap<u32, String>) -> String {
     use std::fmt::Write as _;
     let mut f: BTreeMap<String, Family> = BTreeMap::new();

@@ -66,6 +66,10 @@ fn open_track_records(dir: &std::path::Path, cameras: &[u32], rotate: u64) -> Ve
         .collect()
 }
 
+#[expect(
+    clippy::too_many_lines,
+    reason = "the stage's set-up and WaitSet loop in one place; the set-up is to move into a shared stage skeleton"
+)]
 fn run(cli: &Cli) -> Result<()> {
     let cfg = cli.stage.load_config()?;
     let run_dir = RunDir::new(&cli.stage.run_dir);
@@ -355,6 +359,10 @@ const TRACK_GONE_NS: u64 = 10_000_000_000;
 
 impl Outputs {
     /// Writes every pending batch of camera slot `k`.
+    #[expect(
+        clippy::too_many_lines,
+        reason = "one batch: every output file of a camera written from it"
+    )]
     fn drain(&mut self, k: usize, camera: u32, sub: &TrackSubscriber) {
         loop {
             let sample = match sub.receive() {

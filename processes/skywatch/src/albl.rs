@@ -310,6 +310,10 @@ pub struct AlblReport {
 }
 
 /// Runs the evaluation.
+#[expect(
+    clippy::too_many_lines,
+    reason = "one evaluation: copies, replay, scoring and the report share the loaded dataset"
+)]
 pub fn run(
     data: &Path,
     copies: usize,

@@ -54,6 +54,10 @@ struct BenchRun {
 }
 
 /// Runs the pipeline benchmark; returns the process exit code.
+#[expect(
+    clippy::too_many_lines,
+    reason = "one benchmark: runs per camera count, then the table and the budget check"
+)]
 pub fn pipeline(
     cameras: &[usize],
     seconds: f64,
@@ -238,6 +242,10 @@ fn print_runs(runs: &[BenchRun], cores: f64) {
 
 /// Two panels as SVG: end-to-end latency percentile curves per camera count, and
 /// p99 latency and total CPU share against the number of cameras.
+#[expect(
+    clippy::too_many_lines,
+    reason = "one SVG plot written out axis by axis"
+)]
 fn plot(runs: &[BenchRun]) -> String {
     let (w, h) = (900.0, 380.0);
     let mut svg = format!(
@@ -422,6 +430,10 @@ fn rendered_pairs(w: u32, h: u32, n: usize) -> Vec<(Vec<u8>, Vec<u8>)> {
 }
 
 /// `bench detect`.
+#[expect(
+    clippy::too_many_lines,
+    reason = "one benchmark: each variant timed in the same process against the same frames, then the report"
+)]
 pub fn detect(
     vs_opencv: bool,
     frames: usize,
@@ -607,6 +619,10 @@ fn chain_timing(name: &str, h: &LatencyHistogram) -> ChainTiming {
 /// motion compensation, with the configured slow-target difference left out and
 /// on a camera taken as still (when it is on), without any, and the two motion
 /// estimates alone.
+#[expect(
+    clippy::too_many_lines,
+    reason = "one benchmark: each stage of the moving-camera chain timed over the same frames, then the report"
+)]
 pub fn camera(video: &Path, config: Option<&Path>, passes: usize, json: bool) -> Result<i32> {
     use skywatch_runtime::video::GrayVideo;
     use skywatch_vision::motion::MotionEstimator;

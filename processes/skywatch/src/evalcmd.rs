@@ -245,6 +245,10 @@ fn eval_classifier(
     Ok(0)
 }
 
+#[expect(
+    clippy::too_many_lines,
+    reason = "the dispatch of every eval subcommand"
+)]
 pub fn eval(cmd: EvalCmd) -> Result<i32> {
     match cmd {
         EvalCmd::Classifier {
@@ -709,6 +713,10 @@ fn replay_all(
     Ok(all)
 }
 
+#[expect(
+    clippy::too_many_lines,
+    reason = "one evaluation: the pipeline run per video, then per-class and pooled scoring"
+)]
 fn halmstad(data: &Path, config: Option<&Path>, run: HalmstadRun<'_>) -> Result<i32> {
     let HalmstadRun {
         filter,

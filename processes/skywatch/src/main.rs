@@ -249,6 +249,7 @@ pub struct RunArgs {
     json: bool,
 }
 
+#[expect(clippy::too_many_lines, reason = "the dispatch of every command")]
 fn main() {
     init_logging();
     supervisor::install_signal_handlers();

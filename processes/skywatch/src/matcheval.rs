@@ -225,6 +225,10 @@ fn check_geometry(
     out
 }
 
+#[expect(
+    clippy::too_many_lines,
+    reason = "one replay per affinity mode, then the report"
+)]
 pub fn run(
     run_dir: &Path,
     modes: &[Mode],

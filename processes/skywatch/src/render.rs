@@ -181,6 +181,10 @@ pub struct Rendered {
     pub tracks: usize,
 }
 
+#[expect(
+    clippy::too_many_lines,
+    reason = "one pass over a run's frames draws every overlay of a camera"
+)]
 pub fn render(a: &RenderArgs) -> Result<Vec<Rendered>> {
     let run = a
         .run

@@ -271,6 +271,10 @@ impl Retention {
     }
 
     /// Removes what the policy says must go; returns what this sweep removed.
+    #[expect(
+        clippy::too_many_lines,
+        reason = "one sweep applies the age, size and rotation rules in order; each rule's order matters for what is kept"
+    )]
     pub fn sweep(&mut self, now: SystemTime) -> Swept {
         let mut total = 0u64;
         let mut units: Vec<Unit> = Vec::new();

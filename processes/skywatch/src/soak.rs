@@ -68,6 +68,10 @@ fn shm_files_since(since: std::time::SystemTime) -> usize {
         .unwrap_or(0)
 }
 
+#[expect(
+    clippy::too_many_lines,
+    reason = "one soak: run, kill schedule and the sampling of every stage's resources"
+)]
 pub fn run(
     minutes: f64,
     kill_every_s: f64,

@@ -121,6 +121,10 @@ fn hog(threads: usize, nice: i32, stop: Arc<AtomicBool>) -> Vec<std::thread::Joi
         .collect()
 }
 
+#[expect(
+    clippy::too_many_lines,
+    reason = "one experiment: hog, memory limit, run and the report"
+)]
 pub fn run(o: &Options) -> Result<i32> {
     let mut cfg = match &o.config {
         Some(p) => PipelineConfig::load(p)?,

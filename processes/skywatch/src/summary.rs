@@ -316,6 +316,10 @@ fn write_truth3d(scene: &Scene, range: (u64, u64), path: &Path) -> Result<()> {
 }
 
 /// Builds the summary of a finished run and writes `summary.json`.
+#[expect(
+    clippy::too_many_lines,
+    reason = "every figure of the summary read from the run folder in one place, so the summary and the files cannot disagree"
+)]
 pub fn summarise(cfg: &PipelineConfig, run_dir: &RunDir, outcome: &RunOutcome) -> Result<Summary> {
     let stats_dir = run_dir.stats_dir();
     let scene = Scene::new(&cfg.scene).ok();
@@ -570,6 +574,10 @@ fn opt(v: Option<f64>, digits: usize) -> String {
 }
 
 /// The summary as a readable table.
+#[expect(
+    clippy::too_many_lines,
+    reason = "the summary table written row by row"
+)]
 pub fn render_table(s: &Summary) -> String {
     let mut out = String::new();
     out.push_str(&format!("run {}  ({:.1} s)\n", s.run_dir, s.elapsed_s));

@@ -449,6 +449,10 @@ fn stop_kind(stages: &mut [Stage], kind: Kind, grace: Duration) {
 
 /// Runs the pipeline of `cfg` to its end; the effective configuration is written
 /// into the run folder first, any password in it replaced by a placeholder.
+#[expect(
+    clippy::too_many_lines,
+    reason = "start order, health loop and stop order of every stage in one place; the order is the contract between stages"
+)]
 pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcome> {
     let run_dir = RunDir::new(&opts.run_dir);
     run_dir

@@ -115,6 +115,10 @@ struct State {
     snaps: Option<Snapshots>,
 }
 
+#[expect(
+    clippy::too_many_lines,
+    reason = "the stage's set-up and WaitSet loop in one place; the set-up is to move into a shared stage skeleton"
+)]
 fn run(cli: &Cli) -> Result<()> {
     let cfg = cli.stage.load_config()?;
     let cam = cfg
@@ -330,6 +334,10 @@ fn save(
     );
 }
 
+#[expect(
+    clippy::too_many_lines,
+    reason = "the per-frame path in the order it runs: header checks, continuity with the held frame, the camera chain, the track batch, snapshots"
+)]
 fn process(
     st: &mut State,
     sample: FrameSample,

@@ -120,6 +120,10 @@ struct View {
     bad_messages: u64,
 }
 
+#[expect(
+    clippy::too_many_lines,
+    reason = "the stage's set-up and WaitSet loop in one place; the set-up is to move into a shared stage skeleton"
+)]
 fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
     let cfg = cli.stage.load_config()?;
     let run_dir = RunDir::new(&cli.stage.run_dir);

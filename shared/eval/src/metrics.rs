@@ -86,6 +86,10 @@ fn by_frame(rows: &[MotRow]) -> BTreeMap<u64, Vec<usize>> {
 }
 
 /// CLEAR MOT and identity metrics at IoU ≥ `threshold` (0.5 in MOTChallenge).
+#[expect(
+    clippy::too_many_lines,
+    reason = "CLEAR MOT and IDF1 counted in one pass over the frames, as the MOTChallenge devkit does"
+)]
 pub fn mot_metrics(gt: &[MotRow], hyp: &[MotRow], threshold: f64) -> MotMetrics {
     let gt_f = by_frame(gt);
     let hyp_f = by_frame(hyp);

@@ -31,6 +31,10 @@ pub const REFIT_EVERY_ROUNDS: u64 = 4;
 
 /// Association of one window (seed 000, Alg. 1) between the reference camera and
 /// every other camera. Updates the learned pair geometry from the accepted matches.
+#[expect(
+    clippy::too_many_lines,
+    reason = "seed 000 Alg. 1 for one window: per camera pair learn, build the cost matrix with dustbins, solve, accept and refit; kept as one loop that reads like the algorithm"
+)]
 pub fn associate(
     window: &[TrackHistory],
     params: &MatcherParams,

@@ -209,6 +209,10 @@ impl IdBook {
     /// against a pair: a camera pair without geometry yet matches nothing);
     /// `tracks`: every track the matcher holds; `now_ns`: the newest capture time;
     /// a lone track first seen before `deadline_ns` gets an id of its own.
+    #[expect(
+        clippy::too_many_lines,
+        reason = "evidence update, object joining and id hand-on are three passes over the same maps within one round; their order is the method (see IdBook)"
+    )]
     pub fn apply(
         &mut self,
         matches: &[PairMatch],

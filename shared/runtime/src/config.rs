@@ -769,6 +769,10 @@ impl PipelineConfig {
         }
     }
 
+    #[expect(
+        clippy::too_many_lines,
+        reason = "one check per key, each naming its key, in the order of the file; to be split into one validate per parameter type"
+    )]
     pub fn validate(&self, path: &str) -> Result<(), ConfigError> {
         let bad = |key: &str, reason: &str| ConfigError::Invalid {
             path: path.to_string(),

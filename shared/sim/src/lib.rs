@@ -313,6 +313,10 @@ pub struct Scene {
 }
 
 impl Scene {
+    #[expect(
+        clippy::too_many_lines,
+        reason = "cameras, drones, aircraft and birds are drawn from one random stream in a fixed order, which fixes the scene; one function keeps that order visible"
+    )]
     pub fn new(config: &SceneConfig) -> Result<Self, SceneError> {
         config.validate()?;
         let mut rng = Rng::new(config.seed ^ 0x5eed_5ca1_ab1e);

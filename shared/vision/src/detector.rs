@@ -404,7 +404,9 @@ impl Detector {
             let mut filled_to = 0usize; // hmask[..filled_to] is final
             while x < w {
                 // Skip zero bytes eight at a time.
-                while x + 8 <= w && u64::from_ne_bytes(m[x..x + 8].try_into().unwrap()) == 0 {
+                while x + 8 <= w
+                    && <[u8; 8]>::try_from(&m[x..x + 8]).is_ok_and(|b| u64::from_ne_bytes(b) == 0)
+                {
                     x += 8;
                 }
                 while x < w && m[x] == 0 {

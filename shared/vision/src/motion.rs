@@ -322,6 +322,10 @@ impl MotionEstimator {
     /// it by more than 1 px: moving objects, repeated texture). Returns the
     /// translation alone when fewer than six blocks are textured (plain sky) or
     /// they do not span the frame, and the integer translation in any case.
+    #[expect(
+        clippy::too_many_lines,
+        reason = "the steps of one estimate (blocks, sub-pixel peaks, fit, refit) share the per-frame buffers and read as the method does"
+    )]
     pub fn estimate_similarity(
         &mut self,
         prev: GrayRef<'_>,

@@ -376,6 +376,10 @@ impl Tracker {
         }
     }
 
+    #[expect(
+        clippy::too_many_lines,
+        reason = "one pass over the tracks promotes, demotes and removes tracks, then starts new ones and caps the count, in the order seed 001 gives; the steps share the frame state"
+    )]
     fn update_lifecycle(&mut self, dets: &[Measurement]) {
         let p = self.params;
         let alpha = p.size_smoothing.clamp(0.0, 1.0);

@@ -150,6 +150,10 @@ impl Explained {
 /// ±`max_offset_frames` frames of `centre_ns` (the offset expected now), in
 /// half-frame steps. Nothing is learned when the best offset is at an end of
 /// the search.
+#[expect(
+    clippy::too_many_lines,
+    reason = "the offset search, RANSAC fit and acceptance test of one learning share the candidate pairs; one function follows the method"
+)]
 pub fn learn_geometry(
     refs: &[&TrackHistory],
     others: &[&TrackHistory],
