@@ -9,9 +9,9 @@
 //! `cargo bench -p skywatch-benches`
 
 use criterion::{black_box, criterion_group, criterion_main, BenchmarkId, Criterion};
+use skywatch_assign::Assignment;
 use skywatch_benches::frame_pair;
 use skywatch_sim::{CameraRenderer, Scene, SceneConfig};
-use skywatch_vision::jv::Assignment;
 use skywatch_vision::kalman::Kalman;
 use skywatch_vision::{Detector, DetectorParams, GrayRef, SkySearch, SkySearchParams};
 

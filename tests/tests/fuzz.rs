@@ -132,7 +132,7 @@ fn fuzz(target: &str, seeds: Vec<Vec<u8>>, mut f: impl FnMut(&[u8])) -> usize {
 fn config_parser_never_panics_on_mutated_configurations() {
     let n = fuzz("config", corpus("config"), |b| {
         let _ =
-            skywatch_runtime::PipelineConfig::from_toml(&String::from_utf8_lossy(b), "fuzz.toml");
+            skywatch_config::PipelineConfig::from_toml(&String::from_utf8_lossy(b), "fuzz.toml");
     });
     assert!(n > 100);
 }
@@ -149,7 +149,7 @@ fn mot_reader_never_panics_on_mutated_files() {
 #[test]
 fn image_decoder_never_panics_nor_allocates_without_bound_on_mutated_images() {
     let n = fuzz("image", corpus("image"), |b| {
-        if let Ok(img) = skywatch_runtime::decode_gray(b) {
+        if let Ok(img) = skywatch_media::decode_gray(b) {
             assert!(img.width() <= 8192 && img.height() <= 8192);
         }
     });

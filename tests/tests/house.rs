@@ -5,7 +5,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use skywatch_runtime::config::PipelineConfig;
+use skywatch_config::PipelineConfig;
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -106,8 +106,15 @@ fn every_relative_link_in_the_documents_points_at_a_file_that_exists() {
             }
         }
     }
-    assert!(checked > 20, "only {checked} links found: is the parser right?");
-    assert!(broken.is_empty(), "links to missing files:\n{}", broken.join("\n"));
+    assert!(
+        checked > 20,
+        "only {checked} links found: is the parser right?"
+    );
+    assert!(
+        broken.is_empty(),
+        "links to missing files:\n{}",
+        broken.join("\n")
+    );
 }
 
 /// Layer of each skywatch crate (0: the contract, 1: the method, 2: runtime and
@@ -115,7 +122,8 @@ fn every_relative_link_in_the_documents_points_at_a_file_that_exists() {
 fn layer(name: &str, path: &Path) -> u32 {
     match name {
         "skywatch-contract" => 0,
-        "skywatch-runtime" | "skywatch-events" => 2,
+        "skywatch-runtime" | "skywatch-config" | "skywatch-media" | "skywatch-http"
+        | "skywatch-stage" | "skywatch-events" => 2,
         _ if path.starts_with(root().join("shared")) => 1,
         _ => 3,
     }
@@ -168,11 +176,18 @@ fn no_source_file_in_shared_or_processes_is_over_1000_lines() {
         for f in files(dir, ".rs") {
             let n = std::fs::read_to_string(&f).unwrap().lines().count();
             if n > 1000 {
-                long.push(format!("{}: {n}", f.strip_prefix(root()).unwrap().display()));
+                long.push(format!(
+                    "{}: {n}",
+                    f.strip_prefix(root()).unwrap().display()
+                ));
             }
         }
     }
-    assert!(long.is_empty(), "split these by concept:\n{}", long.join("\n"));
+    assert!(
+        long.is_empty(),
+        "split these by concept:\n{}",
+        long.join("\n")
+    );
 }
 
 /// Every key path of a TOML table (`section.key`, arrays of tables by their
@@ -210,7 +225,10 @@ fn the_reference_configuration_lists_every_key_at_its_default() {
     key_paths(&toml::from_str(&generated).unwrap(), "", &mut want);
     key_paths(&toml::from_str(&text).unwrap(), "", &mut have);
     let missing: Vec<&String> = want.iter().filter(|k| !have.contains(k)).collect();
-    assert!(missing.is_empty(), "keys missing from reference.toml: {missing:?}");
+    assert!(
+        missing.is_empty(),
+        "keys missing from reference.toml: {missing:?}"
+    );
 }
 
 /// The key paths a row of a configuration table documents: its first cell's
@@ -271,8 +289,12 @@ fn every_configuration_key_is_documented_exactly_once() {
         .into_iter()
         .filter(|b| b.contains("[[camera]]"))
         .collect();
-    assert!(!cameras.is_empty(), "docs/configuration.md shows no [[camera]]");
+    assert!(
+        !cameras.is_empty(),
+        "docs/configuration.md shows no [[camera]]"
+    );
     for b in &cameras {
-        PipelineConfig::from_toml(b, "docs/configuration.md").unwrap_or_else(|e| panic!("{e}\n{b}"));
+        PipelineConfig::from_toml(b, "docs/configuration.md")
+            .unwrap_or_else(|e| panic!("{e}\n{b}"));
     }
 }

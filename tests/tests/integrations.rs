@@ -1020,7 +1020,7 @@ fn a_killed_web_view_is_restarted_and_serves_again_and_one_whose_port_is_taken_l
     let t0 = std::time::Instant::now();
     let served = loop {
         // Connections that race the killed instance's end are refused or reset.
-        let ok = skywatch_runtime::http::get(&format!("127.0.0.1:{port}"), "/frame/0.jpg")
+        let ok = skywatch_http::get(&format!("127.0.0.1:{port}"), "/frame/0.jpg")
             .is_ok_and(|(code, body)| code == 200 && body.starts_with(&[0xff, 0xd8]));
         if ok || t0.elapsed() > Duration::from_secs(5) {
             break ok;
@@ -1072,7 +1072,7 @@ fn a_killed_web_view_is_restarted_and_serves_again_and_one_whose_port_is_taken_l
 /// Milliseconds one `GET path` on loopback took, with its status code.
 fn timed_get(port: u16, path: &str) -> (u16, f64) {
     let t = std::time::Instant::now();
-    let code = skywatch_runtime::http::get(&format!("127.0.0.1:{port}"), path)
+    let code = skywatch_http::get(&format!("127.0.0.1:{port}"), path)
         .map(|(c, _)| c)
         .unwrap_or(0);
     (code, t.elapsed().as_secs_f64() * 1e3)

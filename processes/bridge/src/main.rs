@@ -21,11 +21,11 @@ use std::time::Duration;
 
 use anyhow::Result;
 use clap::Parser;
+use skywatch_config::BridgeSection;
 use skywatch_contract::Names;
 use skywatch_events::{CameraNames, Feed, Objects};
 use skywatch_runtime::{
-    create_node, die_with_parent, init_logging, wall_ns, BridgeSection, RunDir, StageArgs,
-    StatsFile,
+    create_node, die_with_parent, init_logging, wall_ns, RunDir, StageArgs, StatsFile,
 };
 use tracing::{error, info, warn};
 use zenoh::Wait;
@@ -75,7 +75,7 @@ fn zenoh_config(b: &BridgeSection) -> Result<zenoh::Config> {
 }
 
 fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
-    let cfg = cli.stage.load_config()?;
+    let cfg = skywatch_config::PipelineConfig::load(&cli.stage.config)?;
     let run_dir = RunDir::new(&cli.stage.run_dir);
     let b = cfg.bridge.clone();
     let site = cfg.site(&b.site).to_string();

@@ -18,10 +18,11 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use clap::Parser;
 use iceoryx2::prelude::*;
+use skywatch_config::{CameraConfig, PipelineConfig, SourceKind};
 use skywatch_contract::{open_event, open_frames, Delivery, FrameHeader, Names};
 use skywatch_runtime::{
-    create_node, die_with_parent, init_logging, mono_ns, wall_ns, CameraConfig, FileWriter,
-    LatencyHistogram, PipelineConfig, RunDir, SourceKind, StageArgs, StatsFile,
+    create_node, die_with_parent, init_logging, mono_ns, wall_ns, FileWriter, LatencyHistogram,
+    RunDir, StageArgs, StatsFile,
 };
 use sources::{FrameSource, ImagesSource, Pull, SimSource, VideoSource};
 use tracing::{error, info, warn};
@@ -72,7 +73,7 @@ fn is_live(cam: &CameraConfig) -> bool {
         && cam
             .path
             .as_deref()
-            .is_some_and(skywatch_runtime::video::is_stream)
+            .is_some_and(skywatch_media::video::is_stream)
 }
 
 /// Opens the camera's source. A file, a folder or a missing credential that
@@ -120,7 +121,7 @@ fn open_or_wait(
             }
             Err(e) => {
                 let permanent = !is_live(cam)
-                    || e.downcast_ref::<skywatch_runtime::secrets::SecretError>()
+                    || e.downcast_ref::<skywatch_config::secrets::SecretError>()
                         .is_some();
                 if permanent {
                     error!("{stage}: {e:#}");
@@ -152,7 +153,7 @@ fn open_or_wait(
     reason = "the stage's set-up and WaitSet loop in one place; the set-up is to move into a shared stage skeleton"
 )]
 fn run(cli: &Cli) -> Result<()> {
-    let cfg = cli.stage.load_config()?;
+    let cfg = skywatch_config::PipelineConfig::load(&cli.stage.config)?;
     let cam = cfg
         .cameras()
         .into_iter()

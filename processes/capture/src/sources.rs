@@ -5,12 +5,13 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdout};
 
 use anyhow::{bail, Context, Result};
-use skywatch_runtime::secrets::{expand, redact};
-use skywatch_runtime::video::{
+use skywatch_config::secrets::{expand, redact};
+use skywatch_config::{CameraConfig, Pace, PipelineConfig};
+use skywatch_media::video::{
     gray_ffmpeg_command, is_stream, probe_video, read_frame, relay_stderr_into, FrameRead,
     InputOptions, StreamWatch,
 };
-use skywatch_runtime::{decode_gray, image_files, CameraConfig, Pace, PipelineConfig};
+use skywatch_media::{decode_gray, image_files};
 use skywatch_sim::{CameraRenderer, Scene};
 
 /// What a source produced.
@@ -180,7 +181,7 @@ impl VideoSource {
 
     /// Takes the stream's new format: ffmpeg is started again for it (the
     /// stream is joined anew, as after a drop).
-    fn reformat(&mut self, to: &skywatch_runtime::video::StreamFormat) -> Result<String> {
+    fn reformat(&mut self, to: &skywatch_media::video::StreamFormat) -> Result<String> {
         let before = format!("{}x{} @ {:.2} fps", self.width, self.height, self.fps);
         self.width = to.width;
         self.height = to.height;
@@ -415,7 +416,7 @@ mod tests {
     fn cam(path: &str) -> CameraConfig {
         CameraConfig {
             id: 0,
-            source: skywatch_runtime::SourceKind::Images,
+            source: skywatch_config::SourceKind::Images,
             path: Some(path.into()),
             pace: Pace::Fast,
             ..CameraConfig::default()
@@ -471,7 +472,7 @@ mod tests {
         assert!(e.contains("/nonexistent/frames"), "{e}");
         let cfg = PipelineConfig::default();
         let mut c = cam("/nonexistent/video.mp4");
-        c.source = skywatch_runtime::SourceKind::Video;
+        c.source = skywatch_config::SourceKind::Video;
         let e = VideoSource::open(&cfg, &c).err().unwrap().to_string();
         assert!(e.contains("/nonexistent/video.mp4"), "{e}");
     }

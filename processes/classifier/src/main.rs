@@ -59,7 +59,7 @@ struct Pending {
     reason = "the stage's set-up and WaitSet loop in one place; the set-up is to move into a shared stage skeleton"
 )]
 fn run(cli: &Cli) -> Result<()> {
-    let cfg = cli.stage.load_config()?;
+    let cfg = skywatch_config::PipelineConfig::load(&cli.stage.config)?;
     let run_dir = RunDir::new(&cli.stage.run_dir);
     let c = &cfg.classifier;
     let (model, lib) = (resolve_file(&c.model), resolve_file(&c.onnxruntime));

@@ -18,7 +18,8 @@ use std::time::Duration;
 use anyhow::Result;
 use clap::Parser;
 use serde_json::json;
-use skywatch_runtime::http::{self, Response};
+use skywatch_http as http;
+use skywatch_http::Response;
 use skywatch_runtime::stats::{collect_run, is_gauge, RunSnapshot};
 use skywatch_runtime::{die_with_parent, init_logging, RunDir, StageArgs, StatsFile};
 use tracing::{error, info, warn};
@@ -42,7 +43,7 @@ fn main() {
 }
 
 fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
-    let cfg = cli.stage.load_config()?;
+    let cfg = skywatch_config::PipelineConfig::load(&cli.stage.config)?;
     let run_dir = RunDir::new(&cli.stage.run_dir);
     let m = &cfg.metrics;
     let auth = http::Auth::of(&m.listener())?;

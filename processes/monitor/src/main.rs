@@ -71,7 +71,7 @@ fn open_track_records(dir: &std::path::Path, cameras: &[u32], rotate: u64) -> Ve
     reason = "the stage's set-up and WaitSet loop in one place; the set-up is to move into a shared stage skeleton"
 )]
 fn run(cli: &Cli) -> Result<()> {
-    let cfg = cli.stage.load_config()?;
+    let cfg = skywatch_config::PipelineConfig::load(&cli.stage.config)?;
     let run_dir = RunDir::new(&cli.stage.run_dir);
     let names = Names::new(&cli.stage.namespace)?;
     let delivery = cfg.delivery();

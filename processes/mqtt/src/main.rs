@@ -69,7 +69,7 @@ const COUNTS: [&str; 6] = ["aircraft", "drone", "bird", "cloud", "unknown", "all
 
 /// (id, topic segment, name) of every camera; two names that give the same
 /// segment are told apart by the camera id.
-fn camera_segments(cfg: &skywatch_runtime::PipelineConfig) -> Vec<(u32, String, String)> {
+fn camera_segments(cfg: &skywatch_config::PipelineConfig) -> Vec<(u32, String, String)> {
     let mut used = std::collections::HashSet::new();
     cfg.cameras()
         .iter()
@@ -267,7 +267,7 @@ const SYSTEM_CA_FILE: &str = "/etc/ssl/certs/ca-certificates.crt";
 /// TLS with the certificate authorities of `mqtt.ca_file` (PEM), or the
 /// system's, and the client certificate of `mqtt.client_cert` / `client_key`
 /// when set. The broker's certificate must name the host of `mqtt.broker`.
-fn tls_config(m: &skywatch_runtime::MqttSection) -> Result<TlsConfiguration> {
+fn tls_config(m: &skywatch_config::MqttSection) -> Result<TlsConfiguration> {
     let read_pem = |path: &str, key: &str, marker: &str| -> Result<Vec<u8>> {
         let pem = std::fs::read(path).with_context(|| {
             format!("{key} {path}: cannot be read (needed for an mqtts:// broker)")
@@ -310,7 +310,7 @@ fn tls_config(m: &skywatch_runtime::MqttSection) -> Result<TlsConfiguration> {
     reason = "the stage's set-up and WaitSet loop in one place; the set-up is to move into a shared stage skeleton"
 )]
 fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
-    let cfg = cli.stage.load_config()?;
+    let cfg = skywatch_config::PipelineConfig::load(&cli.stage.config)?;
     let run_dir = RunDir::new(&cli.stage.run_dir);
     let m = cfg.mqtt.clone();
     let site = cfg.site(&m.site).to_string();
@@ -320,7 +320,7 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
         discovery: m.discovery.then(|| m.discovery_prefix.clone()),
         cameras: camera_segments(&cfg),
     };
-    let endpoint = skywatch_runtime::MqttEndpoint::parse(&m.broker)
+    let endpoint = skywatch_config::MqttEndpoint::parse(&m.broker)
         .map_err(|e| anyhow::anyhow!("mqtt.broker {e}"))?;
     let client_id = if m.client_id.is_empty() {
         format!("skywatch-{site}")
@@ -346,8 +346,8 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
         .set_last_will(LastWill::new(topics.available(), "offline", qos, true));
     if !m.username.is_empty() {
         // Placeholders ({SKYWATCH_…}) take their value only here.
-        let user = skywatch_runtime::secrets::expand(&m.username, "mqtt.username")?;
-        let password = skywatch_runtime::secrets::expand(&m.password, "mqtt.password")?;
+        let user = skywatch_config::secrets::expand(&m.username, "mqtt.username")?;
+        let password = skywatch_config::secrets::expand(&m.password, "mqtt.password")?;
         opts.set_credentials(user, password);
     }
     let (client, mut connection) = Client::new(opts, QUEUE);

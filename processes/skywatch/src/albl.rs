@@ -34,11 +34,11 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use nalgebra::{Matrix3, Point2};
 use serde::Serialize;
+use skywatch_config::PipelineConfig;
 use skywatch_contract::{TrackLifecycle, TrackState};
 use skywatch_eval::{mot_metrics, pack_frame, MotRow};
 use skywatch_geometry::{sampson_error, transfer_error};
 use skywatch_matching::{MatcherParams, Mode, SyncMatcher, TrackKey};
-use skywatch_runtime::PipelineConfig;
 use skywatch_vision::{Measurement, Phase, Tracker};
 
 /// Side of the box placed around each labelled position, px.

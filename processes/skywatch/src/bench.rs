@@ -14,9 +14,10 @@ use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
+use skywatch_config::PipelineConfig;
 use skywatch_runtime::stats::Percentiles;
 use skywatch_runtime::LatencyHistogram;
-use skywatch_runtime::{PipelineConfig, RunDir};
+use skywatch_runtime::RunDir;
 use skywatch_sim::{CameraRenderer, Scene, SceneConfig};
 use skywatch_vision::{Detector, DetectorParams, GrayRef, PixelBox};
 
@@ -624,7 +625,7 @@ fn chain_timing(name: &str, h: &LatencyHistogram) -> ChainTiming {
     reason = "one benchmark: each stage of the moving-camera chain timed over the same frames, then the report"
 )]
 pub fn camera(video: &Path, config: Option<&Path>, passes: usize, json: bool) -> Result<i32> {
-    use skywatch_runtime::video::GrayVideo;
+    use skywatch_media::video::GrayVideo;
     use skywatch_vision::motion::MotionEstimator;
     use skywatch_vision::CameraTracker;
     let cfg = crate::evalcmd::halmstad_config(config)?;
@@ -644,13 +645,16 @@ pub fn camera(video: &Path, config: Option<&Path>, passes: usize, json: bool) ->
     }
     let passes = passes.max(1);
     let mut with = cfg.camera_params();
-    with.motion_compensation = true;
+    with.chain.motion_compensation = true;
     // The chain without compensation leaves out the slow-target difference too
     // (it would run on every frame, as for a camera known to be still: its own
     // variant below).
     let without = skywatch_vision::CameraParams {
-        motion_compensation: false,
-        still_baseline_frames: 0,
+        chain: skywatch_vision::ChainParams {
+            motion_compensation: false,
+            still_baseline_frames: 0,
+            ..with.chain
+        },
         ..with
     };
     fn gray(f: &[u8], w: usize, h: usize) -> GrayRef<'_> {
@@ -660,15 +664,21 @@ pub fn camera(video: &Path, config: Option<&Path>, passes: usize, json: bool) ->
     // The configured sky search (every N-th frame, candidates checked by the
     // classifier's model) on top of motion compensation, its search frames
     // alone, then the chain without it.
-    let every = cfg.tracker_stage.sky_search.every_frames as u64;
+    let every = cfg.tracker_stage.chain.sky_search.every_frames as u64;
     let sky = every > 0;
     let mut checks = 0;
     let translation = skywatch_vision::CameraParams {
-        zoom_roll_compensation: false,
+        chain: skywatch_vision::ChainParams {
+            zoom_roll_compensation: false,
+            ..with.chain
+        },
         ..with
     };
     let zoom_roll = skywatch_vision::CameraParams {
-        zoom_roll_compensation: true,
+        chain: skywatch_vision::ChainParams {
+            zoom_roll_compensation: true,
+            ..with.chain
+        },
         ..with
     };
     let mut variants = vec![
@@ -678,11 +688,14 @@ pub fn camera(video: &Path, config: Option<&Path>, passes: usize, json: bool) ->
     if sky {
         variants.insert(0, ("with sky search", with, true));
     }
-    if with.still_baseline_frames > 0 {
+    if with.chain.still_baseline_frames > 0 {
         variants.push((
             "with zoom and roll, without the slow-target difference",
             skywatch_vision::CameraParams {
-                still_baseline_frames: 0,
+                chain: skywatch_vision::ChainParams {
+                    still_baseline_frames: 0,
+                    ..zoom_roll.chain
+                },
                 ..zoom_roll
             },
             false,
@@ -690,7 +703,10 @@ pub fn camera(video: &Path, config: Option<&Path>, passes: usize, json: bool) ->
         variants.push((
             "still camera: no compensation, slow-target difference on every frame",
             skywatch_vision::CameraParams {
-                still_baseline_frames: with.still_baseline_frames,
+                chain: skywatch_vision::ChainParams {
+                    still_baseline_frames: with.chain.still_baseline_frames,
+                    ..without.chain
+                },
                 ..without
             },
             false,
@@ -704,7 +720,7 @@ pub fn camera(video: &Path, config: Option<&Path>, passes: usize, json: bool) ->
         for _ in 0..passes {
             let mut cam = CameraTracker::new(params, 1);
             if verified {
-                if let Some(v) = skywatch_runtime::verify::sky_verifier(&cfg)? {
+                if let Some(v) = skywatch_stage::sky_verifier(&cfg)? {
                     cam.set_verifier(v);
                 }
             }
@@ -730,7 +746,7 @@ pub fn camera(video: &Path, config: Option<&Path>, passes: usize, json: bool) ->
         }
     }
     let mut est = MotionEstimator::default();
-    let max_shift = i32::try_from(with.max_shift_px).unwrap_or(i32::MAX);
+    let max_shift = i32::try_from(with.chain.max_shift_px).unwrap_or(i32::MAX);
     // The two motion estimates alone, over every consecutive pair.
     for (name, similarity) in [
         ("motion estimate alone", false),

@@ -16,9 +16,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::Result;
 use serde::Serialize;
-use skywatch_runtime::secrets::{expand, redact};
-use skywatch_runtime::video::{is_stream, probe_video, InputOptions};
-use skywatch_runtime::{PipelineConfig, SourceKind};
+use skywatch_config::secrets::{expand, redact};
+use skywatch_config::{PipelineConfig, SourceKind};
+use skywatch_media::video::{is_stream, probe_video, InputOptions};
 
 /// How one check ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -72,7 +72,7 @@ fn within<T: Send + 'static>(limit: Duration, f: impl FnOnce() -> T + Send + 'st
 
 fn check_camera(
     cfg: &PipelineConfig,
-    cam: &skywatch_runtime::CameraConfig,
+    cam: &skywatch_config::CameraConfig,
 ) -> Result<String, (Verdict, String)> {
     match cam.source {
         SourceKind::Sim => Ok(format!(
@@ -81,7 +81,7 @@ fn check_camera(
         )),
         SourceKind::Images => {
             let dir = cam.path.clone().unwrap_or_default();
-            let n = skywatch_runtime::image_files(Path::new(&dir))
+            let n = skywatch_media::image_files(Path::new(&dir))
                 .map_err(|e| failed(format!("{dir}: {e}")))?
                 .len();
             if n == 0 {
@@ -130,7 +130,7 @@ fn check_broker(cfg: &PipelineConfig) -> Result<String, (Verdict, String)> {
     ] {
         expand(v, what).map_err(failed)?;
     }
-    let ep = skywatch_runtime::MqttEndpoint::parse(&m.broker).map_err(failed)?;
+    let ep = skywatch_config::MqttEndpoint::parse(&m.broker).map_err(failed)?;
     let addrs: Vec<_> = (ep.host.as_str(), ep.port)
         .to_socket_addrs()
         .map_err(|e| (Verdict::Unreachable, format!("{}: {e}", m.broker)))?
@@ -244,7 +244,7 @@ pub fn check(config: &Path, runs_dir: Option<&Path>) -> Report {
         push(&mut checks, "mqtt broker", check_broker(&cfg));
     }
     for l in cfg.listeners().iter().filter(|l| l.enabled) {
-        let credential = skywatch_runtime::http::Auth::of(l)
+        let credential = skywatch_http::Auth::of(l)
             .map(|a| {
                 if a.is_open() {
                     format!("{}, loopback only", l.listen)

@@ -15,10 +15,10 @@ use anyhow::{bail, Context, Result};
 use serde::Serialize;
 use skywatch_classify::onnx::OnnxClassifier;
 use skywatch_classify::{class_of_mot, copy_crop, crop_rect};
+use skywatch_config::PipelineConfig;
 use skywatch_contract::{ObjectClass, MAX_SNAPSHOT_DIM, NUM_CLASSES};
 use skywatch_eval::{read_mot, MotRow};
-use skywatch_runtime::video::{GrayPairs, GrayVideo};
-use skywatch_runtime::PipelineConfig;
+use skywatch_media::video::{GrayPairs, GrayVideo};
 use skywatch_vision::{CameraTracker, Detection};
 
 use crate::evalcmd::in_split;

@@ -7,11 +7,12 @@ use std::path::{Path, PathBuf};
 use anyhow::{bail, Context, Result};
 use clap::Subcommand;
 use serde::Serialize;
+use skywatch_config::{CameraConfig, Pace, PipelineConfig, SourceKind};
 use skywatch_eval::{
     mot_metrics, pack_frame, pack_id, read_mot, track_metrics, MotMetrics, MotRow, TrackMetrics,
     TrackThresholds,
 };
-use skywatch_runtime::{CameraConfig, Pace, PipelineConfig, RunDir, SourceKind};
+use skywatch_runtime::RunDir;
 
 use crate::supervisor;
 
@@ -617,7 +618,7 @@ fn pipeline_tracks(
 /// this process: every frame in order, confirmed tracks seen in the frame as
 /// results (what the monitor writes from the tracker's batches).
 pub fn replay_tracks(cfg: &PipelineConfig, video: &Path) -> Result<VideoTracks> {
-    use skywatch_runtime::video::{GrayPairs, GrayVideo};
+    use skywatch_media::video::{GrayPairs, GrayVideo};
     use skywatch_vision::{CameraTracker, Phase};
     let path = video.display().to_string();
     let mut frames = GrayPairs::new(GrayVideo::open(
@@ -626,7 +627,7 @@ pub fn replay_tracks(cfg: &PipelineConfig, video: &Path) -> Result<VideoTracks> 
         &path,
     )?);
     let mut cam = CameraTracker::new(cfg.camera_params(), 1);
-    if let Some(v) = skywatch_runtime::verify::sky_verifier(cfg)? {
+    if let Some(v) = skywatch_stage::sky_verifier(cfg)? {
         cam.set_verifier(v);
     }
     let mut rows = Vec::new();

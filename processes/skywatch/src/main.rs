@@ -31,7 +31,8 @@ use std::path::PathBuf;
 
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
-use skywatch_runtime::{init_logging, PipelineConfig, RunDir};
+use skywatch_config::PipelineConfig;
+use skywatch_runtime::{init_logging, RunDir};
 
 #[derive(Debug, Parser)]
 #[command(

@@ -13,10 +13,11 @@ use std::path::Path;
 
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
+use skywatch_config::PipelineConfig;
 use skywatch_contract::{parse_track_record, TrackLifecycle, TrackState};
 use skywatch_eval::{mot_metrics, pack_frame, read_mot, MotRow};
 use skywatch_matching::{MatcherParams, Mode, PairGeometry, SyncMatcher, TrackKey};
-use skywatch_runtime::{PipelineConfig, RunDir};
+use skywatch_runtime::RunDir;
 
 /// One recorded batch: camera, sequence, capture time, its tracks.
 struct Batch {
@@ -328,7 +329,7 @@ pub fn run(
         let sim = cfg
             .cameras()
             .iter()
-            .all(|c| c.source == skywatch_runtime::SourceKind::Sim);
+            .all(|c| c.source == skywatch_config::SourceKind::Sim);
         let geometry_check = match (sim, matches!(mode, Mode::F | Mode::AppF)) {
             (true, true) => skywatch_sim::Scene::new(&cfg.scene)
                 .map(|scene| {

@@ -20,10 +20,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 
 use anyhow::{bail, Context, Result};
+use skywatch_config::{PipelineConfig, SourceKind};
 use skywatch_draw::{annotate, id_color, Canvas, Overlay, WHITE};
 use skywatch_eval::read_mot;
-use skywatch_runtime::video::GrayVideo;
-use skywatch_runtime::{PipelineConfig, SourceKind};
+use skywatch_media::video::GrayVideo;
 use skywatch_sim::{CameraRenderer, Scene};
 
 /// Options of `render`.

@@ -13,7 +13,7 @@ use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, SystemTime};
 
-use skywatch_runtime::config::RetentionSection;
+use skywatch_config::RetentionSection;
 use skywatch_runtime::lines::{repair, rotation_number};
 use tracing::{info, warn};
 

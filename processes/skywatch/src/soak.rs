@@ -8,7 +8,8 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use serde::Serialize;
-use skywatch_runtime::{PipelineConfig, RunDir};
+use skywatch_config::PipelineConfig;
+use skywatch_runtime::RunDir;
 
 use crate::supervisor;
 

@@ -12,7 +12,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
-use skywatch_runtime::{stats::sum_counters, PipelineConfig, RunDir};
+use skywatch_config::PipelineConfig;
+use skywatch_runtime::{stats::sum_counters, RunDir};
 
 use crate::supervisor;
 

@@ -7,12 +7,13 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use serde::Serialize;
+use skywatch_config::{PipelineConfig, SourceKind};
 use skywatch_eval::{
     mot::{read_mot, write_gt_line},
     mot_metrics, track_metrics, MotRow, TrackThresholds,
 };
 use skywatch_runtime::stats::{merge_histograms, read_stats, Percentiles};
-use skywatch_runtime::{PipelineConfig, RunDir, SourceKind};
+use skywatch_runtime::RunDir;
 use skywatch_sim::Scene;
 
 use crate::supervisor::RunOutcome;
@@ -341,7 +342,7 @@ pub fn summarise(cfg: &PipelineConfig, run_dir: &RunDir, outcome: &RunOutcome) -
                 SourceKind::Sim => "sim".to_string(),
                 SourceKind::Video => format!(
                     "video:{}",
-                    skywatch_runtime::secrets::redact(cam.path.as_deref().unwrap_or_default())
+                    skywatch_config::secrets::redact(cam.path.as_deref().unwrap_or_default())
                 ),
                 SourceKind::Images => format!("images:{}", cam.path.clone().unwrap_or_default()),
             },

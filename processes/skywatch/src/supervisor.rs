@@ -22,7 +22,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use skywatch_runtime::{cleanup_dead_nodes, live_nodes, mono_ns, wall_ns, PipelineConfig, RunDir};
+use skywatch_config::PipelineConfig;
+use skywatch_runtime::{cleanup_dead_nodes, live_nodes, mono_ns, wall_ns, RunDir};
 use tracing::{error, info, warn};
 
 use crate::retention;
@@ -188,7 +189,7 @@ pub struct RunOutcome {
     pub retention: retention::Swept,
     /// The retention policy and runs folder when the run keeps to one (the
     /// summary sweeps again after writing a synthetic run's ground truth).
-    pub keep: Option<(skywatch_runtime::config::RetentionSection, PathBuf)>,
+    pub keep: Option<(skywatch_config::RetentionSection, PathBuf)>,
     /// Times the wall clock jumped during the run.
     pub wall_jumps: u64,
 }
@@ -231,7 +232,7 @@ struct Supervisor<'a> {
     run_dir: RunDir,
     config_path: PathBuf,
     start_mono_ns: u64,
-    programs: skywatch_runtime::config::StagePrograms,
+    programs: skywatch_config::StagePrograms,
     /// Passwords taken out of the configuration, given to the stages in their
     /// environment under the placeholder names the run folder's copy holds.
     secrets: Vec<(String, String)>,

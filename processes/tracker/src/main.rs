@@ -24,14 +24,15 @@ use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
 use skywatch_classify::snapshot::TrackView;
 use skywatch_classify::{copy_crop, crop_rect, ClassBelief, SnapshotScheduler};
+use skywatch_config::PipelineConfig;
 use skywatch_contract::{
     open_classes, open_event, open_frames, open_snapshots, open_tracks, validate_class,
     validate_frame, ClassResult, Delivery, FrameHeader, Ipc, Names, SnapshotHeader, TrackBatch,
     TrackLifecycle, TrackState, MAX_TRACKS,
 };
 use skywatch_runtime::{
-    create_node, die_with_parent, init_logging, mono_ns, FileWriter, LatencyHistogram,
-    PipelineConfig, RunDir, StageArgs, StatsFile,
+    create_node, die_with_parent, init_logging, mono_ns, FileWriter, LatencyHistogram, RunDir,
+    StageArgs, StatsFile,
 };
 use skywatch_vision::appearance::describe;
 use skywatch_vision::tracker::TrackEvent;
@@ -120,7 +121,7 @@ struct State {
     reason = "the stage's set-up and WaitSet loop in one place; the set-up is to move into a shared stage skeleton"
 )]
 fn run(cli: &Cli) -> Result<()> {
-    let cfg = cli.stage.load_config()?;
+    let cfg = skywatch_config::PipelineConfig::load(&cli.stage.config)?;
     let cam = cfg
         .cameras()
         .into_iter()
@@ -188,18 +189,18 @@ fn run(cli: &Cli) -> Result<()> {
         None
     };
     let first_id = cli.stage.generation as u64 * ID_RANGE + 1;
-    let fps = if cam.source == skywatch_runtime::SourceKind::Sim {
+    let fps = if cam.source == skywatch_config::SourceKind::Sim {
         cfg.scene.fps
     } else {
         cam.fps
     };
     let mut tracker = CameraTracker::new(cfg.camera_params(), first_id);
-    if let Some(v) = skywatch_runtime::verify::sky_verifier(&cfg)
-        .with_context(|| format!("{stage}: sky search"))?
+    if let Some(v) =
+        skywatch_stage::sky_verifier(&cfg).with_context(|| format!("{stage}: sky search"))?
     {
         info!(
             "{stage}: sky search every {} frames",
-            cfg.tracker_stage.sky_search.every_frames
+            cfg.tracker_stage.chain.sky_search.every_frames
         );
         tracker.set_verifier(v);
     }
@@ -528,7 +529,7 @@ fn receive_classes(sn: &mut Snapshots, camera: u32, tracker: &Tracker) {
 /// Publishes a snapshot of every track the policy says is due.
 fn take_snapshots(
     sn: &mut Snapshots,
-    cfg: &skywatch_runtime::PipelineConfig,
+    cfg: &skywatch_config::PipelineConfig,
     tracker: &Tracker,
     header: &FrameHeader,
     frame: &[u8],

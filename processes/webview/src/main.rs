@@ -30,7 +30,8 @@ use skywatch_contract::{
 };
 use skywatch_draw::{annotate, Canvas, Overlay};
 use skywatch_events::{alert_payload, round3, CameraNames};
-use skywatch_runtime::http::{self, Request, Response};
+use skywatch_http as http;
+use skywatch_http::{Request, Response};
 use skywatch_runtime::stats::collect_run;
 use skywatch_runtime::{
     create_node, die_with_parent, init_logging, mono_ns, set_niceness, subscribe_alerts,
@@ -125,7 +126,7 @@ struct View {
     reason = "the stage's set-up and WaitSet loop in one place; the set-up is to move into a shared stage skeleton"
 )]
 fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
-    let cfg = cli.stage.load_config()?;
+    let cfg = skywatch_config::PipelineConfig::load(&cli.stage.config)?;
     let run_dir = RunDir::new(&cli.stage.run_dir);
     let w = cfg.webview.clone();
     if !set_niceness(w.nice) {

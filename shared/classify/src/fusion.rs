@@ -113,11 +113,11 @@ impl Default for AlertRule {
 }
 
 impl AlertRule {
-    /// Checks the values; the error names the key.
+    /// The first value out of range: its key within `[alerts]` and why.
     pub fn validate(&self) -> Result<(), (String, String)> {
         if self.target().is_none() {
             return Err((
-                "alerts.class".into(),
+                "class".into(),
                 format!(
                     "'{}' is not a class (aircraft, drone, bird, cloud)",
                     self.class
@@ -125,10 +125,10 @@ impl AlertRule {
             ));
         }
         if !(self.min_prob.is_finite() && self.min_prob > 0.0 && self.min_prob <= 1.0) {
-            return Err(("alerts.min_prob".into(), "must be in (0, 1]".into()));
+            return Err(("min_prob".into(), "must be in (0, 1]".into()));
         }
         if self.min_votes == 0 {
-            return Err(("alerts.min_votes".into(), "must be >= 1".into()));
+            return Err(("min_votes".into(), "must be >= 1".into()));
         }
         Ok(())
     }
@@ -204,7 +204,7 @@ mod tests {
             class: "ufo".into(),
             ..AlertRule::default()
         };
-        assert_eq!(bad.validate().unwrap_err().0, "alerts.class");
+        assert_eq!(bad.validate().unwrap_err().0, "class");
         assert!(!bad.fires(&ClassBelief::new([0.0, 1.0, 0.0, 0.0], 9)));
     }
 }

@@ -15,6 +15,8 @@ pub mod fusion;
 pub mod model;
 #[cfg(feature = "onnx")]
 pub mod onnx;
+#[cfg(feature = "onnx")]
+pub mod sky_check;
 pub mod snapshot;
 
 pub use fusion::{class_of_mot, AlertRule, ClassBelief};

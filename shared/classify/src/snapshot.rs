@@ -63,9 +63,9 @@ impl Default for SnapshotPolicy {
 }
 
 impl SnapshotPolicy {
-    /// Checks the values; the error names the key.
+    /// The first value out of range: its key within `[snapshots]` and why.
     pub fn validate(&self) -> Result<(), (String, String)> {
-        let bad = |k: &str, r: &str| Err((format!("snapshots.{k}"), r.to_string()));
+        let bad = |k: &str, r: &str| Err((k.to_string(), r.to_string()));
         if !(self.interval_s.is_finite() && self.interval_s > 0.0) {
             return bad("interval_s", "must be a number > 0");
         }

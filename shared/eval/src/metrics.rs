@@ -18,7 +18,7 @@
 use std::collections::{BTreeMap, HashMap};
 
 use serde::Serialize;
-use skywatch_vision::jv::Assignment;
+use skywatch_assign::Assignment;
 
 use crate::mot::{iou, MotRow};
 

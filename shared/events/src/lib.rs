@@ -28,13 +28,14 @@
 use std::collections::HashMap;
 
 use serde_json::{json, Value};
+use skywatch_config::PipelineConfig;
 use skywatch_contract::{
     best_class, validate_alert, validate_global, validate_tracks, Alert, GlobalTrack, Names,
     ObjectClass, TrackLifecycle, TrackState, NUM_CLASSES,
 };
 use skywatch_runtime::{
     subscribe_alerts, subscribe_all_tracks, subscribe_global, AlertSubscriber, EventListener,
-    GlobalSubscriber, PipelineConfig, TrackSubscriber,
+    GlobalSubscriber, TrackSubscriber,
 };
 use tracing::warn;
 
@@ -112,7 +113,7 @@ fn unix_s(wall_ns: u64) -> f64 {
     (wall_ns / 1_000_000) as f64 / 1000.0
 }
 
-/// The names of a pipeline's cameras ([`skywatch_runtime::CameraConfig::display_name`]).
+/// The names of a pipeline's cameras ([`skywatch_config::CameraConfig::display_name`]).
 #[derive(Debug, Clone, Default)]
 pub struct CameraNames(std::collections::BTreeMap<u32, String>);
 

@@ -2,8 +2,8 @@
 //! camera pair, solved with Jonker–Volgenant.
 use std::collections::BTreeMap;
 
+use skywatch_assign::Assignment;
 use skywatch_geometry::{fit_fundamental, sampson_error};
-use skywatch_vision::jv::Assignment;
 
 use crate::affinity::{psi_app, psi_geo};
 use crate::geometry::clock::offset_step_ns;

@@ -116,3 +116,55 @@ impl Default for MatcherParams {
         }
     }
 }
+
+impl MatcherParams {
+    /// The first value out of range: its key within `[matcher]` and why.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        let bad = |k: &str, r: &str| Err((k.to_string(), r.to_string()));
+        for (key, v) in [
+            ("lambda_box", self.lambda_box),
+            ("dustbin_cost", self.dustbin_cost),
+            ("sync_tolerance_ms", self.sync_tolerance_ms),
+            ("geo_scale_px", self.geo_scale_px),
+            ("h_threshold_px", self.h_threshold_px),
+            ("f_threshold_px", self.f_threshold_px),
+            ("assign_delay_s", self.assign_delay_s),
+            ("track_timeout_s", self.track_timeout_s),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(key, "must be a number > 0");
+            }
+        }
+        for (key, v) in [
+            ("reid_window_s", self.reid_window_s),
+            ("reid_gate_px", self.reid_gate_px),
+            ("reid_gate_px_per_s", self.reid_gate_px_per_s),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(key, "must be a number >= 0");
+            }
+        }
+        if self.window_frames < 10
+            || self.every_frames == 0
+            || self.every_frames > self.window_frames
+        {
+            return bad(
+                "window_frames",
+                "window_frames must be >= 10 and every_frames in 1..=window_frames",
+            );
+        }
+        if self.min_overlap < 4
+            || self.ransac_iterations == 0
+            || self.max_points_per_pair < self.min_overlap
+        {
+            return bad(
+                "min_overlap",
+                "min_overlap >= 4, ransac_iterations >= 1, max_points_per_pair >= min_overlap",
+            );
+        }
+        if self.history_len < self.window_frames as usize {
+            return bad("history_len", "must be >= matcher.window_frames");
+        }
+        Ok(())
+    }
+}

@@ -1,8 +1,10 @@
 //! # skywatch-runtime
 //!
-//! Process plumbing shared by every skywatch stage: the pipeline configuration,
-//! clocks, latency histograms and counters written into the run folder, logging,
-//! the common command line of a stage, and the iceoryx2 node of a process.
+//! Process plumbing shared by every skywatch stage: clocks, latency histograms
+//! and counters written into the run folder, whole-line files, logging, the
+//! common command line of a stage, and the iceoryx2 node of a process. It
+//! depends on the contract only; the configuration is `skywatch-config`, media
+//! input `skywatch-media`, the HTTP server `skywatch-http`.
 //!
 //! Run folder layout (`runs/<run-id>/`):
 //! ```text
@@ -16,15 +18,9 @@
 //! logs/<stage>.log       stderr of each stage
 //! ```
 
-pub mod config;
 pub mod files;
-pub mod http;
 pub mod lines;
-pub mod secrets;
 pub mod stats;
-#[cfg(feature = "onnx")]
-pub mod verify;
-pub mod video;
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -47,10 +43,6 @@ pub const STAGE_BINARIES: [&str; 9] = [
     "bridge",
 ];
 
-pub use config::{
-    BridgeSection, CameraConfig, ClassifierSection, ConfigError, MetricsSection, MqttEndpoint,
-    MqttSection, Pace, PipelineConfig, SourceKind, StagePrograms, WebviewSection,
-};
 pub use files::FileWriter;
 pub use lines::LineFile;
 pub use stats::{LatencyHistogram, StatsFile};
@@ -161,10 +153,6 @@ pub struct StageArgs {
 }
 
 impl StageArgs {
-    /// Loads the configuration named by `--config`.
-    pub fn load_config(&self) -> Result<PipelineConfig, ConfigError> {
-        PipelineConfig::load(&self.config)
-    }
     pub fn start_ns(&self) -> u64 {
         if self.start_mono_ns == 0 {
             mono_ns()
@@ -449,38 +437,6 @@ pub fn live_nodes(prefix: &str) -> Vec<u32> {
         CallbackProgression::Continue
     });
     pids
-}
-
-/// The PNG/JPEG files of an image-folder source, in name order.
-pub fn image_files(dir: &std::path::Path) -> std::io::Result<Vec<std::path::PathBuf>> {
-    let mut files: Vec<std::path::PathBuf> = std::fs::read_dir(dir)?
-        .flatten()
-        .map(|e| e.path())
-        .filter(|p| {
-            matches!(
-                p.extension()
-                    .and_then(|e| e.to_str())
-                    .map(|e| e.to_ascii_lowercase())
-                    .as_deref(),
-                Some("png" | "jpg" | "jpeg")
-            )
-        })
-        .collect();
-    files.sort();
-    Ok(files)
-}
-
-/// Decodes a PNG/JPEG image to 8-bit gray with bounded memory: at most
-/// 8192x8192 pixels and 256 MiB of decoder allocations, whatever the file's header
-/// claims. Used by the image-folder source.
-pub fn decode_gray(bytes: &[u8]) -> Result<image::GrayImage, image::ImageError> {
-    let mut reader = image::ImageReader::new(std::io::Cursor::new(bytes)).with_guessed_format()?;
-    let mut limits = image::Limits::default();
-    limits.max_image_width = Some(8192);
-    limits.max_image_height = Some(8192);
-    limits.max_alloc = Some(256 * 1024 * 1024);
-    reader.limits(limits);
-    Ok(reader.decode()?.into_luma8())
 }
 
 /// Paths inside a run folder.

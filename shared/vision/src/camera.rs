@@ -51,11 +51,13 @@ impl BoxConvention {
     }
 }
 
-/// Everything [`CameraTracker`] needs to know.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct CameraParams {
-    pub detector: DetectorParams,
-    pub tracker: TrackerParams,
+/// How one camera's chain runs around the detector and the tracker: motion
+/// compensation, clutter rules, the local and the sky search, the reported
+/// boxes. These are the `[tracker_stage]` keys of a pipeline file
+/// (docs/configuration.md), read straight into this type.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ChainParams {
     /// Estimate and compensate the camera's global motion before differencing.
     pub motion_compensation: bool,
     /// Largest frame-to-frame camera motion searched, px.
@@ -80,7 +82,7 @@ pub struct CameraParams {
     /// a pan or compression noise moves, not a compact object (0: off).
     pub clutter_min_fill: f32,
     /// The single-frame sky search (runs only with a verifier set).
-    pub sky: SkySearchParams,
+    pub sky_search: SkySearchParams,
     /// The slow-target difference of a still camera (0: off): while the camera
     /// has not moved for `2k` frames, each frame is also compared with the
     /// frames `k` and `2k` back ([`Detector::detect_still`]), and what that
@@ -89,6 +91,66 @@ pub struct CameraParams {
     /// none by itself (an object crossing less than its size in a frame leaves
     /// almost no consecutive difference).
     pub still_baseline_frames: u32,
+}
+
+impl Default for ChainParams {
+    fn default() -> Self {
+        Self {
+            motion_compensation: false,
+            max_shift_px: 48,
+            zoom_roll_compensation: false,
+            rescue_search: true,
+            boxes: BoxConvention::default(),
+            clutter_texture: 0.0,
+            clutter_min_fill: 0.0,
+            sky_search: SkySearchParams::default(),
+            still_baseline_frames: 0,
+        }
+    }
+}
+
+impl ChainParams {
+    /// The first value out of range: its key within `[tracker_stage]` and why
+    /// (`sky_search` needing a model is checked by the configuration, which
+    /// knows the classifier's).
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        let bad = |k: &str, r: &str| Err((k.to_string(), r.to_string()));
+        let b = &self.boxes;
+        if !(b.scale.is_finite() && (0.1..=10.0).contains(&b.scale)) {
+            return bad("boxes.scale", "must be 0.1..=10");
+        }
+        if !(b.pad_px.is_finite() && (-64.0..=256.0).contains(&b.pad_px)) {
+            return bad("boxes.pad_px", "must be -64..=256");
+        }
+        let ct = self.clutter_texture;
+        if !(ct.is_finite() && ct >= 0.0) {
+            return bad("clutter_texture", "must be a number >= 0");
+        }
+        if self.zoom_roll_compensation && !self.motion_compensation {
+            return bad(
+                "zoom_roll_compensation",
+                "needs tracker_stage.motion_compensation = true",
+            );
+        }
+        let mf = self.clutter_min_fill;
+        if !(mf.is_finite() && (0.0..=1.0).contains(&mf)) {
+            return bad("clutter_min_fill", "must be 0..=1");
+        }
+        if self.still_baseline_frames > 60 {
+            return bad("still_baseline_frames", "must be 0..=60");
+        }
+        self.sky_search
+            .validate()
+            .map_err(|(k, r)| (format!("sky_search.{k}"), r))
+    }
+}
+
+/// Everything [`CameraTracker`] needs to know.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct CameraParams {
+    pub detector: DetectorParams,
+    pub tracker: TrackerParams,
+    pub chain: ChainParams,
 }
 
 /// A learned check of a sky-search candidate: the probability that the box
@@ -128,9 +190,9 @@ const SURROUND_PX: u32 = 8;
 /// less than `clutter_min_fill` of its box, or its background ring is textured
 /// beyond `clutter_texture`?
 fn is_clutter(params: &CameraParams, curr: GrayRef<'_>, d: &Detection) -> bool {
-    d.fill() < params.clutter_min_fill
-        || (params.clutter_texture > 0.0
-            && surround_texture(curr, &d.tight, SURROUND_PX) > params.clutter_texture)
+    d.fill() < params.chain.clutter_min_fill
+        || (params.chain.clutter_texture > 0.0
+            && surround_texture(curr, &d.tight, SURROUND_PX) > params.chain.clutter_texture)
 }
 
 /// Detection and tracking state of one camera.
@@ -185,9 +247,9 @@ impl CameraTracker {
             shift: (0, 0),
             warp: None,
             warped: Vec::new(),
-            sky: SkySearch::new(params.sky),
+            sky: SkySearch::new(params.chain.sky_search),
             verifier: None,
-            sky_pending: Vec::with_capacity(params.sky.max_candidates),
+            sky_pending: Vec::with_capacity(params.chain.sky_search.max_candidates),
             sky_rejected: Vec::with_capacity(REJECTED_KEPT),
             sky_moved: (0.0, 0.0),
             sky_searches: 0,
@@ -234,7 +296,7 @@ impl CameraTracker {
 
     /// The reported box of a track.
     pub fn report_box(&self, t: &Track) -> (f32, f32, f32, f32) {
-        self.params.boxes.apply(t.bbox())
+        self.params.chain.boxes.apply(t.bbox())
     }
 
     /// Forgets every track and the sky search's queue and rejected places (a gap
@@ -260,10 +322,10 @@ impl CameraTracker {
         self.shift = (0, 0);
         self.warp = None;
         let det = sized_detector(&mut self.detector, self.params.detector, curr)?;
-        let max_shift = i32::try_from(self.params.max_shift_px).unwrap_or(i32::MAX);
+        let max_shift = i32::try_from(self.params.chain.max_shift_px).unwrap_or(i32::MAX);
         let shift = match (
-            self.params.motion_compensation,
-            self.params.zoom_roll_compensation,
+            self.params.chain.motion_compensation,
+            self.params.chain.zoom_roll_compensation,
         ) {
             (false, _) => (0, 0),
             (true, false) => self.motion.estimate(prev, curr, max_shift),
@@ -330,8 +392,14 @@ impl CameraTracker {
         }
         self.remember_still(curr, still);
         let checked = self.search_sky(curr, sequence)?;
-        let (rescue, clutter_texture) = (self.params.rescue_search, self.params.clutter_texture);
-        let (head_px, head_contrast) = (self.params.sky.contrail_head_px, self.params.sky.contrast);
+        let (rescue, clutter_texture) = (
+            self.params.chain.rescue_search,
+            self.params.chain.clutter_texture,
+        );
+        let (head_px, head_contrast) = (
+            self.params.chain.sky_search.contrail_head_px,
+            self.params.chain.sky_search.contrast,
+        );
         self.tracker.step_with_rescue(sequence, &self.meas, |t| {
             if !rescue {
                 return None;
@@ -393,7 +461,7 @@ impl CameraTracker {
     /// (`check_clutter_hits`) or by clean detections of the consecutive
     /// difference.
     fn detect_slow(&mut self, curr: GrayRef<'_>) -> Result<(), DetectError> {
-        let k = self.params.still_baseline_frames as u64;
+        let k = self.params.chain.still_baseline_frames as u64;
         let size = curr.width * curr.height;
         if k == 0 || self.still_run < 2 * k || self.still_frames.len() != 2 * k as usize * size {
             return Ok(());
@@ -409,8 +477,9 @@ impl CameraTracker {
             )
         };
         let (older, old) = (slot(2 * k), slot(k));
-        let max_shift = i32::try_from(self.params.max_shift_px).unwrap_or(i32::MAX);
-        if self.params.motion_compensation && self.motion.estimate(older, curr, max_shift) != (0, 0)
+        let max_shift = i32::try_from(self.params.chain.max_shift_px).unwrap_or(i32::MAX);
+        if self.params.chain.motion_compensation
+            && self.motion.estimate(older, curr, max_shift) != (0, 0)
         {
             return Ok(());
         }
@@ -444,7 +513,7 @@ impl CameraTracker {
     /// Keeps a copy of `curr` for the slow-target difference; `still`: the
     /// camera did not move since the frame before.
     fn remember_still(&mut self, curr: GrayRef<'_>, still: bool) {
-        let k = self.params.still_baseline_frames as usize;
+        let k = self.params.chain.still_baseline_frames as usize;
         if k == 0 {
             return;
         }
@@ -475,13 +544,13 @@ impl CameraTracker {
     /// it overlaps as verified or, where the difference saw nothing, becomes a
     /// verified measurement of its own.
     fn search_sky(&mut self, curr: GrayRef<'_>, sequence: u64) -> Result<bool, DetectError> {
-        let every = self.params.sky.every_frames as u64;
+        let every = self.params.chain.sky_search.every_frames as u64;
         let Some(verify) = self.verifier.as_mut().filter(|_| every > 0) else {
             return Ok(false);
         };
         self.sky_moved.0 += self.shift.0 as f32;
         self.sky_moved.1 += self.shift.1 as f32;
-        let boxes = self.params.boxes;
+        let boxes = self.params.chain.boxes;
         // Within a confirmed track's reported box (a part of a large object, or
         // the object a little off the prediction): already followed.
         let tracks = self.tracker.tracks();
@@ -536,7 +605,9 @@ impl CameraTracker {
         }
         let (x, y, w, h) = boxes.apply(meas_box(&m));
         self.sky_checked += 1;
-        if verify(curr, [x, y, w, h]).is_none_or(|p| p < self.params.sky.min_probability) {
+        if verify(curr, [x, y, w, h])
+            .is_none_or(|p| p < self.params.chain.sky_search.min_probability)
+        {
             if self.sky_rejected.len() < REJECTED_KEPT {
                 // Kept in the coordinates of the last search, as the others.
                 self.sky_rejected.push((meas_box(&m), true));
@@ -563,10 +634,10 @@ impl CameraTracker {
     /// reason).
     fn check_tentative(&mut self, curr: GrayRef<'_>) {
         let (early, any) = (
-            self.params.sky.check_tentative_hits,
-            self.params.sky.check_clutter_hits,
+            self.params.chain.sky_search.check_tentative_hits,
+            self.params.chain.sky_search.check_clutter_hits,
         );
-        if (early == 0 && any == 0) || self.params.sky.every_frames == 0 {
+        if (early == 0 && any == 0) || self.params.chain.sky_search.every_frames == 0 {
             return;
         }
         let Some(verify) = self.verifier.as_mut() else {
@@ -591,16 +662,18 @@ impl CameraTracker {
         let Some((i, b, on_clean_hits)) = best else {
             return;
         };
-        let (x, y, w, h) = self.params.boxes.apply(b);
+        let (x, y, w, h) = self.params.chain.boxes.apply(b);
         self.sky_checked += 1;
         let p = verify(curr, [x, y, w, h]);
         if on_clean_hits {
-            self.tracker
-                .mark_checked(i, p.is_some_and(|p| p < self.params.sky.reject_below));
+            self.tracker.mark_checked(
+                i,
+                p.is_some_and(|p| p < self.params.chain.sky_search.reject_below),
+            );
         } else {
             self.tracker.mark_checked_early(i);
         }
-        if p.is_some_and(|p| p >= self.params.sky.min_probability) {
+        if p.is_some_and(|p| p >= self.params.chain.sky_search.min_probability) {
             self.sky_accepted += 1;
             self.tracker.confirm(i);
         }
@@ -673,6 +746,15 @@ fn ring_plane(img: GrayRef<'_>, region: &PixelBox) -> Option<(f32, f32, f32)> {
 mod tests {
     use super::*;
 
+    /// The chain the unit tests start from: no local search, no motion search.
+    fn plain_chain() -> ChainParams {
+        ChainParams {
+            rescue_search: false,
+            max_shift_px: 0,
+            ..Default::default()
+        }
+    }
+
     /// 30 frames of 160x120 sky (grey 100) with `draw` painting frame `f` dark.
     fn run_frames(params: CameraParams, draw: impl Fn(&mut [u8], u64)) -> CameraTracker {
         run_n_frames(params, 30, draw)
@@ -709,7 +791,10 @@ mod tests {
     #[test]
     fn scattered_difference_pixels_never_confirm_a_track_under_clutter_min_fill() {
         let mut params = CameraParams {
-            clutter_min_fill: 0.1,
+            chain: ChainParams {
+                clutter_min_fill: 0.1,
+                ..plain_chain()
+            },
             ..Default::default()
         };
         params.detector.thresh_min = 20;
@@ -731,7 +816,7 @@ mod tests {
         });
         assert!(compact.tracker().tracks().iter().any(|t| t.id != 0));
         // Without the condition the specks confirm a track too.
-        params.clutter_min_fill = 0.0;
+        params.chain.clutter_min_fill = 0.0;
         let speckle = run_frames(params, specks);
         assert!(speckle.tracker().tracks().iter().any(|t| t.id != 0));
     }
@@ -742,8 +827,11 @@ mod tests {
     /// after frame 59.
     fn stops_in_front_of_trees(clutter_texture: f32) -> (bool, Vec<Track>) {
         let mut params = CameraParams {
-            rescue_search: true,
-            clutter_texture,
+            chain: ChainParams {
+                rescue_search: true,
+                clutter_texture,
+                ..plain_chain()
+            },
             ..Default::default()
         };
         params.detector.thresh_min = 20;
@@ -786,11 +874,14 @@ mod tests {
     /// every 5 frames with `contrail_head_px`.
     fn sky_search_params(contrail_head_px: f32) -> CameraParams {
         let mut params = CameraParams {
-            rescue_search: true,
+            chain: ChainParams {
+                rescue_search: true,
+                ..plain_chain()
+            },
             ..Default::default()
         };
         params.detector.thresh_min = 20;
-        params.sky = SkySearchParams {
+        params.chain.sky_search = SkySearchParams {
             every_frames: 5,
             contrail_head_px,
             ..Default::default()
@@ -940,12 +1031,15 @@ mod tests {
     /// (confirm_hits 10) when the model answers `p` for every box it is shown
     /// and a check below `reject_below` rejects the track.
     fn confirmed_at(p: f32, reject_below: f32) -> Option<u64> {
-        let mut params = CameraParams::default();
+        let mut params = CameraParams {
+            chain: plain_chain(),
+            ..Default::default()
+        };
         params.detector.thresh_min = 20;
         params.detector.dilate_iterations = 4;
         params.tracker.confirm_hits = 10;
         // No search frame in this run: only the tentative tracks are checked.
-        params.sky = SkySearchParams {
+        params.chain.sky_search = SkySearchParams {
             every_frames: 1000,
             reject_below,
             ..Default::default()
@@ -986,13 +1080,16 @@ mod tests {
     /// its k-th look (the last answer after that).
     fn confirmed_from_texture(check_clutter_hits: u32, answers: &'static [f32]) -> Option<u64> {
         let mut params = CameraParams {
-            clutter_texture: 1.8,
+            chain: ChainParams {
+                clutter_texture: 1.8,
+                ..plain_chain()
+            },
             ..Default::default()
         };
         params.detector.thresh_min = 20;
         params.detector.dilate_iterations = 2;
         params.tracker.confirm_hits = 10;
-        params.sky = SkySearchParams {
+        params.chain.sky_search = SkySearchParams {
             every_frames: 1000,
             reject_below: 0.6,
             check_clutter_hits,
@@ -1086,8 +1183,11 @@ mod tests {
                 thresh_min: 12,
                 ..Default::default()
             },
-            motion_compensation: true,
-            max_shift_px: 16,
+            chain: ChainParams {
+                motion_compensation: true,
+                max_shift_px: 16,
+                ..plain_chain()
+            },
             ..Default::default()
         };
         let (w, h) = (320, 256);
@@ -1105,7 +1205,10 @@ mod tests {
         // With zoom and roll: the object alone, where it is.
         let mut zoom_roll = CameraTracker::new(
             CameraParams {
-                zoom_roll_compensation: true,
+                chain: ChainParams {
+                    zoom_roll_compensation: true,
+                    ..base.chain
+                },
                 ..base
             },
             1,
@@ -1126,7 +1229,10 @@ mod tests {
     /// frames, and the detections the slow-target difference added.
     fn creeping_object(still_baseline_frames: u32) -> (bool, u64) {
         let mut params = CameraParams {
-            still_baseline_frames,
+            chain: ChainParams {
+                still_baseline_frames,
+                ..plain_chain()
+            },
             ..Default::default()
         };
         params.detector.thresh_min = 20;
@@ -1154,9 +1260,12 @@ mod tests {
     #[test]
     fn a_panning_camera_gets_no_slow_target_detections() {
         let mut params = CameraParams {
-            motion_compensation: true,
-            max_shift_px: 16,
-            still_baseline_frames: 3,
+            chain: ChainParams {
+                motion_compensation: true,
+                max_shift_px: 16,
+                still_baseline_frames: 3,
+                ..plain_chain()
+            },
             ..Default::default()
         };
         params.detector.thresh_min = 20;

@@ -59,6 +59,26 @@ impl Default for DetectorParams {
     }
 }
 
+impl DetectorParams {
+    /// The first value out of range: its key within `[detector]` and why.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        let bad = |k: &str, r: &str| Err((k.to_string(), r.to_string()));
+        if self.thresh_min > self.thresh_max {
+            return bad("thresh_min", "must not exceed detector.thresh_max");
+        }
+        if self.thresh_min == 0 {
+            return bad("thresh_min", "must be >= 1");
+        }
+        if self.dilate_iterations > 200 {
+            return bad("dilate_iterations", "must be 0..=200");
+        }
+        if self.max_detections == 0 || self.max_detections > 4096 {
+            return bad("max_detections", "must be 1..=4096");
+        }
+        Ok(())
+    }
+}
+
 /// Box with inclusive-exclusive pixel bounds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, PartialOrd, Ord)]
 pub struct PixelBox {

@@ -3,7 +3,7 @@
 //! The per-camera algorithms of skywatch, free of any process plumbing:
 //! - [`detector`]: the seed-001 frame-difference detector, O(1) per pixel in `D_I`;
 //! - [`kalman`]: constant-velocity Kalman filter;
-//! - [`jv`]: Jonker–Volgenant linear assignment;
+//! - the tracker assigns with `skywatch_assign` (Jonker–Volgenant);
 //! - [`tracker`]: the multi-object tracker with online tracklet linking;
 //! - [`appearance`]: the short appearance descriptor carried per track;
 //! - [`motion`]: global motion of a panning camera between frames;
@@ -17,14 +17,13 @@
 pub mod appearance;
 pub mod camera;
 pub mod detector;
-pub mod jv;
 pub mod kalman;
 pub mod motion;
 pub mod sky;
 pub mod streak;
 pub mod tracker;
 
-pub use camera::{BoxConvention, CameraParams, CameraTracker};
+pub use camera::{BoxConvention, CameraParams, CameraTracker, ChainParams};
 pub use detector::{Detection, Detector, DetectorParams, GrayRef, PixelBox};
 pub use sky::{SkySearch, SkySearchParams};
 pub use tracker::{Measurement, Phase, Track, Tracker, TrackerParams};

@@ -76,6 +76,44 @@ impl Default for SkySearchParams {
     }
 }
 
+impl SkySearchParams {
+    /// The first value out of range: its key within `[tracker_stage.sky_search]`
+    /// and why.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        let bad = |k: &str, r: &str| Err((k.to_string(), r.to_string()));
+        if self.contrast == 0 {
+            return bad("contrast", "must be 1..=255");
+        }
+        if !(1..=256).contains(&self.radius_px) {
+            return bad("radius_px", "must be 1..=256");
+        }
+        if !(1..=64).contains(&self.max_candidates) {
+            return bad("max_candidates", "must be 1..=64");
+        }
+        let mp = self.min_probability;
+        if !(mp.is_finite() && (0.0..=1.0).contains(&mp)) {
+            return bad("min_probability", "must be 0..=1");
+        }
+        let rb = self.reject_below;
+        if !(rb.is_finite() && (0.0..=1.0).contains(&rb) && rb <= mp) {
+            return bad("reject_below", "must be 0..=1 and at most min_probability");
+        }
+        let hp = self.contrail_head_px;
+        if !(hp.is_finite() && (0.0..=256.0).contains(&hp)) {
+            return bad("contrail_head_px", "must be 0..=256");
+        }
+        for (key, v) in [
+            ("check_tentative_hits", self.check_tentative_hits),
+            ("check_clutter_hits", self.check_clutter_hits),
+        ] {
+            if v > 1000 {
+                return bad(key, "must be 0..=1000");
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Candidates of one frame are dropped when they are less compact than this
 /// (object pixels per box pixel)...
 const MIN_FILL: f32 = 0.2;

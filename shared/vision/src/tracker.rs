@@ -18,8 +18,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::jv::Assignment;
 use crate::kalman::Kalman;
+use skywatch_assign::Assignment;
 
 /// Tracker parameters (seed-001 defaults where the paper gives one).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -87,6 +87,49 @@ impl Default for TrackerParams {
             size_gate: 0.0,
             max_tracks: 64,
         }
+    }
+}
+
+impl TrackerParams {
+    /// The first value out of range: its key within `[tracker]` and why
+    /// (`max_tracks` is capped by the message contract, checked by its user).
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        let bad = |k: &str, r: &str| Err((k.to_string(), r.to_string()));
+        for (key, v) in [
+            ("process_noise", self.process_noise),
+            ("measurement_noise", self.measurement_noise),
+            ("gate_px", self.gate_px),
+            ("link_gate_px", self.link_gate_px),
+            ("link_max_velocity_change", self.link_max_velocity_change),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(key, "must be a number > 0");
+            }
+        }
+        if self.confirm_hits == 0 {
+            return bad("confirm_hits", "must be >= 1");
+        }
+        if !(self.confirm_min_travel_px.is_finite() && self.confirm_min_travel_px >= 0.0) {
+            return bad("confirm_min_travel_px", "must be a number >= 0");
+        }
+        if self.max_tracks == 0 {
+            return bad("max_tracks", "must be 1..=64");
+        }
+        if !(0.0..=1.0).contains(&self.size_smoothing) {
+            return bad("size_smoothing", "must be 0..=1");
+        }
+        for (key, v) in [
+            ("link_gate_per_size", self.link_gate_per_size),
+            ("link_velocity_per_size", self.link_velocity_per_size),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(key, "must be a number >= 0");
+            }
+        }
+        if !(self.size_gate.is_finite() && (self.size_gate == 0.0 || self.size_gate >= 1.0)) {
+            return bad("size_gate", "must be 0 (off) or a ratio >= 1");
+        }
+        Ok(())
     }
 }
 

@@ -1,8 +1,8 @@
 //! Learning a camera pair's fundamental matrix and time offset from the tracks
 //! themselves ([`learn_geometry`]) and judging one ([`explain`]).
 use nalgebra::{Matrix3, Point2};
+use skywatch_assign::Assignment;
 use skywatch_geometry::{fit_fundamental, sampson_error};
-use skywatch_vision::jv::Assignment;
 
 use crate::affinity::median;
 use crate::geometry::clock::offset_step_ns;

@@ -1,3 +1,5 @@
+//! # skywatch-assign
+//!
 //! Linear assignment by shortest augmenting paths (Jonker–Volgenant), for
 //! rectangular cost matrices. Each row is augmented along a Dijkstra-like shortest
 //! path with dual potentials (the JV core, as in LAPJV without its initialisation
@@ -5,7 +7,7 @@
 //! tracking.
 //!
 //! ```
-//! use skywatch_vision::jv::Assignment;
+//! use skywatch_assign::Assignment;
 //! let cost = [4.0, 1.0, 3.0,
 //!             2.0, 0.0, 5.0,
 //!             3.0, 2.0, 2.0];

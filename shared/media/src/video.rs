@@ -22,12 +22,12 @@ pub struct InputOptions {
 
 impl Default for InputOptions {
     fn default() -> Self {
-        Self::of(&crate::CameraConfig::default())
+        Self::of(&skywatch_config::CameraConfig::default())
     }
 }
 
 impl InputOptions {
-    pub fn of(cam: &crate::CameraConfig) -> Self {
+    pub fn of(cam: &skywatch_config::CameraConfig) -> Self {
         Self {
             input_args: cam.input_args.clone(),
             hwaccel_args: cam.hwaccel_args.clone(),
@@ -80,7 +80,7 @@ pub fn is_stream(path: &str) -> bool {
 /// Size and rate of a video as ffprobe reports it. `path` is the real input
 /// (credentials expanded); messages show it redacted.
 pub fn probe_video(ffprobe: &str, path: &str, input: &InputOptions) -> Result<(usize, usize, f64)> {
-    let shown = crate::secrets::redact(path);
+    let shown = skywatch_config::secrets::redact(path);
     let out = Command::new(ffprobe)
         .args(["-v", "error"])
         .args(input.args(path, false))
@@ -101,7 +101,7 @@ pub fn probe_video(ffprobe: &str, path: &str, input: &InputOptions) -> Result<(u
     if !out.status.success() {
         bail!(
             "{shown}: ffprobe failed: {}",
-            crate::secrets::redact(String::from_utf8_lossy(&out.stderr).trim())
+            skywatch_config::secrets::redact(String::from_utf8_lossy(&out.stderr).trim())
         );
     }
     let text = String::from_utf8_lossy(&out.stdout);
@@ -291,7 +291,7 @@ impl StreamWatch {
 }
 
 /// Copies the child's error messages, line by line with URL passwords masked
-/// ([`crate::secrets::redact`]), to this process's stderr, on a thread that ends
+/// ([`skywatch_config::secrets::redact`]), to this process's stderr, on a thread that ends
 /// with the child's stderr; watches the stream's format on the way
 /// ([`StreamWatch`]).
 pub fn relay_stderr(child: &mut Child) -> std::sync::Arc<StreamWatch> {
@@ -333,7 +333,7 @@ pub fn relay_stderr_into(
                             let _ = writeln!(
                                 std::io::stderr(),
                                 "ffmpeg: {}",
-                                crate::secrets::redact(text)
+                                skywatch_config::secrets::redact(text)
                             );
                         }
                     }

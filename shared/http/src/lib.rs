@@ -40,7 +40,8 @@ pub struct BindError {
 /// restarting; the launcher does not restart it), else 2.
 pub fn exit_code(e: &anyhow::Error) -> i32 {
     if e.downcast_ref::<BindError>().is_some()
-        || e.downcast_ref::<crate::secrets::SecretError>().is_some()
+        || e.downcast_ref::<skywatch_config::secrets::SecretError>()
+            .is_some()
     {
         3
     } else {
@@ -169,8 +170,10 @@ impl Auth {
     /// The credential of a listener (`metrics`, `webview`), with
     /// `{SKYWATCH_…}` placeholders filled in from the environment or systemd
     /// credentials.
-    pub fn of(l: &crate::config::Listener<'_>) -> Result<Self, crate::secrets::SecretError> {
-        use crate::secrets::expand;
+    pub fn of(
+        l: &skywatch_config::Listener<'_>,
+    ) -> Result<Self, skywatch_config::secrets::SecretError> {
+        use skywatch_config::secrets::expand;
         let key = |k: &str| format!("{}.{k}", l.section);
         Ok(Self::new(
             &expand(l.token, &key("token"))?,
@@ -243,15 +246,7 @@ fn base64(bytes: &[u8]) -> String {
     out
 }
 
-/// Is `listen` (an `addr:port`) a loopback address?
-pub fn is_loopback(listen: &str) -> bool {
-    if let Ok(a) = listen.parse::<SocketAddr>() {
-        return a.ip().is_loopback();
-    }
-    listen
-        .rsplit_once(':')
-        .is_some_and(|(host, _)| host.eq_ignore_ascii_case("localhost"))
-}
+pub use skywatch_config::is_loopback;
 
 /// Counters of a serving loop, readable from another thread while it runs.
 #[derive(Debug, Default)]
@@ -300,7 +295,7 @@ impl Counters {
 
 impl ServeCounters {
     /// Writes the counters into a stage's counters file.
-    pub fn record(&self, stats: &mut crate::StatsFile) {
+    pub fn record(&self, stats: &mut skywatch_runtime::StatsFile) {
         stats.set("requests", self.requests);
         stats.set("bad_requests", self.bad_requests);
         stats.set("http_timed_out", self.timed_out);
