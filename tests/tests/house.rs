@@ -298,3 +298,45 @@ fn every_configuration_key_is_documented_exactly_once() {
             .unwrap_or_else(|e| panic!("{e}\n{b}"));
     }
 }
+
+#[test]
+fn the_skywatch_commands_never_import_each_other() {
+    let dir = root().join("processes/skywatch/src/commands");
+    let mut wrong = Vec::new();
+    let mut seen = 0;
+    for f in files("processes/skywatch/src/commands", ".rs") {
+        let rel = f.strip_prefix(&dir).unwrap();
+        // The command a file belongs to: its folder, or its own name.
+        let own = rel
+            .components()
+            .next()
+            .unwrap()
+            .as_os_str()
+            .to_string_lossy()
+            .trim_end_matches(".rs")
+            .to_string();
+        if own == "mod" {
+            continue;
+        }
+        seen += 1;
+        let text = std::fs::read_to_string(&f).unwrap();
+        for (i, line) in text.lines().enumerate() {
+            let l = line.trim_start();
+            if l.starts_with("//") {
+                continue;
+            }
+            let other = l.contains("crate::commands::")
+                && !l.contains(&format!("crate::commands::{own}"))
+                || l.contains("super::super::");
+            if other {
+                wrong.push(format!("{}:{}: {l}", rel.display(), i + 1));
+            }
+        }
+    }
+    assert!(seen > 10, "only {seen} command files found");
+    assert!(
+        wrong.is_empty(),
+        "commands share code through datasets/, supervisor, summary:\n{}",
+        wrong.join("\n")
+    );
+}

@@ -28,3 +28,24 @@ pub fn sky_verifier(cfg: &PipelineConfig) -> Result<Option<Verifier>> {
         })?;
     Ok(Some(verifier))
 }
+
+/// The classifier's model as `cfg` names it (or `model` instead), loaded with
+/// its ONNX Runtime library, threads and batch size (relative paths: working
+/// folder, then project folder).
+pub fn load_classifier(
+    cfg: &PipelineConfig,
+    model: Option<&std::path::Path>,
+) -> Result<skywatch_classify::onnx::OnnxClassifier> {
+    let c = &cfg.classifier;
+    let model = match model {
+        Some(m) => m.to_path_buf(),
+        None => resolve_file(&c.model),
+    };
+    let lib = resolve_file(&c.onnxruntime);
+    Ok(skywatch_classify::onnx::OnnxClassifier::load(
+        &lib,
+        &model,
+        c.threads,
+        c.max_batch,
+    )?)
+}

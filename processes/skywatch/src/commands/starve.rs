@@ -129,7 +129,7 @@ fn hog(threads: usize, nice: i32, stop: Arc<AtomicBool>) -> Vec<std::thread::Joi
 pub fn run(o: &Options) -> Result<i32> {
     let mut cfg = match &o.config {
         Some(p) => PipelineConfig::load(p)?,
-        None => match crate::repo_file("launch/configs/demo.toml") {
+        None => match crate::paths::repo_file("launch/configs/demo.toml") {
             Some(p) => PipelineConfig::load(&p)?,
             None => PipelineConfig::default(),
         },
@@ -146,11 +146,11 @@ pub fn run(o: &Options) -> Result<i32> {
         Some(mb) => Some(MemoryLimit::enter(mb)?),
         None => None,
     };
-    let run_dir = cfg.runs_dir().join(crate::run_id("starve"));
+    let run_dir = cfg.runs_dir().join(crate::paths::run_id("starve"));
     let opts = supervisor::RunOptions {
         run_dir: run_dir.clone(),
         namespace: supervisor::namespace_for("starve"),
-        bin_dir: crate::bin_dir()?,
+        bin_dir: crate::paths::bin_dir()?,
         quiet: o.json,
         chaos_kill_every_s: None,
         rss_sample_s: None,
@@ -282,4 +282,48 @@ pub fn run(o: &Options) -> Result<i32> {
         println!("run folder {}", report.run_dir);
     }
     Ok(0)
+}
+
+// The command line of `starve`; its help text is the doc of `Cmd` in main.rs.
+#[derive(Debug, clap::Args)]
+pub struct StarveArgs {
+    /// Length of the run, s.
+    #[arg(long, default_value_t = 40.0)]
+    pub seconds: f64,
+    /// The hog starts this long into the run, s.
+    #[arg(long, default_value_t = 12.0)]
+    pub hog_at: f64,
+    /// and runs this long, s.
+    #[arg(long, default_value_t = 15.0)]
+    pub hog_for: f64,
+    /// Busy threads (2 = both cores of the reference box).
+    #[arg(long, default_value_t = 2)]
+    pub hog_threads: usize,
+    /// Niceness of the busy threads (0 = the frame path's own; negative =
+    /// higher priority, needs root).
+    #[arg(long, default_value_t = 0, allow_hyphen_values = true)]
+    pub hog_nice: i32,
+    /// Put the pipeline in a cgroup with this memory limit, MB.
+    #[arg(long)]
+    pub memory_mb: Option<u64>,
+    /// Configuration (default: launch/configs/demo.toml).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    #[arg(long)]
+    pub json: bool,
+}
+
+impl StarveArgs {
+    pub fn run(self) -> Result<i32> {
+        run(&Options {
+            seconds: self.seconds,
+            hog_at_s: self.hog_at,
+            hog_for_s: self.hog_for,
+            hog_threads: self.hog_threads,
+            hog_nice: self.hog_nice,
+            memory_mb: self.memory_mb,
+            config: self.config,
+            json: self.json,
+        })
+    }
 }

@@ -4,7 +4,7 @@
 //! memory stayed flat after warm-up, and the shared-memory files left afterwards.
 
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use serde::Serialize;
@@ -83,7 +83,7 @@ pub fn run(
 ) -> Result<i32> {
     let mut cfg = match config {
         Some(p) => PipelineConfig::load(p)?,
-        None => match crate::repo_file("launch/configs/demo.toml") {
+        None => match crate::paths::repo_file("launch/configs/demo.toml") {
             Some(p) => PipelineConfig::load(&p)?,
             None => PipelineConfig::default(),
         },
@@ -99,12 +99,12 @@ pub fn run(
     // Half an hour of recorded track batches is ~200 MB nobody replays.
     cfg.pipeline.record_tracks = false;
     cfg.validate("soak")?;
-    let run_dir = cfg.runs_dir().join(crate::run_id("soak"));
+    let run_dir = cfg.runs_dir().join(crate::paths::run_id("soak"));
     let started = std::time::SystemTime::now();
     let opts = supervisor::RunOptions {
         run_dir: run_dir.clone(),
         namespace: supervisor::namespace_for("soak"),
-        bin_dir: crate::bin_dir()?,
+        bin_dir: crate::paths::bin_dir()?,
         quiet: json,
         chaos_kill_every_s: (kill_every_s > 0.0).then_some(kill_every_s),
         rss_sample_s: Some(5.0),
@@ -322,4 +322,40 @@ fn plot(series: &Series) -> String {
     }
     svg.push_str("</svg>\n");
     svg
+}
+
+// The command line of `soak`; its help text is the doc of `Cmd` in main.rs.
+#[derive(Debug, clap::Args)]
+pub struct SoakArgs {
+    /// Length of the run, minutes.
+    #[arg(long, default_value_t = 30.0)]
+    pub minutes: f64,
+    /// Kill a random stage every this many seconds (0 = never).
+    #[arg(long, default_value_t = 60.0)]
+    pub kill_every: f64,
+    /// Memory growth is measured from this long after each process started, s.
+    #[arg(long, default_value_t = 60.0)]
+    pub warmup: f64,
+    /// Frame rate of the synthetic cameras: above 30 the run is time-compressed
+    /// (60 = two hours of frames in an hour).
+    #[arg(long)]
+    pub fps: Option<f64>,
+    /// Configuration (default: launch/configs/demo.toml).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    #[arg(long)]
+    pub json: bool,
+}
+
+impl SoakArgs {
+    pub fn run(self) -> Result<i32> {
+        run(
+            self.minutes,
+            self.kill_every,
+            self.warmup,
+            self.fps,
+            self.config.as_deref(),
+            self.json,
+        )
+    }
 }

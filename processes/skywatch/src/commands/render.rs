@@ -374,3 +374,42 @@ fn paths_picture(
     std::fs::write(out, png).with_context(|| format!("writing {}", out.display()))?;
     Ok(paths.len())
 }
+
+/// Annotated videos (mp4 per camera) and track-path pictures of a finished run.
+#[derive(Debug, clap::Args)]
+pub struct RenderCmd {
+    #[command(flatten)]
+    pub args: RenderArgs,
+    /// Print what was written as JSON instead of a table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+impl RenderCmd {
+    pub fn run(self) -> Result<i32> {
+        render_cmd(&self.args, self.json)
+    }
+}
+
+fn render_cmd(args: &RenderArgs, json: bool) -> Result<i32> {
+    let done = render(args)?;
+    if json {
+        println!("{}", serde_json::to_string_pretty(&done)?);
+        return Ok(0);
+    }
+    println!("camera  frames  tracks  video / paths");
+    for r in &done {
+        println!(
+            "{:>6}  {:>6}  {:>6}  {} / {}",
+            r.camera,
+            r.frames,
+            r.tracks,
+            r.video
+                .as_ref()
+                .map(|p| p.display().to_string())
+                .unwrap_or_else(|| "-".into()),
+            r.paths.display()
+        );
+    }
+    Ok(0)
+}

@@ -19,6 +19,7 @@ use serde::Serialize;
 use skywatch_config::secrets::{expand, redact};
 use skywatch_config::{PipelineConfig, SourceKind};
 use skywatch_media::video::{is_stream, probe_video, InputOptions};
+use std::path::PathBuf;
 
 /// How one check ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -208,7 +209,7 @@ pub fn check(config: &Path, runs_dir: Option<&Path>) -> Report {
     push(
         &mut checks,
         "stage binaries",
-        crate::bin_dir()
+        crate::paths::bin_dir()
             .map(|d| d.display().to_string())
             .map_err(|e| failed(format!("{e:#}"))),
     );
@@ -227,7 +228,7 @@ pub fn check(config: &Path, runs_dir: Option<&Path>) -> Report {
         push(
             &mut checks,
             "classifier",
-            crate::classeval::load_classifier(&cfg, None)
+            skywatch_stage::load_classifier(&cfg, None)
                 .and_then(|mut c| {
                     c.warm_up()?;
                     Ok(format!(
@@ -284,4 +285,34 @@ pub fn exit_code(r: &Report, unreachable_ok: bool) -> i32 {
         c.verdict == Verdict::Failed || (c.verdict == Verdict::Unreachable && !unreachable_ok)
     });
     i32::from(bad)
+}
+
+// The command line of `check`; its help text is the doc of `Cmd` in main.rs.
+#[derive(Debug, clap::Args)]
+pub struct CheckArgs {
+    /// Pipeline configuration (TOML).
+    pub config: PathBuf,
+    /// Cameras and brokers that do not answer now are reported but do not
+    /// fail the check (the pipeline waits for them); for systemd's
+    /// ExecStartPre=.
+    #[arg(long)]
+    pub unreachable_ok: bool,
+    /// The runs folder `run --runs-dir` will be given (default: the
+    /// configuration's pipeline.runs_dir).
+    #[arg(long)]
+    pub runs_dir: Option<PathBuf>,
+    #[arg(long)]
+    pub json: bool,
+}
+
+impl CheckArgs {
+    pub fn run(self) -> anyhow::Result<i32> {
+        let r = check(&self.config, self.runs_dir.as_deref());
+        if self.json {
+            println!("{}", serde_json::to_string_pretty(&r)?);
+        } else {
+            print!("{}", render(&r));
+        }
+        Ok(exit_code(&r, self.unreachable_ok))
+    }
 }

@@ -1,0 +1,109 @@
+//! `skywatch bench`: the real pipeline (synthetic cameras, every stage its own
+//! process) once per camera count, with latency percentiles from the stages'
+//! histograms, drops, CPU time and peak RSS per process, written to
+//! `runs/bench-<id>/bench.json` and plotted into `bench.svg`.
+//!
+//! `skywatch bench detect [--vs-opencv]`: the detection chain on rendered frames,
+//! against the memory-bandwidth floor measured in the same run and, with
+//! `--vs-opencv`, against OpenCV's chain on the same frames (a venv with
+//! `opencv-python-headless` that the launcher installs).
+pub mod camera;
+pub mod detect;
+pub mod pipeline;
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::Subcommand;
+
+#[derive(Debug, clap::Args)]
+#[command(args_conflicts_with_subcommands = true)]
+pub struct BenchArgs {
+    #[command(subcommand)]
+    what: Option<BenchCmd>,
+    /// Camera counts, one run each.
+    #[arg(long, default_value = "1,2,4,8")]
+    cameras: String,
+    /// Seconds per run.
+    #[arg(long, default_value_t = 30.0)]
+    seconds: f64,
+    /// Frame rate of the synthetic cameras.
+    #[arg(long, default_value_t = 30.0)]
+    fps: f64,
+    /// Base configuration (default: launch/configs/demo.toml).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Exit with 1 when a run missed the budget or dropped frames.
+    #[arg(long)]
+    require_budget: bool,
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Debug, Subcommand)]
+enum BenchCmd {
+    /// The detection chain at 1280x720 against the memory floor (and OpenCV).
+    Detect {
+        /// Also time OpenCV's chain on the same frames and compare the boxes.
+        #[arg(long)]
+        vs_opencv: bool,
+        /// Frame pairs.
+        #[arg(long, default_value_t = 30)]
+        frames: usize,
+        /// D_I.
+        #[arg(long, default_value_t = 15)]
+        dilate: u32,
+        /// Python with OpenCV (default: the project's .venv).
+        #[arg(long)]
+        python: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// One camera's per-frame chain (motion estimate, detection, tracking) on the
+    /// frames of a real video, on one core: with the configured sky search (and
+    /// its search frames alone) when it is on, with zoom-and-roll compensation,
+    /// with translation-only motion compensation, with the configured
+    /// slow-target difference left out and on a camera taken as still (when it
+    /// is on), without any, and the two motion estimates alone, in the same run.
+    Camera {
+        /// Video file (e.g. ../shared/data/halmstad/videos/V_DRONE_001.mp4).
+        video: PathBuf,
+        /// Detector and tracker settings (default: launch/configs/halmstad.toml).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Passes over the video's frames.
+        #[arg(long, default_value_t = 3)]
+        passes: usize,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+impl BenchArgs {
+    pub fn run(self) -> Result<i32> {
+        let b = self;
+        match b.what {
+            Some(BenchCmd::Detect {
+                vs_opencv,
+                frames,
+                dilate,
+                python,
+                json,
+            }) => detect::detect(vs_opencv, frames, dilate, json, python.as_deref()),
+            Some(BenchCmd::Camera {
+                video,
+                config,
+                passes,
+                json,
+            }) => camera::camera(&video, config.as_deref(), passes, json),
+            None => pipeline::pipeline(
+                &pipeline::parse_counts(&b.cameras).unwrap_or_default(),
+                b.seconds,
+                b.fps,
+                b.config.as_deref(),
+                b.json,
+                b.require_budget,
+            ),
+        }
+    }
+}

@@ -1,0 +1,344 @@
+//! `skywatch eval ...`: metrics of result files, and the Halmstad evaluation that
+//! runs the real capture (video source) and tracker processes over each video.
+pub mod albl;
+pub mod classifier;
+pub mod halmstad;
+pub mod matcher;
+pub mod mtmc;
+
+use anyhow::{Context, Result};
+use clap::Subcommand;
+use serde::Serialize;
+use skywatch_eval::{
+    mot_metrics, read_mot, track_metrics, MotMetrics, MotRow, TrackMetrics, TrackThresholds,
+};
+use std::path::PathBuf;
+
+#[derive(Debug, Subcommand)]
+pub enum EvalCmd {
+    /// MOTChallenge metrics of one result file against ground truth.
+    Mot {
+        /// Ground truth (frame,id,x,y,w,h,conf,class,vis).
+        #[arg(long)]
+        gt: PathBuf,
+        /// Results (frame,id,x,y,w,h,conf,...).
+        #[arg(long)]
+        res: PathBuf,
+        /// IoU threshold of CLEAR and ID metrics.
+        #[arg(long, default_value_t = 0.5)]
+        iou: f64,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Multi-camera identity metrics of per-camera MOTChallenge files whose ids are
+    /// global (one object has the same id in every camera): GT/<name>.txt against
+    /// RES/<name>.txt, all cameras evaluated as one sequence (e.g. a run's gt/ and
+    /// mot_global/ folders).
+    Mtmc {
+        /// Folder of ground-truth files, one per camera (*.txt).
+        #[arg(long)]
+        gt: PathBuf,
+        /// Folder of result files named like the ground truth.
+        #[arg(long)]
+        res: PathBuf,
+        /// IoU threshold of CLEAR and ID metrics.
+        #[arg(long, default_value_t = 0.5)]
+        iou: f64,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Replay the track batches a run recorded (pipeline.record_tracks; the demo
+    /// does) through the cross-camera association in every mode and score the
+    /// global ids (multi-camera IDF1) against the run's ground truth.
+    Matcher {
+        /// Run folder (e.g. runs/latest).
+        #[arg(long)]
+        run: PathBuf,
+        /// Modes: all, or a comma-separated list of app, h, f, app_h, app_f.
+        #[arg(long, default_value = "all")]
+        modes: String,
+        /// Match every pair of cameras, not only the reference camera against the
+        /// others (overrides matcher.all_pairs of the run).
+        #[arg(long)]
+        all_pairs: Option<bool>,
+        /// Also write each mode's global-id results to OUT/<mode>/cam<N>.txt
+        /// (MOTChallenge, for `eval mtmc` or a look).
+        #[arg(long)]
+        write: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Replay the labelled drone of an ALBL-style multi-camera folder (K copies
+    /// shifted in time) through the tracker and the cross-camera association.
+    Albl {
+        /// Folder like albl/dataset3 (detections/, cameras.txt, sync.txt,
+        /// ../calibration; README.md's alpha tables, when present, time the
+        /// held-out correspondences more precisely than sync.txt's rounding).
+        #[arg(long)]
+        data: PathBuf,
+        /// Copies of the flight flown at once.
+        #[arg(long, default_value_t = 3)]
+        copies: usize,
+        /// Time shift between copies, s.
+        #[arg(long, default_value_t = 20.0)]
+        shift_s: f64,
+        /// Pipeline configuration for tracker and matcher settings.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Association geometry: f (fundamental matrix learned over the run) or h
+        /// (homography fitted per track pair). The labels carry no appearance.
+        #[arg(long, default_value = "f", value_parser = ["f", "h"])]
+        mode: String,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Classify target and clutter snapshots of labelled videos (or a folder of
+    /// images) with the Rust classification code of the classifier stage; per-class
+    /// recall, precision, F1, macro F1 and the confusion matrix.
+    Classifier {
+        /// Folder of videos (*.mp4), with --gt.
+        #[arg(long, requires = "gt", conflicts_with = "images")]
+        videos: Option<PathBuf>,
+        /// Folder of MOTChallenge ground truth named like the videos.
+        #[arg(long)]
+        gt: Option<PathBuf>,
+        /// Folder of class sub-folders (aircraft/ drone/ bird/ cloud/), or any
+        /// folder with --label.
+        #[arg(long)]
+        images: Option<PathBuf>,
+        /// Class of every image under --images (e.g. cloud).
+        #[arg(long)]
+        label: Option<String>,
+        /// Videos: all, dev or val (by video number, as in eval halmstad).
+        #[arg(long, default_value = "val")]
+        split: String,
+        /// Videos: a snapshot of each labelled target every this many frames.
+        #[arg(long, default_value_t = 10)]
+        every: u64,
+        /// Videos: cloud/clutter snapshots per video, at most.
+        #[arg(long, default_value_t = 20)]
+        clutter_per_video: usize,
+        /// Only videos whose name contains this.
+        #[arg(long)]
+        filter: Option<String>,
+        /// Model (default: classifier.model of the configuration).
+        #[arg(long)]
+        model: Option<PathBuf>,
+        /// Configuration for the snapshot crop, the clutter detector and the
+        /// classifier (default: launch/configs/halmstad.toml).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Run capture + tracker over every video of a Halmstad-style folder
+    /// (videos/*.mp4 + gt/*.txt) and report per class and overall.
+    Halmstad {
+        /// Folder with videos/ and gt/.
+        #[arg(long)]
+        data: PathBuf,
+        /// Pipeline configuration for detector and tracker settings (the camera
+        /// list is replaced by each video). Default: the built-in seed-001
+        /// settings; launch/configs/halmstad.toml holds the ones tuned for these
+        /// pan/tilt videos.
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Only videos whose name contains this (e.g. DRONE).
+        #[arg(long)]
+        filter: Option<String>,
+        /// Split of the videos by number: all, dev (numbers not divisible by 4) or
+        /// val (divisible by 4).
+        #[arg(long, default_value = "all")]
+        split: String,
+        /// At most this many videos (after filter and split).
+        #[arg(long)]
+        limit: Option<usize>,
+        /// Folder of the run folders.
+        #[arg(long, default_value = "runs")]
+        runs_dir: PathBuf,
+        /// Print one row per video.
+        #[arg(long)]
+        per_video: bool,
+        /// Replay each video through the tracker stage's detection and tracking
+        /// code in this process (one video per core, no capture/tracker processes
+        /// or shared memory): the same tracks, several times faster. Without it
+        /// every video runs through the real capture and tracker processes.
+        #[arg(long)]
+        in_process: bool,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Debug, Serialize)]
+pub struct Figures {
+    #[serde(flatten)]
+    pub mot: MotMetrics,
+    #[serde(flatten)]
+    pub tracks: TrackMetrics,
+}
+
+pub fn figures(gt: &[MotRow], res: &[MotRow], iou: f64) -> Figures {
+    Figures {
+        mot: mot_metrics(gt, res, iou),
+        tracks: track_metrics(gt, res, TrackThresholds::default()),
+    }
+}
+
+impl EvalCmd {
+    pub fn run(self) -> Result<i32> {
+        eval(self)
+    }
+}
+
+#[expect(
+    clippy::too_many_lines,
+    reason = "the dispatch of every eval subcommand to its module"
+)]
+fn eval(cmd: EvalCmd) -> Result<i32> {
+    match cmd {
+        EvalCmd::Classifier {
+            videos,
+            gt,
+            images,
+            label,
+            split,
+            every,
+            clutter_per_video,
+            filter,
+            model,
+            config,
+            json,
+        } => classifier::eval_classifier(
+            videos,
+            gt,
+            images,
+            label,
+            crate::datasets::crops::Sampling {
+                split,
+                every,
+                clutter_per_video,
+                filter,
+                limit: None,
+            },
+            model,
+            config,
+            json,
+        ),
+        EvalCmd::Mot { gt, res, iou, json } => {
+            let g = read_mot(&gt, true)?;
+            let r = read_mot(&res, false)?;
+            let f = figures(&g, &r, iou);
+            if json {
+                println!("{}", serde_json::to_string_pretty(&f)?);
+            } else {
+                print_figures_header();
+                print_figures_row(&gt.display().to_string(), &f);
+            }
+            Ok(0)
+        }
+        EvalCmd::Mtmc { gt, res, iou, json } => {
+            let r = mtmc::mtmc(&gt, &res, iou)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                mtmc::print_mtmc(&r);
+            }
+            Ok(0)
+        }
+        EvalCmd::Matcher {
+            run,
+            modes,
+            all_pairs,
+            write,
+            json,
+        } => {
+            let modes = parse_modes(&modes)?;
+            let r = matcher::run(&run, &modes, all_pairs, write.as_deref(), json)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                matcher::print(&r);
+            }
+            Ok(0)
+        }
+        EvalCmd::Albl {
+            data,
+            copies,
+            shift_s,
+            config,
+            mode,
+            json,
+        } => {
+            // One of the names `--modes` of `eval matcher` takes (clap allows f, h).
+            let mode = skywatch_matching::Mode::ALL
+                .into_iter()
+                .find(|m| m.name() == mode)
+                .with_context(|| format!("--mode: '{mode}' is not f or h"))?;
+            let r = albl::run(&data, copies, shift_s, config.as_deref(), mode, json)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&r)?);
+            } else {
+                albl::print(&r);
+            }
+            Ok(0)
+        }
+        EvalCmd::Halmstad {
+            data,
+            config,
+            filter,
+            split,
+            limit,
+            runs_dir,
+            per_video,
+            in_process,
+            json,
+        } => halmstad::halmstad(
+            &data,
+            config.as_deref(),
+            halmstad::HalmstadRun {
+                filter: filter.as_deref(),
+                split: &split,
+                limit,
+                runs_dir: &runs_dir,
+                per_video,
+                in_process,
+                json,
+            },
+        ),
+    }
+}
+
+fn parse_modes(text: &str) -> Result<Vec<skywatch_matching::Mode>> {
+    use skywatch_matching::Mode;
+    if text == "all" {
+        return Ok(Mode::ALL.to_vec());
+    }
+    text.split(',')
+        .map(|m| {
+            Mode::ALL
+                .into_iter()
+                .find(|x| x.name() == m.trim())
+                .with_context(|| {
+                    format!("--modes: '{m}' is not one of all, app, h, f, app_h, app_f")
+                })
+        })
+        .collect()
+}
+
+pub fn print_figures_header() {
+    println!(
+        "{:<22} {:>6} {:>6} {:>6} {:>6} {:>6} {:>5} {:>6} {:>6} | {:>4} {:>6} {:>5} {:>5} {:>6} {:>5} {:>5} {:>6}",
+        "", "IDF1", "IDP", "IDR", "MOTA", "MOTP", "IDSW", "FP", "FN", "GT", "TP%", "TF", "CT", "TME", "TC", "TCM", "false"
+    );
+}
+
+pub fn print_figures_row(name: &str, f: &Figures) {
+    let m = &f.mot;
+    let t = &f.tracks;
+    println!(
+        "{:<22} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>5} {:>6} {:>6} | {:>4} {:>6.1} {:>5.2} {:>5.2} {:>6.1} {:>5.2} {:>5.2} {:>6}",
+        name, m.idf1, m.idp, m.idr, m.mota, m.motp, m.idsw, m.fp, m.fn_, t.gt_tracks,
+        t.tp_tracks_pct, t.tf, t.ct, t.tme, t.tc, t.tcm, t.false_tracks
+    );
+}
