@@ -16,6 +16,7 @@
 //! `bridge.connect` and `bridge.listen`; a peer that is not there yet is
 //! retried by Zenoh, and a put with nobody listening costs nothing.
 
+use skywatch_runtime::names::counter;
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
@@ -111,11 +112,11 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
     stats.note("session", session.zid().to_string());
     let mut counts = Counts::default();
     let save = |stats: &mut StatsFile, c: &Counts| {
-        stats.set("events_published", c.events);
-        stats.set("alerts_published", c.alerts);
-        stats.set("queries_answered", c.queries);
-        stats.set("publish_errors", c.errors);
-        stats.set("rejected_messages", feed.rejected());
+        stats.set(counter::EVENTS_PUBLISHED, c.events);
+        stats.set(counter::ALERTS_PUBLISHED, c.alerts);
+        stats.set(counter::QUERIES_ANSWERED, c.queries);
+        stats.set(counter::PUBLISH_ERRORS, c.errors);
+        stats.set(counter::REJECTED_MESSAGES, feed.rejected());
         if let Err(e) = stats.save(&run_dir.stats_dir()) {
             warn!("bridge: cannot write stats: {e}");
         }

@@ -13,6 +13,7 @@
 
 mod sources;
 
+use skywatch_runtime::names::{counter, histogram};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
@@ -21,8 +22,8 @@ use iceoryx2::prelude::*;
 use skywatch_config::{CameraConfig, PipelineConfig, SourceKind};
 use skywatch_contract::{open_event, open_frames, Delivery, FrameHeader, Names};
 use skywatch_runtime::{
-    create_node, die_with_parent, init_logging, mono_ns, wall_ns, FileWriter, LatencyHistogram,
-    RunDir, StageArgs, StatsFile,
+    create_node, die_with_parent, init_logging, mono_ns, wall_ns, FileWriter, IpcContext,
+    LatencyHistogram, RunDir, StageArgs, StatsFile,
 };
 use sources::{FrameSource, ImagesSource, Pull, SimSource, VideoSource};
 use tracing::{error, info, warn};
@@ -132,7 +133,7 @@ fn open_or_wait(
                 attempts += 1;
                 warn!("{stage}: {e:#}; trying again in {pause:?} (attempt {attempts})");
                 stats.note("waiting_for_source", format!("{e:#}"));
-                stats.set("source_open_failures", attempts);
+                stats.set(counter::SOURCE_OPEN_FAILURES, attempts);
                 let until = Instant::now() + pause;
                 while Instant::now() < until {
                     let _ = stats.save(&run_dir.stats_dir());
@@ -189,12 +190,12 @@ fn run(cli: &Cli) -> Result<()> {
             Delivery::Lossless => BackpressureStrategy::RetryUntilDelivered,
         })
         .create()
-        .map_err(|e| anyhow::anyhow!("{stage}: frame publisher: {e:?}"))?;
+        .ipc(format_args!("{stage}: frame publisher"))?;
     let event = open_event(&node, &names.frames(cam.id))?;
     let notifier = event
         .notifier_builder()
         .create()
-        .map_err(|e| anyhow::anyhow!("{stage}: notifier: {e:?}"))?;
+        .ipc(format_args!("{stage}: notifier"))?;
 
     if delivery == Delivery::Lossless {
         // Nothing may be lost: wait until the consumer is connected.
@@ -213,11 +214,11 @@ fn run(cli: &Cli) -> Result<()> {
         }
     }
     let touched = skywatch_runtime::prefault_shared_memory();
-    stats.set("prefaulted_bytes", touched);
+    stats.set(counter::PREFAULTED_BYTES, touched);
     let period_ns = (1e9 / fps) as u64;
     let start = cli.stage.start_ns();
     let max_frames = cfg.pipeline.max_frames;
-    let mut render_hist = LatencyHistogram::new("capture_write");
+    let mut render_hist = LatencyHistogram::new(histogram::CAPTURE_WRITE);
     // Counters and histogram files are written on a thread of their own: a busy
     // disk must not hold up the frame clock.
     let mut files = FileWriter::spawn(&stage).context("starting the file writer")?;
@@ -312,7 +313,7 @@ fn run(cli: &Cli) -> Result<()> {
                 discontinuity = true;
                 warn!("{stage}: {reason}; frames are now {w}x{h}");
                 stats.note("source", source.describe());
-                stats.set("format_changes", format_changes);
+                stats.set(counter::FORMAT_CHANGES, format_changes);
             }
             Pull::End { reason } => {
                 drop(sample);
@@ -394,10 +395,10 @@ fn flush(
     files: Option<&FileWriter>,
     [published, dropped, skipped, copied, reopens]: [u64; 5],
 ) {
-    stats.set("frames_published", published);
-    stats.set("frames_dropped", dropped);
-    stats.set("frames_skipped", skipped);
-    stats.set("frame_bytes_copied", copied);
-    stats.set("reopens", reopens);
+    stats.set(counter::FRAMES_PUBLISHED, published);
+    stats.set(counter::FRAMES_DROPPED, dropped);
+    stats.set(counter::FRAMES_SKIPPED, skipped);
+    stats.set(counter::FRAME_BYTES_COPIED, copied);
+    stats.set(counter::REOPENS, reopens);
     skywatch_runtime::stats::save_stage(stats, &[hist], run_dir, stage, files);
 }

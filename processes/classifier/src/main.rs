@@ -8,6 +8,7 @@
 //! wait for a class. A model or library that cannot be loaded ends the stage with
 //! exit code 3 (not restarted); the rest of the pipeline runs without classes.
 
+use skywatch_runtime::names::{counter, histogram};
 use std::time::Duration;
 
 use anyhow::{Context, Result};
@@ -20,7 +21,7 @@ use skywatch_contract::{
 };
 use skywatch_runtime::{
     create_node, die_with_parent, init_logging, mono_ns, resolve_file, set_niceness, FileWriter,
-    LatencyHistogram, RunDir, StageArgs, StatsFile,
+    IpcContext, LatencyHistogram, RunDir, StageArgs, StatsFile,
 };
 use tracing::{error, info, warn};
 
@@ -87,22 +88,22 @@ fn run(cli: &Cli) -> Result<()> {
     let subscriber = snaps
         .subscriber_builder()
         .create()
-        .map_err(|e| anyhow::anyhow!("classifier: snapshot subscriber: {e:?}"))?;
+        .ipc("classifier: snapshot subscriber")?;
     let snap_event = open_event(&node, &names.snapshots())?;
     let listener = snap_event
         .listener_builder()
         .create()
-        .map_err(|e| anyhow::anyhow!("classifier: listener: {e:?}"))?;
+        .ipc("classifier: listener")?;
     let classes = open_classes(&node, &names)?;
     let publisher = classes
         .publisher_builder()
         .create()
-        .map_err(|e| anyhow::anyhow!("classifier: class publisher: {e:?}"))?;
+        .ipc("classifier: class publisher")?;
     let class_event = open_event(&node, &names.classes())?;
     let notifier = class_event
         .notifier_builder()
         .create()
-        .map_err(|e| anyhow::anyhow!("classifier: notifier: {e:?}"))?;
+        .ipc("classifier: notifier")?;
 
     let max_batch = cls.max_batch();
     let side = MAX_SNAPSHOT_DIM as usize;
@@ -116,8 +117,8 @@ fn run(cli: &Cli) -> Result<()> {
         .collect();
     let mut probs = Vec::with_capacity(max_batch);
     let mut st = Counters::default();
-    let mut infer_hist = LatencyHistogram::new("classifier");
-    let mut age_hist = LatencyHistogram::new("snapshot_to_class");
+    let mut infer_hist = LatencyHistogram::new(histogram::CLASSIFIER);
+    let mut age_hist = LatencyHistogram::new(histogram::SNAPSHOT_TO_CLASS);
     let mut stats = StatsFile::new("classifier", cli.stage.generation);
     // The first stats file tells the launcher the model is loaded and the ports
     // are up.
@@ -126,13 +127,13 @@ fn run(cli: &Cli) -> Result<()> {
 
     let waitset = WaitSetBuilder::new()
         .create::<Ipc>()
-        .map_err(|e| anyhow::anyhow!("classifier: waitset: {e:?}"))?;
+        .ipc("classifier: waitset")?;
     let guard = waitset
         .attach_notification(&listener)
-        .map_err(|e| anyhow::anyhow!("classifier: attach: {e:?}"))?;
+        .ipc("classifier: attach")?;
     let tick = waitset
         .attach_interval(Duration::from_millis(500))
-        .map_err(|e| anyhow::anyhow!("classifier: interval: {e:?}"))?;
+        .ipc("classifier: interval")?;
     let mut failure: Option<anyhow::Error> = None;
     let on_event = |id: WaitSetAttachmentId<Ipc>| {
         if id.has_event_from(&guard) {
@@ -254,8 +255,8 @@ fn save(
     hists: &[&LatencyHistogram],
     files: Option<&FileWriter>,
 ) {
-    stats.set("snapshots_classified", st.classified);
-    stats.set("batches", st.batches);
-    stats.set("bad_snapshots", st.bad);
+    stats.set(counter::SNAPSHOTS_CLASSIFIED, st.classified);
+    stats.set(counter::BATCHES, st.batches);
+    stats.set(counter::BAD_SNAPSHOTS, st.bad);
     skywatch_runtime::stats::save_stage(stats, hists, run_dir, "classifier", files);
 }

@@ -16,6 +16,7 @@
 //! `state/run.json` + generation × 10⁶ + 1), so they never collide with earlier
 //! ones of this run or of an earlier run in the same runs folder.
 
+use skywatch_runtime::names::{counter, histogram};
 use std::collections::HashSet;
 use std::time::Duration;
 
@@ -34,7 +35,7 @@ use skywatch_matching::{
 };
 use skywatch_runtime::{
     create_node, die_with_parent, init_logging, mono_ns, release_free_heap, subscribe_all_tracks,
-    FileWriter, LatencyHistogram, RunDir, StageArgs, StatsFile,
+    FileWriter, IpcContext, LatencyHistogram, RunDir, StageArgs, StatsFile,
 };
 use tracing::{error, info, warn};
 
@@ -94,12 +95,9 @@ fn run(cli: &Cli) -> Result<()> {
     let publisher = global
         .publisher_builder()
         .create()
-        .map_err(|e| anyhow::anyhow!("matcher: publisher: {e:?}"))?;
+        .ipc("matcher: publisher")?;
     let gev = open_event(&node, &names.global())?;
-    let notifier = gev
-        .notifier_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("matcher: notifier: {e:?}"))?;
+    let notifier = gev.notifier_builder().create().ipc("matcher: notifier")?;
 
     // Worker thread: association rounds.
     let (round_tx, round_rx) = bounded::<Round>(1);
@@ -170,7 +168,7 @@ fn run(cli: &Cli) -> Result<()> {
                 state_path.display()
             );
             book.restore(&ids, &links);
-            stats.set("ids_taken_over", ids.len() as u64);
+            stats.set(counter::IDS_TAKEN_OVER, ids.len() as u64);
         }
         Ok(_) => {}
         Err(e) => warn!("matcher: ignoring {}: {e}", state_path.display()),
@@ -180,9 +178,9 @@ fn run(cli: &Cli) -> Result<()> {
             warn!("matcher: cannot create {}: {e}", dir.display());
         }
     }
-    let mut proc_hist = LatencyHistogram::new("matcher_processing");
-    let mut e2e = LatencyHistogram::new("capture_to_global");
-    let mut assoc_hist = LatencyHistogram::new("association");
+    let mut proc_hist = LatencyHistogram::new(histogram::MATCHER_PROCESSING);
+    let mut e2e = LatencyHistogram::new(histogram::CAPTURE_TO_GLOBAL);
+    let mut assoc_hist = LatencyHistogram::new(histogram::ASSOCIATION);
     let mut newest_capture = 0u64;
     let mut batches = 0u64;
     let mut bad = 0u64;
@@ -197,19 +195,19 @@ fn run(cli: &Cli) -> Result<()> {
 
     let waitset = WaitSetBuilder::new()
         .create::<Ipc>()
-        .map_err(|e| anyhow::anyhow!("matcher: waitset: {e:?}"))?;
+        .ipc("matcher: waitset")?;
     let guards = listeners
         .iter()
         .map(|l| waitset.attach_notification(l))
         .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| anyhow::anyhow!("matcher: attach: {e:?}"))?;
+        .ipc("matcher: attach")?;
     let round_every = Duration::from_nanos(params.every_frames.max(1) as u64 * frame_ns);
     let round_tick = waitset
         .attach_interval(round_every)
-        .map_err(|e| anyhow::anyhow!("matcher: interval: {e:?}"))?;
+        .ipc("matcher: interval")?;
     let stats_tick = waitset
         .attach_interval(STATS_EVERY)
-        .map_err(|e| anyhow::anyhow!("matcher: interval: {e:?}"))?;
+        .ipc("matcher: interval")?;
 
     let on_event = |id: WaitSetAttachmentId<Ipc>| {
         for (k, g) in guards.iter().enumerate() {
@@ -303,12 +301,12 @@ fn run(cli: &Cli) -> Result<()> {
             if let Err(e) = save_ids(&state_path, &ids, &links, &files) {
                 warn!("matcher: cannot save ids: {e}");
             }
-            stats.set("batches", batches);
-            stats.set("bad_batches", bad);
-            stats.set("rounds", rounds);
-            stats.set("published", published);
-            stats.set("relabels", book.relabels);
-            stats.set("drifting_clocks", drifting);
+            stats.set(counter::BATCHES, batches);
+            stats.set(counter::BAD_BATCHES, bad);
+            stats.set(counter::ROUNDS, rounds);
+            stats.set(counter::PUBLISHED, published);
+            stats.set(counter::RELABELS, book.relabels);
+            stats.set(counter::DRIFTING_CLOCKS, drifting);
             skywatch_runtime::stats::save_stage(
                 &mut stats,
                 &[&proc_hist, &e2e, &assoc_hist],
@@ -325,13 +323,13 @@ fn run(cli: &Cli) -> Result<()> {
     files.finish();
     // The last save is direct (its errors end the stage with an error), so it
     // reports what the writer dropped itself.
-    stats.set("stats_writes_skipped", files.skipped());
-    stats.set("batches", batches);
-    stats.set("bad_batches", bad);
-    stats.set("rounds", rounds);
-    stats.set("published", published);
-    stats.set("relabels", book.relabels);
-    stats.set("drifting_clocks", drifting);
+    stats.set(counter::STATS_WRITES_SKIPPED, files.skipped());
+    stats.set(counter::BATCHES, batches);
+    stats.set(counter::BAD_BATCHES, bad);
+    stats.set(counter::ROUNDS, rounds);
+    stats.set(counter::PUBLISHED, published);
+    stats.set(counter::RELABELS, book.relabels);
+    stats.set(counter::DRIFTING_CLOCKS, drifting);
     // A failed write (a full disk) is logged once by the runtime.
     let _ = stats.save(&run_dir.stats_dir());
     for h in [&proc_hist, &e2e, &assoc_hist] {

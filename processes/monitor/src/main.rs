@@ -18,6 +18,7 @@
 //! again as soon as there is space. Past `retention.rotate_mb` a file is
 //! rotated.
 
+use skywatch_runtime::names::{counter, histogram};
 use std::collections::{HashMap, HashSet};
 use std::time::Duration;
 
@@ -30,8 +31,8 @@ use skywatch_contract::{
 };
 use skywatch_runtime::{
     create_node, die_with_parent, init_logging, mono_ns, release_free_heap, subscribe_all_tracks,
-    subscribe_global, wall_ns, GlobalSubscriber, LatencyHistogram, LineFile, RunDir, StageArgs,
-    StatsFile, TrackSubscriber,
+    subscribe_global, wall_ns, GlobalSubscriber, IpcContext, LatencyHistogram, LineFile, RunDir,
+    StageArgs, StatsFile, TrackSubscriber,
 };
 use tracing::{error, info, warn};
 
@@ -83,12 +84,12 @@ fn run(cli: &Cli) -> Result<()> {
     let alert_pub = alert_svc
         .publisher_builder()
         .create()
-        .map_err(|e| anyhow::anyhow!("monitor: alert publisher: {e:?}"))?;
+        .ipc("monitor: alert publisher")?;
     let alert_ev = open_event(&node, &names.alerts())?;
     let alert_notifier = alert_ev
         .notifier_builder()
         .create()
-        .map_err(|e| anyhow::anyhow!("monitor: alert notifier: {e:?}"))?;
+        .ipc("monitor: alert notifier")?;
     let _ = std::fs::create_dir_all(run_dir.root.join("mot_global"));
     let rotate = cfg.retention.rotate_bytes();
     let open = |p: std::path::PathBuf| LineFile::open(p).rotate_at(rotate);
@@ -102,7 +103,7 @@ fn run(cli: &Cli) -> Result<()> {
         gids_seen: HashSet::new(),
         mot: cameras.iter().map(|&c| open(run_dir.mot(c))).collect(),
         events: open(run_dir.events()),
-        age: LatencyHistogram::new("capture_to_monitor"),
+        age: LatencyHistogram::new(histogram::CAPTURE_TO_MONITOR),
         seen: HashMap::new(),
         batches: HashMap::new(),
         sizes: HashMap::new(),
@@ -139,18 +140,18 @@ fn run(cli: &Cli) -> Result<()> {
 
     let waitset = WaitSetBuilder::new()
         .create::<Ipc>()
-        .map_err(|e| anyhow::anyhow!("monitor: waitset: {e:?}"))?;
+        .ipc("monitor: waitset")?;
     let guards = listeners
         .iter()
         .map(|l| waitset.attach_notification(l))
         .collect::<Result<Vec<_>, _>>()
-        .map_err(|e| anyhow::anyhow!("monitor: attach: {e:?}"))?;
+        .ipc("monitor: attach")?;
     let global_guard = waitset
         .attach_notification(&global_listener)
-        .map_err(|e| anyhow::anyhow!("monitor: attach: {e:?}"))?;
+        .ipc("monitor: attach")?;
     let tick = waitset
         .attach_interval(Duration::from_millis(500))
-        .map_err(|e| anyhow::anyhow!("monitor: interval: {e:?}"))?;
+        .ipc("monitor: interval")?;
     let mut ticks = 0u64;
 
     let publish_alerts = |raised: &mut Vec<Alert>| {
@@ -561,9 +562,9 @@ impl Outputs {
             m.flush();
         }
         self.save_classes(false);
-        stats.set("alerts", self.alerts);
-        stats.set("result_lines", self.lines);
-        stats.set("bad_batches", self.bad);
+        stats.set(counter::ALERTS, self.alerts);
+        stats.set(counter::RESULT_LINES, self.lines);
+        stats.set(counter::BAD_BATCHES, self.bad);
         for (c, n) in &self.batches {
             stats.set(&format!("batches_cam{c}"), *n);
         }

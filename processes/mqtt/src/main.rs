@@ -19,6 +19,7 @@
 //! while the broker is away wait in a bounded queue (`publish_dropped` counts
 //! what did not fit). The stage never waits on the broker in its own loop.
 
+use skywatch_runtime::names::counter;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
@@ -416,13 +417,13 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
     let mut stats = StatsFile::new("mqtt", cli.stage.generation);
     stats.note("broker", m.broker.clone());
     let save = |stats: &mut StatsFile, out: &Publisher| {
-        stats.set("events_published", out.events_published);
-        stats.set("alerts_published", out.alerts_published);
-        stats.set("messages_queued", out.broker.sent);
-        stats.set("publish_dropped", out.broker.dropped);
-        stats.set("connects", connects.load(Ordering::SeqCst));
-        stats.set("connected", connected.load(Ordering::SeqCst) as u64);
-        stats.set("rejected_messages", feed.rejected());
+        stats.set(counter::EVENTS_PUBLISHED, out.events_published);
+        stats.set(counter::ALERTS_PUBLISHED, out.alerts_published);
+        stats.set(counter::MESSAGES_QUEUED, out.broker.sent);
+        stats.set(counter::PUBLISH_DROPPED, out.broker.dropped);
+        stats.set(counter::CONNECTS, connects.load(Ordering::SeqCst));
+        stats.set(counter::CONNECTED, connected.load(Ordering::SeqCst) as u64);
+        stats.set(counter::REJECTED_MESSAGES, feed.rejected());
         if let Err(e) = stats.save(&run_dir.stats_dir()) {
             warn!("mqtt: cannot write stats: {e}");
         }

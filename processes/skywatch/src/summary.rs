@@ -1,6 +1,7 @@
 //! The run summary: counters, merged latency histograms, accuracy against ground
 //! truth, written to `summary.json` and printed as a table.
 
+use skywatch_runtime::names::{counter, histogram};
 use std::collections::{BTreeMap, HashMap};
 use std::io::Write;
 use std::path::Path;
@@ -253,11 +254,11 @@ fn tracker_range(stats: &[serde_json::Value]) -> Option<(u64, u64)> {
     let mut range: Option<(u64, u64)> = None;
     for v in stats {
         let c = v.get("counters")?;
-        if c.get("has_frames").and_then(|x| x.as_u64()) != Some(1) {
+        if c.get(counter::HAS_FRAMES).and_then(|x| x.as_u64()) != Some(1) {
             continue;
         }
-        let f = c.get("first_sequence")?.as_u64()?;
-        let l = c.get("last_sequence")?.as_u64()?;
+        let f = c.get(counter::FIRST_SEQUENCE)?.as_u64()?;
+        let l = c.get(counter::LAST_SEQUENCE)?.as_u64()?;
         range = Some(match range {
             None => (f, l),
             Some((a, b)) => (a.min(f), b.max(l)),
@@ -346,12 +347,13 @@ pub fn summarise(cfg: &PipelineConfig, run_dir: &RunDir, outcome: &RunOutcome) -
                 ),
                 SourceKind::Images => format!("images:{}", cam.path.clone().unwrap_or_default()),
             },
-            frames_published: sum_key(&cap, "frames_published"),
-            frames_dropped: sum_key(&cap, "frames_dropped") + sum_key(&trk, "frames_missed"),
-            frames_processed: sum_key(&trk, "frames"),
-            bad_frames: sum_key(&trk, "bad_frames"),
-            frame_bytes_copied_capture: sum_key(&cap, "frame_bytes_copied"),
-            frame_bytes_copied_tracker: sum_key(&trk, "frame_bytes_copied"),
+            frames_published: sum_key(&cap, counter::FRAMES_PUBLISHED),
+            frames_dropped: sum_key(&cap, counter::FRAMES_DROPPED)
+                + sum_key(&trk, counter::FRAMES_MISSED),
+            frames_processed: sum_key(&trk, counter::FRAMES),
+            bad_frames: sum_key(&trk, counter::BAD_FRAMES),
+            frame_bytes_copied_capture: sum_key(&cap, counter::FRAME_BYTES_COPIED),
+            frame_bytes_copied_tracker: sum_key(&trk, counter::FRAME_BYTES_COPIED),
             ..Default::default()
         };
         let range = tracker_range(&trk);
@@ -434,16 +436,36 @@ pub fn summarise(cfg: &PipelineConfig, run_dir: &RunDir, outcome: &RunOutcome) -
     let hist_dir = run_dir.hist_dir();
     let mut latency_ms = BTreeMap::new();
     for (key, prefix, metric) in [
-        ("capture_to_tracks", "tracker-", "capture_to_tracks"),
-        ("tracker_processing", "tracker-", "tracker_processing"),
-        ("detect", "tracker-", "detect"),
-        ("capture_to_monitor", "monitor", "capture_to_monitor"),
-        ("capture_write", "capture-", "capture_write"),
-        ("end_to_end", "matcher", "capture_to_global"),
-        ("matcher_processing", "matcher", "matcher_processing"),
-        ("association", "matcher", "association"),
-        ("classifier", "classifier", "classifier"),
-        ("snapshot_to_class", "classifier", "snapshot_to_class"),
+        (
+            "capture_to_tracks",
+            "tracker-",
+            histogram::CAPTURE_TO_TRACKS,
+        ),
+        (
+            "tracker_processing",
+            "tracker-",
+            histogram::TRACKER_PROCESSING,
+        ),
+        ("detect", "tracker-", histogram::DETECT),
+        (
+            "capture_to_monitor",
+            "monitor",
+            histogram::CAPTURE_TO_MONITOR,
+        ),
+        ("capture_write", "capture-", histogram::CAPTURE_WRITE),
+        ("end_to_end", "matcher", histogram::CAPTURE_TO_GLOBAL),
+        (
+            "matcher_processing",
+            "matcher",
+            histogram::MATCHER_PROCESSING,
+        ),
+        ("association", "matcher", histogram::ASSOCIATION),
+        ("classifier", "classifier", histogram::CLASSIFIER),
+        (
+            "snapshot_to_class",
+            "classifier",
+            histogram::SNAPSHOT_TO_CLASS,
+        ),
     ] {
         if let (Some(h), _) = merge_histograms(&hist_dir, prefix, metric) {
             latency_ms.insert(key.to_string(), Percentiles::of(&h));
@@ -451,7 +473,7 @@ pub fn summarise(cfg: &PipelineConfig, run_dir: &RunDir, outcome: &RunOutcome) -
     }
     let budget_ms = cfg.pipeline.budget_ms;
     let budget_ok = latency_ms
-        .get("capture_to_tracks")
+        .get(histogram::CAPTURE_TO_TRACKS)
         .is_some_and(|p| p.count > 0 && p.p99 <= budget_ms);
     let with_gt: Vec<&CameraSummary> = cameras.iter().filter(|c| c.idf1.is_some()).collect();
     let mean = |f: fn(&CameraSummary) -> Option<f64>| {
@@ -485,8 +507,8 @@ pub fn summarise(cfg: &PipelineConfig, run_dir: &RunDir, outcome: &RunOutcome) -
         let synthetic = cfg.cameras().iter().any(|c| c.source == SourceKind::Sim);
         ClassificationSummary {
             snapshots_sent: trk,
-            snapshots_classified: sum_key(&cls, "snapshots_classified"),
-            alerts: sum_key(&mon, "alerts"),
+            snapshots_classified: sum_key(&cls, counter::SNAPSHOTS_CLASSIFIED),
+            alerts: sum_key(&mon, counter::ALERTS),
             tracks_vs_truth: (class_checked > 0).then_some(class_checked),
             class_accuracy_vs_truth: (class_checked > 0)
                 .then(|| class_right as f64 / class_checked as f64),
@@ -542,10 +564,10 @@ pub fn summarise(cfg: &PipelineConfig, run_dir: &RunDir, outcome: &RunOutcome) -
             let all = skywatch_runtime::stats::sum_counters(&run_dir.stats_dir(), "");
             let n = |k: &str| all.get(k).copied().unwrap_or(0);
             NotWritten {
-                file_writes_failed: n("file_writes_failed"),
-                file_lines_lost: n("file_lines_lost"),
-                log_bytes_lost: n("log_bytes_lost"),
-                stats_writes_skipped: n("stats_writes_skipped"),
+                file_writes_failed: n(counter::FILE_WRITES_FAILED),
+                file_lines_lost: n(counter::FILE_LINES_LOST),
+                log_bytes_lost: n(counter::LOG_BYTES_LOST),
+                stats_writes_skipped: n(counter::STATS_WRITES_SKIPPED),
             }
         },
         recovered_runs: outcome.recovered.runs.clone(),

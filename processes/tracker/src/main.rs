@@ -15,6 +15,7 @@
 //! `tracker_stage.reset_gap_frames`, a discontinuity flag or a change of frame size
 //! resets the tracks, so no track jumps across it.
 
+use skywatch_runtime::names::{counter, histogram};
 use std::time::Duration;
 
 use anyhow::{Context, Result};
@@ -31,8 +32,8 @@ use skywatch_contract::{
     TrackLifecycle, TrackState, MAX_TRACKS,
 };
 use skywatch_runtime::{
-    create_node, die_with_parent, init_logging, mono_ns, FileWriter, LatencyHistogram, RunDir,
-    StageArgs, StatsFile,
+    create_node, die_with_parent, init_logging, mono_ns, FileWriter, IpcContext, LatencyHistogram,
+    RunDir, StageArgs, StatsFile,
 };
 use skywatch_vision::appearance::describe;
 use skywatch_vision::tracker::TrackEvent;
@@ -136,12 +137,12 @@ fn run(cli: &Cli) -> Result<()> {
     let subscriber = frames
         .subscriber_builder()
         .create()
-        .map_err(|e| anyhow::anyhow!("{stage}: frame subscriber: {e:?}"))?;
+        .ipc(format_args!("{stage}: frame subscriber"))?;
     let frame_event = open_event(&node, &names.frames(cam.id))?;
     let listener = frame_event
         .listener_builder()
         .create()
-        .map_err(|e| anyhow::anyhow!("{stage}: listener: {e:?}"))?;
+        .ipc(format_args!("{stage}: listener"))?;
     let tracks = open_tracks(&node, &names, cam.id, delivery)?;
     let publisher = tracks
         .publisher_builder()
@@ -150,12 +151,12 @@ fn run(cli: &Cli) -> Result<()> {
             Delivery::Lossless => BackpressureStrategy::RetryUntilDelivered,
         })
         .create()
-        .map_err(|e| anyhow::anyhow!("{stage}: track publisher: {e:?}"))?;
+        .ipc(format_args!("{stage}: track publisher"))?;
     let track_event = open_event(&node, &names.tracks(cam.id))?;
     let notifier = track_event
         .notifier_builder()
         .create()
-        .map_err(|e| anyhow::anyhow!("{stage}: notifier: {e:?}"))?;
+        .ipc(format_args!("{stage}: notifier"))?;
 
     let snaps = if cfg.classifier.enabled && cfg.snapshots.enabled {
         let side = cfg.snapshots.max_side as usize;
@@ -166,15 +167,15 @@ fn run(cli: &Cli) -> Result<()> {
             .allocation_strategy(AllocationStrategy::Static)
             .max_loaned_samples(2)
             .create()
-            .map_err(|e| anyhow::anyhow!("{stage}: snapshot publisher: {e:?}"))?;
+            .ipc(format_args!("{stage}: snapshot publisher"))?;
         let notifier = open_event(&node, &names.snapshots())?
             .notifier_builder()
             .create()
-            .map_err(|e| anyhow::anyhow!("{stage}: snapshot notifier: {e:?}"))?;
+            .ipc(format_args!("{stage}: snapshot notifier"))?;
         let classes = open_classes(&node, &names)?
             .subscriber_builder()
             .create()
-            .map_err(|e| anyhow::anyhow!("{stage}: class subscriber: {e:?}"))?;
+            .ipc(format_args!("{stage}: class subscriber"))?;
         Some(Snapshots {
             publisher,
             notifier,
@@ -209,9 +210,9 @@ fn run(cli: &Cli) -> Result<()> {
         cfg,
         camera: cam.id,
         prev: None,
-        age_hist: LatencyHistogram::new("capture_to_tracks"),
-        proc_hist: LatencyHistogram::new("tracker_processing"),
-        detect_hist: LatencyHistogram::new("detect"),
+        age_hist: LatencyHistogram::new(histogram::CAPTURE_TO_TRACKS),
+        proc_hist: LatencyHistogram::new(histogram::TRACKER_PROCESSING),
+        detect_hist: LatencyHistogram::new(histogram::DETECT),
         frames: 0,
         missed: 0,
         longest_miss: 0,
@@ -245,13 +246,13 @@ fn run(cli: &Cli) -> Result<()> {
 
     let waitset = WaitSetBuilder::new()
         .create::<Ipc>()
-        .map_err(|e| anyhow::anyhow!("{stage}: waitset: {e:?}"))?;
+        .ipc(format_args!("{stage}: waitset"))?;
     let frame_guard = waitset
         .attach_notification(&listener)
-        .map_err(|e| anyhow::anyhow!("{stage}: attach: {e:?}"))?;
+        .ipc(format_args!("{stage}: attach"))?;
     let tick = waitset
         .attach_interval(Duration::from_millis(500))
-        .map_err(|e| anyhow::anyhow!("{stage}: interval: {e:?}"))?;
+        .ipc(format_args!("{stage}: interval"))?;
     let mut failure: Option<anyhow::Error> = None;
 
     let on_event = |id: WaitSetAttachmentId<Ipc>| {
@@ -310,21 +311,21 @@ fn save(
     stage: &str,
     files: Option<&FileWriter>,
 ) {
-    stats.set("frames", st.frames);
-    stats.set("frames_missed", st.missed);
-    stats.set("longest_miss", st.longest_miss);
-    stats.set("bad_frames", st.bad_frames);
-    stats.set("resets", st.resets);
-    stats.set("confirmed_tracks", st.confirmed);
-    stats.set("first_sequence", st.first_seq.unwrap_or(0));
-    stats.set("last_sequence", st.last_seq);
-    stats.set("has_frames", st.first_seq.is_some() as u64);
+    stats.set(counter::FRAMES, st.frames);
+    stats.set(counter::FRAMES_MISSED, st.missed);
+    stats.set(counter::LONGEST_MISS, st.longest_miss);
+    stats.set(counter::BAD_FRAMES, st.bad_frames);
+    stats.set(counter::RESETS, st.resets);
+    stats.set(counter::CONFIRMED_TRACKS, st.confirmed);
+    stats.set(counter::FIRST_SEQUENCE, st.first_seq.unwrap_or(0));
+    stats.set(counter::LAST_SEQUENCE, st.last_seq);
+    stats.set(counter::HAS_FRAMES, st.first_seq.is_some() as u64);
     // The tracker reads frames in place: no frame byte is copied.
-    stats.set("frame_bytes_copied", 0);
+    stats.set(counter::FRAME_BYTES_COPIED, 0);
     if let Some(sn) = &st.snaps {
-        stats.set("snapshots_sent", sn.sent);
-        stats.set("class_results", sn.results);
-        stats.set("bad_class_results", sn.bad_results);
+        stats.set(counter::SNAPSHOTS_SENT, sn.sent);
+        stats.set(counter::CLASS_RESULTS, sn.results);
+        stats.set(counter::BAD_CLASS_RESULTS, sn.bad_results);
     }
     skywatch_runtime::stats::save_stage(
         stats,
@@ -421,9 +422,7 @@ fn process(
         receive_classes(sn, st.camera, st.cam.tracker());
     }
     // Publish this frame's tracks.
-    let mut out = publisher
-        .loan()
-        .map_err(|e| anyhow::anyhow!("track sample: {e:?}"))?;
+    let mut out = publisher.loan().ipc("track sample")?;
     let batch = out.payload_mut();
     batch.camera = st.camera;
     batch.sequence = header.sequence;
@@ -475,8 +474,7 @@ fn process(
         n += 1;
     }
     batch.count = n as u32;
-    out.send()
-        .map_err(|e| anyhow::anyhow!("track send: {e:?}"))?;
+    out.send().ipc("track send")?;
     let _ = notifier.notify();
     let now = mono_ns();
     st.proc_hist.record_ns(now - t0);

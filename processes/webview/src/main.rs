@@ -35,7 +35,7 @@ use skywatch_http::{Request, Response};
 use skywatch_runtime::stats::collect_run;
 use skywatch_runtime::{
     create_node, die_with_parent, init_logging, mono_ns, set_niceness, subscribe_alerts,
-    subscribe_all_tracks, subscribe_global, RunDir, StageArgs, StatsFile,
+    subscribe_all_tracks, subscribe_global, IpcContext, RunDir, StageArgs, StatsFile,
 };
 use tracing::{error, info, warn};
 
@@ -143,13 +143,13 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
         frame_subs.push(
             svc.subscriber_builder()
                 .create()
-                .map_err(|e| anyhow::anyhow!("webview: frame subscriber of camera {c}: {e:?}"))?,
+                .ipc(format_args!("webview: frame subscriber of camera {c}"))?,
         );
         let ev = open_event(&node, &names.frames(c))?;
         frame_listeners.push(
             ev.listener_builder()
                 .create()
-                .map_err(|e| anyhow::anyhow!("webview: frame listener of camera {c}: {e:?}"))?,
+                .ipc(format_args!("webview: frame listener of camera {c}"))?,
         );
     }
     let (track_subs, track_listeners) =
@@ -242,12 +242,8 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
 
     let waitset = WaitSetBuilder::new()
         .create::<Ipc>()
-        .map_err(|e| anyhow::anyhow!("webview: waitset: {e:?}"))?;
-    let attach = |l| {
-        waitset
-            .attach_notification(l)
-            .map_err(|e| anyhow::anyhow!("webview: attach: {e:?}"))
-    };
+        .ipc("webview: waitset")?;
+    let attach = |l| waitset.attach_notification(l).ipc("webview: attach");
     let frame_guards = frame_listeners
         .iter()
         .map(attach)
@@ -261,7 +257,7 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
     // Wakes the loop to see a stop request.
     let _tick = waitset
         .attach_interval(Duration::from_millis(200))
-        .map_err(|e| anyhow::anyhow!("webview: interval: {e:?}"))?;
+        .ipc("webview: interval")?;
 
     let on_event = |id: WaitSetAttachmentId<Ipc>| {
         if stop.load(Ordering::SeqCst) || server.is_finished() {

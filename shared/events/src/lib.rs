@@ -35,7 +35,7 @@ use skywatch_contract::{
 };
 use skywatch_runtime::{
     subscribe_alerts, subscribe_all_tracks, subscribe_global, AlertSubscriber, EventListener,
-    GlobalSubscriber, TrackSubscriber,
+    GlobalSubscriber, IpcContext, TrackSubscriber,
 };
 use tracing::warn;
 
@@ -494,16 +494,14 @@ impl Feed {
         use iceoryx2::prelude::*;
         let waitset = WaitSetBuilder::new()
             .create::<skywatch_contract::Ipc>()
-            .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
+            .ipc("waitset")?;
         let guards = self
             .listeners()
             .into_iter()
             .map(|l| waitset.attach_notification(l))
             .collect::<Result<Vec<_>, _>>()
-            .map_err(|e| anyhow::anyhow!("attach: {e:?}"))?;
-        let tick = waitset
-            .attach_interval(tick)
-            .map_err(|e| anyhow::anyhow!("interval: {e:?}"))?;
+            .ipc("attach")?;
+        let tick = waitset.attach_interval(tick).ipc("interval")?;
         let result = waitset.wait_and_process(|id| {
             if stop.load(std::sync::atomic::Ordering::SeqCst) {
                 return CallbackProgression::Stop;

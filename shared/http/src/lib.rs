@@ -11,6 +11,7 @@
 //! is complete, whatever the other connections do. The stage's heartbeat must not
 //! run in the handler: it reads [`Counters`] from its own loop.
 
+use skywatch_runtime::names::counter;
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpListener, TcpStream};
 use std::os::fd::AsRawFd;
@@ -296,12 +297,12 @@ impl Counters {
 impl ServeCounters {
     /// Writes the counters into a stage's counters file.
     pub fn record(&self, stats: &mut skywatch_runtime::StatsFile) {
-        stats.set("requests", self.requests);
-        stats.set("bad_requests", self.bad_requests);
-        stats.set("http_timed_out", self.timed_out);
-        stats.set("http_evicted", self.evicted);
-        stats.set("http_open", self.open);
-        stats.set("http_unauthorized", self.unauthorized);
+        stats.set(counter::REQUESTS, self.requests);
+        stats.set(counter::BAD_REQUESTS, self.bad_requests);
+        stats.set(counter::HTTP_TIMED_OUT, self.timed_out);
+        stats.set(counter::HTTP_EVICTED, self.evicted);
+        stats.set(counter::HTTP_OPEN, self.open);
+        stats.set(counter::HTTP_UNAUTHORIZED, self.unauthorized);
     }
 }
 

@@ -20,6 +20,7 @@
 
 pub mod files;
 pub mod lines;
+pub mod names;
 pub mod stats;
 
 use std::path::{Path, PathBuf};
@@ -224,12 +225,12 @@ pub fn die_with_parent(parent_pid: Option<i32>) {
 /// `node.wait` and WaitSets.
 pub fn create_node(name: &str) -> anyhow::Result<Node<Ipc>> {
     set_log_level_from_env_or(LogLevel::Error);
-    let node_name = NodeName::new(name).map_err(|e| anyhow::anyhow!("node name {name}: {e:?}"))?;
+    let node_name = NodeName::new(name).ipc(format_args!("node name {name}"))?;
     let node = NodeBuilder::new()
         .name(&node_name)
         .signal_handling_mode(SignalHandlingMode::HandleTerminationRequests)
         .create::<Ipc>()
-        .map_err(|e| anyhow::anyhow!("creating iceoryx2 node {name}: {e:?}"))?;
+        .ipc(format_args!("creating iceoryx2 node {name}"))?;
     let _ = node.try_cleanup_dead_nodes();
     Ok(node)
 }
@@ -256,13 +257,13 @@ pub fn subscribe_all_tracks(
         subs.push(
             svc.subscriber_builder()
                 .create()
-                .map_err(|e| anyhow::anyhow!("{stage}: track subscriber of camera {c}: {e:?}"))?,
+                .ipc(format_args!("{stage}: track subscriber of camera {c}"))?,
         );
         let ev = skywatch_contract::open_event(node, &names.tracks(c))?;
         listeners.push(
             ev.listener_builder()
                 .create()
-                .map_err(|e| anyhow::anyhow!("{stage}: track listener of camera {c}: {e:?}"))?,
+                .ipc(format_args!("{stage}: track listener of camera {c}"))?,
         );
     }
     Ok((subs, listeners))
@@ -285,12 +286,12 @@ pub fn subscribe_global(
     let sub = svc
         .subscriber_builder()
         .create()
-        .map_err(|e| anyhow::anyhow!("{stage}: global subscriber: {e:?}"))?;
+        .ipc(format_args!("{stage}: global subscriber"))?;
     let ev = skywatch_contract::open_event(node, &names.global())?;
     let l = ev
         .listener_builder()
         .create()
-        .map_err(|e| anyhow::anyhow!("{stage}: global listener: {e:?}"))?;
+        .ipc(format_args!("{stage}: global listener"))?;
     Ok((sub, l))
 }
 
@@ -304,12 +305,12 @@ pub fn subscribe_alerts(
     let sub = svc
         .subscriber_builder()
         .create()
-        .map_err(|e| anyhow::anyhow!("{stage}: alert subscriber: {e:?}"))?;
+        .ipc(format_args!("{stage}: alert subscriber"))?;
     let ev = skywatch_contract::open_event(node, &names.alerts())?;
     let l = ev
         .listener_builder()
         .create()
-        .map_err(|e| anyhow::anyhow!("{stage}: alert listener: {e:?}"))?;
+        .ipc(format_args!("{stage}: alert listener"))?;
     Ok((sub, l))
 }
 
@@ -562,4 +563,18 @@ pub fn repo_file(rel: &str) -> Option<std::path::PathBuf> {
         }
     }
     roots.into_iter().map(|r| r.join(rel)).find(|p| p.exists())
+}
+
+/// iceoryx2's errors (which are `Debug` only) turned into errors that name what
+/// failed: `port.publish().ipc("tracker-0: track publisher")?`. Nothing is
+/// formatted unless there is an error.
+pub trait IpcContext<T> {
+    /// The error as `<what>: <error>`.
+    fn ipc(self, what: impl std::fmt::Display) -> anyhow::Result<T>;
+}
+
+impl<T, E: std::fmt::Debug> IpcContext<T> for Result<T, E> {
+    fn ipc(self, what: impl std::fmt::Display) -> anyhow::Result<T> {
+        self.map_err(|e| anyhow::anyhow!("{what}: {e:?}"))
+    }
 }

@@ -5,6 +5,7 @@
 //! every instance of a metric. Files are rewritten periodically and at exit, so a
 //! killed process loses at most the last period.
 
+use crate::names::counter;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -179,9 +180,9 @@ pub struct StatsFile {
 /// from the newest instance instead of summed.
 pub const GAUGES: &[&str] = &[
     "connected",
-    "has_frames",
-    "first_sequence",
-    "last_sequence",
+    counter::HAS_FRAMES,
+    counter::FIRST_SEQUENCE,
+    counter::LAST_SEQUENCE,
     "longest_miss",
     "drifting_clocks",
     "prefaulted_bytes",
@@ -271,9 +272,9 @@ impl StatsFile {
         }
         // What this process could not write (a full disk), for the summary.
         for (key, n) in [
-            ("file_writes_failed", crate::files::writes_failed()),
-            ("file_lines_lost", crate::lines::lines_lost()),
-            ("log_bytes_lost", crate::log_bytes_lost()),
+            (counter::FILE_WRITES_FAILED, crate::files::writes_failed()),
+            (counter::FILE_LINES_LOST, crate::lines::lines_lost()),
+            (counter::LOG_BYTES_LOST, crate::log_bytes_lost()),
         ] {
             if n > 0 {
                 self.set(key, n);
@@ -299,7 +300,7 @@ pub fn save_stage(
 ) {
     let (sd, hd) = (run_dir.stats_dir(), run_dir.hist_dir());
     if let Some(f) = files {
-        stats.set("stats_writes_skipped", f.skipped());
+        stats.set(counter::STATS_WRITES_SKIPPED, f.skipped());
     }
     let files = files.filter(|f| !f.finished());
     let saved = match files {
