@@ -16,18 +16,16 @@
 //! `bridge.connect` and `bridge.listen`; a peer that is not there yet is
 //! retried by Zenoh, and a put with nobody listening costs nothing.
 
-use skywatch_runtime::names::counter;
 use std::sync::atomic::AtomicBool;
 use std::time::Duration;
 
 use anyhow::Result;
 use clap::Parser;
 use skywatch_config::BridgeSection;
-use skywatch_contract::Names;
 use skywatch_events::{CameraNames, Feed, Objects};
-use skywatch_runtime::{
-    create_node, die_with_parent, init_logging, wall_ns, RunDir, StageArgs, StatsFile,
-};
+use skywatch_runtime::names::counter;
+use skywatch_runtime::{die_with_parent, init_logging, wall_ns, StageArgs, StatsFile};
+use skywatch_stage::StageCtx;
 use tracing::{error, info, warn};
 use zenoh::Wait;
 
@@ -75,9 +73,19 @@ fn zenoh_config(b: &BridgeSection) -> Result<zenoh::Config> {
     Ok(c)
 }
 
+#[expect(
+    clippy::too_many_lines,
+    reason = "the stage's ports, state and WaitSet loop in one place; the common set-up is StageCtx"
+)]
 fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
-    let cfg = skywatch_config::PipelineConfig::load(&cli.stage.config)?;
-    let run_dir = RunDir::new(&cli.stage.run_dir);
+    let StageCtx {
+        cfg,
+        run_dir,
+        names,
+        node,
+        mut stats,
+        ..
+    } = StageCtx::init(&cli.stage, "bridge")?;
     let b = cfg.bridge.clone();
     let site = cfg.site(&b.site).to_string();
     let base = format!("{}/{site}", b.key_prefix);
@@ -103,12 +111,9 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
         session.zid()
     );
 
-    let names = Names::new(&cli.stage.namespace)?;
-    let node = create_node(&format!("skywatch-{}-bridge", names.namespace()))?;
     let feed = Feed::open(&node, &names, &cfg, "bridge")?;
     let mut objects =
         Objects::new(&site, b.update_every_s).with_camera_names(CameraNames::of(&cfg));
-    let mut stats = StatsFile::new("bridge", cli.stage.generation);
     stats.note("session", session.zid().to_string());
     let mut counts = Counts::default();
     let save = |stats: &mut StatsFile, c: &Counts| {

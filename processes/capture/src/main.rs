@@ -13,18 +13,19 @@
 
 mod sources;
 
-use skywatch_runtime::names::{counter, histogram};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use clap::Parser;
 use iceoryx2::prelude::*;
 use skywatch_config::{CameraConfig, PipelineConfig, SourceKind};
-use skywatch_contract::{open_event, open_frames, Delivery, FrameHeader, Names};
+use skywatch_contract::{open_event, open_frames, Delivery, FrameHeader};
+use skywatch_runtime::names::{counter, histogram};
 use skywatch_runtime::{
-    create_node, die_with_parent, init_logging, mono_ns, wall_ns, FileWriter, IpcContext,
-    LatencyHistogram, RunDir, StageArgs, StatsFile,
+    die_with_parent, init_logging, mono_ns, wall_ns, FileWriter, IpcContext, LatencyHistogram,
+    RunDir, StageArgs, StatsFile,
 };
+use skywatch_stage::StageCtx;
 use sources::{FrameSource, ImagesSource, Pull, SimSource, VideoSource};
 use tracing::{error, info, warn};
 
@@ -151,10 +152,17 @@ fn open_or_wait(
 
 #[expect(
     clippy::too_many_lines,
-    reason = "the stage's set-up and WaitSet loop in one place; the set-up is to move into a shared stage skeleton"
+    reason = "the stage's ports, state and WaitSet loop in one place; the common set-up is StageCtx"
 )]
 fn run(cli: &Cli) -> Result<()> {
-    let cfg = skywatch_config::PipelineConfig::load(&cli.stage.config)?;
+    let StageCtx {
+        name: stage,
+        cfg,
+        run_dir,
+        names,
+        node,
+        mut stats,
+    } = StageCtx::init(&cli.stage, &format!("capture-{}", cli.camera))?;
     let cam = cfg
         .cameras()
         .into_iter()
@@ -166,10 +174,6 @@ fn run(cli: &Cli) -> Result<()> {
                 cli.stage.config.display()
             )
         })?;
-    let run_dir = RunDir::new(&cli.stage.run_dir);
-    let stage = format!("capture-{}", cam.id);
-    let mut stats = StatsFile::new(&stage, cli.stage.generation);
-    let names = Names::new(&cli.stage.namespace)?;
     let delivery = cfg.delivery();
 
     let mut source = open_or_wait(&cfg, &cam, &run_dir, &stage, &mut stats);
@@ -179,7 +183,6 @@ fn run(cli: &Cli) -> Result<()> {
     stats.note("source", source.describe());
     stats.note("camera_name", cam.display_name());
 
-    let node = create_node(&format!("skywatch-{}-{stage}", names.namespace()))?;
     let service = open_frames(&node, &names, cam.id, delivery)?;
     let publisher = service
         .publisher_builder()

@@ -8,7 +8,6 @@
 //! wait for a class. A model or library that cannot be loaded ends the stage with
 //! exit code 3 (not restarted); the rest of the pipeline runs without classes.
 
-use skywatch_runtime::names::{counter, histogram};
 use std::time::Duration;
 
 use anyhow::{Context, Result};
@@ -16,13 +15,14 @@ use clap::Parser;
 use iceoryx2::prelude::*;
 use skywatch_classify::onnx::OnnxClassifier;
 use skywatch_contract::{
-    open_classes, open_event, open_snapshots, validate_snapshot, ClassResult, Ipc, Names,
-    MAX_SNAPSHOT_DIM,
+    open_classes, open_event, open_snapshots, validate_snapshot, ClassResult, Ipc, MAX_SNAPSHOT_DIM,
 };
+use skywatch_runtime::names::{counter, histogram};
 use skywatch_runtime::{
-    create_node, die_with_parent, init_logging, mono_ns, resolve_file, set_niceness, FileWriter,
-    IpcContext, LatencyHistogram, RunDir, StageArgs, StatsFile,
+    die_with_parent, init_logging, mono_ns, resolve_file, set_niceness, FileWriter, IpcContext,
+    LatencyHistogram, RunDir, StageArgs, StatsFile,
 };
+use skywatch_stage::StageCtx;
 use tracing::{error, info, warn};
 
 #[derive(Debug, Parser)]
@@ -57,11 +57,17 @@ struct Pending {
 
 #[expect(
     clippy::too_many_lines,
-    reason = "the stage's set-up and WaitSet loop in one place; the set-up is to move into a shared stage skeleton"
+    reason = "the stage's ports, state and WaitSet loop in one place; the common set-up is StageCtx"
 )]
 fn run(cli: &Cli) -> Result<()> {
-    let cfg = skywatch_config::PipelineConfig::load(&cli.stage.config)?;
-    let run_dir = RunDir::new(&cli.stage.run_dir);
+    let StageCtx {
+        cfg,
+        run_dir,
+        names,
+        node,
+        mut stats,
+        ..
+    } = StageCtx::init(&cli.stage, "classifier")?;
     let c = &cfg.classifier;
     let (model, lib) = (resolve_file(&c.model), resolve_file(&c.onnxruntime));
     // Before ONNX Runtime starts its threads: they inherit it.
@@ -82,8 +88,6 @@ fn run(cli: &Cli) -> Result<()> {
         cls.max_batch(),
         cls.spec().description
     );
-    let names = Names::new(&cli.stage.namespace)?;
-    let node = create_node(&format!("skywatch-{}-classifier", names.namespace()))?;
     let snaps = open_snapshots(&node, &names)?;
     let subscriber = snaps
         .subscriber_builder()
@@ -119,7 +123,6 @@ fn run(cli: &Cli) -> Result<()> {
     let mut st = Counters::default();
     let mut infer_hist = LatencyHistogram::new(histogram::CLASSIFIER);
     let mut age_hist = LatencyHistogram::new(histogram::SNAPSHOT_TO_CLASS);
-    let mut stats = StatsFile::new("classifier", cli.stage.generation);
     // The first stats file tells the launcher the model is loaded and the ports
     // are up.
     save(&st, &mut stats, &run_dir, &[&infer_hist, &age_hist], None);

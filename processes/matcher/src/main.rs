@@ -16,7 +16,6 @@
 //! `state/run.json` + generation × 10⁶ + 1), so they never collide with earlier
 //! ones of this run or of an earlier run in the same runs folder.
 
-use skywatch_runtime::names::{counter, histogram};
 use std::collections::HashSet;
 use std::time::Duration;
 
@@ -26,17 +25,19 @@ use crossbeam::channel::{bounded, TryRecvError};
 use iceoryx2::prelude::*;
 use skywatch_classify::ClassBelief;
 use skywatch_contract::{
-    open_event, open_global, validate_tracks, GlobalTrack, Ipc, LocalRef, Names, MAX_CAMERAS,
+    open_event, open_global, validate_tracks, GlobalTrack, Ipc, LocalRef, MAX_CAMERAS,
     MAX_GLOBAL_TRACKS,
 };
 use skywatch_matching::{
     associate, IdBook, PairGeometry, PairKey, PairMatch, Reid, SavedId, TrackHistory, TrackKey,
     TrackStore,
 };
+use skywatch_runtime::names::{counter, histogram};
 use skywatch_runtime::{
-    create_node, die_with_parent, init_logging, mono_ns, release_free_heap, subscribe_all_tracks,
-    FileWriter, IpcContext, LatencyHistogram, RunDir, StageArgs, StatsFile,
+    die_with_parent, init_logging, mono_ns, release_free_heap, subscribe_all_tracks, FileWriter,
+    IpcContext, LatencyHistogram, StageArgs,
 };
+use skywatch_stage::StageCtx;
 use tracing::{error, info, warn};
 
 #[derive(Debug, Parser)]
@@ -80,16 +81,20 @@ struct Outcome {
 
 #[expect(
     clippy::too_many_lines,
-    reason = "the stage's set-up and WaitSet loop in one place; the set-up is to move into a shared stage skeleton"
+    reason = "the stage's ports, state and WaitSet loop in one place; the common set-up is StageCtx"
 )]
 fn run(cli: &Cli) -> Result<()> {
-    let cfg = skywatch_config::PipelineConfig::load(&cli.stage.config)?;
+    let StageCtx {
+        cfg,
+        run_dir,
+        names,
+        node,
+        mut stats,
+        ..
+    } = StageCtx::init(&cli.stage, "matcher")?;
     let params = cfg.matcher;
-    let run_dir = RunDir::new(&cli.stage.run_dir);
-    let names = Names::new(&cli.stage.namespace)?;
     let delivery = cfg.delivery();
     let cameras: Vec<u32> = cfg.cameras().iter().map(|c| c.id).collect();
-    let node = create_node(&format!("skywatch-{}-matcher", names.namespace()))?;
     let (subs, listeners) = subscribe_all_tracks(&node, &names, &cameras, delivery, "matcher")?;
     let global = open_global(&node, &names)?;
     let publisher = global
@@ -150,7 +155,6 @@ fn run(cli: &Cli) -> Result<()> {
     let timeout_ns = (params.track_timeout_s * 1e9) as u64;
     let delay_ns = (params.assign_delay_s * 1e9) as u64;
     let mut store = TrackStore::new(params.history_len);
-    let mut stats = StatsFile::new("matcher", cli.stage.generation);
     // Each run of a runs folder has its own range of ids (state/run.json), so
     // ids never repeat across runs, a power cut between them included.
     let mut book =

@@ -18,7 +18,6 @@
 //! again as soon as there is space. Past `retention.rotate_mb` a file is
 //! rotated.
 
-use skywatch_runtime::names::{counter, histogram};
 use std::collections::{HashMap, HashSet};
 use std::time::Duration;
 
@@ -27,13 +26,15 @@ use clap::Parser;
 use iceoryx2::prelude::*;
 use skywatch_classify::{AlertRule, ClassBelief};
 use skywatch_contract::{
-    open_alerts, open_event, validate_global, validate_tracks, Alert, Ipc, Names, TrackLifecycle,
+    open_alerts, open_event, validate_global, validate_tracks, Alert, Ipc, TrackLifecycle,
 };
+use skywatch_runtime::names::{counter, histogram};
 use skywatch_runtime::{
-    create_node, die_with_parent, init_logging, mono_ns, release_free_heap, subscribe_all_tracks,
+    die_with_parent, init_logging, mono_ns, release_free_heap, subscribe_all_tracks,
     subscribe_global, wall_ns, GlobalSubscriber, IpcContext, LatencyHistogram, LineFile, RunDir,
     StageArgs, StatsFile, TrackSubscriber,
 };
+use skywatch_stage::StageCtx;
 use tracing::{error, info, warn};
 
 #[derive(Debug, Parser)]
@@ -69,15 +70,19 @@ fn open_track_records(dir: &std::path::Path, cameras: &[u32], rotate: u64) -> Ve
 
 #[expect(
     clippy::too_many_lines,
-    reason = "the stage's set-up and WaitSet loop in one place; the set-up is to move into a shared stage skeleton"
+    reason = "the stage's ports, state and WaitSet loop in one place; the common set-up is StageCtx"
 )]
 fn run(cli: &Cli) -> Result<()> {
-    let cfg = skywatch_config::PipelineConfig::load(&cli.stage.config)?;
-    let run_dir = RunDir::new(&cli.stage.run_dir);
-    let names = Names::new(&cli.stage.namespace)?;
+    let StageCtx {
+        cfg,
+        run_dir,
+        names,
+        node,
+        mut stats,
+        ..
+    } = StageCtx::init(&cli.stage, "monitor")?;
     let delivery = cfg.delivery();
     let cameras: Vec<u32> = cfg.cameras().iter().map(|c| c.id).collect();
-    let node = create_node(&format!("skywatch-{}-monitor", names.namespace()))?;
     let (subs, listeners) = subscribe_all_tracks(&node, &names, &cameras, delivery, "monitor")?;
     let (global_sub, global_listener) = subscribe_global(&node, &names, "monitor")?;
     let alert_svc = open_alerts(&node, &names)?;
@@ -134,7 +139,6 @@ fn run(cli: &Cli) -> Result<()> {
         wall_ns(),
         cli.stage.generation
     ));
-    let mut stats = StatsFile::new("monitor", cli.stage.generation);
     // The first stats file tells the launcher this stage is connected.
     out.checkpoint(&mut stats, &run_dir);
 

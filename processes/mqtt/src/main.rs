@@ -19,7 +19,6 @@
 //! while the broker is away wait in a bounded queue (`publish_dropped` counts
 //! what did not fit). The stage never waits on the broker in its own loop.
 
-use skywatch_runtime::names::counter;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
@@ -28,11 +27,11 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use rumqttc::{Client, Event, LastWill, MqttOptions, Packet, QoS, TlsConfiguration, Transport};
 use serde_json::{json, Value};
-use skywatch_contract::{Names, NUM_CLASSES};
+use skywatch_contract::NUM_CLASSES;
 use skywatch_events::{CameraNames, Feed, Objects};
-use skywatch_runtime::{
-    create_node, die_with_parent, init_logging, wall_ns, RunDir, StageArgs, StatsFile,
-};
+use skywatch_runtime::names::counter;
+use skywatch_runtime::{die_with_parent, init_logging, wall_ns, StageArgs, StatsFile};
+use skywatch_stage::StageCtx;
 use tracing::{error, info, warn};
 
 #[derive(Debug, Parser)]
@@ -308,11 +307,17 @@ fn tls_config(m: &skywatch_config::MqttSection) -> Result<TlsConfiguration> {
 
 #[expect(
     clippy::too_many_lines,
-    reason = "the stage's set-up and WaitSet loop in one place; the set-up is to move into a shared stage skeleton"
+    reason = "the stage's ports, state and WaitSet loop in one place; the common set-up is StageCtx"
 )]
 fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
-    let cfg = skywatch_config::PipelineConfig::load(&cli.stage.config)?;
-    let run_dir = RunDir::new(&cli.stage.run_dir);
+    let StageCtx {
+        cfg,
+        run_dir,
+        names,
+        node,
+        mut stats,
+        ..
+    } = StageCtx::init(&cli.stage, "mqtt")?;
     let m = cfg.mqtt.clone();
     let site = cfg.site(&m.site).to_string();
     let topics = Topics {
@@ -409,12 +414,9 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
         m.broker, out.topics.base
     );
 
-    let names = Names::new(&cli.stage.namespace)?;
-    let node = create_node(&format!("skywatch-{}-mqtt", names.namespace()))?;
     let feed = Feed::open(&node, &names, &cfg, "mqtt")?;
     let mut objects =
         Objects::new(&site, m.update_every_s).with_camera_names(CameraNames::of(&cfg));
-    let mut stats = StatsFile::new("mqtt", cli.stage.generation);
     stats.note("broker", m.broker.clone());
     let save = |stats: &mut StatsFile, out: &Publisher| {
         stats.set(counter::EVENTS_PUBLISHED, out.events_published);

@@ -1,7 +1,6 @@
 //! The run summary: counters, merged latency histograms, accuracy against ground
 //! truth, written to `summary.json` and printed as a table.
 
-use skywatch_runtime::names::{counter, histogram};
 use std::collections::{BTreeMap, HashMap};
 use std::io::Write;
 use std::path::Path;
@@ -13,6 +12,7 @@ use skywatch_eval::{
     mot::{read_mot, write_gt_line},
     mot_metrics, track_metrics, MotRow, TrackThresholds,
 };
+use skywatch_runtime::names::{counter, histogram};
 use skywatch_runtime::stats::{merge_histograms, read_stats, Percentiles};
 use skywatch_runtime::RunDir;
 use skywatch_sim::Scene;

@@ -15,7 +15,6 @@
 //! `tracker_stage.reset_gap_frames`, a discontinuity flag or a change of frame size
 //! resets the tracks, so no track jumps across it.
 
-use skywatch_runtime::names::{counter, histogram};
 use std::time::Duration;
 
 use anyhow::{Context, Result};
@@ -28,13 +27,15 @@ use skywatch_classify::{copy_crop, crop_rect, ClassBelief, SnapshotScheduler};
 use skywatch_config::PipelineConfig;
 use skywatch_contract::{
     open_classes, open_event, open_frames, open_snapshots, open_tracks, validate_class,
-    validate_frame, ClassResult, Delivery, FrameHeader, Ipc, Names, SnapshotHeader, TrackBatch,
+    validate_frame, ClassResult, Delivery, FrameHeader, Ipc, SnapshotHeader, TrackBatch,
     TrackLifecycle, TrackState, MAX_TRACKS,
 };
+use skywatch_runtime::names::{counter, histogram};
 use skywatch_runtime::{
-    create_node, die_with_parent, init_logging, mono_ns, FileWriter, IpcContext, LatencyHistogram,
-    RunDir, StageArgs, StatsFile,
+    die_with_parent, init_logging, mono_ns, FileWriter, IpcContext, LatencyHistogram, RunDir,
+    StageArgs, StatsFile,
 };
+use skywatch_stage::StageCtx;
 use skywatch_vision::appearance::describe;
 use skywatch_vision::tracker::TrackEvent;
 use skywatch_vision::{CameraTracker, GrayRef, Phase, Tracker};
@@ -119,20 +120,23 @@ struct State {
 
 #[expect(
     clippy::too_many_lines,
-    reason = "the stage's set-up and WaitSet loop in one place; the set-up is to move into a shared stage skeleton"
+    reason = "the stage's ports, state and WaitSet loop in one place; the common set-up is StageCtx"
 )]
 fn run(cli: &Cli) -> Result<()> {
-    let cfg = skywatch_config::PipelineConfig::load(&cli.stage.config)?;
+    let StageCtx {
+        name: stage,
+        cfg,
+        run_dir,
+        names,
+        node,
+        mut stats,
+    } = StageCtx::init(&cli.stage, &format!("tracker-{}", cli.camera))?;
     let cam = cfg
         .cameras()
         .into_iter()
         .find(|c| c.id == cli.camera)
         .with_context(|| format!("camera {} is not in the configuration", cli.camera))?;
-    let run_dir = RunDir::new(&cli.stage.run_dir);
-    let stage = format!("tracker-{}", cam.id);
-    let names = Names::new(&cli.stage.namespace)?;
     let delivery = cfg.delivery();
-    let node = create_node(&format!("skywatch-{}-{stage}", names.namespace()))?;
     let frames = open_frames(&node, &names, cam.id, delivery)?;
     let subscriber = frames
         .subscriber_builder()
@@ -225,7 +229,6 @@ fn run(cli: &Cli) -> Result<()> {
         last_bad_log: 0,
         snaps,
     };
-    let mut stats = StatsFile::new(&stage, cli.stage.generation);
     // The first stats file tells the launcher this stage is connected.
     save(&mut st, &mut stats, &run_dir, &stage, None);
     let mut files = FileWriter::spawn(&stage).context("starting the file writer")?;

@@ -26,7 +26,7 @@ use iceoryx2::prelude::*;
 use serde_json::json;
 use skywatch_contract::{
     best_class, open_event, open_frames, validate_alert, validate_frame, validate_global,
-    validate_tracks, Ipc, Names, ObjectClass, TrackLifecycle,
+    validate_tracks, Ipc, ObjectClass, TrackLifecycle,
 };
 use skywatch_draw::{annotate, Canvas, Overlay};
 use skywatch_events::{alert_payload, round3, CameraNames};
@@ -34,9 +34,10 @@ use skywatch_http as http;
 use skywatch_http::{Request, Response};
 use skywatch_runtime::stats::collect_run;
 use skywatch_runtime::{
-    create_node, die_with_parent, init_logging, mono_ns, set_niceness, subscribe_alerts,
-    subscribe_all_tracks, subscribe_global, IpcContext, RunDir, StageArgs, StatsFile,
+    die_with_parent, init_logging, mono_ns, set_niceness, subscribe_alerts, subscribe_all_tracks,
+    subscribe_global, IpcContext, RunDir, StageArgs,
 };
+use skywatch_stage::StageCtx;
 use tracing::{error, info, warn};
 
 #[derive(Debug, Parser)]
@@ -123,19 +124,23 @@ struct View {
 
 #[expect(
     clippy::too_many_lines,
-    reason = "the stage's set-up and WaitSet loop in one place; the set-up is to move into a shared stage skeleton"
+    reason = "the stage's ports, state and WaitSet loop in one place; the common set-up is StageCtx"
 )]
 fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
-    let cfg = skywatch_config::PipelineConfig::load(&cli.stage.config)?;
-    let run_dir = RunDir::new(&cli.stage.run_dir);
+    let StageCtx {
+        cfg,
+        run_dir,
+        names,
+        node,
+        mut stats,
+        ..
+    } = StageCtx::init(&cli.stage, "webview")?;
     let w = cfg.webview.clone();
     if !set_niceness(w.nice) {
         warn!("webview: cannot set niceness {}", w.nice);
     }
-    let names = Names::new(&cli.stage.namespace)?;
     let cameras: Vec<u32> = cfg.cameras().iter().map(|c| c.id).collect();
     let delivery = cfg.delivery();
-    let node = create_node(&format!("skywatch-{}-webview", names.namespace()))?;
     let mut frame_subs = Vec::new();
     let mut frame_listeners = Vec::new();
     for &c in &cameras {
@@ -187,7 +192,6 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
     // The page and pictures are served on their own thread; the heartbeat is
     // written by the loop below, which never waits on a client.
     let counters = Arc::new(http::Counters::default());
-    let mut stats = StatsFile::new("webview", cli.stage.generation);
     stats.note("listen", addr.to_string());
     let mut last_save = Instant::now() - Duration::from_secs(1);
     let server = {

@@ -5,7 +5,6 @@
 //! every instance of a metric. Files are rewritten periodically and at exit, so a
 //! killed process loses at most the last period.
 
-use crate::names::counter;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -13,6 +12,7 @@ use hdrhistogram::serialization::{Deserializer, Serializer, V2Serializer};
 use hdrhistogram::Histogram;
 use serde::Serialize;
 
+use crate::names::counter;
 use crate::FileWriter;
 
 /// Percentiles of a latency distribution, milliseconds.

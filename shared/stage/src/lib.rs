@@ -49,3 +49,35 @@ pub fn load_classifier(
         c.max_batch,
     )?)
 }
+
+/// What every stage process sets up from its command line before its own work:
+/// the configuration, the run folder, the service names of its pipeline, its
+/// iceoryx2 node (`skywatch-<namespace>-<stage>`) and its counters file.
+pub struct StageCtx {
+    /// The stage's name in logs, counters and node names (`tracker-0`).
+    pub name: String,
+    pub cfg: PipelineConfig,
+    pub run_dir: skywatch_runtime::RunDir,
+    pub names: skywatch_contract::Names,
+    pub node: iceoryx2::node::Node<skywatch_contract::Ipc>,
+    pub stats: skywatch_runtime::StatsFile,
+}
+
+impl StageCtx {
+    /// Loads `--config`, opens the run folder and the node of stage `name`.
+    /// Errors name the file or the namespace.
+    pub fn init(args: &skywatch_runtime::StageArgs, name: &str) -> Result<Self> {
+        let cfg = PipelineConfig::load(&args.config)?;
+        let names = skywatch_contract::Names::new(&args.namespace)?;
+        let node =
+            skywatch_runtime::create_node(&format!("skywatch-{}-{name}", names.namespace()))?;
+        Ok(Self {
+            name: name.to_string(),
+            cfg,
+            run_dir: skywatch_runtime::RunDir::new(&args.run_dir),
+            names,
+            node,
+            stats: skywatch_runtime::StatsFile::new(name, args.generation),
+        })
+    }
+}
