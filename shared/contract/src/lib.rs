@@ -1,3 +1,4 @@
+#![warn(missing_docs)]
 //! # skywatch-contract
 //!
 //! The one thing every skywatch stage shares: the message types that cross process
@@ -50,20 +51,56 @@ pub const MAX_SNAPSHOT_DIM: u32 = 512;
 /// Errors found when a received message does not agree with itself.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum ContractError {
+    /// The header's pixel format is not one this contract defines.
     #[error("unknown pixel format {0}")]
     UnknownPixelFormat(u32),
+    /// The frame's size is zero or beyond [`MAX_FRAME_DIM`].
     #[error("frame size {width}x{height} outside 1..={max}")]
-    BadFrameSize { width: u32, height: u32, max: u32 },
+    BadFrameSize {
+        /// Width the header gives, px.
+        width: u32,
+        /// Height the header gives, px.
+        height: u32,
+        /// The largest side allowed, px.
+        max: u32,
+    },
+    /// A row's stride is shorter than the row.
     #[error("stride {stride} smaller than width {width}")]
-    BadStride { stride: u32, width: u32 },
+    BadStride {
+        /// Stride the header gives, bytes.
+        stride: u32,
+        /// Width the header gives, px.
+        width: u32,
+    },
+    /// The payload holds fewer bytes than the header describes.
     #[error("payload of {got} bytes is smaller than the {need} bytes the header describes")]
-    PayloadTooSmall { need: usize, got: usize },
+    PayloadTooSmall {
+        /// Bytes the header describes.
+        need: usize,
+        /// Bytes the payload holds.
+        got: usize,
+    },
+    /// A batch claims more entries than its array holds.
     #[error("count {count} above capacity {capacity}")]
-    CountAboveCapacity { count: u32, capacity: usize },
+    CountAboveCapacity {
+        /// Entries the batch claims.
+        count: u32,
+        /// Entries its array holds.
+        capacity: usize,
+    },
+    /// A track's box is not finite or has a negative size.
     #[error("track {index} has a non-finite or negative box")]
-    BadBox { index: usize },
+    BadBox {
+        /// The track's index in its batch.
+        index: usize,
+    },
+    /// A track's class probabilities are not finite, outside 0..=1 or sum above 1.
     #[error("track {index} has invalid class probabilities")]
-    BadProbabilities { index: usize },
+    BadProbabilities {
+        /// The track's index in its batch.
+        index: usize,
+    },
+    /// A camera id at or beyond [`MAX_CAMERAS`].
     #[error("camera id {0} outside 0..{MAX_CAMERAS}")]
     BadCamera(u32),
 }
@@ -77,12 +114,14 @@ pub enum PixelFormat {
 }
 
 impl PixelFormat {
+    /// The format with this wire value, or an error naming the value.
     pub fn from_u32(v: u32) -> Result<Self, ContractError> {
         match v {
             1 => Ok(PixelFormat::Gray8),
             other => Err(ContractError::UnknownPixelFormat(other)),
         }
     }
+    /// Bytes one pixel takes.
     pub fn bytes_per_pixel(self) -> usize {
         match self {
             PixelFormat::Gray8 => 1,
@@ -122,6 +161,7 @@ impl FrameHeader {
     /// it against the previous one.
     pub const FLAG_DISCONTINUITY: u32 = 1;
 
+    /// The header of a packed 8-bit gray frame (stride = width) of camera `camera`.
     pub fn gray8(
         camera: u32,
         width: u32,
@@ -171,17 +211,22 @@ impl FrameHeader {
 /// A frame whose header was checked against its payload.
 #[derive(Debug, Clone, Copy)]
 pub struct FrameView<'a> {
+    /// The checked header.
     pub header: &'a FrameHeader,
+    /// The payload, at least `stride * (height - 1) + width` bytes.
     pub data: &'a [u8],
 }
 
 impl<'a> FrameView<'a> {
+    /// Width, px.
     pub fn width(&self) -> usize {
         self.header.width as usize
     }
+    /// Height, px.
     pub fn height(&self) -> usize {
         self.header.height as usize
     }
+    /// Bytes from one row to the next.
     pub fn stride(&self) -> usize {
         self.header.stride as usize
     }
@@ -217,19 +262,25 @@ pub fn validate_frame<'a>(
 #[repr(u32)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ObjectClass {
+    /// Fixed-wing aircraft and helicopters.
     Aircraft = 0,
+    /// Drones (multicopters and small fixed-wing UAVs).
     Drone = 1,
+    /// Birds.
     Bird = 2,
+    /// Clouds, contrails and other clutter of the sky: not a target.
     Cloud = 3,
 }
 
 impl ObjectClass {
+    /// Every class, in probability-array order.
     pub const ALL: [ObjectClass; NUM_CLASSES] = [
         ObjectClass::Aircraft,
         ObjectClass::Drone,
         ObjectClass::Bird,
         ObjectClass::Cloud,
     ];
+    /// Lower-case name (`aircraft`, `drone`, `bird`, `cloud`).
     pub fn name(self) -> &'static str {
         match self {
             ObjectClass::Aircraft => "aircraft",
@@ -238,6 +289,7 @@ impl ObjectClass {
             ObjectClass::Cloud => "cloud",
         }
     }
+    /// The class at index `i` of a probability array.
     pub fn from_index(i: usize) -> Option<Self> {
         Self::ALL.get(i).copied()
     }
@@ -286,11 +338,15 @@ pub struct TrackState {
     pub missed: u32,
     /// Box left, top, width, height in pixels of the frame.
     pub x: f32,
+    /// Top edge, px.
     pub y: f32,
+    /// Width, px.
     pub w: f32,
+    /// Height, px.
     pub h: f32,
     /// Filtered velocity of the box centre, pixels per frame.
     pub vx: f32,
+    /// Vertical velocity of the box centre, pixels per frame (`vx`: horizontal).
     pub vy: f32,
     /// Frames since the track was created.
     pub age: u32,
@@ -324,6 +380,7 @@ pub struct TrackBatch {
     pub wall_ns: u64,
     /// Frame size the boxes refer to.
     pub frame_width: u32,
+    /// Frame height the boxes refer to (`frame_width`: width).
     pub frame_height: u32,
     /// Detections found in the frame (before association).
     pub detections: u32,
@@ -390,25 +447,35 @@ pub fn validate_tracks(batch: &TrackBatch) -> Result<&[TrackState], ContractErro
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("skywatch::SnapshotHeader")]
 pub struct SnapshotHeader {
+    /// Camera the crop comes from.
     pub camera: u32,
     /// Crop size in pixels.
     pub width: u32,
+    /// Crop height, px (`width`: its width).
     pub height: u32,
+    /// Padding; zero.
     pub _reserved: u32,
     /// Local track id the crop shows.
     pub local_id: u64,
     /// Frame sequence and capture time the crop was taken from.
     pub sequence: u64,
+    /// Capture time (CLOCK_MONOTONIC ns) of that frame.
     pub capture_mono_ns: u64,
     /// Crop rectangle in the frame (left, top, width, height), pixels.
     pub crop_x: f32,
+    /// Crop top, px.
     pub crop_y: f32,
+    /// Crop width, px.
     pub crop_w: f32,
+    /// Crop height, px.
     pub crop_h: f32,
     /// Object box in the frame, pixels.
     pub box_x: f32,
+    /// Object box top, px.
     pub box_y: f32,
+    /// Object box width, px.
     pub box_w: f32,
+    /// Object box height, px.
     pub box_h: f32,
 }
 
@@ -446,11 +513,15 @@ pub fn validate_snapshot<'a>(
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("skywatch::ClassResult")]
 pub struct ClassResult {
+    /// Camera of the snapshot.
     pub camera: u32,
+    /// Padding; zero.
     pub _reserved: u32,
+    /// Local track id of the snapshot.
     pub local_id: u64,
     /// Sequence and capture time of the frame the snapshot came from.
     pub sequence: u64,
+    /// Capture time (CLOCK_MONOTONIC ns) of that frame.
     pub capture_mono_ns: u64,
     /// Probabilities in [`ObjectClass`] order, summing to 1.
     pub probs: [f32; NUM_CLASSES],
@@ -471,8 +542,11 @@ pub fn validate_class(result: &ClassResult) -> Result<(), ContractError> {
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("skywatch::LocalRef")]
 pub struct LocalRef {
+    /// The camera.
     pub camera: u32,
+    /// Padding; zero.
     pub _reserved: u32,
+    /// The track's id in that camera.
     pub local_id: u64,
 }
 
@@ -481,12 +555,15 @@ pub struct LocalRef {
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[type_name("skywatch::GlobalTrack")]
 pub struct GlobalTrack {
+    /// The object's id across cameras (unique within a run).
     pub global_id: u64,
     /// Number of valid entries in `members`.
     pub member_count: u32,
     /// Number of snapshots fused into `class_probs` over all cameras.
     pub class_votes: u32,
+    /// Fused class probabilities in [`ObjectClass`] order.
     pub class_probs: [f32; NUM_CLASSES],
+    /// Its local tracks, at most one per camera; `member_count` are valid.
     pub members: [LocalRef; MAX_CAMERAS],
 }
 
@@ -495,10 +572,13 @@ pub struct GlobalTrack {
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 #[type_name("skywatch::GlobalTrackBatch")]
 pub struct GlobalTrackBatch {
+    /// Number of valid entries in `tracks`.
     pub count: u32,
+    /// Padding; zero.
     pub _reserved: u32,
     /// Capture time (CLOCK_MONOTONIC ns) of the newest frame used.
     pub capture_mono_ns: u64,
+    /// The global tracks; `count` are valid.
     pub tracks: [GlobalTrack; MAX_GLOBAL_TRACKS],
 }
 
@@ -544,9 +624,11 @@ pub struct Alert {
     /// Global id of the object; 0 in a one-camera pipeline (then `camera` and
     /// `local_id` name it).
     pub global_id: u64,
+    /// Camera of the local track that raised it (one-camera pipelines).
     pub camera: u32,
     /// [`ObjectClass`] as `u32`.
     pub class: u32,
+    /// Local id of that track (one-camera pipelines).
     pub local_id: u64,
     /// Wall-clock (UNIX) time the alert was raised, ns.
     pub wall_ns: u64,
@@ -554,10 +636,13 @@ pub struct Alert {
     pub capture_mono_ns: u64,
     /// Fused probability of the class and the snapshots it rests on.
     pub prob: f32,
+    /// Snapshots the probability rests on.
     pub votes: u32,
     /// Number of valid entries in `members` (0 in a one-camera pipeline).
     pub member_count: u32,
+    /// Padding; zero.
     pub _reserved: u32,
+    /// The object's local tracks; `member_count` are valid.
     pub members: [LocalRef; MAX_CAMERAS],
 }
 

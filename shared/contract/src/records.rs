@@ -17,9 +17,13 @@ const FIXED_FIELDS: usize = 11;
 /// One recorded track state with the batch it came in.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TrackRecord {
+    /// Camera of the batch.
     pub camera: u32,
+    /// Frame sequence of the batch.
     pub sequence: u64,
+    /// Capture time (CLOCK_MONOTONIC ns) of the frame.
     pub capture_mono_ns: u64,
+    /// One track of the batch.
     pub track: TrackState,
 }
 

@@ -51,8 +51,11 @@ pub struct Qos {
     pub subscriber_borrowed: usize,
     /// Samples a late subscriber receives on connect.
     pub history: usize,
+    /// Subscribers the service admits.
     pub max_subscribers: usize,
+    /// Publishers the service admits.
     pub max_publishers: usize,
+    /// Processes that may open the service.
     pub max_nodes: usize,
 }
 
@@ -124,7 +127,9 @@ pub fn alerts_qos() -> Qos {
 #[derive(Debug, thiserror::Error)]
 #[error("service {service}: {reason}")]
 pub struct ServiceError {
+    /// The service (or namespace) concerned.
     pub service: String,
+    /// What went wrong.
     pub reason: String,
 }
 
@@ -160,24 +165,31 @@ impl Names {
             namespace: namespace.to_string(),
         })
     }
+    /// The pipeline's namespace.
     pub fn namespace(&self) -> &str {
         &self.namespace
     }
+    /// Service name: frames of camera `camera`.
     pub fn frames(&self, camera: u32) -> String {
         format!("skywatch/{}/cam/{camera}/frames", self.namespace)
     }
+    /// Service name: track batches of camera `camera`.
     pub fn tracks(&self, camera: u32) -> String {
         format!("skywatch/{}/cam/{camera}/tracks", self.namespace)
     }
+    /// Service name: snapshots for the classifier.
     pub fn snapshots(&self) -> String {
         format!("skywatch/{}/snapshots", self.namespace)
     }
+    /// Service name: the classifier's results.
     pub fn classes(&self) -> String {
         format!("skywatch/{}/classes", self.namespace)
     }
+    /// Service name: the matcher's global tracks.
     pub fn global(&self) -> String {
         format!("skywatch/{}/global", self.namespace)
     }
+    /// Service name: the monitor's alerts.
     pub fn alerts(&self) -> String {
         format!("skywatch/{}/alerts", self.namespace)
     }
