@@ -1,3 +1,4 @@
+#![warn(missing_docs)]
 //! # skywatch-assign
 //!
 //! Linear assignment by shortest augmenting paths (Jonker–Volgenant), for
@@ -20,12 +21,17 @@
 /// Errors of the assignment solver.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum AssignError {
+    /// The cost slice does not hold `rows * cols` entries.
     #[error("cost matrix has {len} entries, expected {rows}x{cols}")]
     BadShape {
+        /// Entries given.
         len: usize,
+        /// Rows asked for.
         rows: usize,
+        /// Columns asked for.
         cols: usize,
     },
+    /// A cost is NaN or infinite.
     #[error("cost matrix holds a NaN or infinite entry")]
     NonFinite,
 }

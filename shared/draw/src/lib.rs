@@ -1,3 +1,4 @@
+#![warn(missing_docs)]
 //! Annotated pictures of skywatch frames, for people: a gray camera frame scaled
 //! into an RGB canvas, track boxes in a colour per identity with their ids and
 //! classes written beside them, track paths as lines, and the canvas encoded as
@@ -12,22 +13,32 @@ use font8x8::legacy::BASIC_LEGACY;
 /// An RGB colour.
 pub type Rgb = [u8; 3];
 
+/// White.
 pub const WHITE: Rgb = [255, 255, 255];
+/// Black.
 pub const BLACK: Rgb = [0, 0, 0];
 
 /// Errors of the canvas.
 #[derive(Debug, thiserror::Error)]
 pub enum DrawError {
+    /// The frame's bytes are fewer than its size and stride need.
     #[error("frame {width}x{height} (stride {stride}) needs {need} bytes, got {got}")]
     ShortFrame {
+        /// Frame width, px.
         width: u32,
+        /// Frame height, px.
         height: u32,
+        /// Bytes from one row to the next.
         stride: u32,
+        /// Bytes the size and stride need.
         need: usize,
+        /// Bytes given.
         got: usize,
     },
+    /// A canvas of width or height zero (width, height).
     #[error("empty canvas size {0}x{1}")]
     Empty(u32, u32),
+    /// The picture could not be encoded.
     #[error("encoding: {0}")]
     Encode(#[from] image::ImageError),
 }
@@ -55,10 +66,12 @@ impl Canvas {
         self.pixels.resize(width as usize * height as usize * 3, 0);
     }
 
+    /// Width, px.
     pub fn width(&self) -> u32 {
         self.width
     }
 
+    /// Height, px.
     pub fn height(&self) -> u32 {
         self.height
     }
@@ -273,10 +286,15 @@ pub fn is_overlay_color(c: Rgb) -> bool {
 /// One track to draw: its box in frame pixels and what is known of it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Overlay {
+    /// Left edge, frame px.
     pub x: f32,
+    /// Top edge, frame px.
     pub y: f32,
+    /// Width, frame px.
     pub w: f32,
+    /// Height, frame px.
     pub h: f32,
+    /// The track's id in its camera.
     pub local_id: u64,
     /// Identity across cameras, when the matcher gave one.
     pub global_id: Option<u64>,

@@ -1,3 +1,4 @@
+#![warn(missing_docs)]
 //! What a skywatch pipeline tells other systems, as JSON: the lifecycle of every
 //! object it follows (`new`, `update`, `end`) and its alerts. The MQTT stage and
 //! the Zenoh bridge publish exactly these payloads, so a consumer reads the same
@@ -45,19 +46,30 @@ pub const GONE_NS: u64 = 1_000_000_000;
 /// Which object.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum ObjectKey {
+    /// A global track of a multi-camera pipeline, by its global id.
     Global(u64),
-    Local { camera: u32, local_id: u64 },
+    /// A local track of a one-camera pipeline.
+    Local {
+        /// The camera.
+        camera: u32,
+        /// The track's id in that camera.
+        local_id: u64,
+    },
 }
 
 /// Lifecycle step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Step {
+    /// The object was first seen.
     New,
+    /// The object is still seen; its figures changed.
     Update,
+    /// The object is gone.
     End,
 }
 
 impl Step {
+    /// `new`, `update` or `end`, as the events name it.
     pub fn name(self) -> &'static str {
         match self {
             Step::New => "new",
@@ -70,8 +82,11 @@ impl Step {
 /// One lifecycle event with its payload.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Event {
+    /// Which step of the object's life.
     pub step: Step,
+    /// Which object.
     pub key: ObjectKey,
+    /// The event's JSON fields.
     pub payload: Value,
 }
 
@@ -118,6 +133,7 @@ fn unix_s(wall_ns: u64) -> f64 {
 pub struct CameraNames(std::collections::BTreeMap<u32, String>);
 
 impl CameraNames {
+    /// The name of every camera of `cfg`.
     pub fn of(cfg: &PipelineConfig) -> Self {
         Self(
             cfg.cameras()
@@ -172,10 +188,12 @@ impl Objects {
         self
     }
 
+    /// The cameras' names.
     pub fn camera_names(&self) -> &CameraNames {
         &self.cameras
     }
 
+    /// The site name the events carry.
     pub fn site(&self) -> &str {
         &self.site
     }
@@ -185,6 +203,7 @@ impl Objects {
         self.live.len()
     }
 
+    /// No object alive now?
     pub fn is_empty(&self) -> bool {
         self.live.is_empty()
     }

@@ -1,3 +1,4 @@
+#![warn(missing_docs)]
 //! # skywatch-geometry
 //!
 //! Two-view geometry from point correspondences, for cameras whose poses nobody
@@ -24,19 +25,35 @@ use nalgebra::{DMatrix, Matrix3, Point2, SymmetricEigen, Vector3};
 /// A fitted model with the indices of its inliers.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Fit {
+    /// The homography or fundamental matrix, refitted on its inliers.
     pub model: Matrix3<f64>,
+    /// Indices of the correspondences within the threshold.
     pub inliers: Vec<usize>,
 }
 
 /// Why a model was not fitted.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum GeometryError {
+    /// Fewer correspondences than the model needs.
     #[error("{got} correspondences, at least {need} needed")]
-    TooFewPoints { got: usize, need: usize },
+    TooFewPoints {
+        /// Correspondences given.
+        got: usize,
+        /// Correspondences the model needs.
+        need: usize,
+    },
+    /// The two point sets differ in length.
     #[error("point sets have different lengths ({a} and {b})")]
-    LengthMismatch { a: usize, b: usize },
+    LengthMismatch {
+        /// Points in the first image.
+        a: usize,
+        /// Points in the second image.
+        b: usize,
+    },
+    /// The points do not determine a model.
     #[error("points are (nearly) collinear or coincident")]
     Degenerate,
+    /// No sample gave a model that enough points agree with.
     #[error("no model with enough inliers")]
     NoConsensus,
 }

@@ -1,3 +1,4 @@
+#![warn(missing_docs)]
 //! A small HTTP/1.1 server for the stages that answer operators (metrics, web
 //! view): GET only, one request per connection.
 //!
@@ -31,7 +32,9 @@ pub const WRITE_DEADLINE: Duration = Duration::from_secs(5);
 #[derive(Debug, thiserror::Error)]
 #[error("cannot listen on {addr}: {source}")]
 pub struct BindError {
+    /// The address asked for.
     pub addr: String,
+    /// Why it could not be bound.
     #[source]
     pub source: std::io::Error,
 }
@@ -53,8 +56,11 @@ pub fn exit_code(e: &anyhow::Error) -> i32 {
 /// One answer: status line text, content type, body.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Response {
+    /// Status code and reason, e.g. `200 OK`.
     pub status: &'static str,
+    /// `Content-Type` of the body.
     pub content_type: &'static str,
+    /// The body, sent with its `Content-Length`.
     pub body: Vec<u8>,
     /// `Cache-Control: no-store` (live content).
     pub no_store: bool,
@@ -63,6 +69,7 @@ pub struct Response {
 }
 
 impl Response {
+    /// `200 OK` with this body, not to be cached.
     pub fn ok(content_type: &'static str, body: Vec<u8>) -> Self {
         Self {
             status: "200 OK",
@@ -84,6 +91,7 @@ impl Response {
         }
     }
 
+    /// `404 Not Found` with a hint of what exists.
     pub fn not_found(hint: &str) -> Self {
         Self::status("404 Not Found", hint)
     }
@@ -114,7 +122,9 @@ impl Response {
 /// The request line of a GET: path and query string (without `?`).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Request<'a> {
+    /// The path, from its leading `/`.
     pub path: &'a str,
+    /// The query string, empty when there is none.
     pub query: &'a str,
 }
 
@@ -189,6 +199,7 @@ impl Auth {
         self
     }
 
+    /// Does it let every client in (no token, no password)?
     pub fn is_open(&self) -> bool {
         self.bearer.is_none() && self.basic.is_none()
     }
@@ -278,6 +289,7 @@ pub struct ServeCounters {
 }
 
 impl Counters {
+    /// The counters now.
     pub fn get(&self) -> ServeCounters {
         ServeCounters {
             requests: self.requests.load(Ordering::Relaxed),

@@ -1,3 +1,4 @@
+#![warn(missing_docs)]
 //! # skywatch-media
 //!
 //! Frames from outside: video files, streams and devices through an `ffmpeg`

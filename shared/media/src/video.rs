@@ -14,9 +14,13 @@ use skywatch_vision::GrayRef;
 /// socket timeout of network streams).
 #[derive(Debug, Clone, PartialEq)]
 pub struct InputOptions {
+    /// Further ffmpeg input options, before `-i`.
     pub input_args: Vec<String>,
+    /// Hardware decoding options, before `-i`.
     pub hwaccel_args: Vec<String>,
+    /// `tcp`, `udp` or `http` for `rtsp://` inputs.
     pub rtsp_transport: String,
+    /// A network stream silent this long is closed (and reopened with `reopen`), s.
     pub timeout_s: f64,
 }
 
@@ -27,6 +31,7 @@ impl Default for InputOptions {
 }
 
 impl InputOptions {
+    /// The options camera `cam` is configured with.
     pub fn of(cam: &skywatch_config::CameraConfig) -> Self {
         Self {
             input_args: cam.input_args.clone(),
@@ -190,8 +195,11 @@ pub fn gray_ffmpeg_command(
 /// The format of a decoded stream as ffmpeg's filter graph receives it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct StreamFormat {
+    /// Width, px.
     pub width: usize,
+    /// Height, px.
     pub height: usize,
+    /// ffmpeg's name of the decoded pixel format (`yuv420p`, …).
     pub pixfmt: String,
     /// Frames per second (0 when ffmpeg does not say).
     pub fps: f64,
@@ -352,9 +360,12 @@ pub enum FrameRead {
     End,
     /// The stream ended inside a frame.
     Truncated {
+        /// Bytes of the frame that arrived.
         got: usize,
+        /// Bytes a frame has.
         need: usize,
     },
+    /// Reading failed.
     Error(std::io::Error),
 }
 
@@ -379,8 +390,11 @@ pub fn read_frame(r: &mut impl Read, out: &mut [u8]) -> FrameRead {
 
 /// A whole video file decoded frame by frame (as fast as ffmpeg goes).
 pub struct GrayVideo {
+    /// Frame width, px.
     pub width: usize,
+    /// Frame height, px.
     pub height: usize,
+    /// Frame rate as ffprobe reports it.
     pub fps: f64,
     path: String,
     child: Child,
@@ -388,6 +402,8 @@ pub struct GrayVideo {
 }
 
 impl GrayVideo {
+    /// Probes `path` with `ffprobe` and starts `ffmpeg` decoding it to 8-bit gray;
+    /// errors name the file.
     pub fn open(ffmpeg: &str, ffprobe: &str, path: &str) -> Result<Self> {
         let input = InputOptions::default();
         let (width, height, fps) = probe_video(ffprobe, path, &input)?;
@@ -423,6 +439,7 @@ impl GrayVideo {
 /// The frames of a [`GrayVideo`] with the one before each, in two buffers it owns
 /// (the difference detector's input).
 pub struct GrayPairs {
+    /// The video being read.
     pub video: GrayVideo,
     prev: Vec<u8>,
     curr: Vec<u8>,
@@ -431,6 +448,7 @@ pub struct GrayPairs {
 }
 
 impl GrayPairs {
+    /// Pairs of `video`'s frames, with buffers for two frames.
     pub fn new(video: GrayVideo) -> Self {
         let n = video.width * video.height;
         Self {

@@ -1,3 +1,4 @@
+#![warn(missing_docs)]
 //! # skywatch-stage
 //!
 //! What a stage process (or a command that runs a stage's code in process)
@@ -56,10 +57,15 @@ pub fn load_classifier(
 pub struct StageCtx {
     /// The stage's name in logs, counters and node names (`tracker-0`).
     pub name: String,
+    /// The pipeline configuration of the run (`--config`).
     pub cfg: PipelineConfig,
+    /// The run folder (`--run-dir`).
     pub run_dir: skywatch_runtime::RunDir,
+    /// The service names of the pipeline's namespace.
     pub names: skywatch_contract::Names,
+    /// This process's iceoryx2 node.
     pub node: iceoryx2::node::Node<skywatch_contract::Ipc>,
+    /// This process's counters, written into `stats/`.
     pub stats: skywatch_runtime::StatsFile,
 }
 
