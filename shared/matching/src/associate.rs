@@ -16,8 +16,11 @@ use crate::{
 /// An accepted pairwise match of a window.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PairMatch {
+    /// The track of the pair's first camera.
     pub reference: TrackKey,
+    /// The track of the pair's second camera.
     pub other: TrackKey,
+    /// Its cost Ψ in the window's assignment (lower is closer; below `dustbin_cost`).
     pub cost: f64,
 }
 

@@ -9,8 +9,11 @@ use crate::{MatcherParams, PairKey, PairMatch, TrackHistory, TrackKey};
 /// observations it had of the track.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 pub struct SavedId {
+    /// The local track.
     pub key: TrackKey,
+    /// Its global id.
     pub gid: u64,
+    /// Observations the saving matcher had of it.
     pub seen: u32,
 }
 
@@ -70,12 +73,16 @@ pub struct IdBook {
 /// [`MatcherParams::reid_window_s`]).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Reid {
+    /// Longest time out of every view after which an id is given back, ns (0: off).
     pub window_ns: u64,
+    /// Distance from the last position allowed, px ...
     pub gate_px: f64,
+    /// ... plus this much per second away, px.
     pub gate_px_per_s: f64,
 }
 
 impl Reid {
+    /// The re-identification `p` asks for.
     pub fn from_params(p: &MatcherParams) -> Self {
         Self {
             window_ns: (p.reid_window_s.max(0.0) * 1e9) as u64,
@@ -86,6 +93,7 @@ impl Reid {
 }
 
 impl IdBook {
+    /// An empty book handing out ids from `first_id` on.
     pub fn new(first_id: u64) -> Self {
         Self {
             next: first_id.max(1),
@@ -99,6 +107,7 @@ impl IdBook {
         self
     }
 
+    /// The global id of a local track, if it has one.
     pub fn gid(&self, key: &TrackKey) -> Option<u64> {
         self.gid_of.get(key).copied()
     }

@@ -1,3 +1,4 @@
+#![warn(missing_docs)]
 //! # skywatch-matching
 //!
 //! Cross-camera association of local tracks without camera poses (seed 000,

@@ -42,6 +42,7 @@ pub struct MatcherParams {
     pub reference_camera: u32,
     /// Also match every pair of non-reference cameras.
     pub all_pairs: bool,
+    /// Which affinity the association uses.
     pub mode: Mode,
     /// Length of the trailing window, frames.
     pub window_frames: u32,
@@ -57,9 +58,11 @@ pub struct MatcherParams {
     pub sync_tolerance_ms: f64,
     /// Geometric error at which Ψ_geo saturates at 1, px.
     pub geo_scale_px: f64,
-    /// RANSAC inlier thresholds, px.
+    /// RANSAC inlier threshold of homographies (transfer error), px.
     pub h_threshold_px: f64,
+    /// RANSAC inlier threshold of fundamental matrices (Sampson error), px.
     pub f_threshold_px: f64,
+    /// RANSAC samples per fit.
     pub ransac_iterations: usize,
     /// Correspondences used per pair at most (evenly subsampled).
     pub max_points_per_pair: usize,
@@ -81,6 +84,7 @@ pub struct MatcherParams {
     /// Distance from that last position a reappearing object may have, px, plus
     /// `reid_gate_px_per_s` for every second it was away.
     pub reid_gate_px: f64,
+    /// See `reid_gate_px`, px per second.
     pub reid_gate_px_per_s: f64,
 }
 

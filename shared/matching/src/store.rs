@@ -11,31 +11,43 @@ pub(crate) const LIVE_NS: u64 = 500_000_000;
 /// A local track: camera and local id.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
 pub struct TrackKey {
+    /// The camera.
     pub camera: u32,
+    /// The track's id in that camera.
     pub local_id: u64,
 }
 
 /// One observation of a track.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Obs {
+    /// Capture time, ns.
     pub t_ns: u64,
+    /// Box centre, px.
     pub cx: f64,
+    /// Box centre, px.
     pub cy: f64,
+    /// Larger side of the box, px.
     pub size: f64,
 }
 
 /// History of one local track.
 #[derive(Debug, Clone)]
 pub struct TrackHistory {
+    /// Which track.
     pub key: TrackKey,
+    /// The newest observations, oldest first.
     pub obs: VecDeque<Obs>,
     /// Observations over the track's whole life (`obs` keeps the newest only).
     pub seen: u64,
     pub(crate) app_sum: [f64; APPEARANCE_DIM],
     pub(crate) app_n: u32,
+    /// Capture time of the first observation, ns.
     pub first_seen_ns: u64,
+    /// Capture time of the newest observation, ns.
     pub last_seen_ns: u64,
+    /// Fused class probabilities, [`skywatch_contract::ObjectClass`] order.
     pub class_probs: [f32; NUM_CLASSES],
+    /// Snapshots fused into them.
     pub class_votes: u32,
 }
 
@@ -84,6 +96,7 @@ impl TrackHistory {
         }
     }
 
+    /// Mean box size over the kept observations, px (0 without any).
     pub fn mean_size(&self) -> f64 {
         if self.obs.is_empty() {
             return 0.0;
@@ -95,11 +108,13 @@ impl TrackHistory {
 /// Histories of every live local track.
 #[derive(Debug, Default)]
 pub struct TrackStore {
+    /// The histories by track.
     pub tracks: HashMap<TrackKey, TrackHistory>,
     history_len: usize,
 }
 
 impl TrackStore {
+    /// A store keeping `history_len` observations per track.
     pub fn new(history_len: usize) -> Self {
         Self {
             tracks: HashMap::new(),

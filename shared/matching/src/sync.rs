@@ -8,14 +8,19 @@ use crate::{associate, IdBook, MatcherParams, PairGeometry, Reid, TrackKey, Trac
 /// steps with the association on a worker thread.)
 #[derive(Debug)]
 pub struct SyncMatcher {
+    /// The association's parameters.
     pub params: MatcherParams,
+    /// The tracks' histories.
     pub store: TrackStore,
+    /// The global ids.
     pub book: IdBook,
+    /// What each camera pair's geometry has learned.
     pub geometry: PairGeometry,
     frame_ns: u64,
 }
 
 impl SyncMatcher {
+    /// A matcher for cameras with frames `frame_ns` apart.
     pub fn new(params: MatcherParams, frame_ns: u64) -> Self {
         Self {
             store: TrackStore::new(params.history_len),

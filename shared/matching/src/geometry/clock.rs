@@ -40,12 +40,14 @@ pub struct PairClock {
     modal_ns: Option<i64>,
     /// The offset, ns, at `t0_ns`.
     pub offset_ns: i64,
+    /// Capture time the offset is given at, ns.
     pub t0_ns: u64,
     /// Rate of the offset followed, ns per ns (0: one offset).
     pub drift: f64,
     /// Slope of the line through the votes and its standard error, ns per ns
     /// (0 before a line could be fitted), whether followed or not.
     pub fitted_drift: f64,
+    /// Standard error of `fitted_drift`, ns per ns.
     pub drift_sigma: f64,
 }
 

@@ -128,8 +128,11 @@ fn explained_pairs(
 /// What [`explain`] found.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Explained {
+    /// Track pairs the matrix explains one to one.
     pub pairs: usize,
+    /// Centres of those pairs within `f_threshold_px`.
     pub inliers: usize,
+    /// Median Sampson error of their centres, px.
     pub median_px: f64,
 }
 

@@ -31,6 +31,7 @@ pub struct PairGeometry {
     /// Track pairs the learned geometry explained when it was learned, and the
     /// median Sampson error of their correspondences.
     pub learned_pairs: HashMap<PairKey, usize>,
+    /// Median Sampson error of those correspondences when learned, px.
     pub learned_error: HashMap<PairKey, f64>,
     /// The time offset of each pair as the learnings found it over the run
     /// ([`PairClock`]): one offset most learnings agree on, or a drifting one.
