@@ -9,7 +9,9 @@ use skywatch_contract::{ObjectClass, NUM_CLASSES};
 /// bird turning, a cloud edge becoming a drone — is not held by its past forever).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct ClassBelief {
+    /// The fused probabilities, [`ObjectClass`] order.
     pub probs: [f32; NUM_CLASSES],
+    /// Snapshots fused.
     pub votes: u32,
 }
 
@@ -17,6 +19,7 @@ impl ClassBelief {
     /// Snapshots over which the mean runs before it becomes exponential.
     pub const MEMORY: u32 = 20;
 
+    /// A belief with these probabilities resting on `votes` snapshots.
     pub fn new(probs: [f32; NUM_CLASSES], votes: u32) -> Self {
         Self { probs, votes }
     }

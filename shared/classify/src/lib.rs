@@ -1,3 +1,4 @@
+#![warn(missing_docs)]
 //! # skywatch-classify
 //!
 //! Everything between a track and the answer "what is it":

@@ -15,24 +15,50 @@ pub const METADATA_KEY: &str = "skywatch.input";
 /// Errors of a model or its contract.
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {
+    /// The model file is not there (its path).
     #[error("{0}: no such model file")]
     ModelMissing(String),
+    /// The ONNX Runtime library is not there.
     #[error("ONNX Runtime library {path} not found: {hint}")]
-    LibraryMissing { path: String, hint: String },
+    LibraryMissing {
+        /// Where it was looked for.
+        path: String,
+        /// How to get it.
+        hint: String,
+    },
+    /// The ONNX Runtime library is there but cannot be loaded.
     #[error("ONNX Runtime library {path} could not be used: {reason}")]
-    LibraryUnusable { path: String, reason: String },
+    LibraryUnusable {
+        /// The library.
+        path: String,
+        /// What loading it said.
+        reason: String,
+    },
+    /// The model lacks its input contract or disagrees with it.
     #[error("{model}: {reason}")]
-    Contract { model: String, reason: String },
+    Contract {
+        /// The model file.
+        model: String,
+        /// What is missing or wrong.
+        reason: String,
+    },
+    /// Running the model failed.
     #[error("{model}: inference failed: {reason}")]
-    Inference { model: String, reason: String },
+    Inference {
+        /// The model file.
+        model: String,
+        /// What ONNX Runtime said.
+        reason: String,
+    },
 }
 
 /// What the model expects and what it outputs (JSON in the model's metadata).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelSpec {
-    /// Input width and height, px.
+    /// Input width, px.
     pub width: u32,
+    /// Input height, px.
     pub height: u32,
     /// 1 (gray) or 3 (the gray crop repeated in each channel).
     pub channels: u32,
@@ -40,6 +66,7 @@ pub struct ModelSpec {
     pub layout: String,
     /// Per channel: value = (pixel / 255 − mean) / std.
     pub mean: Vec<f32>,
+    /// Per channel, see `mean`.
     pub std: Vec<f32>,
     /// Class name of each output, in output order (names of [`ObjectClass`]).
     pub classes: Vec<String>,

@@ -180,6 +180,7 @@ impl OnnxClassifier {
         Ok(())
     }
 
+    /// The model's input contract.
     pub fn spec(&self) -> &ModelSpec {
         &self.spec
     }
@@ -285,6 +286,7 @@ pub struct TargetCheck {
 }
 
 impl TargetCheck {
+    /// A check cropping candidates as `policy` crops snapshots.
     pub fn new(classifier: OnnxClassifier, policy: &crate::SnapshotPolicy) -> Self {
         let side = policy.max_side.max(1) as usize;
         Self {

@@ -111,14 +111,23 @@ impl SnapshotPolicy {
 /// What the snapshot rule needs to know of a track.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct TrackView {
+    /// Local track id.
     pub id: u64,
+    /// Confirmed (not tentative)?
     pub confirmed: bool,
+    /// Frames with a matched detection.
     pub hits: u32,
+    /// Box left, px.
     pub x: f32,
+    /// Box top, px.
     pub y: f32,
+    /// Box width, px.
     pub w: f32,
+    /// Box height, px.
     pub h: f32,
+    /// Velocity of the box centre, px per frame.
     pub vx: f32,
+    /// Velocity of the box centre, px per frame.
     pub vy: f32,
 }
 
@@ -144,6 +153,7 @@ pub struct SnapshotScheduler {
 }
 
 impl SnapshotScheduler {
+    /// A scheduler for at most `capacity` tracks at a time.
     pub fn new(capacity: usize) -> Self {
         Self {
             last: Vec::with_capacity(capacity),
@@ -204,9 +214,13 @@ impl SnapshotScheduler {
 /// A crop rectangle in frame pixels.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct CropRect {
+    /// Left, px.
     pub x: u32,
+    /// Top, px.
     pub y: u32,
+    /// Width, px.
     pub w: u32,
+    /// Height, px.
     pub h: u32,
 }
 
