@@ -1,3 +1,4 @@
+#![warn(missing_docs)]
 //! # skywatch-sim
 //!
 //! The embedded default source of skywatch: a 3D airspace seen by N static cameras
@@ -33,11 +34,17 @@ pub struct SceneConfig {
     pub seed: u64,
     /// Number of cameras.
     pub cameras: usize,
+    /// Frame width, px.
     pub width: u32,
+    /// Frame height, px.
     pub height: u32,
+    /// Frame rate of every camera.
     pub fps: f64,
+    /// Drones in the airspace.
     pub drones: usize,
+    /// Aircraft passes across the cameras' common view.
     pub aircraft: usize,
+    /// Birds.
     pub birds: usize,
     /// Moving clouds on.
     pub clouds: bool,
@@ -47,6 +54,7 @@ pub struct SceneConfig {
     /// `(k + offset[c]) / fps`); when empty, drawn from the seed within
     /// `±max_offset_frames` (camera 0 has 0).
     pub camera_offsets_frames: Vec<i32>,
+    /// Bound of the drawn offsets, frames.
     pub max_offset_frames: i32,
 }
 
@@ -72,8 +80,14 @@ impl Default for SceneConfig {
 /// Errors of a scene configuration.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum SceneError {
+    /// A value out of range.
     #[error("scene.{key}: {reason}")]
-    Invalid { key: &'static str, reason: String },
+    Invalid {
+        /// The key within `[scene]`.
+        key: &'static str,
+        /// Why.
+        reason: String,
+    },
 }
 
 fn invalid(key: &'static str, reason: impl Into<String>) -> SceneError {
@@ -121,12 +135,16 @@ impl SceneConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum TargetKind {
+    /// A drone.
     Drone,
+    /// An aircraft.
     Aircraft,
+    /// A bird.
     Bird,
 }
 
 impl TargetKind {
+    /// The class column of the ground truth.
     pub fn mot_class(self) -> u32 {
         match self {
             TargetKind::Aircraft => 1,
@@ -134,6 +152,7 @@ impl TargetKind {
             TargetKind::Drone => 3,
         }
     }
+    /// Lower-case name.
     pub fn name(self) -> &'static str {
         match self {
             TargetKind::Drone => "drone",
@@ -147,13 +166,21 @@ impl TargetKind {
 /// down, z forward.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CameraModel {
+    /// Position, metres (east, north, up).
     pub centre: Vector3<f64>,
+    /// Rotation from world to camera axes.
     pub cam_from_world: Matrix3<f64>,
+    /// Focal length, px.
     pub focal: f64,
+    /// Principal point, px.
     pub cx: f64,
+    /// Principal point, px.
     pub cy: f64,
+    /// Image width, px.
     pub width: u32,
+    /// Image height, px.
     pub height: u32,
+    /// This camera's time offset, frames (see `SceneConfig::camera_offsets_frames`).
     pub offset_frames: i32,
 }
 
@@ -207,6 +234,7 @@ enum Motion {
 /// One object flying in the scene.
 #[derive(Debug, Clone)]
 pub struct Target {
+    /// What it is.
     pub kind: TargetKind,
     /// Identity of the object (aircraft passes get `id + 1000 * pass`).
     pub id: u32,
@@ -289,16 +317,23 @@ impl Target {
 /// Ground truth of one target in one camera frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TruthBox {
+    /// The target's id (the ground truth's id column).
     pub id: u32,
+    /// What it is.
     pub kind: TargetKind,
-    /// Box left, top, width, height (pixels), clipped to the image.
+    /// Box left (pixels), clipped to the image.
     pub x: f64,
+    /// Box top, px.
     pub y: f64,
+    /// Box width, px.
     pub w: f64,
+    /// Box height, px.
     pub h: f64,
-    /// Projected centre (unclipped) and depth, metres.
+    /// Projected centre (unclipped), px.
     pub u: f64,
+    /// Projected centre (unclipped), px.
     pub v: f64,
+    /// Depth in front of the camera, metres.
     pub depth: f64,
     /// World position, metres (east, north, up).
     pub world: Vector3<f64>,
@@ -307,8 +342,11 @@ pub struct TruthBox {
 /// The scene: cameras and targets.
 #[derive(Debug, Clone)]
 pub struct Scene {
+    /// What it was built from.
     pub config: SceneConfig,
+    /// Its cameras, by id.
     pub cameras: Vec<CameraModel>,
+    /// Its targets.
     pub targets: Vec<Target>,
 }
 
@@ -317,6 +355,8 @@ impl Scene {
         clippy::too_many_lines,
         reason = "cameras, drones, aircraft and birds are drawn from one random stream in a fixed order, which fixes the scene; one function keeps that order visible"
     )]
+    /// The scene `config` describes (the same one for the same config); an
+    /// error names a value out of range.
     pub fn new(config: &SceneConfig) -> Result<Self, SceneError> {
         config.validate()?;
         let mut rng = Rng::new(config.seed ^ 0x5eed_5ca1_ab1e);

@@ -223,9 +223,11 @@ impl CameraRenderer {
         })
     }
 
+    /// Frame width, px.
     pub fn width(&self) -> usize {
         self.width
     }
+    /// Frame height, px.
     pub fn height(&self) -> usize {
         self.height
     }
