@@ -1,3 +1,4 @@
+#![warn(missing_docs)]
 //! # skywatch-eval
 //!
 //! Reading and writing MOTChallenge files and the tracking metrics skywatch

@@ -25,45 +25,81 @@ use crate::mot::{iou, MotRow};
 /// CLEAR MOT and identity figures.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Default)]
 pub struct MotMetrics {
+    /// Identity F1: 2·IDTP / (ground-truth boxes + hypothesis boxes).
     pub idf1: f64,
+    /// Identity precision: IDTP / hypothesis boxes.
     pub idp: f64,
+    /// Identity recall: IDTP / ground-truth boxes.
     pub idr: f64,
+    /// Multi-object tracking accuracy: 1 − (FN + FP + IDSW) / ground-truth boxes.
     pub mota: f64,
+    /// Mean IoU of the matched boxes (CLEAR MOTP as overlap).
     pub motp: f64,
+    /// Identity switches (CLEAR).
     pub idsw: u64,
+    /// Hypothesis boxes matched to no ground truth.
     pub fp: u64,
+    /// Ground-truth boxes matched to no hypothesis.
     pub fn_: u64,
+    /// Ground-truth boxes.
     pub num_gt: u64,
+    /// Hypothesis boxes.
     pub num_hyp: u64,
+    /// Matched box pairs (CLEAR).
     pub matches: u64,
+    /// Boxes matched under the one-to-one identity matching.
     pub idtp: u64,
 }
 
 /// Seed-001 track metrics.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Default)]
 pub struct TrackMetrics {
+    /// Ground-truth tracks.
     pub gt_tracks: u64,
+    /// Ground-truth tracks some system track passes both thresholds for (seed 001's
+    /// true-positive tracks).
     pub detected_tracks: u64,
+    /// `detected_tracks` as a percentage of `gt_tracks`.
     pub tp_tracks_pct: f64,
+    /// Track fragmentation: system tracks passing for a detected ground-truth track
+    /// (mean over detected tracks).
     pub tf: f64,
+    /// Standard deviation of the fragmentation over detected tracks.
     pub tf_std: f64,
+    /// Track closeness: IoU of a passing pair over the frames both exist (mean over
+    /// pairs).
     pub ct: f64,
+    /// Standard deviation of the closeness over pairs.
     pub ct_std: f64,
+    /// Track matching error: centre distance of a passing pair over those frames, px
+    /// (mean over pairs).
     pub tme: f64,
+    /// Standard deviation of the matching error over pairs, px.
     pub tme_std: f64,
+    /// Track completeness: share of the ground-truth track's frames a passing pair
+    /// overlaps with IoU ≥ the threshold (mean over pairs).
     pub tc: f64,
+    /// Standard deviation of the completeness over pairs.
     pub tc_std: f64,
+    /// The best completeness of each ground-truth track, undetected ones counting 0,
+    /// averaged over all ground-truth tracks.
     pub tcm: f64,
     /// System tracks that never overlap any ground truth with IoU ≥ 0.2.
     pub false_tracks: u64,
+    /// System tracks evaluated.
     pub system_tracks: u64,
 }
 
 /// Thresholds of the seed-001 metrics.
 #[derive(Debug, Clone, Copy)]
 pub struct TrackThresholds {
+    /// IoU at which a frame counts as overlapping (seed 001: 0.2).
     pub iou: f64,
+    /// Σ IoU over the overlapping frames / the ground-truth track's frames that a
+    /// pair needs (seed 001: 0.2).
     pub spatial: f64,
+    /// Share of the ground-truth track's frames with IoU ≥ `iou` that a pair needs
+    /// (seed 001: 0.15).
     pub temporal: f64,
 }
 

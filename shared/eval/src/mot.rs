@@ -11,17 +11,24 @@ pub struct MotRow {
     /// Frame number (1-based in files); multi-camera evaluation packs the camera in
     /// the upper 32 bits.
     pub frame: u64,
+    /// Track (or object) id.
     pub id: u64,
+    /// Box left, px.
     pub x: f64,
+    /// Box top, px.
     pub y: f64,
+    /// Box width, px.
     pub w: f64,
+    /// Box height, px.
     pub h: f64,
+    /// Confidence column (1 for ground truth).
     pub conf: f64,
     /// Class column (-1 when absent).
     pub class: i64,
 }
 
 impl MotRow {
+    /// Centre of the box, px.
     pub fn centre(&self) -> (f64, f64) {
         (self.x + self.w / 2.0, self.y + self.h / 2.0)
     }
@@ -30,16 +37,23 @@ impl MotRow {
 /// Errors reading a MOTChallenge file, naming the file and line.
 #[derive(Debug, thiserror::Error)]
 pub enum MotError {
+    /// The file could not be read.
     #[error("{path}: {source}")]
     Io {
+        /// The file.
         path: String,
+        /// Why.
         #[source]
         source: std::io::Error,
     },
+    /// A line is not a MOTChallenge row.
     #[error("{path}:{line}: {reason}")]
     Parse {
+        /// The file.
         path: String,
+        /// The line, 1-based.
         line: usize,
+        /// What is wrong with it.
         reason: String,
     },
 }
