@@ -33,11 +33,13 @@ pub enum Pace {
 pub struct CameraConfig {
     /// Camera id, `0..16`, unique.
     pub id: u32,
+    /// Where its frames come from.
     #[serde(default)]
     pub source: SourceKind,
     /// File, URL (`rtsp://`, `http://`, …), `/dev/videoN`, or image folder.
     #[serde(default)]
     pub path: Option<String>,
+    /// How fast a file is read.
     #[serde(default)]
     pub pace: Pace,
     /// Frame rate for image folders (video takes the stream's own).

@@ -1,3 +1,4 @@
+#![warn(missing_docs)]
 //! # skywatch-config
 //!
 //! The pipeline configuration (TOML). Unknown keys and wrong types are errors that
@@ -43,18 +44,31 @@ fn within(section: &str) -> impl Fn(Invalid) -> Invalid + '_ {
 /// Errors of a pipeline configuration.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
+    /// The file could not be read.
     #[error("{path}: {source}")]
     Read {
+        /// The file.
         path: String,
+        /// Why.
         #[source]
         source: std::io::Error,
     },
+    /// The text is not TOML, or a key is unknown or of the wrong type.
     #[error("{path}: {message}")]
-    Parse { path: String, message: String },
+    Parse {
+        /// The file.
+        path: String,
+        /// The TOML reader's message (it names the key and line).
+        message: String,
+    },
+    /// A value is out of range.
     #[error("{path}: {key}: {reason}")]
     Invalid {
+        /// The file.
         path: String,
+        /// The key, with its section (`tracker.gate_px`).
         key: String,
+        /// The range or rule it breaks.
         reason: String,
     },
 }
@@ -63,14 +77,21 @@ pub enum ConfigError {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
 pub struct PipelineConfig {
+    /// Run-wide settings.
     pub pipeline: PipelineSection,
+    /// How the launcher supervises the stages.
     pub supervisor: SupervisorSection,
     /// What the run folders may take on disk.
     pub retention: RetentionSection,
+    /// The synthetic scene (the cameras when no `[[camera]]` is given).
     pub scene: SceneConfig,
+    /// The capture stage.
     pub capture: CaptureSection,
+    /// The frame-difference detector of every camera.
     pub detector: DetectorParams,
+    /// The tracker of every camera.
     pub tracker: TrackerParams,
+    /// The tracker stage and the camera chain around the detector and tracker.
     pub tracker_stage: TrackerStage,
     /// Cross-camera matcher (runs when the pipeline has two or more cameras).
     pub matcher: MatcherParams,

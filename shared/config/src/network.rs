@@ -16,8 +16,9 @@ pub struct MetricsSection {
     /// Bearer token clients not on loopback must send (a `{SKYWATCH_…}`
     /// placeholder, from the environment or a systemd credential).
     pub token: String,
-    /// Basic-auth user and password clients not on loopback may send instead.
+    /// Basic-auth user clients not on loopback may send instead.
     pub username: String,
+    /// The password of `username`.
     pub password: String,
 }
 
@@ -45,9 +46,10 @@ pub struct WebviewSection {
     /// Bearer token clients not on loopback must send (a `{SKYWATCH_…}`
     /// placeholder).
     pub token: String,
-    /// Basic-auth user and password clients not on loopback may send instead
-    /// (what a browser asks for).
+    /// Basic-auth user clients not on loopback may send instead (what a
+    /// browser asks for).
     pub username: String,
+    /// The password of `username`.
     pub password: String,
     /// Width of the served camera pictures, pixels (the height keeps the aspect).
     pub width: u32,
@@ -79,15 +81,22 @@ impl Default for WebviewSection {
 /// section, address and the credential clients not on loopback must send.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Listener<'a> {
+    /// Its section (`metrics`, `webview`).
     pub section: &'static str,
+    /// Whether its stage runs.
     pub enabled: bool,
+    /// Address and port.
     pub listen: &'a str,
+    /// Bearer token clients not on loopback must send (may be a placeholder).
     pub token: &'a str,
+    /// Basic-auth user, instead of a token.
     pub username: &'a str,
+    /// Basic-auth password.
     pub password: &'a str,
 }
 
 impl MetricsSection {
+    /// This section as a listener.
     pub fn listener(&self) -> Listener<'_> {
         Listener {
             section: "metrics",
@@ -101,6 +110,7 @@ impl MetricsSection {
 }
 
 impl WebviewSection {
+    /// This section as a listener.
     pub fn listener(&self) -> Listener<'_> {
         Listener {
             section: "webview",
@@ -128,6 +138,7 @@ pub struct MqttSection {
     /// PEM client certificate and its private key, for a TLS broker that asks
     /// for one (mutual TLS); both or neither.
     pub client_cert: String,
+    /// The private key of `client_cert` (PEM).
     pub client_key: String,
     /// Client id; empty: `skywatch-<site>`.
     pub client_id: String,
@@ -135,8 +146,9 @@ pub struct MqttSection {
     pub topic_prefix: String,
     /// Site name in topics and ids; empty: `pipeline.name`.
     pub site: String,
-    /// User name and password; empty: none.
+    /// User name; empty: none.
     pub username: String,
+    /// Password of `username`.
     pub password: String,
     /// QoS of event and alert messages (0 or 1).
     pub qos: u8,
@@ -146,6 +158,7 @@ pub struct MqttSection {
     pub update_every_s: f64,
     /// Publish Home Assistant discovery configs (retained) under `discovery_prefix`.
     pub discovery: bool,
+    /// Topic prefix of the discovery configs (Home Assistant's `homeassistant`).
     pub discovery_prefix: String,
 }
 
@@ -174,8 +187,11 @@ impl Default for MqttSection {
 /// Where the MQTT broker is and how to talk to it.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct MqttEndpoint {
+    /// Host name or address.
     pub host: String,
+    /// TCP port (1883 plain, 8883 TLS by default).
     pub port: u16,
+    /// `mqtts://`: TLS.
     pub tls: bool,
 }
 

@@ -20,20 +20,36 @@ pub const PREFIX: &str = "SKYWATCH_";
 /// A credential that cannot be had.
 #[derive(Debug, thiserror::Error)]
 pub enum SecretError {
+    /// A placeholder with no value in the environment or the credentials.
     #[error(
         "{what}: {{{name}}} has no value: set the environment variable {name}, or the systemd \
          credential {name} (LoadCredential={name}:FILE)"
     )]
-    Missing { what: String, name: String },
+    Missing {
+        /// What needed it (a camera, the broker).
+        what: String,
+        /// The placeholder's name.
+        name: String,
+    },
+    /// A systemd credential file that cannot be read.
     #[error("{what}: credential file {}: {source}", path.display())]
     Read {
+        /// What needed it.
         what: String,
+        /// The credential file.
         path: PathBuf,
+        /// Why.
         #[source]
         source: std::io::Error,
     },
+    /// A `{` that no `}` closes.
     #[error("{what}: '{{{name}' is not closed by '}}'")]
-    Unclosed { what: String, name: String },
+    Unclosed {
+        /// Where it was.
+        what: String,
+        /// The text after the `{`.
+        name: String,
+    },
 }
 
 /// Is `name` a placeholder name (`SKYWATCH_` and then `[A-Z0-9_]`)?

@@ -200,10 +200,15 @@ impl Default for ClassifierSection {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
 pub struct StagePrograms {
+    /// Program run as each camera's capture stage.
     pub capture: String,
+    /// Program run as each camera's tracker stage.
     pub tracker: String,
+    /// Program run as the matcher.
     pub matcher: String,
+    /// Program run as the classifier.
     pub classifier: String,
+    /// Program run as the monitor.
     pub monitor: String,
 }
 
