@@ -9,7 +9,9 @@ use nalgebra::{Matrix2, Matrix2x4, Matrix4, Matrix4x2, Vector2, Vector4};
 /// A constant-velocity filter; `dt` is one frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Kalman {
+    /// State: centre x, y (px) and velocity vx, vy (px per frame).
     pub x: Vector4<f64>,
+    /// State covariance.
     pub p: Matrix4<f64>,
     q: f64,
     r: f64,
@@ -70,9 +72,11 @@ impl Kalman {
             i_kh * self.p * i_kh.transpose() + k * (Matrix2::identity() * self.r) * k.transpose();
     }
 
+    /// The estimated centre, px.
     pub fn position(&self) -> (f64, f64) {
         (self.x[0], self.x[1])
     }
+    /// The estimated velocity, px per frame.
     pub fn velocity(&self) -> (f64, f64) {
         (self.x[2], self.x[3])
     }

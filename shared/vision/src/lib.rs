@@ -1,3 +1,4 @@
+#![warn(missing_docs)]
 //! # skywatch-vision
 //!
 //! The per-camera algorithms of skywatch, free of any process plumbing:

@@ -23,13 +23,18 @@ use crate::detector::GrayRef;
 /// `atan2(b, a)`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Similarity {
+    /// Scale times the cosine of the rotation.
     pub a: f64,
+    /// Scale times the sine of the rotation.
     pub b: f64,
+    /// Shift, px.
     pub tx: f64,
+    /// Shift, px.
     pub ty: f64,
 }
 
 impl Similarity {
+    /// A shift by (`dx`, `dy`) px alone.
     pub fn translation(dx: f64, dy: f64) -> Self {
         Self {
             a: 1.0,
@@ -63,6 +68,7 @@ impl Similarity {
         )
     }
 
+    /// Its scale.
     pub fn scale(&self) -> f64 {
         self.a.hypot(self.b)
     }

@@ -138,6 +138,7 @@ pub struct SkySearch {
 }
 
 impl SkySearch {
+    /// A search with these parameters.
     pub fn new(params: SkySearchParams) -> Self {
         Self {
             params,
@@ -145,6 +146,7 @@ impl SkySearch {
         }
     }
 
+    /// What it was built with.
     pub fn params(&self) -> &SkySearchParams {
         &self.params
     }

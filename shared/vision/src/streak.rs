@@ -22,7 +22,9 @@ pub const MIN_LENGTH_HEADS: f32 = 1.0;
 /// most from its background is (a trail spreads and fades behind the aircraft).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Cut {
+    /// The region whose border cuts.
     pub inside: PixelBox,
+    /// How close to that border an end counts as cut, px.
     pub px: u32,
 }
 

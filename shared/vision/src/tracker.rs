@@ -140,10 +140,13 @@ pub const SIZE_GATE_FLOOR_PX: f64 = 8.0;
 /// One detection as the tracker sees it.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Measurement {
-    /// Box left, top, width, height.
+    /// Box left, px.
     pub x: f32,
+    /// Box top, px.
     pub y: f32,
+    /// Box width, px.
     pub w: f32,
+    /// Box height, px.
     pub h: f32,
     /// Quality in 0..=1.
     pub score: f32,
@@ -159,6 +162,7 @@ pub struct Measurement {
 }
 
 impl Measurement {
+    /// Centre of the box, px.
     pub fn centre(&self) -> (f64, f64) {
         (
             (self.x + self.w * 0.5) as f64,
@@ -170,6 +174,7 @@ impl Measurement {
 /// Lifecycle of a track.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Phase {
+    /// Not confirmed yet.
     Tentative,
     /// Confirmed and matched this frame.
     Confirmed,
@@ -182,15 +187,23 @@ pub enum Phase {
 pub struct Track {
     /// Public id; 0 while tentative (ids are spent on confirmed tracks only).
     pub id: u64,
+    /// Where it is in its life.
     pub phase: Phase,
+    /// Its filter (centre and velocity).
     pub kf: Kalman,
+    /// Smoothed box width, px.
     pub w: f32,
+    /// Smoothed box height, px.
     pub h: f32,
+    /// Frames since it started.
     pub age: u32,
+    /// Frames with a matched measurement.
     pub hits: u32,
     /// Hits by measurements that are not clutter (what confirms a track).
     pub clean_hits: u32,
+    /// Consecutive frames without a matched measurement.
     pub missed: u32,
+    /// Score of the last matched measurement.
     pub score: f32,
     /// Index of the measurement matched this frame, if any.
     pub matched: Option<usize>,
@@ -198,6 +211,7 @@ pub struct Track {
     pub first_frame: u64,
     /// Position at the first detection.
     first_pos: (f64, f64),
+    /// Frame of the newest matched measurement.
     pub last_frame: u64,
     /// Was this track ever confirmed?
     ever_confirmed: bool,
@@ -236,9 +250,23 @@ struct Dormant {
 /// Events of one step that a caller may log.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum TrackEvent {
-    Confirmed { id: u64 },
-    Linked { id: u64, gap_frames: u64 },
-    Removed { id: u64 },
+    /// A track got its id.
+    Confirmed {
+        /// The id.
+        id: u64,
+    },
+    /// A new track continued a removed one under its id.
+    Linked {
+        /// The id taken over.
+        id: u64,
+        /// Frames between the two.
+        gap_frames: u64,
+    },
+    /// A track ended.
+    Removed {
+        /// Its id.
+        id: u64,
+    },
 }
 
 /// The tracker; reuse it across frames.
@@ -276,6 +304,7 @@ impl Tracker {
         }
     }
 
+    /// What it was built with.
     pub fn params(&self) -> &TrackerParams {
         &self.params
     }

@@ -29,7 +29,9 @@ use crate::{GrayRef, PixelBox};
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct BoxConvention {
+    /// Factor on the object's width and height.
     pub scale: f32,
+    /// Added to the scaled width and height, px.
     pub pad_px: f32,
 }
 
@@ -148,8 +150,11 @@ impl ChainParams {
 /// Everything [`CameraTracker`] needs to know.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct CameraParams {
+    /// The frame-difference detector.
     pub detector: DetectorParams,
+    /// The multi-object tracker.
     pub tracker: TrackerParams,
+    /// Everything around them.
     pub chain: ChainParams,
 }
 
@@ -231,6 +236,7 @@ pub struct CameraTracker {
     /// Model checks (sky-search candidates and tentative tracks) made and
     /// accepted so far.
     pub sky_checked: u64,
+    /// Of those, the checks that called it a target.
     pub sky_accepted: u64,
 }
 
@@ -270,10 +276,12 @@ impl CameraTracker {
         self.verifier = Some(verifier);
     }
 
+    /// What it was built with.
     pub fn params(&self) -> &CameraParams {
         &self.params
     }
 
+    /// The tracker, with the tracks after the last frame.
     pub fn tracker(&self) -> &Tracker {
         &self.tracker
     }

@@ -45,6 +45,7 @@ pub struct DetectorParams {
     /// strongest deviation (the object now, not the union of its old and new
     /// positions that the difference shows).
     pub refine_boxes: bool,
+    /// The share of the strongest deviation a refined box's pixels reach.
     pub refine_fraction: f32,
 }
 
@@ -85,16 +86,22 @@ impl DetectorParams {
 /// Box with inclusive-exclusive pixel bounds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, PartialOrd, Ord)]
 pub struct PixelBox {
+    /// First column.
     pub x0: u32,
+    /// First row.
     pub y0: u32,
+    /// One past the last column.
     pub x1: u32,
+    /// One past the last row.
     pub y1: u32,
 }
 
 impl PixelBox {
+    /// Columns, px.
     pub fn width(&self) -> u32 {
         self.x1 - self.x0
     }
+    /// Rows, px.
     pub fn height(&self) -> u32 {
         self.y1 - self.y0
     }
@@ -118,8 +125,9 @@ pub struct Detection {
     pub tight: PixelBox,
     /// Number of undilated difference pixels.
     pub pixels: u32,
-    /// Centroid of the undilated difference pixels.
+    /// Centroid of the undilated difference pixels, px.
     pub cx: f32,
+    /// Centroid row, px.
     pub cy: f32,
     /// The head of a streak (see [`crate::streak`]), not a whole component.
     pub head: bool,
@@ -139,34 +147,55 @@ impl Detection {
 /// Errors of the detector's input checks.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum DetectError {
+    /// A frame of another size than the detector was built for.
     #[error("frame is {got_w}x{got_h}, detector was built for {want_w}x{want_h}")]
     SizeMismatch {
+        /// The frame's width.
         got_w: usize,
+        /// The frame's height.
         got_h: usize,
+        /// The width the detector was built for.
         want_w: usize,
+        /// The height the detector was built for.
         want_h: usize,
     },
+    /// A buffer shorter than its size and stride need.
     #[error("buffer of {len} bytes too small for {width}x{height} with stride {stride}")]
     BufferTooSmall {
+        /// Bytes given.
         len: usize,
+        /// Width, px.
         width: usize,
+        /// Height, px.
         height: usize,
+        /// Bytes from one row to the next.
         stride: usize,
     },
+    /// `thresh_min` above `thresh_max`.
     #[error("thresh_min {min} above thresh_max {max}")]
-    BadThresholds { min: u8, max: u8 },
+    BadThresholds {
+        /// `thresh_min`.
+        min: u8,
+        /// `thresh_max`.
+        max: u8,
+    },
 }
 
 /// A gray image borrowed from a caller (a frame sample, a test buffer).
 #[derive(Debug, Clone, Copy)]
 pub struct GrayRef<'a> {
+    /// The pixels, row after row.
     pub data: &'a [u8],
+    /// Width, px.
     pub width: usize,
+    /// Height, px.
     pub height: usize,
+    /// Bytes from one row to the next.
     pub stride: usize,
 }
 
 impl<'a> GrayRef<'a> {
+    /// The image in `data` (its size is checked where it is used).
     pub fn new(data: &'a [u8], width: usize, height: usize, stride: usize) -> Self {
         Self {
             data,
@@ -191,6 +220,7 @@ impl<'a> GrayRef<'a> {
         }
         Ok(())
     }
+    /// Row `y` (`y < height`, on a checked image), `width` bytes.
     #[inline]
     pub fn row(&self, y: usize) -> &'a [u8] {
         &self.data[y * self.stride..y * self.stride + self.width]
@@ -233,10 +263,13 @@ pub struct Detector {
     root_slot: Vec<u32>,
     /// Timings of the last call, ns: threshold, horizontal, vertical+labelling.
     pub last_step_ns: [u64; 3],
+    /// Time the steps (for benchmarks; off by default).
     pub measure_steps: bool,
 }
 
 impl Detector {
+    /// A detector for `width` × `height` frames; an error when the thresholds
+    /// disagree.
     pub fn new(params: DetectorParams, width: usize, height: usize) -> Result<Self, DetectError> {
         if params.thresh_min > params.thresh_max {
             return Err(DetectError::BadThresholds {
@@ -260,12 +293,15 @@ impl Detector {
         })
     }
 
+    /// What it was built with.
     pub fn params(&self) -> &DetectorParams {
         &self.params
     }
+    /// Frame width, px.
     pub fn width(&self) -> usize {
         self.width
     }
+    /// Frame height, px.
     pub fn height(&self) -> usize {
         self.height
     }
