@@ -340,3 +340,25 @@ fn the_skywatch_commands_never_import_each_other() {
         wrong.join("\n")
     );
 }
+
+#[test]
+fn every_shared_crate_asks_for_documentation_of_its_public_items() {
+    let mut missing = Vec::new();
+    let mut seen = 0;
+    for entry in std::fs::read_dir(root().join("shared")).unwrap() {
+        let lib = entry.unwrap().path().join("src/lib.rs");
+        if !lib.exists() {
+            continue;
+        }
+        seen += 1;
+        let text = std::fs::read_to_string(&lib).unwrap();
+        if !text.lines().any(|l| l.trim() == "#![warn(missing_docs)]") {
+            missing.push(lib.strip_prefix(root()).unwrap().display().to_string());
+        }
+    }
+    assert!(seen > 10, "only {seen} shared crates found");
+    assert!(
+        missing.is_empty(),
+        "without #![warn(missing_docs)]: {missing:?}"
+    );
+}

@@ -1,3 +1,4 @@
+#![warn(missing_docs)]
 //! # skywatch-runtime
 //!
 //! Process plumbing shared by every skywatch stage: clocks, latency histograms
@@ -154,6 +155,7 @@ pub struct StageArgs {
 }
 
 impl StageArgs {
+    /// The run's start on CLOCK_MONOTONIC, ns (now when not given).
     pub fn start_ns(&self) -> u64 {
         if self.start_mono_ns == 0 {
             mono_ns()
@@ -443,10 +445,12 @@ pub fn live_nodes(prefix: &str) -> Vec<u32> {
 /// Paths inside a run folder.
 #[derive(Debug, Clone)]
 pub struct RunDir {
+    /// The run folder itself.
     pub root: PathBuf,
 }
 
 impl RunDir {
+    /// The paths of the run folder `root`.
     pub fn new(root: impl Into<PathBuf>) -> Self {
         Self { root: root.into() }
     }
@@ -457,27 +461,35 @@ impl RunDir {
         }
         Ok(())
     }
+    /// `mot/cam<N>.txt`: a camera's MOTChallenge results.
     pub fn mot(&self, camera: u32) -> PathBuf {
         self.root.join("mot").join(format!("cam{camera}.txt"))
     }
+    /// `gt/cam<N>.txt`: a camera's ground truth (synthetic scenes).
     pub fn gt(&self, camera: u32) -> PathBuf {
         self.root.join("gt").join(format!("cam{camera}.txt"))
     }
+    /// `events.jsonl`: the event log.
     pub fn events(&self) -> PathBuf {
         self.root.join("events.jsonl")
     }
+    /// `hist/`: latency histograms.
     pub fn hist_dir(&self) -> PathBuf {
         self.root.join("hist")
     }
+    /// `stats/`: counters of every process.
     pub fn stats_dir(&self) -> PathBuf {
         self.root.join("stats")
     }
+    /// `logs/`: each stage's log.
     pub fn logs_dir(&self) -> PathBuf {
         self.root.join("logs")
     }
+    /// `summary.json`: the run summary.
     pub fn summary(&self) -> PathBuf {
         self.root.join("summary.json")
     }
+    /// `config.toml`: the effective configuration.
     pub fn config(&self) -> PathBuf {
         self.root.join("config.toml")
     }
@@ -491,6 +503,7 @@ impl RunDir {
             files::folder_hash(&self.root)
         ))
     }
+    /// `state/`: what a restarted stage takes over.
     pub fn state_dir(&self) -> PathBuf {
         self.root.join("state")
     }

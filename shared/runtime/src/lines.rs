@@ -85,6 +85,7 @@ impl LineFile {
         self
     }
 
+    /// The file written to.
     pub fn path(&self) -> &Path {
         &self.path
     }

@@ -5,6 +5,10 @@
 //! language writes the same names.
 
 /// Counter names (`stats/<stage>.<pid>.json`, under `counters`).
+#[allow(
+    missing_docs,
+    reason = "each constant is the name it holds; the stage that counts it documents it"
+)]
 pub mod counter {
     pub const ALERTS: &str = "alerts";
     pub const ALERTS_PUBLISHED: &str = "alerts_published";
@@ -59,6 +63,10 @@ pub mod counter {
 }
 
 /// Latency histogram names (`hist/<stage>.<pid>.<name>.hdr`).
+#[allow(
+    missing_docs,
+    reason = "each constant is the name it holds; the stage that records it documents it"
+)]
 pub mod histogram {
     pub const ASSOCIATION: &str = "association";
     pub const CAPTURE_TO_GLOBAL: &str = "capture_to_global";

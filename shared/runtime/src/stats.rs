@@ -18,15 +18,22 @@ use crate::FileWriter;
 /// Percentiles of a latency distribution, milliseconds.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Default)]
 pub struct Percentiles {
+    /// Median.
     pub p50: f64,
+    /// 90th percentile.
     pub p90: f64,
+    /// 99th percentile.
     pub p99: f64,
+    /// 99.9th percentile.
     pub p999: f64,
+    /// Largest value.
     pub max: f64,
+    /// Values recorded.
     pub count: u64,
 }
 
 impl Percentiles {
+    /// The percentiles of a histogram recorded in µs.
     pub fn of(h: &Histogram<u64>) -> Self {
         let ms = |us: u64| us as f64 / 1000.0;
         Self {
@@ -55,6 +62,7 @@ pub struct LatencyHistogram {
 }
 
 impl LatencyHistogram {
+    /// An empty histogram of metric `metric` (1 µs to 60 s).
     pub fn new(metric: &str) -> Self {
         Self {
             metric: metric.to_string(),
@@ -77,9 +85,11 @@ impl LatencyHistogram {
         let _ = self.hist.record_correct(us, interval);
     }
 
+    /// The recorded values, µs.
     pub fn histogram(&self) -> &Histogram<u64> {
         &self.hist
     }
+    /// Its metric name.
     pub fn metric(&self) -> &str {
         &self.metric
     }
@@ -161,11 +171,17 @@ pub fn merge_histograms(
 /// Counters of one process instance, as written to `stats/<stage>.<pid>.json`.
 #[derive(Debug, Clone, Serialize)]
 pub struct StatsFile {
+    /// The stage (`tracker-0`).
     pub stage: String,
+    /// Its process id.
     pub pid: u32,
+    /// Its instance number within the run (0 = first start).
     pub generation: u32,
+    /// CLOCK_MONOTONIC time the process started, ns.
     pub started_mono_ns: u64,
+    /// CLOCK_MONOTONIC time of the last save, ns.
     pub updated_mono_ns: u64,
+    /// The counters by name ([`crate::names::counter`]).
     pub counters: BTreeMap<String, u64>,
     /// Free-form notes (source description, errors).
     pub notes: BTreeMap<String, String>,
@@ -213,6 +229,7 @@ pub fn self_usage() -> Option<(f64, u64)> {
 }
 
 impl StatsFile {
+    /// Empty counters of process instance `generation` of `stage`.
     pub fn new(stage: &str, generation: u32) -> Self {
         Self {
             stage: stage.to_string(),
@@ -226,6 +243,7 @@ impl StatsFile {
             rss_bytes: 0,
         }
     }
+    /// Sets counter `key` to `v`.
     pub fn set(&mut self, key: &str, v: u64) {
         if let Some(c) = self.counters.get_mut(key) {
             *c = v;
@@ -233,6 +251,7 @@ impl StatsFile {
             self.counters.insert(key.to_string(), v);
         }
     }
+    /// Adds `v` to counter `key`.
     pub fn add(&mut self, key: &str, v: u64) {
         if let Some(c) = self.counters.get_mut(key) {
             *c += v;
@@ -240,9 +259,11 @@ impl StatsFile {
             self.counters.insert(key.to_string(), v);
         }
     }
+    /// Counter `key` (0 when never set).
     pub fn get(&self, key: &str) -> u64 {
         self.counters.get(key).copied().unwrap_or(0)
     }
+    /// Sets note `key`.
     pub fn note(&mut self, key: &str, v: impl Into<String>) {
         self.notes.insert(key.to_string(), v.into());
     }
