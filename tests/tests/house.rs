@@ -8,10 +8,7 @@ use std::path::{Path, PathBuf};
 use skywatch_config::PipelineConfig;
 
 fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_path_buf()
+    skywatch_e2e::repo_root()
 }
 
 fn read(rel: &str) -> String {

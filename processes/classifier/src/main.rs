@@ -19,8 +19,8 @@ use skywatch_contract::{
 };
 use skywatch_runtime::names::{counter, histogram};
 use skywatch_runtime::{
-    die_with_parent, init_logging, mono_ns, resolve_file, set_niceness, FileWriter, IpcContext,
-    LatencyHistogram, RunDir, StageArgs, StatsFile,
+    die_with_parent, init_logging, mono_ns, set_niceness, FileWriter, IpcContext, LatencyHistogram,
+    RunDir, StageArgs, StatsFile,
 };
 use skywatch_stage::StageCtx;
 use tracing::{error, info, warn};
@@ -69,7 +69,7 @@ fn run(cli: &Cli) -> Result<()> {
         ..
     } = StageCtx::init(&cli.stage, "classifier")?;
     let c = &cfg.classifier;
-    let (model, lib) = (resolve_file(&c.model), resolve_file(&c.onnxruntime));
+    let (model, lib) = skywatch_stage::model_files(&cfg);
     // Before ONNX Runtime starts its threads: they inherit it.
     if !set_niceness(c.nice) {
         warn!("classifier: cannot set niceness {}", c.nice);

@@ -9,6 +9,13 @@ use skywatch_config::PipelineConfig;
 use skywatch_runtime::resolve_file;
 use skywatch_vision::camera::Verifier;
 
+/// The classifier's model and ONNX Runtime library as `cfg` names them
+/// (relative paths: working folder, then project folder).
+pub fn model_files(cfg: &PipelineConfig) -> (std::path::PathBuf, std::path::PathBuf) {
+    let c = &cfg.classifier;
+    (resolve_file(&c.model), resolve_file(&c.onnxruntime))
+}
+
 /// The verifier of `cfg`'s sky search, `None` when the search is off
 /// (`tracker_stage.sky_search.every_frames = 0`). Loads `classifier.model` with
 /// `classifier.onnxruntime` (relative paths: working folder, then project
@@ -18,8 +25,7 @@ pub fn sky_verifier(cfg: &PipelineConfig) -> Result<Option<Verifier>> {
     if cfg.tracker_stage.chain.sky_search.every_frames == 0 {
         return Ok(None);
     }
-    let c = &cfg.classifier;
-    let (model, lib) = (resolve_file(&c.model), resolve_file(&c.onnxruntime));
+    let (model, lib) = model_files(cfg);
     let verifier = skywatch_classify::sky_check::sky_verifier(&lib, &model, &cfg.snapshots)
         .with_context(|| {
             format!(
@@ -38,11 +44,8 @@ pub fn load_classifier(
     model: Option<&std::path::Path>,
 ) -> Result<skywatch_classify::onnx::OnnxClassifier> {
     let c = &cfg.classifier;
-    let model = match model {
-        Some(m) => m.to_path_buf(),
-        None => resolve_file(&c.model),
-    };
-    let lib = resolve_file(&c.onnxruntime);
+    let (default_model, lib) = model_files(cfg);
+    let model = model.map_or(default_model, std::path::Path::to_path_buf);
     Ok(skywatch_classify::onnx::OnnxClassifier::load(
         &lib,
         &model,

@@ -81,8 +81,7 @@ enum BenchCmd {
 
 impl BenchArgs {
     pub fn run(self) -> Result<i32> {
-        let b = self;
-        match b.what {
+        match self.what {
             Some(BenchCmd::Detect {
                 vs_opencv,
                 frames,
@@ -97,12 +96,12 @@ impl BenchArgs {
                 json,
             }) => camera::camera(&video, config.as_deref(), passes, json),
             None => pipeline::pipeline(
-                &pipeline::parse_counts(&b.cameras).unwrap_or_default(),
-                b.seconds,
-                b.fps,
-                b.config.as_deref(),
-                b.json,
-                b.require_budget,
+                &pipeline::parse_counts(&self.cameras).unwrap_or_default(),
+                self.seconds,
+                self.fps,
+                self.config.as_deref(),
+                self.json,
+                self.require_budget,
             ),
         }
     }
