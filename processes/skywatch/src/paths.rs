@@ -1,7 +1,7 @@
 //! Where things are: the stage binaries, the project's files, run ids.
-use anyhow::{bail, Context, Result};
 use std::path::PathBuf;
 
+use anyhow::{bail, Context, Result};
 pub use skywatch_runtime::repo_file;
 
 /// Folder holding the stage binaries (next to this executable).
@@ -45,5 +45,20 @@ pub fn run_id(name: &str) -> String {
         (rem / 60) % 60,
         rem % 60,
         std::process::id()
+    )
+}
+
+/// The configuration `config` names, else the project's file `default_rel`
+/// (e.g. `launch/configs/demo.toml`), else the built-in defaults.
+pub fn config_or(
+    config: Option<&std::path::Path>,
+    default_rel: &str,
+) -> Result<skywatch_config::PipelineConfig> {
+    use skywatch_config::PipelineConfig;
+    Ok(
+        match config.map(Into::into).or_else(|| repo_file(default_rel)) {
+            Some(p) => PipelineConfig::load(&p)?,
+            None => PipelineConfig::default(),
+        },
     )
 }

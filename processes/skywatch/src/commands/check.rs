@@ -11,6 +11,7 @@
 
 use std::net::{TcpStream, ToSocketAddrs};
 use std::path::Path;
+use std::path::PathBuf;
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
@@ -19,7 +20,6 @@ use serde::Serialize;
 use skywatch_config::secrets::{expand, redact};
 use skywatch_config::{PipelineConfig, SourceKind};
 use skywatch_media::video::{is_stream, probe_video, InputOptions};
-use std::path::PathBuf;
 
 /// How one check ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]

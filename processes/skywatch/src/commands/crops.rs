@@ -1,8 +1,10 @@
 //! `crops`: labelled videos written out as a classifier training folder.
+use std::path::PathBuf;
+
+use anyhow::Result;
+
 use crate::datasets::crops::{extract, write_folder, Sampling};
 use crate::datasets::halmstad::halmstad_config;
-use anyhow::Result;
-use std::path::PathBuf;
 
 fn crops(
     videos: &std::path::Path,

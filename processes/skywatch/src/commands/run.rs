@@ -1,8 +1,9 @@
 //! `run`: a pipeline configuration under the supervisor, then its summary.
+use std::path::PathBuf;
+
 use anyhow::{bail, Result};
 use skywatch_config::PipelineConfig;
 use skywatch_runtime::RunDir;
-use std::path::PathBuf;
 
 use crate::paths::{bin_dir, run_id};
 use crate::{summary, supervisor};

@@ -8,7 +8,6 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use serde::Serialize;
-use skywatch_config::PipelineConfig;
 use skywatch_runtime::RunDir;
 
 use crate::supervisor;
@@ -81,13 +80,7 @@ pub fn run(
     config: Option<&Path>,
     json: bool,
 ) -> Result<i32> {
-    let mut cfg = match config {
-        Some(p) => PipelineConfig::load(p)?,
-        None => match crate::paths::repo_file("launch/configs/demo.toml") {
-            Some(p) => PipelineConfig::load(&p)?,
-            None => PipelineConfig::default(),
-        },
-    };
+    let mut cfg = crate::paths::config_or(config, "launch/configs/demo.toml")?;
     cfg.pipeline.seconds = minutes * 60.0;
     if let Some(f) = fps {
         cfg.scene.fps = f;

@@ -12,7 +12,6 @@ use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
-use skywatch_config::PipelineConfig;
 use skywatch_runtime::{stats::sum_counters, RunDir};
 
 use crate::supervisor;
@@ -127,13 +126,7 @@ fn hog(threads: usize, nice: i32, stop: Arc<AtomicBool>) -> Vec<std::thread::Joi
     reason = "one experiment: hog, memory limit, run and the report"
 )]
 pub fn run(o: &Options) -> Result<i32> {
-    let mut cfg = match &o.config {
-        Some(p) => PipelineConfig::load(p)?,
-        None => match crate::paths::repo_file("launch/configs/demo.toml") {
-            Some(p) => PipelineConfig::load(&p)?,
-            None => PipelineConfig::default(),
-        },
-    };
+    let mut cfg = crate::paths::config_or(o.config.as_deref(), "launch/configs/demo.toml")?;
     if o.hog_at_s + o.hog_for_s >= o.seconds {
         bail!("the hog window must end before the run does (--seconds)");
     }

@@ -1,9 +1,10 @@
 //! The ALBL multi-camera recordings: cameras, intrinsics, undistortion and the
 //! time alignment of `sync.txt` refined from the dataset's README tables.
-use anyhow::{bail, Context, Result};
-use nalgebra::Matrix3;
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
+
+use anyhow::{bail, Context, Result};
+use nalgebra::Matrix3;
 
 /// Side of the box placed around each labelled position, px.
 pub const BOX: f64 = 10.0;

@@ -1,7 +1,8 @@
 //! Labelled snapshot crops: cut from labelled videos as the tracker would, or
 //! read from an image folder.
-use crate::datasets::halmstad::in_split;
-use crate::progress::bar as progress;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
 use anyhow::{bail, Context, Result};
 use skywatch_classify::{class_of_mot, copy_crop, crop_rect};
 use skywatch_config::PipelineConfig;
@@ -9,8 +10,9 @@ use skywatch_contract::{ObjectClass, MAX_SNAPSHOT_DIM};
 use skywatch_eval::{read_mot, MotRow};
 use skywatch_media::video::{GrayPairs, GrayVideo};
 use skywatch_vision::{CameraTracker, Detection};
-use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+
+use crate::datasets::halmstad::in_split;
+use crate::progress::bar as progress;
 
 /// One labelled crop.
 pub struct Crop {

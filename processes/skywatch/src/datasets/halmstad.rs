@@ -1,18 +1,13 @@
 //! The Halmstad videos: which are which class, the development and validation
 //! splits, and the configuration their evaluations default to.
+use std::path::{Path, PathBuf};
+
 use anyhow::{bail, Context, Result};
 use skywatch_config::PipelineConfig;
-use std::path::{Path, PathBuf};
 
 /// The configuration of a Halmstad-style command (its own default).
 pub fn halmstad_config(config: Option<&Path>) -> Result<PipelineConfig> {
-    match config {
-        Some(p) => Ok(PipelineConfig::load(p)?),
-        None => match crate::paths::repo_file("launch/configs/halmstad.toml") {
-            Some(p) => Ok(PipelineConfig::load(&p)?),
-            None => Ok(PipelineConfig::default()),
-        },
-    }
+    crate::paths::config_or(config, "launch/configs/halmstad.toml")
 }
 
 /// Video number of `V_<CLASS>_<NNN>`.

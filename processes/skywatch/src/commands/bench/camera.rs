@@ -1,12 +1,13 @@
 //! `bench camera`: one camera's per-frame chain on a real video, variant by
 //! variant.
+use std::path::Path;
+use std::time::Instant;
+
 use anyhow::{bail, Result};
 use serde::Serialize;
 use skywatch_runtime::stats::Percentiles;
 use skywatch_runtime::LatencyHistogram;
 use skywatch_vision::GrayRef;
-use std::path::Path;
-use std::time::Instant;
 
 #[derive(Debug, Serialize)]
 struct ChainTiming {

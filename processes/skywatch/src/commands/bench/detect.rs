@@ -1,10 +1,11 @@
 //! `bench detect`: the detection chain against the memory floor and OpenCV.
+use std::path::Path;
+use std::time::Instant;
+
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
 use skywatch_sim::{CameraRenderer, Scene, SceneConfig};
 use skywatch_vision::{Detector, DetectorParams, GrayRef, PixelBox};
-use std::path::Path;
-use std::time::Instant;
 
 #[derive(Debug, Serialize)]
 struct DetectReport {

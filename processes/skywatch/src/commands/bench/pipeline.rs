@@ -1,12 +1,13 @@
 //! `bench`: the real pipeline per camera count; latency, drops, copies, CPU.
-use crate::supervisor;
-use anyhow::{bail, Context, Result};
-use serde::Serialize;
-use skywatch_config::PipelineConfig;
-use skywatch_runtime::stats::Percentiles;
-use skywatch_runtime::RunDir;
 use std::collections::BTreeMap;
 use std::path::Path;
+
+use anyhow::{bail, Context, Result};
+use serde::Serialize;
+use skywatch_runtime::stats::Percentiles;
+use skywatch_runtime::RunDir;
+
+use crate::supervisor;
 
 #[derive(Debug, Serialize)]
 struct ProcessUsage {
@@ -55,16 +56,7 @@ pub fn pipeline(
     if cameras.is_empty() || cameras.iter().any(|&c| c == 0 || c > 16) {
         bail!("--cameras: a list of counts in 1..=16");
     }
-    let base = match config {
-        Some(p) => PipelineConfig::load(p)?,
-        None => {
-            let demo = crate::paths::repo_file("launch/configs/demo.toml");
-            match demo {
-                Some(p) => PipelineConfig::load(&p)?,
-                None => PipelineConfig::default(),
-            }
-        }
-    };
+    let base = crate::paths::config_or(config, "launch/configs/demo.toml")?;
     let bench_dir = base.runs_dir().join(crate::paths::run_id("bench"));
     std::fs::create_dir_all(&bench_dir)?;
     let bin_dir = crate::paths::bin_dir()?;

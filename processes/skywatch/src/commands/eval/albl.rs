@@ -1,5 +1,8 @@
 //! `eval albl`: the ALBL cameras' labels replayed through the tracker and the
 //! association, with copies of the flight; geometry and identity scores.
+use std::collections::{BTreeMap, HashSet};
+use std::path::Path;
+
 use anyhow::{bail, Result};
 use nalgebra::{Matrix3, Point2};
 use serde::Serialize;
@@ -9,8 +12,6 @@ use skywatch_eval::{mot_metrics, pack_frame, MotRow};
 use skywatch_geometry::{sampson_error, transfer_error};
 use skywatch_matching::{MatcherParams, Mode, SyncMatcher, TrackKey};
 use skywatch_vision::{Measurement, Phase, Tracker};
-use std::collections::{BTreeMap, HashSet};
-use std::path::Path;
 
 use crate::datasets::albl::{load, Camera, BOX};
 

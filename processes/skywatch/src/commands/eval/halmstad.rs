@@ -1,16 +1,17 @@
 //! `eval halmstad`: the real capture and tracker (or their per-frame code in
 //! process) over each labelled video, scored per class and pooled.
-use crate::supervisor;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
 use skywatch_config::{CameraConfig, Pace, PipelineConfig, SourceKind};
 use skywatch_eval::{pack_frame, pack_id, read_mot, MotRow};
 use skywatch_runtime::RunDir;
-use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
 
 use super::{figures, print_figures_header, print_figures_row, Figures};
 use crate::datasets::halmstad::{class_of, halmstad_videos};
+use crate::supervisor;
 
 #[derive(Debug, Serialize)]
 struct VideoResult {

@@ -6,6 +6,10 @@
 //! seed 000 without the timing noise of live runs; the upper bound is what a
 //! perfect association of these local tracks would score (each local track given
 //! the identity of the object it covers most).
+use std::collections::{BTreeMap, HashMap, HashSet};
+use std::io::BufRead;
+use std::path::Path;
+
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
 use skywatch_config::PipelineConfig;
@@ -13,9 +17,6 @@ use skywatch_contract::{parse_track_record, TrackLifecycle, TrackState};
 use skywatch_eval::{mot_metrics, pack_frame, read_mot, MotRow};
 use skywatch_matching::{MatcherParams, Mode, PairGeometry, SyncMatcher, TrackKey};
 use skywatch_runtime::RunDir;
-use std::collections::{BTreeMap, HashMap, HashSet};
-use std::io::BufRead;
-use std::path::Path;
 
 /// One recorded batch: camera, sequence, capture time, its tracks.
 struct Batch {

@@ -6,13 +6,14 @@ pub mod halmstad;
 pub mod matcher;
 pub mod mtmc;
 
+use std::path::PathBuf;
+
 use anyhow::{Context, Result};
 use clap::Subcommand;
 use serde::Serialize;
 use skywatch_eval::{
     mot_metrics, read_mot, track_metrics, MotMetrics, MotRow, TrackMetrics, TrackThresholds,
 };
-use std::path::PathBuf;
 
 #[derive(Debug, Subcommand)]
 pub enum EvalCmd {

@@ -1,8 +1,9 @@
 //! `eval mtmc`: multi-camera identity metrics of per-camera result files.
+use std::path::Path;
+
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
 use skywatch_eval::{mot_metrics, pack_frame, read_mot, MotMetrics, MotRow};
-use std::path::Path;
 
 /// Result of `eval mtmc`: the figures over all cameras together and per camera.
 #[derive(Debug, Serialize)]
