@@ -73,10 +73,102 @@ fn zenoh_config(b: &BridgeSection) -> Result<zenoh::Config> {
     Ok(c)
 }
 
-#[expect(
-    clippy::too_many_lines,
-    reason = "the stage's ports, state and WaitSet loop in one place; the common set-up is StageCtx"
-)]
+/// The bridge stage: the Zenoh side (publishers, the objects queryable) and
+/// what it has put so far.
+struct Stage<'a> {
+    feed: &'a Feed,
+    objects: Objects,
+    events_pub: zenoh::pubsub::Publisher<'static>,
+    alerts_pub: zenoh::pubsub::Publisher<'static>,
+    objects_key: String,
+    queryable: zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<zenoh::query::Query>>,
+    events: Vec<skywatch_events::Event>,
+    alerts: Vec<serde_json::Value>,
+    counts: Counts,
+    ticks: u64,
+    stats: StatsFile,
+    run_dir: skywatch_runtime::RunDir,
+}
+
+/// The counters are written every this many ticks (0.5 s).
+const SAVE_EVERY_TICKS: u64 = 5;
+
+impl Stage<'_> {
+    /// Takes in what the feed has (`from_tick`: also ends the objects gone and
+    /// answers queries) and puts it.
+    fn step(&mut self, from_tick: bool) {
+        self.feed.take(
+            &mut self.objects,
+            from_tick,
+            &mut self.events,
+            &mut self.alerts,
+        );
+        self.put_all();
+        if from_tick {
+            // Late joiners ask for the current state.
+            while let Ok(Some(q)) = self.queryable.try_recv() {
+                let body = serde_json::Value::Array(self.objects.snapshot(wall_ns())).to_string();
+                match q.reply(&self.objects_key, body).wait() {
+                    Ok(()) => self.counts.queries += 1,
+                    Err(e) => warn!("bridge: reply: {e}"),
+                }
+            }
+            self.ticks += 1;
+            if self.ticks.is_multiple_of(SAVE_EVERY_TICKS) {
+                self.save();
+            }
+        }
+    }
+
+    /// Puts what is pending; the session never blocks on a missing peer.
+    fn put_all(&mut self) {
+        let c = &mut self.counts;
+        for e in self.events.drain(..) {
+            match self.events_pub.put(e.payload.to_string()).wait() {
+                Ok(()) => c.events += 1,
+                Err(err) => {
+                    c.errors += 1;
+                    warn!("bridge: put event: {err}");
+                }
+            }
+        }
+        for a in self.alerts.drain(..) {
+            match self.alerts_pub.put(a.to_string()).wait() {
+                Ok(()) => c.alerts += 1,
+                Err(err) => {
+                    c.errors += 1;
+                    warn!("bridge: put alert: {err}");
+                }
+            }
+        }
+    }
+
+    fn save(&mut self) {
+        let (stats, c) = (&mut self.stats, &self.counts);
+        stats.set(counter::EVENTS_PUBLISHED, c.events);
+        stats.set(counter::ALERTS_PUBLISHED, c.alerts);
+        stats.set(counter::QUERIES_ANSWERED, c.queries);
+        stats.set(counter::PUBLISH_ERRORS, c.errors);
+        stats.set(counter::REJECTED_MESSAGES, self.feed.rejected());
+        if let Err(e) = stats.save(&self.run_dir.stats_dir()) {
+            warn!("bridge: cannot write stats: {e}");
+        }
+    }
+
+    /// Ends every object (the objects end with the stage) and puts the last
+    /// events.
+    fn finish(mut self) {
+        self.objects.end_all(wall_ns(), &mut self.events);
+        self.put_all();
+        self.save();
+        let c = &self.counts;
+        info!(
+            "bridge: {} events, {} alerts published, {} queries answered",
+            c.events, c.alerts, c.queries
+        );
+    }
+}
+
 fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
     let StageCtx {
         cfg,
@@ -92,14 +184,14 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
     let session = zenoh::open(zenoh_config(&b)?)
         .wait()
         .map_err(|e| anyhow::anyhow!("bridge: opening the Zenoh session: {e}"))?;
-    let events_pub = session
-        .declare_publisher(format!("{base}/events"))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("bridge: publisher {base}/events: {e}"))?;
-    let alerts_pub = session
-        .declare_publisher(format!("{base}/alerts"))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("bridge: publisher {base}/alerts: {e}"))?;
+    let declare = |key: String| {
+        session
+            .declare_publisher(key.clone())
+            .wait()
+            .map_err(|e| anyhow::anyhow!("bridge: publisher {key}: {e}"))
+    };
+    let events_pub = declare(format!("{base}/events"))?;
+    let alerts_pub = declare(format!("{base}/alerts"))?;
     let objects_key = format!("{base}/objects");
     let queryable = session
         .declare_queryable(&objects_key)
@@ -110,81 +202,31 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
         b.mode,
         session.zid()
     );
-
     let feed = Feed::open(&node, &names, &cfg, "bridge")?;
-    let mut objects =
-        Objects::new(&site, b.update_every_s).with_camera_names(CameraNames::of(&cfg));
     stats.note("session", session.zid().to_string());
-    let mut counts = Counts::default();
-    let save = |stats: &mut StatsFile, c: &Counts| {
-        stats.set(counter::EVENTS_PUBLISHED, c.events);
-        stats.set(counter::ALERTS_PUBLISHED, c.alerts);
-        stats.set(counter::QUERIES_ANSWERED, c.queries);
-        stats.set(counter::PUBLISH_ERRORS, c.errors);
-        stats.set(counter::REJECTED_MESSAGES, feed.rejected());
-        if let Err(e) = stats.save(&run_dir.stats_dir()) {
-            warn!("bridge: cannot write stats: {e}");
-        }
+    let mut stage = Stage {
+        feed: &feed,
+        objects: Objects::new(&site, b.update_every_s).with_camera_names(CameraNames::of(&cfg)),
+        events_pub,
+        alerts_pub,
+        objects_key,
+        queryable,
+        events: Vec::new(),
+        alerts: Vec::new(),
+        counts: Counts::default(),
+        ticks: 0,
+        stats,
+        run_dir,
     };
-    save(&mut stats, &counts);
-
-    let mut events = Vec::new();
-    let mut alerts = Vec::new();
-    let mut ticks = 0u64;
-    // Puts what is pending; the session never blocks on a missing peer.
-    let put_all = |events: &mut Vec<skywatch_events::Event>,
-                   alerts: &mut Vec<serde_json::Value>,
-                   counts: &mut Counts| {
-        for e in events.drain(..) {
-            match events_pub.put(e.payload.to_string()).wait() {
-                Ok(()) => counts.events += 1,
-                Err(err) => {
-                    counts.errors += 1;
-                    warn!("bridge: put event: {err}");
-                }
-            }
-        }
-        for a in alerts.drain(..) {
-            match alerts_pub.put(a.to_string()).wait() {
-                Ok(()) => counts.alerts += 1,
-                Err(err) => {
-                    counts.errors += 1;
-                    warn!("bridge: put alert: {err}");
-                }
-            }
-        }
-    };
-    feed.wait_loop(Duration::from_millis(100), stop, |from_tick| {
-        feed.take(&mut objects, from_tick, &mut events, &mut alerts);
-        put_all(&mut events, &mut alerts, &mut counts);
-        if from_tick {
-            // Late joiners ask for the current state.
-            while let Ok(Some(q)) = queryable.try_recv() {
-                let body = serde_json::Value::Array(objects.snapshot(wall_ns())).to_string();
-                match q.reply(&objects_key, body).wait() {
-                    Ok(()) => counts.queries += 1,
-                    Err(e) => warn!("bridge: reply: {e}"),
-                }
-            }
-            ticks += 1;
-            if ticks.is_multiple_of(5) {
-                save(&mut stats, &counts);
-            }
-        }
-    })?;
-    // The objects end with the stage.
-    objects.end_all(wall_ns(), &mut events);
-    put_all(&mut events, &mut alerts, &mut counts);
-    save(&mut stats, &counts);
-    drop(queryable);
+    stage.save();
+    let result = feed.wait_loop(Duration::from_millis(100), stop, |from_tick| {
+        stage.step(from_tick);
+    });
+    stage.finish();
     if let Err(e) = session.close().wait() {
         warn!("bridge: closing the Zenoh session: {e}");
     }
-    info!(
-        "bridge: {} events, {} alerts published, {} queries answered",
-        counts.events, counts.alerts, counts.queries
-    );
-    Ok(())
+    result
 }
 
 #[derive(Debug, Default)]

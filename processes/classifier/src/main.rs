@@ -12,15 +12,14 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use iceoryx2::prelude::*;
 use skywatch_classify::onnx::OnnxClassifier;
 use skywatch_contract::{
     open_classes, open_event, open_snapshots, validate_snapshot, ClassResult, Ipc, MAX_SNAPSHOT_DIM,
 };
 use skywatch_runtime::names::{counter, histogram};
 use skywatch_runtime::{
-    die_with_parent, init_logging, mono_ns, set_niceness, FileWriter, IpcContext, LatencyHistogram,
-    RunDir, StageArgs, StatsFile,
+    die_with_parent, init_logging, mono_ns, run_waitset, set_niceness, FileWriter, Flow, Handlers,
+    IpcContext, LatencyHistogram, RunDir, StageArgs, StatsFile,
 };
 use skywatch_stage::StageCtx;
 use tracing::{error, info, warn};
@@ -55,10 +54,140 @@ struct Pending {
     pixels: Vec<u8>,
 }
 
-#[expect(
-    clippy::too_many_lines,
-    reason = "the stage's ports, state and WaitSet loop in one place; the common set-up is StageCtx"
-)]
+type SnapshotSubscriber =
+    iceoryx2::port::subscriber::Subscriber<Ipc, [u8], skywatch_contract::SnapshotHeader>;
+type ClassPublisher = iceoryx2::port::publisher::Publisher<Ipc, ClassResult, ()>;
+
+/// How often the counters and histograms are written.
+const STATS_EVERY: Duration = Duration::from_millis(500);
+
+/// The classifier stage: the model, its ports, batch buffers and counters.
+struct Stage {
+    cls: OnnxClassifier,
+    subscriber: SnapshotSubscriber,
+    publisher: ClassPublisher,
+    notifier: iceoryx2::port::notifier::Notifier<Ipc>,
+    pending: Vec<Pending>,
+    probs: Vec<[f32; skywatch_contract::NUM_CLASSES]>,
+    st: Counters,
+    infer_hist: LatencyHistogram,
+    age_hist: LatencyHistogram,
+    stats: StatsFile,
+    run_dir: RunDir,
+    files: FileWriter,
+}
+
+impl Handlers for Stage {
+    /// Snapshots arrived: classified in batches until none is pending.
+    fn on_event(&mut self, _: usize) -> Result<Flow> {
+        loop {
+            let n = self.fill_batch();
+            if n == 0 {
+                return Ok(Flow::Continue);
+            }
+            self.classify_batch(n)?;
+        }
+    }
+
+    fn on_tick(&mut self, _: usize) -> Result<Flow> {
+        self.save();
+        Ok(Flow::Continue)
+    }
+}
+
+impl Stage {
+    /// Copies up to one batch of pending snapshots out of their samples; the
+    /// number taken.
+    fn fill_batch(&mut self) -> usize {
+        let mut n = 0;
+        while n < self.pending.len() {
+            match self.subscriber.receive() {
+                Ok(Some(sample)) => {
+                    let h = *sample.user_header();
+                    match validate_snapshot(&h, sample.payload()) {
+                        Ok(px) => {
+                            let p = &mut self.pending[n];
+                            p.pixels[..px.len()].copy_from_slice(px);
+                            p.width = h.width;
+                            p.height = h.height;
+                            p.result = ClassResult {
+                                camera: h.camera,
+                                local_id: h.local_id,
+                                sequence: h.sequence,
+                                capture_mono_ns: h.capture_mono_ns,
+                                ..ClassResult::default()
+                            };
+                            n += 1;
+                        }
+                        Err(e) => {
+                            self.st.bad += 1;
+                            warn!("classifier: snapshot rejected: {e}");
+                        }
+                    }
+                }
+                Ok(None) => break,
+                Err(e) => {
+                    warn!("classifier: receive: {e:?}");
+                    break;
+                }
+            }
+        }
+        n
+    }
+
+    /// Classifies the first `n` pending snapshots and publishes their classes.
+    fn classify_batch(&mut self, n: usize) -> Result<()> {
+        let t0 = mono_ns();
+        let batch = &self.pending[..n];
+        let crop = |i: usize| {
+            let p = &batch[i];
+            (
+                &p.pixels[..(p.width * p.height) as usize],
+                p.width,
+                p.height,
+            )
+        };
+        self.cls.classify_each(n, crop, &mut self.probs)?;
+        let per = (mono_ns() - t0) / n as u64;
+        self.st.batches += 1;
+        for (p, pr) in self.pending[..n].iter_mut().zip(&self.probs) {
+            p.result.probs = *pr;
+            p.result.inference_ns = per;
+            self.infer_hist.record_ns(per);
+            match self.publisher.send_copy(p.result) {
+                Ok(_) => self.st.classified += 1,
+                Err(e) => warn!("classifier: send: {e:?}"),
+            }
+            self.age_hist
+                .record_ns(mono_ns().saturating_sub(p.result.capture_mono_ns));
+        }
+        let _ = self.notifier.notify();
+        Ok(())
+    }
+
+    /// Writes the counters and histograms: through the file writer while it
+    /// runs, directly once it has finished.
+    fn save(&mut self) {
+        save(
+            &self.st,
+            &mut self.stats,
+            &self.run_dir,
+            &[&self.infer_hist, &self.age_hist],
+            Some(&self.files),
+        );
+    }
+
+    /// Writes the last counters.
+    fn finish(mut self) {
+        self.files.finish();
+        self.save();
+        info!(
+            "classifier: {} snapshots classified in {} batches, {} rejected",
+            self.st.classified, self.st.batches, self.st.bad
+        );
+    }
+}
+
 fn run(cli: &Cli) -> Result<()> {
     let StageCtx {
         cfg,
@@ -88,30 +217,25 @@ fn run(cli: &Cli) -> Result<()> {
         cls.max_batch(),
         cls.spec().description
     );
-    let snaps = open_snapshots(&node, &names)?;
-    let subscriber = snaps
+    let subscriber = open_snapshots(&node, &names)?
         .subscriber_builder()
         .create()
         .ipc("classifier: snapshot subscriber")?;
-    let snap_event = open_event(&node, &names.snapshots())?;
-    let listener = snap_event
+    let listener = open_event(&node, &names.snapshots())?
         .listener_builder()
         .create()
         .ipc("classifier: listener")?;
-    let classes = open_classes(&node, &names)?;
-    let publisher = classes
+    let publisher = open_classes(&node, &names)?
         .publisher_builder()
         .create()
         .ipc("classifier: class publisher")?;
-    let class_event = open_event(&node, &names.classes())?;
-    let notifier = class_event
+    let notifier = open_event(&node, &names.classes())?
         .notifier_builder()
         .create()
         .ipc("classifier: notifier")?;
-
     let max_batch = cls.max_batch();
     let side = MAX_SNAPSHOT_DIM as usize;
-    let mut pending: Vec<Pending> = (0..max_batch)
+    let pending: Vec<Pending> = (0..max_batch)
         .map(|_| Pending {
             result: ClassResult::default(),
             width: 0,
@@ -119,127 +243,30 @@ fn run(cli: &Cli) -> Result<()> {
             pixels: vec![0u8; side * side],
         })
         .collect();
-    let mut probs = Vec::with_capacity(max_batch);
-    let mut st = Counters::default();
-    let mut infer_hist = LatencyHistogram::new(histogram::CLASSIFIER);
-    let mut age_hist = LatencyHistogram::new(histogram::SNAPSHOT_TO_CLASS);
+    let st = Counters::default();
+    let infer_hist = LatencyHistogram::new(histogram::CLASSIFIER);
+    let age_hist = LatencyHistogram::new(histogram::SNAPSHOT_TO_CLASS);
     // The first stats file tells the launcher the model is loaded and the ports
     // are up.
     save(&st, &mut stats, &run_dir, &[&infer_hist, &age_hist], None);
-    let mut files = FileWriter::spawn("classifier").context("starting the file writer")?;
-
-    let waitset = WaitSetBuilder::new()
-        .create::<Ipc>()
-        .ipc("classifier: waitset")?;
-    let guard = waitset
-        .attach_notification(&listener)
-        .ipc("classifier: attach")?;
-    let tick = waitset
-        .attach_interval(Duration::from_millis(500))
-        .ipc("classifier: interval")?;
-    let mut failure: Option<anyhow::Error> = None;
-    let on_event = |id: WaitSetAttachmentId<Ipc>| {
-        if id.has_event_from(&guard) {
-            let _ = listener.try_wait(|_| {});
-            loop {
-                // Fill one batch from what is pending.
-                let mut n = 0;
-                while n < max_batch {
-                    match subscriber.receive() {
-                        Ok(Some(sample)) => {
-                            let h = *sample.user_header();
-                            match validate_snapshot(&h, sample.payload()) {
-                                Ok(px) => {
-                                    let p = &mut pending[n];
-                                    p.pixels[..px.len()].copy_from_slice(px);
-                                    p.width = h.width;
-                                    p.height = h.height;
-                                    p.result = ClassResult {
-                                        camera: h.camera,
-                                        local_id: h.local_id,
-                                        sequence: h.sequence,
-                                        capture_mono_ns: h.capture_mono_ns,
-                                        ..ClassResult::default()
-                                    };
-                                    n += 1;
-                                }
-                                Err(e) => {
-                                    st.bad += 1;
-                                    warn!("classifier: snapshot rejected: {e}");
-                                }
-                            }
-                        }
-                        Ok(None) => break,
-                        Err(e) => {
-                            warn!("classifier: receive: {e:?}");
-                            break;
-                        }
-                    }
-                }
-                if n == 0 {
-                    break;
-                }
-                let t0 = mono_ns();
-                let batch = &pending[..n];
-                let crop = |i: usize| {
-                    let p = &batch[i];
-                    (
-                        &p.pixels[..(p.width * p.height) as usize],
-                        p.width,
-                        p.height,
-                    )
-                };
-                if let Err(e) = cls.classify_each(n, crop, &mut probs) {
-                    failure = Some(e.into());
-                    return CallbackProgression::Stop;
-                }
-                let per = (mono_ns() - t0) / n as u64;
-                st.batches += 1;
-                for (p, pr) in pending[..n].iter_mut().zip(&probs) {
-                    p.result.probs = *pr;
-                    p.result.inference_ns = per;
-                    infer_hist.record_ns(per);
-                    match publisher.send_copy(p.result) {
-                        Ok(_) => st.classified += 1,
-                        Err(e) => warn!("classifier: send: {e:?}"),
-                    }
-                    age_hist.record_ns(mono_ns().saturating_sub(p.result.capture_mono_ns));
-                }
-                let _ = notifier.notify();
-            }
-        }
-        if id.has_event_from(&tick) {
-            save(
-                &st,
-                &mut stats,
-                &run_dir,
-                &[&infer_hist, &age_hist],
-                Some(&files),
-            );
-        }
-        CallbackProgression::Continue
+    let files = FileWriter::spawn("classifier").context("starting the file writer")?;
+    let mut stage = Stage {
+        cls,
+        subscriber,
+        publisher,
+        notifier,
+        pending,
+        probs: Vec::with_capacity(max_batch),
+        st,
+        infer_hist,
+        age_hist,
+        stats,
+        run_dir,
+        files,
     };
-    let result = waitset.wait_and_process(on_event);
-    // After the writer finishes, the last save is written directly.
-    files.finish();
-    save(
-        &st,
-        &mut stats,
-        &run_dir,
-        &[&infer_hist, &age_hist],
-        Some(&files),
-    );
-    if let Some(e) = failure {
-        return Err(e);
-    }
-    if let Err(e) = result {
-        warn!("classifier: waitset ended: {e:?}");
-    }
-    info!(
-        "classifier: {} snapshots classified in {} batches, {} rejected",
-        st.classified, st.batches, st.bad
-    );
-    Ok(())
+    let result = run_waitset("classifier", &[&listener], &[STATS_EVERY], &mut stage);
+    stage.finish();
+    result
 }
 
 #[derive(Default)]

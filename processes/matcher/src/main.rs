@@ -21,8 +21,9 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use crossbeam::channel::{bounded, TryRecvError};
-use iceoryx2::prelude::*;
+use std::thread::JoinHandle;
+
+use crossbeam::channel::{bounded, Receiver, Sender, TryRecvError};
 use skywatch_classify::ClassBelief;
 use skywatch_contract::{
     open_event, open_global, validate_tracks, GlobalTrack, Ipc, LocalRef, MAX_CAMERAS,
@@ -34,8 +35,8 @@ use skywatch_matching::{
 };
 use skywatch_runtime::names::{counter, histogram};
 use skywatch_runtime::{
-    die_with_parent, init_logging, mono_ns, release_free_heap, subscribe_all_tracks, FileWriter,
-    IpcContext, LatencyHistogram, StageArgs,
+    die_with_parent, init_logging, mono_ns, release_free_heap, run_waitset, subscribe_all_tracks,
+    FileWriter, Flow, Handlers, IpcContext, LatencyHistogram, StageArgs, StatsFile,
 };
 use skywatch_stage::StageCtx;
 use tracing::{error, info, warn};
@@ -79,35 +80,14 @@ struct Outcome {
     drifting: u64,
 }
 
-#[expect(
-    clippy::too_many_lines,
-    reason = "the stage's ports, state and WaitSet loop in one place; the common set-up is StageCtx"
-)]
-fn run(cli: &Cli) -> Result<()> {
-    let StageCtx {
-        cfg,
-        run_dir,
-        names,
-        node,
-        mut stats,
-        ..
-    } = StageCtx::init(&cli.stage, "matcher")?;
-    let params = cfg.matcher;
-    let delivery = cfg.delivery();
-    let cameras: Vec<u32> = cfg.cameras().iter().map(|c| c.id).collect();
-    let (subs, listeners) = subscribe_all_tracks(&node, &names, &cameras, delivery, "matcher")?;
-    let global = open_global(&node, &names)?;
-    let publisher = global
-        .publisher_builder()
-        .create()
-        .ipc("matcher: publisher")?;
-    let gev = open_event(&node, &names.global())?;
-    let notifier = gev.notifier_builder().create().ipc("matcher: notifier")?;
-
-    // Worker thread: association rounds.
+/// Starts the association thread: it runs one round per [`Round`] received and
+/// sends back its [`Outcome`]; it ends when the round sender is dropped.
+fn spawn_association(
+    params: skywatch_matching::MatcherParams,
+    frame_ns: u64,
+) -> Result<(Sender<Round>, Receiver<Outcome>, JoinHandle<()>)> {
     let (round_tx, round_rx) = bounded::<Round>(1);
     let (result_tx, result_rx) = bounded::<Outcome>(2);
-    let frame_ns_worker = (1e9 / cfg.scene.fps) as u64;
     let worker = std::thread::Builder::new()
         .name("association".into())
         .spawn(move || {
@@ -115,25 +95,9 @@ fn run(cli: &Cli) -> Result<()> {
             let mut drifting: HashSet<PairKey> = HashSet::new();
             while let Ok(round) = round_rx.recv() {
                 let t0 = mono_ns();
-                let m = associate(&round.window, &params, &mut geometry, frame_ns_worker);
+                let m = associate(&round.window, &params, &mut geometry, frame_ns);
                 let ns = mono_ns() - t0;
-                for (pair, clock) in &geometry.clock {
-                    if clock.drifting() && drifting.insert(*pair) {
-                        warn!(
-                            "matcher: camera {}'s clock drifts against camera {}'s by {:.2} ms/s \
-                             (variable frame rate or unsynchronised clocks); its time offset \
-                             follows the drift",
-                            pair.1,
-                            pair.0,
-                            clock.drift * 1e3
-                        );
-                    } else if !clock.drifting() && drifting.remove(pair) {
-                        info!(
-                            "matcher: camera {} and camera {} keep one time offset again",
-                            pair.0, pair.1
-                        );
-                    }
-                }
+                report_drift(&geometry, &mut drifting);
                 let seen: HashSet<TrackKey> = round.window.iter().map(|h| h.key).collect();
                 let outcome = Outcome {
                     matches: m,
@@ -148,22 +112,48 @@ fn run(cli: &Cli) -> Result<()> {
             }
         })
         .context("starting the association thread")?;
+    Ok((round_tx, result_rx, worker))
+}
 
-    let fps = cfg.scene.fps;
-    let frame_ns = (1e9 / fps) as u64;
-    let window_ns = params.window_frames as u64 * frame_ns;
-    let timeout_ns = (params.track_timeout_s * 1e9) as u64;
-    let delay_ns = (params.assign_delay_s * 1e9) as u64;
-    let mut store = TrackStore::new(params.history_len);
+/// Logs each camera pair whose clock starts or stops drifting; `drifting` holds
+/// the pairs that drift now.
+fn report_drift(geometry: &PairGeometry, drifting: &mut HashSet<PairKey>) {
+    for (pair, clock) in &geometry.clock {
+        if clock.drifting() && drifting.insert(*pair) {
+            warn!(
+                "matcher: camera {}'s clock drifts against camera {}'s by {:.2} ms/s \
+                 (variable frame rate or unsynchronised clocks); its time offset \
+                 follows the drift",
+                pair.1,
+                pair.0,
+                clock.drift * 1e3
+            );
+        } else if !clock.drifting() && drifting.remove(pair) {
+            info!(
+                "matcher: camera {} and camera {} keep one time offset again",
+                pair.0, pair.1
+            );
+        }
+    }
+}
+
+/// The id book of this matcher instance: a fresh id range of its own, and the
+/// ids its predecessor saved at `state_path` taken over (a damaged file is
+/// logged and ignored).
+fn open_id_book(
+    run_dir: &skywatch_runtime::RunDir,
+    generation: u32,
+    params: &skywatch_matching::MatcherParams,
+    state_path: &std::path::Path,
+    stats: &mut StatsFile,
+) -> IdBook {
     // Each run of a runs folder has its own range of ids (state/run.json), so
     // ids never repeat across runs, a power cut between them included.
-    let mut book =
-        IdBook::new(run_dir.global_id_base() + cli.stage.generation as u64 * ID_RANGE + 1)
-            .with_reid(Reid::from_params(&params));
+    let mut book = IdBook::new(run_dir.global_id_base() + generation as u64 * ID_RANGE + 1)
+        .with_reid(Reid::from_params(params));
     // A restarted matcher takes over the ids its predecessor gave (saved every
     // 0.5 s); ids it hands out itself come from its own range.
-    let state_path = run_dir.root.join("state").join("matcher_ids.json");
-    match load_ids(&state_path) {
+    match load_ids(state_path) {
         Ok((ids, links)) if !ids.is_empty() => {
             info!(
                 "matcher: took over {} global ids and {} links from {}",
@@ -182,169 +172,281 @@ fn run(cli: &Cli) -> Result<()> {
             warn!("matcher: cannot create {}: {e}", dir.display());
         }
     }
-    let mut proc_hist = LatencyHistogram::new(histogram::MATCHER_PROCESSING);
-    let mut e2e = LatencyHistogram::new(histogram::CAPTURE_TO_GLOBAL);
-    let mut assoc_hist = LatencyHistogram::new(histogram::ASSOCIATION);
-    let mut newest_capture = 0u64;
-    let mut batches = 0u64;
-    let mut bad = 0u64;
-    let mut rounds = 0u64;
-    let mut drifting = 0u64;
-    let mut published = 0u64;
-    let mut ticks = 0u64;
+    book
+}
+
+/// The matcher stage: its ports, the track store and id book, the association
+/// thread's channels, counters and files.
+struct Stage {
+    cameras: Vec<u32>,
+    subs: Vec<skywatch_runtime::TrackSubscriber>,
+    publisher: GlobalPublisher,
+    notifier: iceoryx2::port::notifier::Notifier<Ipc>,
+    /// None once the stage finishes (which ends the association thread).
+    round_tx: Option<Sender<Round>>,
+    result_rx: Receiver<Outcome>,
+    store: TrackStore,
+    book: IdBook,
+    state_path: std::path::PathBuf,
+    frame_ns: u64,
+    window_ns: u64,
+    timeout_ns: u64,
+    delay_ns: u64,
+    proc_hist: LatencyHistogram,
+    e2e: LatencyHistogram,
+    assoc_hist: LatencyHistogram,
+    newest_capture: u64,
+    batches: u64,
+    bad: u64,
+    rounds: u64,
+    drifting: u64,
+    published: u64,
+    ticks: u64,
+    stats: StatsFile,
+    run_dir: skywatch_runtime::RunDir,
+    files: FileWriter,
+}
+
+/// The WaitSet's intervals, in the order [`Stage::on_tick`] reads them.
+const ROUND_TICK: usize = 0;
+const STATS_TICK: usize = 1;
+
+impl Handlers for Stage {
+    /// Track batches of camera slot `k` arrived.
+    fn on_event(&mut self, k: usize) -> Result<Flow> {
+        loop {
+            let sample = match self.subs[k].receive() {
+                Ok(Some(s)) => s,
+                Ok(None) => return Ok(Flow::Continue),
+                Err(e) => {
+                    warn!("matcher: receive cam {}: {e:?}", self.cameras[k]);
+                    return Ok(Flow::Continue);
+                }
+            };
+            self.take_batch(k, sample.payload());
+        }
+    }
+
+    fn on_tick(&mut self, tick: usize) -> Result<Flow> {
+        match tick {
+            ROUND_TICK => self.start_round(),
+            STATS_TICK => self.checkpoint(),
+            _ => {}
+        }
+        Ok(Flow::Continue)
+    }
+}
+
+impl Stage {
+    /// Adds one camera's batch to the histories, applies a finished round,
+    /// gives ids to tracks no camera shares and publishes the global tracks.
+    fn take_batch(&mut self, k: usize, batch: &skywatch_contract::TrackBatch) {
+        let t0 = mono_ns();
+        let tracks = match validate_tracks(batch) {
+            Ok(t) if batch.camera == self.cameras[k] => t,
+            Ok(_) => {
+                self.bad += 1;
+                warn!(
+                    "matcher: batch on camera {}'s service claims camera {}",
+                    self.cameras[k], batch.camera
+                );
+                return;
+            }
+            Err(e) => {
+                self.bad += 1;
+                warn!(
+                    "matcher: track batch of camera {} rejected: {e}",
+                    self.cameras[k]
+                );
+                return;
+            }
+        };
+        self.batches += 1;
+        self.store
+            .add_batch(batch.camera, batch.capture_mono_ns, tracks);
+        self.newest_capture = self.newest_capture.max(batch.capture_mono_ns);
+        let newest = self.newest_capture;
+        let settled = newest.saturating_sub(self.delay_ns);
+        // Results of a finished round.
+        match self.result_rx.try_recv() {
+            Ok(o) => {
+                self.drifting = o.drifting;
+                self.book.apply(
+                    &o.matches,
+                    &o.seen,
+                    &o.evaluated,
+                    &self.store.tracks,
+                    newest,
+                    settled,
+                );
+                self.assoc_hist.record_ns(o.ns);
+                self.rounds += 1;
+            }
+            Err(TryRecvError::Empty) | Err(TryRecvError::Disconnected) => {}
+        }
+        self.book.assign_lonely(&self.store.tracks, settled, newest);
+        if publish(
+            &self.publisher,
+            &self.store,
+            &self.book,
+            batch.capture_mono_ns,
+        ) {
+            self.published += 1;
+            let _ = self.notifier.notify();
+        }
+        let now = mono_ns();
+        self.proc_hist.record_ns(now - t0);
+        self.e2e
+            .record_ns_corrected(now.saturating_sub(batch.capture_mono_ns), self.frame_ns);
+    }
+
+    /// Ages out ended tracks and hands the trailing window to the association
+    /// thread (skipped while the previous round still runs).
+    fn start_round(&mut self) {
+        if self.newest_capture == 0 {
+            return;
+        }
+        let gone = self.store.age_out(self.newest_capture, self.timeout_ns);
+        self.book.forget(&gone);
+        let window = self
+            .store
+            .window(self.newest_capture.saturating_sub(self.window_ns));
+        if let Some(tx) = &self.round_tx {
+            let _ = tx.try_send(Round { window });
+        }
+    }
+
+    fn set_counters(&mut self) {
+        let s = &mut self.stats;
+        s.set(counter::BATCHES, self.batches);
+        s.set(counter::BAD_BATCHES, self.bad);
+        s.set(counter::ROUNDS, self.rounds);
+        s.set(counter::PUBLISHED, self.published);
+        s.set(counter::RELABELS, self.book.relabels);
+        s.set(counter::DRIFTING_CLOCKS, self.drifting);
+    }
+
+    /// Saves the ids and writes the counters and histograms, all through the
+    /// file writer (a busy disk must not hold up the association).
+    fn checkpoint(&mut self) {
+        self.ticks += 1;
+        if self.ticks.is_multiple_of(RELEASE_HEAP_EVERY_TICKS) {
+            release_free_heap();
+        }
+        let ids = self.book.export(&self.store.tracks);
+        let links = self.book.export_links(&self.store.tracks);
+        if let Err(e) = save_ids(&self.state_path, &ids, &links, &self.files) {
+            warn!("matcher: cannot save ids: {e}");
+        }
+        self.set_counters();
+        skywatch_runtime::stats::save_stage(
+            &mut self.stats,
+            &[&self.proc_hist, &self.e2e, &self.assoc_hist],
+            &self.run_dir,
+            "matcher",
+            Some(&self.files),
+        );
+    }
+
+    /// Ends the association thread and writes the last counters directly.
+    fn finish(mut self, worker: JoinHandle<()>) {
+        self.round_tx = None;
+        let _ = worker.join();
+        self.files.finish();
+        // The last save is direct (its errors end the stage with an error), so it
+        // reports what the writer dropped itself.
+        self.stats
+            .set(counter::STATS_WRITES_SKIPPED, self.files.skipped());
+        self.set_counters();
+        // A failed write (a full disk) is logged once by the runtime.
+        let _ = self.stats.save(&self.run_dir.stats_dir());
+        for h in [&self.proc_hist, &self.e2e, &self.assoc_hist] {
+            let _ = h.save(&self.run_dir.hist_dir(), "matcher");
+        }
+        info!(
+            "matcher: {} batches, {} association rounds, {} global batches",
+            self.batches, self.rounds, self.published
+        );
+    }
+}
+
+fn run(cli: &Cli) -> Result<()> {
+    let StageCtx {
+        cfg,
+        run_dir,
+        names,
+        node,
+        mut stats,
+        ..
+    } = StageCtx::init(&cli.stage, "matcher")?;
+    let params = cfg.matcher;
+    let delivery = cfg.delivery();
+    let cameras: Vec<u32> = cfg.cameras().iter().map(|c| c.id).collect();
+    let (subs, listeners) = subscribe_all_tracks(&node, &names, &cameras, delivery, "matcher")?;
+    let publisher = open_global(&node, &names)?
+        .publisher_builder()
+        .create()
+        .ipc("matcher: publisher")?;
+    let notifier = open_event(&node, &names.global())?
+        .notifier_builder()
+        .create()
+        .ipc("matcher: notifier")?;
+    let frame_ns = (1e9 / cfg.scene.fps) as u64;
+    let (round_tx, result_rx, worker) = spawn_association(params, frame_ns)?;
+    let state_path = run_dir.root.join("state").join("matcher_ids.json");
+    let book = open_id_book(
+        &run_dir,
+        cli.stage.generation,
+        &params,
+        &state_path,
+        &mut stats,
+    );
     let _ = stats.save(&run_dir.stats_dir());
     // Ids, counters and histograms are written on a thread of their own while
     // running: a busy disk must not hold up the association.
-    let mut files = FileWriter::spawn("matcher").context("starting the file writer")?;
-
-    let waitset = WaitSetBuilder::new()
-        .create::<Ipc>()
-        .ipc("matcher: waitset")?;
-    let guards = listeners
-        .iter()
-        .map(|l| waitset.attach_notification(l))
-        .collect::<Result<Vec<_>, _>>()
-        .ipc("matcher: attach")?;
-    let round_every = Duration::from_nanos(params.every_frames.max(1) as u64 * frame_ns);
-    let round_tick = waitset
-        .attach_interval(round_every)
-        .ipc("matcher: interval")?;
-    let stats_tick = waitset
-        .attach_interval(STATS_EVERY)
-        .ipc("matcher: interval")?;
-
-    let on_event = |id: WaitSetAttachmentId<Ipc>| {
-        for (k, g) in guards.iter().enumerate() {
-            if !id.has_event_from(g) {
-                continue;
-            }
-            let _ = listeners[k].try_wait(|_| {});
-            loop {
-                let sample = match subs[k].receive() {
-                    Ok(Some(s)) => s,
-                    Ok(None) => break,
-                    Err(e) => {
-                        warn!("matcher: receive cam {}: {e:?}", cameras[k]);
-                        break;
-                    }
-                };
-                let t0 = mono_ns();
-                let batch = sample.payload();
-                let tracks = match validate_tracks(batch) {
-                    Ok(t) if batch.camera == cameras[k] => t,
-                    Ok(_) => {
-                        bad += 1;
-                        warn!(
-                            "matcher: batch on camera {}'s service claims camera {}",
-                            cameras[k], batch.camera
-                        );
-                        continue;
-                    }
-                    Err(e) => {
-                        bad += 1;
-                        warn!(
-                            "matcher: track batch of camera {} rejected: {e}",
-                            cameras[k]
-                        );
-                        continue;
-                    }
-                };
-                batches += 1;
-                store.add_batch(batch.camera, batch.capture_mono_ns, tracks);
-                newest_capture = newest_capture.max(batch.capture_mono_ns);
-                // Results of a finished round.
-                match result_rx.try_recv() {
-                    Ok(Outcome {
-                        matches,
-                        seen,
-                        evaluated,
-                        ns,
-                        drifting: d,
-                    }) => {
-                        drifting = d;
-                        book.apply(
-                            &matches,
-                            &seen,
-                            &evaluated,
-                            &store.tracks,
-                            newest_capture,
-                            newest_capture.saturating_sub(delay_ns),
-                        );
-                        assoc_hist.record_ns(ns);
-                        rounds += 1;
-                    }
-                    Err(TryRecvError::Empty) | Err(TryRecvError::Disconnected) => {}
-                }
-                book.assign_lonely(
-                    &store.tracks,
-                    newest_capture.saturating_sub(delay_ns),
-                    newest_capture,
-                );
-                if publish(&publisher, &store, &book, batch.capture_mono_ns) {
-                    published += 1;
-                    let _ = notifier.notify();
-                }
-                let now = mono_ns();
-                proc_hist.record_ns(now - t0);
-                e2e.record_ns_corrected(now.saturating_sub(batch.capture_mono_ns), frame_ns);
-            }
-        }
-        if id.has_event_from(&round_tick) && newest_capture > 0 {
-            let gone = store.age_out(newest_capture, timeout_ns);
-            book.forget(&gone);
-            let window = store.window(newest_capture.saturating_sub(window_ns));
-            // Skipped when the previous round is still running.
-            let _ = round_tx.try_send(Round { window });
-        }
-        if id.has_event_from(&stats_tick) {
-            ticks += 1;
-            if ticks.is_multiple_of(RELEASE_HEAP_EVERY_TICKS) {
-                release_free_heap();
-            }
-            let (ids, links) = (book.export(&store.tracks), book.export_links(&store.tracks));
-            if let Err(e) = save_ids(&state_path, &ids, &links, &files) {
-                warn!("matcher: cannot save ids: {e}");
-            }
-            stats.set(counter::BATCHES, batches);
-            stats.set(counter::BAD_BATCHES, bad);
-            stats.set(counter::ROUNDS, rounds);
-            stats.set(counter::PUBLISHED, published);
-            stats.set(counter::RELABELS, book.relabels);
-            stats.set(counter::DRIFTING_CLOCKS, drifting);
-            skywatch_runtime::stats::save_stage(
-                &mut stats,
-                &[&proc_hist, &e2e, &assoc_hist],
-                &run_dir,
-                "matcher",
-                Some(&files),
-            );
-        }
-        CallbackProgression::Continue
+    let files = FileWriter::spawn("matcher").context("starting the file writer")?;
+    let mut stage = Stage {
+        cameras,
+        subs,
+        publisher,
+        notifier,
+        round_tx: Some(round_tx),
+        result_rx,
+        store: TrackStore::new(params.history_len),
+        book,
+        state_path,
+        frame_ns,
+        window_ns: params.window_frames as u64 * frame_ns,
+        timeout_ns: (params.track_timeout_s * 1e9) as u64,
+        delay_ns: (params.assign_delay_s * 1e9) as u64,
+        proc_hist: LatencyHistogram::new(histogram::MATCHER_PROCESSING),
+        e2e: LatencyHistogram::new(histogram::CAPTURE_TO_GLOBAL),
+        assoc_hist: LatencyHistogram::new(histogram::ASSOCIATION),
+        newest_capture: 0,
+        batches: 0,
+        bad: 0,
+        rounds: 0,
+        drifting: 0,
+        published: 0,
+        ticks: 0,
+        stats,
+        run_dir,
+        files,
     };
-    let result = waitset.wait_and_process(on_event);
-    drop(round_tx);
-    let _ = worker.join();
-    files.finish();
-    // The last save is direct (its errors end the stage with an error), so it
-    // reports what the writer dropped itself.
-    stats.set(counter::STATS_WRITES_SKIPPED, files.skipped());
-    stats.set(counter::BATCHES, batches);
-    stats.set(counter::BAD_BATCHES, bad);
-    stats.set(counter::ROUNDS, rounds);
-    stats.set(counter::PUBLISHED, published);
-    stats.set(counter::RELABELS, book.relabels);
-    stats.set(counter::DRIFTING_CLOCKS, drifting);
-    // A failed write (a full disk) is logged once by the runtime.
-    let _ = stats.save(&run_dir.stats_dir());
-    for h in [&proc_hist, &e2e, &assoc_hist] {
-        let _ = h.save(&run_dir.hist_dir(), "matcher");
-    }
-    if let Err(e) = result {
-        warn!("matcher: waitset ended: {e:?}");
-    }
-    info!("matcher: {batches} batches, {rounds} association rounds, {published} global batches");
-    Ok(())
+    let round_every = Duration::from_nanos(params.every_frames.max(1) as u64 * frame_ns);
+    let listeners: Vec<_> = listeners.iter().collect();
+    let result = run_waitset(
+        "matcher",
+        &listeners,
+        &[round_every, STATS_EVERY],
+        &mut stage,
+    );
+    stage.finish(worker);
+    result
 }
+
+type GlobalPublisher =
+    iceoryx2::port::publisher::Publisher<Ipc, skywatch_contract::GlobalTrackBatch, ()>;
 
 /// Global ids and links of the known local tracks:
 /// `{"ids": [[camera, local_id, global_id, observations], ...], "links": [[camera,
@@ -405,7 +507,7 @@ fn load_ids(path: &std::path::Path) -> Result<Saved> {
 
 /// Publishes the current global tracks; false when no sample could be loaned.
 fn publish(
-    publisher: &iceoryx2::port::publisher::Publisher<Ipc, skywatch_contract::GlobalTrackBatch, ()>,
+    publisher: &GlobalPublisher,
     store: &TrackStore,
     book: &IdBook,
     capture_ns: u64,

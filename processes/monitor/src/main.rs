@@ -23,16 +23,15 @@ use std::time::Duration;
 
 use anyhow::Result;
 use clap::Parser;
-use iceoryx2::prelude::*;
 use skywatch_classify::{AlertRule, ClassBelief};
 use skywatch_contract::{
     open_alerts, open_event, validate_global, validate_tracks, Alert, Ipc, TrackLifecycle,
 };
 use skywatch_runtime::names::{counter, histogram};
 use skywatch_runtime::{
-    die_with_parent, init_logging, mono_ns, release_free_heap, subscribe_all_tracks,
-    subscribe_global, wall_ns, GlobalSubscriber, IpcContext, LatencyHistogram, LineFile, RunDir,
-    StageArgs, StatsFile, TrackSubscriber,
+    die_with_parent, init_logging, mono_ns, release_free_heap, run_waitset, subscribe_all_tracks,
+    subscribe_global, wall_ns, EventListener, Flow, GlobalSubscriber, Handlers, IpcContext,
+    LatencyHistogram, LineFile, RunDir, StageArgs, StatsFile, TrackSubscriber,
 };
 use skywatch_stage::StageCtx;
 use tracing::{error, info, warn};
@@ -68,37 +67,109 @@ fn open_track_records(dir: &std::path::Path, cameras: &[u32], rotate: u64) -> Ve
         .collect()
 }
 
-#[expect(
-    clippy::too_many_lines,
-    reason = "the stage's ports, state and WaitSet loop in one place; the common set-up is StageCtx"
-)]
+type AlertPublisher = iceoryx2::port::publisher::Publisher<Ipc, Alert, ()>;
+
+/// How often the outputs are flushed and the counters written.
+const CHECKPOINT_EVERY: Duration = Duration::from_millis(500);
+/// Freed heap is handed back to the system every this many checkpoints (10 s).
+const RELEASE_HEAP_EVERY_TICKS: u64 = 20;
+
+/// The monitor stage: its ports and its outputs.
+struct Stage {
+    out: Outputs,
+    cameras: Vec<u32>,
+    subs: Vec<TrackSubscriber>,
+    global_sub: GlobalSubscriber,
+    alert_pub: AlertPublisher,
+    alert_notifier: iceoryx2::port::notifier::Notifier<Ipc>,
+    stats: StatsFile,
+    run_dir: RunDir,
+    ticks: u64,
+}
+
+impl Handlers for Stage {
+    /// Listener `k` is camera slot `k`'s tracks, the one after the last camera
+    /// the global tracks.
+    fn on_event(&mut self, k: usize) -> Result<Flow> {
+        match self.subs.get(k) {
+            Some(sub) => self.out.drain(k, self.cameras[k], sub),
+            None => self.out.drain_global(&self.global_sub),
+        }
+        self.publish_alerts();
+        Ok(Flow::Continue)
+    }
+
+    fn on_tick(&mut self, _: usize) -> Result<Flow> {
+        self.out.checkpoint(&mut self.stats, &self.run_dir);
+        self.publish_alerts();
+        self.ticks += 1;
+        if self.ticks.is_multiple_of(RELEASE_HEAP_EVERY_TICKS) {
+            release_free_heap();
+        }
+        Ok(Flow::Continue)
+    }
+}
+
+impl Stage {
+    /// Sends the alerts raised since the last call.
+    fn publish_alerts(&mut self) {
+        if self.out.raised.is_empty() {
+            return;
+        }
+        for a in self.out.raised.drain(..) {
+            if let Err(e) = self.alert_pub.send_copy(a) {
+                warn!("monitor: alert send: {e:?}");
+            }
+        }
+        let _ = self.alert_notifier.notify();
+    }
+
+    /// Drains what arrived before the stop, then flushes everything; every
+    /// track's final class goes to `classes.jsonl`.
+    fn finish(mut self) {
+        let out = &mut self.out;
+        out.drain_global(&self.global_sub);
+        for (k, sub) in self.subs.iter().enumerate() {
+            out.drain(k, self.cameras[k], sub);
+        }
+        out.events.push_fmt(format_args!(
+            "{{\"wall_ns\":{},\"event\":\"monitor_stopped\"}}",
+            wall_ns()
+        ));
+        out.save_classes(true);
+        out.checkpoint(&mut self.stats, &self.run_dir);
+        info!(
+            "monitor: {} result lines, {} rejected batches",
+            out.lines, out.bad
+        );
+    }
+}
+
 fn run(cli: &Cli) -> Result<()> {
     let StageCtx {
         cfg,
         run_dir,
         names,
         node,
-        mut stats,
+        stats,
         ..
     } = StageCtx::init(&cli.stage, "monitor")?;
     let delivery = cfg.delivery();
     let cameras: Vec<u32> = cfg.cameras().iter().map(|c| c.id).collect();
     let (subs, listeners) = subscribe_all_tracks(&node, &names, &cameras, delivery, "monitor")?;
     let (global_sub, global_listener) = subscribe_global(&node, &names, "monitor")?;
-    let alert_svc = open_alerts(&node, &names)?;
-    let alert_pub = alert_svc
+    let alert_pub = open_alerts(&node, &names)?
         .publisher_builder()
         .create()
         .ipc("monitor: alert publisher")?;
-    let alert_ev = open_event(&node, &names.alerts())?;
-    let alert_notifier = alert_ev
+    let alert_notifier = open_event(&node, &names.alerts())?
         .notifier_builder()
         .create()
         .ipc("monitor: alert notifier")?;
     let _ = std::fs::create_dir_all(run_dir.root.join("mot_global"));
     let rotate = cfg.retention.rotate_bytes();
     let open = |p: std::path::PathBuf| LineFile::open(p).rotate_at(rotate);
-    let mut out = Outputs {
+    let out = Outputs {
         line: String::with_capacity(256),
         mot_global: cameras
             .iter()
@@ -134,81 +205,29 @@ fn run(cli: &Cli) -> Result<()> {
             )),
         },
     };
-    out.events.push_fmt(format_args!(
+    let mut stage = Stage {
+        out,
+        cameras,
+        subs,
+        global_sub,
+        alert_pub,
+        alert_notifier,
+        stats,
+        run_dir,
+        ticks: 0,
+    };
+    stage.out.events.push_fmt(format_args!(
         "{{\"wall_ns\":{},\"event\":\"monitor_started\",\"generation\":{}}}",
         wall_ns(),
         cli.stage.generation
     ));
     // The first stats file tells the launcher this stage is connected.
-    out.checkpoint(&mut stats, &run_dir);
-
-    let waitset = WaitSetBuilder::new()
-        .create::<Ipc>()
-        .ipc("monitor: waitset")?;
-    let guards = listeners
-        .iter()
-        .map(|l| waitset.attach_notification(l))
-        .collect::<Result<Vec<_>, _>>()
-        .ipc("monitor: attach")?;
-    let global_guard = waitset
-        .attach_notification(&global_listener)
-        .ipc("monitor: attach")?;
-    let tick = waitset
-        .attach_interval(Duration::from_millis(500))
-        .ipc("monitor: interval")?;
-    let mut ticks = 0u64;
-
-    let publish_alerts = |raised: &mut Vec<Alert>| {
-        if raised.is_empty() {
-            return;
-        }
-        for a in raised.drain(..) {
-            if let Err(e) = alert_pub.send_copy(a) {
-                warn!("monitor: alert send: {e:?}");
-            }
-        }
-        let _ = alert_notifier.notify();
-    };
-    let on_event = |id: WaitSetAttachmentId<Ipc>| {
-        for (k, g) in guards.iter().enumerate() {
-            if id.has_event_from(g) {
-                let _ = listeners[k].try_wait(|_| {});
-                out.drain(k, cameras[k], &subs[k]);
-            }
-        }
-        if id.has_event_from(&global_guard) {
-            let _ = global_listener.try_wait(|_| {});
-            out.drain_global(&global_sub);
-        }
-        publish_alerts(&mut out.raised);
-        if id.has_event_from(&tick) {
-            out.checkpoint(&mut stats, &run_dir);
-            ticks += 1;
-            if ticks.is_multiple_of(20) {
-                release_free_heap();
-            }
-        }
-        CallbackProgression::Continue
-    };
-    let result = waitset.wait_and_process(on_event);
-    // Drain what arrived before the stop, then flush everything.
-    out.drain_global(&global_sub);
-    for k in 0..cameras.len() {
-        out.drain(k, cameras[k], &subs[k]);
-    }
-    out.events.push_fmt(format_args!(
-        "{{\"wall_ns\":{},\"event\":\"monitor_stopped\"}}",
-        wall_ns()
-    ));
-    // Every track's final class goes to classes.jsonl.
-    out.save_classes(true);
-    out.checkpoint(&mut stats, &run_dir);
-    if let Err(e) = result {
-        warn!("monitor: waitset ended: {e:?}");
-    }
-    let (lines, bad) = (out.lines, out.bad);
-    info!("monitor: {lines} result lines, {bad} rejected batches");
-    Ok(())
+    stage.out.checkpoint(&mut stage.stats, &stage.run_dir);
+    let mut all: Vec<&EventListener> = listeners.iter().collect();
+    all.push(&global_listener);
+    let result = run_waitset("monitor", &all, &[CHECKPOINT_EVERY], &mut stage);
+    stage.finish();
+    result
 }
 
 /// The alert message of a fired belief; `fill` names the object.

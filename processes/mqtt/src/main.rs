@@ -305,10 +305,115 @@ fn tls_config(m: &skywatch_config::MqttSection) -> Result<TlsConfiguration> {
     })
 }
 
-#[expect(
-    clippy::too_many_lines,
-    reason = "the stage's ports, state and WaitSet loop in one place; the common set-up is StageCtx"
-)]
+/// The state of the broker connection, shared with its thread.
+#[derive(Debug, Default)]
+struct Link {
+    connected: AtomicBool,
+    /// Set on each (re)connection: the retained state is published again.
+    announce: AtomicBool,
+    connects: AtomicU64,
+}
+
+/// The client options of `m`: broker, TLS, keep-alive, the last will on the
+/// availability topic and the credentials; with the client id and QoS.
+fn client_options(
+    m: &skywatch_config::MqttSection,
+    site: &str,
+    topics: &Topics,
+) -> Result<(MqttOptions, String, QoS)> {
+    let endpoint = skywatch_config::MqttEndpoint::parse(&m.broker)
+        .map_err(|e| anyhow::anyhow!("mqtt.broker {e}"))?;
+    let client_id = if m.client_id.is_empty() {
+        format!("skywatch-{site}")
+    } else {
+        m.client_id.clone()
+    };
+    let qos = if m.qos == 0 {
+        QoS::AtMostOnce
+    } else {
+        QoS::AtLeastOnce
+    };
+    let mut opts = MqttOptions::new(client_id.clone(), endpoint.host.clone(), endpoint.port);
+    if endpoint.tls {
+        opts.set_transport(Transport::tls_with_config(tls_config(m)?));
+    }
+    opts.set_keep_alive(Duration::from_secs(m.keep_alive_s))
+        .set_clean_session(true)
+        .set_last_will(LastWill::new(topics.available(), "offline", qos, true));
+    if !m.username.is_empty() {
+        // Placeholders ({SKYWATCH_…}) take their value only here.
+        let user = skywatch_config::secrets::expand(&m.username, "mqtt.username")?;
+        let password = skywatch_config::secrets::expand(&m.password, "mqtt.password")?;
+        opts.set_credentials(user, password);
+    }
+    Ok((opts, client_id, qos))
+}
+
+/// Runs the broker connection on its own thread, reconnecting with a backoff
+/// (0.25 s doubling to 5 s) until it is told to disconnect or `stop` is set.
+fn spawn_connection(
+    mut connection: rumqttc::Connection,
+    broker: String,
+    link: Arc<Link>,
+    stop: &'static AtomicBool,
+) -> Result<std::thread::JoinHandle<()>> {
+    Ok(std::thread::Builder::new()
+        .name("mqtt-connection".into())
+        .spawn(move || {
+            let mut backoff = Duration::from_millis(250);
+            for n in connection.iter() {
+                match n {
+                    Ok(Event::Incoming(Packet::ConnAck(_))) => {
+                        info!("mqtt: connected to {broker}");
+                        link.connected.store(true, Ordering::SeqCst);
+                        link.announce.store(true, Ordering::SeqCst);
+                        link.connects.fetch_add(1, Ordering::SeqCst);
+                        backoff = Duration::from_millis(250);
+                    }
+                    Ok(Event::Outgoing(rumqttc::Outgoing::Disconnect)) => break,
+                    Ok(_) => {}
+                    Err(e) => {
+                        if link.connected.swap(false, Ordering::SeqCst) {
+                            warn!("mqtt: connection to {broker} lost: {e}");
+                        } else {
+                            warn!("mqtt: cannot reach {broker}: {e}; retrying in {backoff:?}");
+                        }
+                        if stop.load(Ordering::SeqCst) {
+                            break;
+                        }
+                        std::thread::sleep(backoff);
+                        backoff = (backoff * 2).min(Duration::from_secs(5));
+                    }
+                }
+            }
+        })?)
+}
+
+/// The counters are written every this many ticks (0.6 s).
+const SAVE_EVERY_TICKS: u64 = 3;
+
+fn save(
+    stats: &mut StatsFile,
+    out: &Publisher,
+    link: &Link,
+    feed: &Feed,
+    run_dir: &skywatch_runtime::RunDir,
+) {
+    stats.set(counter::EVENTS_PUBLISHED, out.events_published);
+    stats.set(counter::ALERTS_PUBLISHED, out.alerts_published);
+    stats.set(counter::MESSAGES_QUEUED, out.broker.sent);
+    stats.set(counter::PUBLISH_DROPPED, out.broker.dropped);
+    stats.set(counter::CONNECTS, link.connects.load(Ordering::SeqCst));
+    stats.set(
+        counter::CONNECTED,
+        link.connected.load(Ordering::SeqCst) as u64,
+    );
+    stats.set(counter::REJECTED_MESSAGES, feed.rejected());
+    if let Err(e) = stats.save(&run_dir.stats_dir()) {
+        warn!("mqtt: cannot write stats: {e}");
+    }
+}
+
 fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
     let StageCtx {
         cfg,
@@ -326,75 +431,10 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
         discovery: m.discovery.then(|| m.discovery_prefix.clone()),
         cameras: camera_segments(&cfg),
     };
-    let endpoint = skywatch_config::MqttEndpoint::parse(&m.broker)
-        .map_err(|e| anyhow::anyhow!("mqtt.broker {e}"))?;
-    let client_id = if m.client_id.is_empty() {
-        format!("skywatch-{site}")
-    } else {
-        m.client_id.clone()
-    };
-    let qos = if m.qos == 0 {
-        QoS::AtMostOnce
-    } else {
-        QoS::AtLeastOnce
-    };
-    let tls = if endpoint.tls {
-        Some(tls_config(&m)?)
-    } else {
-        None
-    };
-    let mut opts = MqttOptions::new(client_id.clone(), endpoint.host.clone(), endpoint.port);
-    if let Some(t) = tls {
-        opts.set_transport(Transport::tls_with_config(t));
-    }
-    opts.set_keep_alive(Duration::from_secs(m.keep_alive_s))
-        .set_clean_session(true)
-        .set_last_will(LastWill::new(topics.available(), "offline", qos, true));
-    if !m.username.is_empty() {
-        // Placeholders ({SKYWATCH_…}) take their value only here.
-        let user = skywatch_config::secrets::expand(&m.username, "mqtt.username")?;
-        let password = skywatch_config::secrets::expand(&m.password, "mqtt.password")?;
-        opts.set_credentials(user, password);
-    }
-    let (client, mut connection) = Client::new(opts, QUEUE);
-    let connected = Arc::new(AtomicBool::new(false));
-    let announce = Arc::new(AtomicBool::new(false));
-    let connects = Arc::new(AtomicU64::new(0));
-    let conn_thread = {
-        let (connected, announce, connects) =
-            (connected.clone(), announce.clone(), connects.clone());
-        let broker = m.broker.clone();
-        std::thread::Builder::new()
-            .name("mqtt-connection".into())
-            .spawn(move || {
-                let mut backoff = Duration::from_millis(250);
-                for n in connection.iter() {
-                    match n {
-                        Ok(Event::Incoming(Packet::ConnAck(_))) => {
-                            info!("mqtt: connected to {broker}");
-                            connected.store(true, Ordering::SeqCst);
-                            announce.store(true, Ordering::SeqCst);
-                            connects.fetch_add(1, Ordering::SeqCst);
-                            backoff = Duration::from_millis(250);
-                        }
-                        Ok(Event::Outgoing(rumqttc::Outgoing::Disconnect)) => break,
-                        Ok(_) => {}
-                        Err(e) => {
-                            if connected.swap(false, Ordering::SeqCst) {
-                                warn!("mqtt: connection to {broker} lost: {e}");
-                            } else {
-                                warn!("mqtt: cannot reach {broker}: {e}; retrying in {backoff:?}");
-                            }
-                            if stop.load(Ordering::SeqCst) {
-                                break;
-                            }
-                            std::thread::sleep(backoff);
-                            backoff = (backoff * 2).min(Duration::from_secs(5));
-                        }
-                    }
-                }
-            })?
-    };
+    let (opts, client_id, qos) = client_options(&m, &site, &topics)?;
+    let (client, connection) = Client::new(opts, QUEUE);
+    let link = Arc::new(Link::default());
+    let conn_thread = spawn_connection(connection, m.broker.clone(), link.clone(), stop)?;
     let mut out = Publisher {
         broker: Broker {
             client,
@@ -418,37 +458,25 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
     let mut objects =
         Objects::new(&site, m.update_every_s).with_camera_names(CameraNames::of(&cfg));
     stats.note("broker", m.broker.clone());
-    let save = |stats: &mut StatsFile, out: &Publisher| {
-        stats.set(counter::EVENTS_PUBLISHED, out.events_published);
-        stats.set(counter::ALERTS_PUBLISHED, out.alerts_published);
-        stats.set(counter::MESSAGES_QUEUED, out.broker.sent);
-        stats.set(counter::PUBLISH_DROPPED, out.broker.dropped);
-        stats.set(counter::CONNECTS, connects.load(Ordering::SeqCst));
-        stats.set(counter::CONNECTED, connected.load(Ordering::SeqCst) as u64);
-        stats.set(counter::REJECTED_MESSAGES, feed.rejected());
-        if let Err(e) = stats.save(&run_dir.stats_dir()) {
-            warn!("mqtt: cannot write stats: {e}");
-        }
-    };
-    save(&mut stats, &out);
+    save(&mut stats, &out, &link, &feed, &run_dir);
 
     let mut ticks = 0u64;
-    feed.wait_loop(Duration::from_millis(200), stop, |from_tick| {
-        out.step(&feed, &mut objects, &announce, from_tick);
+    let result = feed.wait_loop(Duration::from_millis(200), stop, |from_tick| {
+        out.step(&feed, &mut objects, &link.announce, from_tick);
         if from_tick {
             ticks += 1;
-            if ticks.is_multiple_of(3) {
-                save(&mut stats, &out);
+            if ticks.is_multiple_of(SAVE_EVERY_TICKS) {
+                save(&mut stats, &out, &link, &feed, &run_dir);
             }
         }
-    })?;
+    });
     // Objects end with the stage; the site says it is going.
     objects.end_all(wall_ns(), &mut out.events);
     out.flush(&objects);
     let offline = out.topics.available();
     out.broker.publish(offline, true, b"offline".to_vec());
     // Give the connection a moment to send what is queued, then leave cleanly.
-    if connected.load(Ordering::SeqCst) {
+    if link.connected.load(Ordering::SeqCst) {
         std::thread::sleep(Duration::from_millis(300));
     }
     let _ = out.broker.client.try_disconnect();
@@ -456,10 +484,10 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
     while !conn_thread.is_finished() && t0.elapsed() < Duration::from_secs(2) {
         std::thread::sleep(Duration::from_millis(20));
     }
-    save(&mut stats, &out);
+    save(&mut stats, &out, &link, &feed, &run_dir);
     info!(
         "mqtt: {} events and {} alerts published ({} dropped)",
         out.events_published, out.alerts_published, out.broker.dropped
     );
-    Ok(())
+    result
 }

@@ -32,8 +32,8 @@ use skywatch_contract::{
 };
 use skywatch_runtime::names::{counter, histogram};
 use skywatch_runtime::{
-    die_with_parent, init_logging, mono_ns, FileWriter, IpcContext, LatencyHistogram, RunDir,
-    StageArgs, StatsFile,
+    die_with_parent, init_logging, mono_ns, run_waitset, FileWriter, Flow, Handlers, IpcContext,
+    LatencyHistogram, RunDir, StageArgs, StatsFile,
 };
 use skywatch_stage::StageCtx;
 use skywatch_vision::appearance::describe;
@@ -118,10 +118,123 @@ struct State {
     snaps: Option<Snapshots>,
 }
 
-#[expect(
-    clippy::too_many_lines,
-    reason = "the stage's ports, state and WaitSet loop in one place; the common set-up is StageCtx"
-)]
+type TrackPublisher = iceoryx2::port::publisher::Publisher<Ipc, TrackBatch, ()>;
+type FrameSubscriber = iceoryx2::port::subscriber::Subscriber<Ipc, [u8], FrameHeader>;
+
+/// The tracker stage: its ports, its files and the state of its camera.
+struct Stage {
+    name: String,
+    st: State,
+    subscriber: FrameSubscriber,
+    publisher: TrackPublisher,
+    notifier: iceoryx2::port::notifier::Notifier<Ipc>,
+    stats: StatsFile,
+    run_dir: RunDir,
+    files: FileWriter,
+}
+
+/// How often the counters and histograms are written.
+const STATS_EVERY: Duration = Duration::from_millis(500);
+
+impl Handlers for Stage {
+    /// Frames arrived: each is processed in order.
+    fn on_event(&mut self, _: usize) -> Result<Flow> {
+        loop {
+            match self.subscriber.receive() {
+                Ok(Some(sample)) => process(&mut self.st, sample, &self.publisher, &self.notifier)?,
+                Ok(None) => return Ok(Flow::Continue),
+                Err(e) => {
+                    warn!("{}: receive: {e:?}", self.name);
+                    return Ok(Flow::Continue);
+                }
+            }
+        }
+    }
+
+    fn on_tick(&mut self, _: usize) -> Result<Flow> {
+        self.save();
+        Ok(Flow::Continue)
+    }
+}
+
+impl Stage {
+    /// Writes the counters and histograms: through the file writer (off the
+    /// frame path) while it runs, directly once it has finished.
+    fn save(&mut self) {
+        save(
+            &mut self.st,
+            &mut self.stats,
+            &self.run_dir,
+            &self.name,
+            Some(&self.files),
+        );
+    }
+
+    /// Processes the frames that arrived before the stop (lossless runs depend
+    /// on it) and writes the last counters.
+    fn finish(mut self) -> Result<()> {
+        let drained = loop {
+            match self.subscriber.receive() {
+                Ok(Some(sample)) => {
+                    if let Err(e) = process(&mut self.st, sample, &self.publisher, &self.notifier) {
+                        break Err(e);
+                    }
+                }
+                _ => break Ok(()),
+            }
+        };
+        self.files.finish();
+        self.save();
+        drained?;
+        let st = &self.st;
+        info!(
+            "{}: {} frames, {} missed, {} bad, {} confirmed tracks",
+            self.name, st.frames, st.missed, st.bad_frames, st.confirmed
+        );
+        Ok(())
+    }
+}
+
+/// The snapshot publisher and the class subscriber, when the classifier and
+/// snapshots are on.
+fn open_snapshot_ports(
+    node: &Node<Ipc>,
+    names: &skywatch_contract::Names,
+    cfg: &PipelineConfig,
+    stage: &str,
+) -> Result<Option<Snapshots>> {
+    if !(cfg.classifier.enabled && cfg.snapshots.enabled) {
+        return Ok(None);
+    }
+    let side = cfg.snapshots.max_side as usize;
+    let svc = open_snapshots(node, names)?;
+    let publisher = svc
+        .publisher_builder()
+        .initial_max_slice_len(side * side)
+        .allocation_strategy(AllocationStrategy::Static)
+        .max_loaned_samples(2)
+        .create()
+        .ipc(format_args!("{stage}: snapshot publisher"))?;
+    let notifier = open_event(node, &names.snapshots())?
+        .notifier_builder()
+        .create()
+        .ipc(format_args!("{stage}: snapshot notifier"))?;
+    let classes = open_classes(node, names)?
+        .subscriber_builder()
+        .create()
+        .ipc(format_args!("{stage}: class subscriber"))?;
+    Ok(Some(Snapshots {
+        publisher,
+        notifier,
+        classes,
+        schedule: SnapshotScheduler::new(MAX_TRACKS * 2),
+        beliefs: Vec::with_capacity(MAX_TRACKS * 2),
+        sent: 0,
+        results: 0,
+        bad_results: 0,
+    }))
+}
+
 fn run(cli: &Cli) -> Result<()> {
     let StageCtx {
         name: stage,
@@ -142,13 +255,11 @@ fn run(cli: &Cli) -> Result<()> {
         .subscriber_builder()
         .create()
         .ipc(format_args!("{stage}: frame subscriber"))?;
-    let frame_event = open_event(&node, &names.frames(cam.id))?;
-    let listener = frame_event
+    let listener = open_event(&node, &names.frames(cam.id))?
         .listener_builder()
         .create()
         .ipc(format_args!("{stage}: listener"))?;
-    let tracks = open_tracks(&node, &names, cam.id, delivery)?;
-    let publisher = tracks
+    let publisher = open_tracks(&node, &names, cam.id, delivery)?
         .publisher_builder()
         .backpressure_strategy(match delivery {
             Delivery::Live => BackpressureStrategy::DiscardData,
@@ -156,43 +267,11 @@ fn run(cli: &Cli) -> Result<()> {
         })
         .create()
         .ipc(format_args!("{stage}: track publisher"))?;
-    let track_event = open_event(&node, &names.tracks(cam.id))?;
-    let notifier = track_event
+    let notifier = open_event(&node, &names.tracks(cam.id))?
         .notifier_builder()
         .create()
         .ipc(format_args!("{stage}: notifier"))?;
-
-    let snaps = if cfg.classifier.enabled && cfg.snapshots.enabled {
-        let side = cfg.snapshots.max_side as usize;
-        let svc = open_snapshots(&node, &names)?;
-        let publisher = svc
-            .publisher_builder()
-            .initial_max_slice_len(side * side)
-            .allocation_strategy(AllocationStrategy::Static)
-            .max_loaned_samples(2)
-            .create()
-            .ipc(format_args!("{stage}: snapshot publisher"))?;
-        let notifier = open_event(&node, &names.snapshots())?
-            .notifier_builder()
-            .create()
-            .ipc(format_args!("{stage}: snapshot notifier"))?;
-        let classes = open_classes(&node, &names)?
-            .subscriber_builder()
-            .create()
-            .ipc(format_args!("{stage}: class subscriber"))?;
-        Some(Snapshots {
-            publisher,
-            notifier,
-            classes,
-            schedule: SnapshotScheduler::new(MAX_TRACKS * 2),
-            beliefs: Vec::with_capacity(MAX_TRACKS * 2),
-            sent: 0,
-            results: 0,
-            bad_results: 0,
-        })
-    } else {
-        None
-    };
+    let snaps = open_snapshot_ports(&node, &names, &cfg, &stage)?;
     let first_id = cli.stage.generation as u64 * ID_RANGE + 1;
     let fps = if cam.source == skywatch_config::SourceKind::Sim {
         cfg.scene.fps
@@ -231,7 +310,7 @@ fn run(cli: &Cli) -> Result<()> {
     };
     // The first stats file tells the launcher this stage is connected.
     save(&mut st, &mut stats, &run_dir, &stage, None);
-    let mut files = FileWriter::spawn(&stage).context("starting the file writer")?;
+    let files = FileWriter::spawn(&stage).context("starting the file writer")?;
     info!("{stage}: waiting for frames (first id {first_id})");
     if delivery == Delivery::Lossless {
         // A subscriber that has not connected to a new publisher yet is skipped
@@ -246,62 +325,20 @@ fn run(cli: &Cli) -> Result<()> {
         }
         let _ = subscriber.update_connections();
     }
-
-    let waitset = WaitSetBuilder::new()
-        .create::<Ipc>()
-        .ipc(format_args!("{stage}: waitset"))?;
-    let frame_guard = waitset
-        .attach_notification(&listener)
-        .ipc(format_args!("{stage}: attach"))?;
-    let tick = waitset
-        .attach_interval(Duration::from_millis(500))
-        .ipc(format_args!("{stage}: interval"))?;
-    let mut failure: Option<anyhow::Error> = None;
-
-    let on_event = |id: WaitSetAttachmentId<Ipc>| {
-        if id.has_event_from(&frame_guard) {
-            let _ = listener.try_wait(|_| {});
-            loop {
-                match subscriber.receive() {
-                    Ok(Some(sample)) => {
-                        if let Err(e) = process(&mut st, sample, &publisher, &notifier) {
-                            failure = Some(e);
-                            return CallbackProgression::Stop;
-                        }
-                    }
-                    Ok(None) => break,
-                    Err(e) => {
-                        warn!("tracker-{}: receive: {e:?}", st.camera);
-                        break;
-                    }
-                }
-            }
-        }
-        if id.has_event_from(&tick) {
-            save(&mut st, &mut stats, &run_dir, &stage, Some(&files));
-        }
-        CallbackProgression::Continue
+    let name = stage;
+    let mut stage = Stage {
+        name: name.clone(),
+        st,
+        subscriber,
+        publisher,
+        notifier,
+        stats,
+        run_dir,
+        files,
     };
-    let result = waitset.wait_and_process(on_event);
-    // Frames that arrived before the stop are still processed (lossless runs
-    // depend on it).
-    while let Ok(Some(sample)) = subscriber.receive() {
-        process(&mut st, sample, &publisher, &notifier)?;
-    }
-    // After the writer finishes, the last save is written directly.
-    files.finish();
-    save(&mut st, &mut stats, &run_dir, &stage, Some(&files));
-    if let Some(e) = failure {
-        return Err(e);
-    }
-    if let Err(e) = result {
-        warn!("{stage}: waitset ended: {e:?}");
-    }
-    info!(
-        "{stage}: {} frames, {} missed, {} bad, {} confirmed tracks",
-        st.frames, st.missed, st.bad_frames, st.confirmed
-    );
-    Ok(())
+    let result = run_waitset(&name, &[&listener], &[STATS_EVERY], &mut stage);
+    let finished = stage.finish();
+    result.and(finished)
 }
 
 /// Writes the counters and histograms: through `files` (off the frame path) while
@@ -346,7 +383,7 @@ fn save(
 fn process(
     st: &mut State,
     sample: FrameSample,
-    publisher: &iceoryx2::port::publisher::Publisher<Ipc, TrackBatch, ()>,
+    publisher: &TrackPublisher,
     notifier: &iceoryx2::port::notifier::Notifier<Ipc>,
 ) -> Result<()> {
     let t0 = mono_ns();

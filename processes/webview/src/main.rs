@@ -18,6 +18,7 @@
 use std::collections::{HashMap, VecDeque};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use anyhow::Result;
@@ -34,8 +35,9 @@ use skywatch_http as http;
 use skywatch_http::{Request, Response};
 use skywatch_runtime::stats::collect_run;
 use skywatch_runtime::{
-    die_with_parent, init_logging, mono_ns, set_niceness, subscribe_alerts, subscribe_all_tracks,
-    subscribe_global, IpcContext, RunDir, StageArgs,
+    die_with_parent, init_logging, mono_ns, run_waitset, set_niceness, subscribe_alerts,
+    subscribe_all_tracks, subscribe_global, EventListener, Flow, Handlers, IpcContext, RunDir,
+    StageArgs,
 };
 use skywatch_stage::StageCtx;
 use tracing::{error, info, warn};
@@ -122,10 +124,186 @@ struct View {
     bad_messages: u64,
 }
 
-#[expect(
-    clippy::too_many_lines,
-    reason = "the stage's ports, state and WaitSet loop in one place; the common set-up is StageCtx"
-)]
+/// The stage's listeners in [`run_waitset`]'s order: the frames of every camera,
+/// then the tracks of every camera, then the global tracks, then the alerts.
+struct Listeners {
+    frames: Vec<EventListener>,
+    tracks: Vec<EventListener>,
+    global: EventListener,
+    alerts: EventListener,
+}
+
+impl Listeners {
+    fn all(&self) -> Vec<&EventListener> {
+        let mut v: Vec<&EventListener> = self.frames.iter().chain(&self.tracks).collect();
+        v.push(&self.global);
+        v.push(&self.alerts);
+        v
+    }
+}
+
+/// The web view stage: its subscriptions, the view the server thread reads, and
+/// the server thread itself.
+struct Stage {
+    view: Arc<Mutex<View>>,
+    frame_subs: Vec<FrameSubscriber>,
+    track_subs: Vec<skywatch_runtime::TrackSubscriber>,
+    global_sub: skywatch_runtime::GlobalSubscriber,
+    alert_sub: skywatch_runtime::AlertSubscriber,
+    keep_every_ns: u64,
+    stop: &'static AtomicBool,
+    /// None once the stage has stopped it.
+    server: Option<JoinHandle<()>>,
+    counters: Arc<http::Counters>,
+    stats: skywatch_runtime::StatsFile,
+    run_dir: RunDir,
+}
+
+/// The WaitSet's intervals: the stop check and the counters.
+const STOP_TICK: Duration = Duration::from_millis(200);
+const STATS_EVERY: Duration = Duration::from_millis(500);
+
+impl Handlers for Stage {
+    fn on_event(&mut self, k: usize) -> Result<Flow> {
+        if self.stopping() {
+            return Ok(Flow::Stop);
+        }
+        let Ok(mut v) = self.view.lock() else {
+            return Ok(Flow::Stop);
+        };
+        let n = self.frame_subs.len();
+        match k {
+            k if k < n => take_frames(&mut v, k, &self.frame_subs[k], self.keep_every_ns),
+            k if k < 2 * n => take_tracks(&mut v, k - n, &self.track_subs[k - n]),
+            k if k == 2 * n => take_globals(&mut v, &self.global_sub),
+            _ => take_alerts(&mut v, &self.alert_sub),
+        }
+        Ok(Flow::Continue)
+    }
+
+    fn on_tick(&mut self, tick: usize) -> Result<Flow> {
+        if self.stopping() {
+            return Ok(Flow::Stop);
+        }
+        if tick == 1 {
+            self.save();
+        }
+        Ok(Flow::Continue)
+    }
+}
+
+impl Stage {
+    /// A stop was requested or the server thread ended.
+    fn stopping(&self) -> bool {
+        self.stop.load(Ordering::SeqCst) || self.server.as_ref().is_none_or(|s| s.is_finished())
+    }
+
+    fn save(&mut self) {
+        self.counters.get().record(&mut self.stats);
+        if let Err(e) = self.stats.save(&self.run_dir.stats_dir()) {
+            warn!("webview: cannot write stats: {e}");
+        }
+    }
+
+    /// Stops the server thread and writes the last counters.
+    fn finish(mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        if let Some(server) = self.server.take() {
+            if server.join().is_err() {
+                warn!("webview: the server thread panicked");
+            }
+        }
+        self.save();
+        info!("webview: {} requests served", self.counters.get().requests);
+    }
+}
+
+/// Starts the thread that serves the page, `/state.json` and the pictures of
+/// `view` on `listener` until `stop`; its counters are readable while it runs.
+fn spawn_server(
+    listener: std::net::TcpListener,
+    auth: http::Auth,
+    page: String,
+    view: Arc<Mutex<View>>,
+    run_dir: RunDir,
+    w: &skywatch_config::WebviewSection,
+    stop: &'static AtomicBool,
+) -> Result<(JoinHandle<()>, Arc<http::Counters>)> {
+    let (width, quality) = (w.width, w.jpeg_quality);
+    let counters = Arc::new(http::Counters::default());
+    let served = counters.clone();
+    let server = std::thread::Builder::new()
+        .name("webview-http".into())
+        .spawn(move || {
+            let mut canvas = Canvas::default();
+            let mut label = String::new();
+            let mut overlays = Vec::with_capacity(skywatch_contract::MAX_TRACKS);
+            let mut latency = (Instant::now() - Duration::from_secs(10), json!([]));
+            let handler = |r: &Request| match r.path {
+                "/" | "/index.html" => {
+                    Response::ok("text/html; charset=utf-8", page.clone().into_bytes())
+                }
+                "/state.json" => {
+                    if latency.0.elapsed() >= Duration::from_secs(1) {
+                        latency = (Instant::now(), latency_rows(&run_dir));
+                    }
+                    let v = view.lock().map(|v| state(&v, &latency.1));
+                    match v {
+                        Ok(v) => Response::ok(
+                            "application/json",
+                            serde_json::to_vec(&v).unwrap_or_default(),
+                        ),
+                        Err(_) => Response::status("500 Internal Server Error", "state lost"),
+                    }
+                }
+                p => match p
+                    .strip_prefix("/frame/")
+                    .and_then(|s| s.strip_suffix(".jpg"))
+                    .and_then(|s| s.parse::<u32>().ok())
+                {
+                    Some(cam) => frame_response(
+                        &view,
+                        cam,
+                        width,
+                        quality,
+                        &mut canvas,
+                        &mut overlays,
+                        &mut label,
+                    ),
+                    None => Response::not_found("try /, /state.json or /frame/<camera>.jpg"),
+                },
+            };
+            http::serve(&listener, stop, &served, &auth, handler)
+        })?;
+    Ok((server, counters))
+}
+
+/// The frame subscriber and listener of every camera in `cameras`.
+fn subscribe_frames(
+    node: &Node<Ipc>,
+    names: &skywatch_contract::Names,
+    cameras: &[u32],
+    delivery: skywatch_contract::Delivery,
+) -> Result<(Vec<FrameSubscriber>, Vec<EventListener>)> {
+    let mut subs = Vec::new();
+    let mut listeners = Vec::new();
+    for &c in cameras {
+        subs.push(
+            open_frames(node, names, c, delivery)?
+                .subscriber_builder()
+                .create()
+                .ipc(format_args!("webview: frame subscriber of camera {c}"))?,
+        );
+        listeners.push(
+            open_event(node, &names.frames(c))?
+                .listener_builder()
+                .create()
+                .ipc(format_args!("webview: frame listener of camera {c}"))?,
+        );
+    }
+    Ok((subs, listeners))
+}
+
 fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
     let StageCtx {
         cfg,
@@ -141,26 +319,16 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
     }
     let cameras: Vec<u32> = cfg.cameras().iter().map(|c| c.id).collect();
     let delivery = cfg.delivery();
-    let mut frame_subs = Vec::new();
-    let mut frame_listeners = Vec::new();
-    for &c in &cameras {
-        let svc = open_frames(&node, &names, c, delivery)?;
-        frame_subs.push(
-            svc.subscriber_builder()
-                .create()
-                .ipc(format_args!("webview: frame subscriber of camera {c}"))?,
-        );
-        let ev = open_event(&node, &names.frames(c))?;
-        frame_listeners.push(
-            ev.listener_builder()
-                .create()
-                .ipc(format_args!("webview: frame listener of camera {c}"))?,
-        );
-    }
-    let (track_subs, track_listeners) =
-        subscribe_all_tracks(&node, &names, &cameras, delivery, "webview")?;
-    let (global_sub, global_listener) = subscribe_global(&node, &names, "webview")?;
-    let (alert_sub, alert_listener) = subscribe_alerts(&node, &names, "webview")?;
+    let (frame_subs, frames) = subscribe_frames(&node, &names, &cameras, delivery)?;
+    let (track_subs, tracks) = subscribe_all_tracks(&node, &names, &cameras, delivery, "webview")?;
+    let (global_sub, global) = subscribe_global(&node, &names, "webview")?;
+    let (alert_sub, alerts) = subscribe_alerts(&node, &names, "webview")?;
+    let listeners = Listeners {
+        frames,
+        tracks,
+        global,
+        alerts,
+    };
 
     let auth = http::Auth::of(&w.listener())?;
     let (listener, addr) = http::bind(&w.listen)?;
@@ -187,131 +355,40 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
         names: camera_names,
         ..View::default()
     }));
-    let keep_every_ns = (1e9 / w.fps) as u64;
-
     // The page and pictures are served on their own thread; the heartbeat is
     // written by the loop below, which never waits on a client.
-    let counters = Arc::new(http::Counters::default());
     stats.note("listen", addr.to_string());
-    let mut last_save = Instant::now() - Duration::from_secs(1);
-    let server = {
-        let view = view.clone();
-        let run_dir = run_dir.clone();
-        let (width, quality) = (w.width, w.jpeg_quality);
-        let counters = counters.clone();
-        std::thread::Builder::new()
-            .name("webview-http".into())
-            .spawn(move || {
-                let mut canvas = Canvas::default();
-                let mut label = String::new();
-                let mut overlays = Vec::with_capacity(skywatch_contract::MAX_TRACKS);
-                let mut latency = (Instant::now() - Duration::from_secs(10), json!([]));
-                let handler = |r: &Request| match r.path {
-                    "/" | "/index.html" => {
-                        Response::ok("text/html; charset=utf-8", page.clone().into_bytes())
-                    }
-                    "/state.json" => {
-                        if latency.0.elapsed() >= Duration::from_secs(1) {
-                            latency = (Instant::now(), latency_rows(&run_dir));
-                        }
-                        let v = view.lock().map(|v| state(&v, &latency.1));
-                        match v {
-                            Ok(v) => Response::ok(
-                                "application/json",
-                                serde_json::to_vec(&v).unwrap_or_default(),
-                            ),
-                            Err(_) => Response::status("500 Internal Server Error", "state lost"),
-                        }
-                    }
-                    p => match p
-                        .strip_prefix("/frame/")
-                        .and_then(|s| s.strip_suffix(".jpg"))
-                        .and_then(|s| s.parse::<u32>().ok())
-                    {
-                        Some(cam) => frame_response(
-                            &view,
-                            cam,
-                            width,
-                            quality,
-                            &mut canvas,
-                            &mut overlays,
-                            &mut label,
-                        ),
-                        None => Response::not_found("try /, /state.json or /frame/<camera>.jpg"),
-                    },
-                };
-                http::serve(&listener, stop, &counters, &auth, handler)
-            })?
+    let (server, counters) = spawn_server(
+        listener,
+        auth,
+        page,
+        view.clone(),
+        run_dir.clone(),
+        &w,
+        stop,
+    )?;
+    let mut stage = Stage {
+        view,
+        frame_subs,
+        track_subs,
+        global_sub,
+        alert_sub,
+        keep_every_ns: (1e9 / w.fps) as u64,
+        stop,
+        server: Some(server),
+        counters,
+        stats,
+        run_dir,
     };
-
-    let waitset = WaitSetBuilder::new()
-        .create::<Ipc>()
-        .ipc("webview: waitset")?;
-    let attach = |l| waitset.attach_notification(l).ipc("webview: attach");
-    let frame_guards = frame_listeners
-        .iter()
-        .map(attach)
-        .collect::<Result<Vec<_>>>()?;
-    let track_guards = track_listeners
-        .iter()
-        .map(attach)
-        .collect::<Result<Vec<_>>>()?;
-    let global_guard = attach(&global_listener)?;
-    let alert_guard = attach(&alert_listener)?;
-    // Wakes the loop to see a stop request.
-    let _tick = waitset
-        .attach_interval(Duration::from_millis(200))
-        .ipc("webview: interval")?;
-
-    let on_event = |id: WaitSetAttachmentId<Ipc>| {
-        if stop.load(Ordering::SeqCst) || server.is_finished() {
-            return CallbackProgression::Stop;
-        }
-        if last_save.elapsed() >= Duration::from_millis(500) {
-            last_save = Instant::now();
-            counters.get().record(&mut stats);
-            if let Err(e) = stats.save(&run_dir.stats_dir()) {
-                warn!("webview: cannot write stats: {e}");
-            }
-        }
-        let Ok(mut v) = view.lock() else {
-            return CallbackProgression::Stop;
-        };
-        for (k, g) in frame_guards.iter().enumerate() {
-            if id.has_event_from(g) {
-                let _ = frame_listeners[k].try_wait(|_| {});
-                take_frames(&mut v, k, &frame_subs[k], keep_every_ns);
-            }
-        }
-        for (k, g) in track_guards.iter().enumerate() {
-            if id.has_event_from(g) {
-                let _ = track_listeners[k].try_wait(|_| {});
-                take_tracks(&mut v, k, &track_subs[k]);
-            }
-        }
-        if id.has_event_from(&global_guard) {
-            let _ = global_listener.try_wait(|_| {});
-            take_globals(&mut v, &global_sub);
-        }
-        if id.has_event_from(&alert_guard) {
-            let _ = alert_listener.try_wait(|_| {});
-            take_alerts(&mut v, &alert_sub);
-        }
-        CallbackProgression::Continue
-    };
-    let result = waitset.wait_and_process(on_event);
-    stop.store(true, Ordering::SeqCst);
-    if let Err(e) = result {
-        warn!("webview: waitset ended: {e:?}");
-    }
-    if server.join().is_err() {
-        warn!("webview: the server thread panicked");
-    }
-    let served = counters.get();
-    served.record(&mut stats);
-    let _ = stats.save(&run_dir.stats_dir());
-    info!("webview: {} requests served", served.requests);
-    Ok(())
+    stage.save();
+    let result = run_waitset(
+        "webview",
+        &listeners.all(),
+        &[STOP_TICK, STATS_EVERY],
+        &mut stage,
+    );
+    stage.finish();
+    result
 }
 
 type FrameSubscriber =

@@ -36,7 +36,7 @@ use skywatch_contract::{
 };
 use skywatch_runtime::{
     subscribe_alerts, subscribe_all_tracks, subscribe_global, AlertSubscriber, EventListener,
-    GlobalSubscriber, IpcContext, TrackSubscriber,
+    GlobalSubscriber, TrackSubscriber,
 };
 use tracing::warn;
 
@@ -508,33 +508,31 @@ impl Feed {
         &self,
         tick: std::time::Duration,
         stop: &std::sync::atomic::AtomicBool,
-        mut on: impl FnMut(bool),
+        on: impl FnMut(bool),
     ) -> anyhow::Result<()> {
-        use iceoryx2::prelude::*;
-        let waitset = WaitSetBuilder::new()
-            .create::<skywatch_contract::Ipc>()
-            .ipc("waitset")?;
-        let guards = self
-            .listeners()
-            .into_iter()
-            .map(|l| waitset.attach_notification(l))
-            .collect::<Result<Vec<_>, _>>()
-            .ipc("attach")?;
-        let tick = waitset.attach_interval(tick).ipc("interval")?;
-        let result = waitset.wait_and_process(|id| {
-            if stop.load(std::sync::atomic::Ordering::SeqCst) {
-                return CallbackProgression::Stop;
-            }
-            let from_tick = id.has_event_from(&tick);
-            if from_tick || guards.iter().any(|g| id.has_event_from(g)) {
-                on(from_tick);
-            }
-            CallbackProgression::Continue
-        });
-        if let Err(e) = result {
-            warn!("waitset ended: {e:?}");
+        /// Calls `on` until `stop` is set.
+        struct Until<'a, F> {
+            stop: &'a std::sync::atomic::AtomicBool,
+            on: F,
         }
-        Ok(())
+        impl<F: FnMut(bool)> Until<'_, F> {
+            fn call(&mut self, from_tick: bool) -> skywatch_runtime::Flow {
+                if self.stop.load(std::sync::atomic::Ordering::SeqCst) {
+                    return skywatch_runtime::Flow::Stop;
+                }
+                (self.on)(from_tick);
+                skywatch_runtime::Flow::Continue
+            }
+        }
+        impl<F: FnMut(bool)> skywatch_runtime::Handlers for Until<'_, F> {
+            fn on_event(&mut self, _: usize) -> anyhow::Result<skywatch_runtime::Flow> {
+                Ok(self.call(false))
+            }
+            fn on_tick(&mut self, _: usize) -> anyhow::Result<skywatch_runtime::Flow> {
+                Ok(self.call(true))
+            }
+        }
+        skywatch_runtime::run_waitset("feed", &self.listeners(), &[tick], &mut Until { stop, on })
     }
 
     /// The listeners to wait on.

@@ -23,6 +23,7 @@ pub mod files;
 pub mod lines;
 pub mod names;
 pub mod stats;
+pub mod waitset;
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -48,6 +49,7 @@ pub const STAGE_BINARIES: [&str; 9] = [
 pub use files::FileWriter;
 pub use lines::LineFile;
 pub use stats::{LatencyHistogram, StatsFile};
+pub use waitset::{run_waitset, Flow, Handlers};
 
 /// `name` as an identifier part (a metric name, an MQTT topic segment): ASCII
 /// letters and digits in lower case, `_` for anything else.
