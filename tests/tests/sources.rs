@@ -49,6 +49,20 @@ pace = "fast"
     )
 }
 
+/// Runs the configuration `text` to its end; its run folder and summary.
+fn run_to_end(dir: &Path, text: &str, runs: &Path) -> (std::path::PathBuf, serde_json::Value) {
+    let cfg = write_config(dir, text);
+    let out = run_launcher(&["run", cfg.to_str().unwrap()]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let run_dir = find_run_dir(runs, Duration::from_secs(1)).unwrap();
+    let s = read_summary(&run_dir);
+    (run_dir, s)
+}
+
 fn longest_track_len(run_dir: &Path) -> usize {
     let res = skywatch_eval::read_mot(&run_dir.join("mot/cam0.txt"), false).unwrap();
     let mut counts = std::collections::HashMap::new();
@@ -67,15 +81,7 @@ fn image_folder_runs_losslessly_and_the_moving_square_is_tracked() {
     // A broken file in the folder is skipped with its name logged.
     std::fs::write(frames.join("frame0030b.png"), b"garbage").unwrap();
     let runs = dir.join("runs");
-    let cfg = write_config(&dir, &file_config(&runs, "images", &frames));
-    let out = run_launcher(&["run", cfg.to_str().unwrap()]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let run_dir = find_run_dir(&runs, Duration::from_secs(1)).unwrap();
-    let s = read_summary(&run_dir);
+    let (run_dir, s) = run_to_end(&dir, &file_config(&runs, "images", &frames), &runs);
     let c = &s["cameras"][0];
     assert_eq!(c["frames_published"].as_u64(), Some(FRAMES as u64), "{c}");
     assert_eq!(c["frames_processed"].as_u64(), Some(FRAMES as u64), "{c}");
@@ -85,6 +91,63 @@ fn image_folder_runs_losslessly_and_the_moving_square_is_tracked() {
     assert!(longest_track_len(&run_dir) >= FRAMES as usize - 6);
     let log = std::fs::read_to_string(run_dir.join("logs/capture-0.log")).unwrap();
     assert!(log.contains("frame0030b.png"), "{log}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The frames of `write_frames` in `frames` as an H.264 clip at `fps`.
+fn encode_clip(frames: &Path, fps: u32, video: &Path) {
+    let st = Command::new("ffmpeg")
+        .args([
+            "-loglevel",
+            "error",
+            "-y",
+            "-framerate",
+            &fps.to_string(),
+            "-i",
+        ])
+        .arg(frames.join("frame%04d.png"))
+        .args(["-c:v", "libx264", "-pix_fmt", "yuv420p", "-g", "10"])
+        .arg(video)
+        .status()
+        .unwrap();
+    assert!(st.success());
+}
+
+#[test]
+fn a_video_read_at_its_own_pace_is_stamped_when_each_frame_arrives_not_when_the_read_began() {
+    if !have_ffmpeg() {
+        panic!("ffmpeg is required (./launch/skywatch setup installs it)");
+    }
+    let _g = serial();
+    let dir = temp_dir("paced");
+    let frames = dir.join("frames");
+    write_frames(&frames);
+    // 10 fps: each read waits up to 100 ms for ffmpeg's next frame.
+    let video = dir.join("clip.mp4");
+    encode_clip(&frames, 10, &video);
+    let runs = dir.join("runs");
+    let text = file_config(&runs, "video", &video)
+        .replace("lossless = true", "lossless = false")
+        .replace("pace = \"fast\"", "pace = \"source\"");
+    let (_, s) = run_to_end(&dir, &text, &runs);
+    assert_eq!(
+        s["cameras"][0]["frames_processed"].as_u64(),
+        Some(FRAMES as u64),
+        "{}",
+        s["cameras"][0]
+    );
+    // Stamped before the read, a frame would be ~100 ms old when tracked (the
+    // wait for ffmpeg); stamped on arrival it is as old as the processing.
+    let lat = &s["latency_ms"]["capture_to_tracks"];
+    let (p50, p99) = (lat["p50"].as_f64().unwrap(), lat["p99"].as_f64().unwrap());
+    assert!(p50 < 20.0 && p99 < 50.0, "capture -> tracks {lat}");
+    // The capture's own work excludes the wait too.
+    let write = &s["latency_ms"]["capture_write"];
+    assert!(
+        write["p50"].as_f64().unwrap() < 20.0,
+        "capture_write {write}"
+    );
+    assert!(s["budget_ok"].as_bool().unwrap(), "{}", s["budget_ms"]);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -98,24 +161,9 @@ fn truncated_video_ends_the_camera_cleanly_after_the_frames_it_holds() {
     let frames = dir.join("frames");
     write_frames(&frames);
     let video = dir.join("clip.mp4");
-    let st = Command::new("ffmpeg")
-        .args(["-loglevel", "error", "-y", "-framerate", "30", "-i"])
-        .arg(frames.join("frame%04d.png"))
-        .args(["-c:v", "libx264", "-pix_fmt", "yuv420p", "-g", "10"])
-        .arg(&video)
-        .status()
-        .unwrap();
-    assert!(st.success());
+    encode_clip(&frames, 30, &video);
     let runs = dir.join("runs");
-    let cfg = write_config(&dir, &file_config(&runs, "video", &video));
-    let out = run_launcher(&["run", cfg.to_str().unwrap()]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let run_dir = find_run_dir(&runs, Duration::from_secs(1)).unwrap();
-    let s = read_summary(&run_dir);
+    let (run_dir, s) = run_to_end(&dir, &file_config(&runs, "video", &video), &runs);
     assert_eq!(
         s["cameras"][0]["frames_processed"].as_u64(),
         Some(FRAMES as u64)
@@ -127,15 +175,7 @@ fn truncated_video_ends_the_camera_cleanly_after_the_frames_it_holds() {
     let cut = dir.join("cut.mp4");
     std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
     let runs2 = dir.join("runs2");
-    let cfg = write_config(&dir, &file_config(&runs2, "video", &cut));
-    let out = run_launcher(&["run", cfg.to_str().unwrap()]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let run_dir = find_run_dir(&runs2, Duration::from_secs(1)).unwrap();
-    let s = read_summary(&run_dir);
+    let (_, s) = run_to_end(&dir, &file_config(&runs2, "video", &cut), &runs2);
     let p = s["cameras"][0]["frames_processed"].as_u64().unwrap();
     assert!(p < FRAMES as u64, "{p}");
     let _ = std::fs::remove_dir_all(&dir);

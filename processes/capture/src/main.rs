@@ -19,11 +19,11 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use iceoryx2::prelude::*;
 use skywatch_config::{CameraConfig, PipelineConfig, SourceKind};
-use skywatch_contract::{open_event, open_frames, Delivery, FrameHeader};
+use skywatch_contract::{open_event, open_frames, Delivery, FrameHeader, Ipc};
 use skywatch_runtime::names::{counter, histogram};
 use skywatch_runtime::{
-    die_with_parent, init_logging, mono_ns, wall_ns, FileWriter, IpcContext, LatencyHistogram,
-    RunDir, StageArgs, StatsFile,
+    die_with_parent, init_logging, mono_ns, wall_ns, FileWriter, Flow, IpcContext,
+    LatencyHistogram, RunDir, StageArgs, StatsFile,
 };
 use skywatch_stage::StageCtx;
 use sources::{FrameSource, ImagesSource, Pull, SimSource, VideoSource};
@@ -150,10 +150,266 @@ fn open_or_wait(
     }
 }
 
-#[expect(
-    clippy::too_many_lines,
-    reason = "the stage's ports, state and WaitSet loop in one place; the common set-up is StageCtx"
-)]
+/// What the capture has done, as its counters name it.
+#[derive(Debug, Default)]
+struct Counts {
+    published: u64,
+    dropped: u64,
+    skipped: u64,
+    copied: u64,
+    reopens: u64,
+    format_changes: u64,
+}
+
+/// The capture stage: its source, its frame publisher and its frame clock. Its
+/// loop is driven by the source (or the run clock for self-paced sources), not
+/// by events, so it waits in `node.wait` rather than in a WaitSet.
+struct Stage {
+    name: String,
+    cam: CameraConfig,
+    backoff: (u64, u64),
+    source: Box<dyn FrameSource>,
+    node: Node<Ipc>,
+    publisher: FramePublisher,
+    notifier: iceoryx2::port::notifier::Notifier<Ipc>,
+    /// Frame size the samples are loaned at.
+    size: (usize, usize),
+    period_ns: u64,
+    start: u64,
+    max_frames: u64,
+    next_seq: u64,
+    discontinuity: bool,
+    backoff_ms: u64,
+    counts: Counts,
+    render_hist: LatencyHistogram,
+    last_flush: u64,
+    ended: Option<String>,
+    stats: StatsFile,
+    run_dir: RunDir,
+    files: FileWriter,
+}
+
+type FramePublisher = iceoryx2::port::publisher::Publisher<Ipc, [u8], FrameHeader>;
+
+/// How often the counters and histogram are written.
+const FLUSH_EVERY_NS: u64 = 500_000_000;
+
+impl Stage {
+    /// Publishes frames until the source ends (without `reopen`), `max_frames`
+    /// is reached or the process is asked to terminate.
+    fn run(&mut self) {
+        while self.wait_turn() {
+            if self.max_frames > 0 && self.counts.published >= self.max_frames {
+                self.ended = Some("max_frames reached".to_string());
+                return;
+            }
+            if self.step() == Flow::Stop {
+                return;
+            }
+            if mono_ns() - self.last_flush > FLUSH_EVERY_NS {
+                self.last_flush = mono_ns();
+                self.flush();
+            }
+        }
+    }
+
+    /// Waits for the next frame's time (self-paced sources; a clock-driven one
+    /// that fell behind by more than a frame skips to the current one); false
+    /// when the process is asked to terminate.
+    fn wait_turn(&mut self) -> bool {
+        if !self.source.self_paced() {
+            return self.node.wait(Duration::ZERO).is_ok();
+        }
+        let deadline = self.start + self.next_seq * self.period_ns;
+        let now = mono_ns();
+        if deadline > now {
+            return self.node.wait(Duration::from_nanos(deadline - now)).is_ok();
+        }
+        if now - deadline > self.period_ns && self.cam.source == SourceKind::Sim {
+            let cur = (now - self.start) / self.period_ns;
+            self.counts.dropped += cur - self.next_seq;
+            self.next_seq = cur;
+        }
+        true
+    }
+
+    /// Pulls one frame into a loaned sample and publishes it.
+    fn step(&mut self) -> Flow {
+        let t0 = mono_ns();
+        let (w, h) = self.size;
+        let sample = match self.publisher.loan_slice_uninit(w * h) {
+            Ok(s) => s,
+            Err(e) => {
+                self.counts.dropped += 1;
+                self.next_seq += 1;
+                warn!("{}: no sample to loan ({e:?}); frame dropped", self.name);
+                return Flow::Continue;
+            }
+        };
+        // SAFETY: the sample lives in shared memory that iceoryx2 mapped and
+        // initialised; every byte is a valid u8 whatever it holds. The source
+        // overwrites the whole frame before it is sent.
+        let mut sample = unsafe { sample.assume_init() };
+        match self.source.pull(self.next_seq, sample.payload_mut()) {
+            Pull::Frame {
+                sequence,
+                copied,
+                waited_ns,
+            } => {
+                // Captured when the frame's last byte is in the sample, not when
+                // the read began (a decoder's pipe makes that a frame interval
+                // earlier).
+                let captured = mono_ns();
+                let header = sample.user_header_mut();
+                *header = FrameHeader::gray8(
+                    self.cam.id,
+                    w as u32,
+                    h as u32,
+                    sequence,
+                    captured,
+                    wall_ns(),
+                );
+                if self.discontinuity {
+                    header.flags |= FrameHeader::FLAG_DISCONTINUITY;
+                    self.discontinuity = false;
+                }
+                if let Err(e) = sample.send() {
+                    self.counts.dropped += 1;
+                    warn!("{}: send failed: {e:?}", self.name);
+                } else {
+                    self.counts.published += 1;
+                    self.counts.copied += copied;
+                    let _ = self.notifier.notify();
+                }
+                // The capture's own work: loan, copy and send, not the wait.
+                self.render_hist
+                    .record_ns((mono_ns() - t0).saturating_sub(waited_ns));
+                self.next_seq = sequence + 1;
+                self.backoff_ms = self.backoff.0;
+            }
+            Pull::Skip { reason } => {
+                self.counts.skipped += 1;
+                warn!("{}: frame skipped: {reason}", self.name);
+                self.next_seq += 1;
+            }
+            Pull::FormatChanged { reason } => {
+                // Frames of the new size from the next loan on (the publisher's
+                // pool grows as needed); the tracker resets on the new size and
+                // the discontinuity.
+                drop(sample);
+                self.size = (self.source.width(), self.source.height());
+                self.counts.format_changes += 1;
+                self.discontinuity = true;
+                let (w, h) = self.size;
+                warn!("{}: {reason}; frames are now {w}x{h}", self.name);
+                self.stats.note("source", self.source.describe());
+                self.stats
+                    .set(counter::FORMAT_CHANGES, self.counts.format_changes);
+            }
+            Pull::End { reason } => {
+                drop(sample);
+                if !self.cam.reopen {
+                    info!("{}: source ended: {reason}", self.name);
+                    self.ended = Some(reason);
+                    return Flow::Stop;
+                }
+                warn!(
+                    "{}: source ended: {reason}; reopening in {} ms",
+                    self.name, self.backoff_ms
+                );
+                return self.reopen();
+            }
+        }
+        Flow::Continue
+    }
+
+    /// Reopens the source with capped exponential back-off, keeping the
+    /// heartbeat going; Stop when the process is asked to terminate meanwhile.
+    fn reopen(&mut self) -> Flow {
+        loop {
+            // Wait in short steps that keep the heartbeat going.
+            let until = mono_ns() + self.backoff_ms * 1_000_000;
+            while mono_ns() < until {
+                let step = (until - mono_ns()).min(250_000_000);
+                if self.node.wait(Duration::from_nanos(step)).is_err() {
+                    return Flow::Stop;
+                }
+                self.flush();
+            }
+            self.backoff_ms = (self.backoff_ms * 2).min(self.backoff.1);
+            match self.source.reopen() {
+                Ok(()) => {
+                    self.counts.reopens += 1;
+                    self.discontinuity = true;
+                    info!("{}: reopened {}", self.name, self.source.describe());
+                    return Flow::Continue;
+                }
+                Err(e) => warn!(
+                    "{}: reopen failed: {e:#}; next try in {} ms",
+                    self.name, self.backoff_ms
+                ),
+            }
+        }
+    }
+
+    /// Writes the counters and the histogram: through the file writer (off the
+    /// frame loop) while it runs, directly once it has finished.
+    fn flush(&mut self) {
+        let (stats, c) = (&mut self.stats, &self.counts);
+        stats.set(counter::FRAMES_PUBLISHED, c.published);
+        stats.set(counter::FRAMES_DROPPED, c.dropped);
+        stats.set(counter::FRAMES_SKIPPED, c.skipped);
+        stats.set(counter::FRAME_BYTES_COPIED, c.copied);
+        stats.set(counter::REOPENS, c.reopens);
+        skywatch_runtime::stats::save_stage(
+            stats,
+            &[&self.render_hist],
+            &self.run_dir,
+            &self.name,
+            Some(&self.files),
+        );
+    }
+
+    /// Writes the last counters (and why the source ended).
+    fn finish(mut self) {
+        self.files.finish();
+        self.flush();
+        if let Some(reason) = self.ended.take() {
+            self.stats.note("ended", reason);
+            let _ = self.stats.save(&self.run_dir.stats_dir());
+        }
+        let c = &self.counts;
+        info!(
+            "{}: published {}, dropped {}, skipped {}",
+            self.name, c.published, c.dropped, c.skipped
+        );
+    }
+}
+
+/// Waits until the frame service has a subscriber (lossless runs: nothing may
+/// be lost) and gives it time to connect to this publisher; false when the
+/// process is asked to terminate meanwhile.
+fn wait_for_consumer(
+    node: &Node<Ipc>,
+    service: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+        Ipc,
+        [u8],
+        FrameHeader,
+    >,
+    stage: &str,
+) -> Result<bool> {
+    let t0 = mono_ns();
+    while service.dynamic_config().number_of_subscribers() == 0 {
+        if node.wait(Duration::from_millis(5)).is_err() {
+            return Ok(false);
+        }
+        if mono_ns() - t0 > 30_000_000_000 {
+            anyhow::bail!("{stage}: no subscriber connected within 30 s");
+        }
+    }
+    Ok(node.wait(Duration::from_millis(200)).is_ok())
+}
+
 fn run(cli: &Cli) -> Result<()> {
     let StageCtx {
         name: stage,
@@ -175,9 +431,8 @@ fn run(cli: &Cli) -> Result<()> {
             )
         })?;
     let delivery = cfg.delivery();
-
-    let mut source = open_or_wait(&cfg, &cam, &run_dir, &stage, &mut stats);
-    let (mut w, mut h) = (source.width(), source.height());
+    let source = open_or_wait(&cfg, &cam, &run_dir, &stage, &mut stats);
+    let (w, h) = (source.width(), source.height());
     let fps = source.fps();
     info!("{stage} ({}): {}", cam.display_name(), source.describe());
     stats.note("source", source.describe());
@@ -194,214 +449,55 @@ fn run(cli: &Cli) -> Result<()> {
         })
         .create()
         .ipc(format_args!("{stage}: frame publisher"))?;
-    let event = open_event(&node, &names.frames(cam.id))?;
-    let notifier = event
+    let notifier = open_event(&node, &names.frames(cam.id))?
         .notifier_builder()
         .create()
         .ipc(format_args!("{stage}: notifier"))?;
-
-    if delivery == Delivery::Lossless {
-        // Nothing may be lost: wait until the consumer is connected.
-        let t0 = mono_ns();
-        while service.dynamic_config().number_of_subscribers() == 0 {
-            if node.wait(Duration::from_millis(5)).is_err() {
-                return Ok(());
-            }
-            if mono_ns() - t0 > 30_000_000_000 {
-                anyhow::bail!("{stage}: no subscriber connected within 30 s");
-            }
-        }
-        // Give the subscriber time to connect to this new publisher.
-        if node.wait(Duration::from_millis(200)).is_err() {
-            return Ok(());
-        }
+    if delivery == Delivery::Lossless && !wait_for_consumer(&node, &service, &stage)? {
+        return Ok(());
     }
-    let touched = skywatch_runtime::prefault_shared_memory();
-    stats.set(counter::PREFAULTED_BYTES, touched);
+    stats.set(
+        counter::PREFAULTED_BYTES,
+        skywatch_runtime::prefault_shared_memory(),
+    );
     let period_ns = (1e9 / fps) as u64;
     let start = cli.stage.start_ns();
-    let max_frames = cfg.pipeline.max_frames;
-    let mut render_hist = LatencyHistogram::new(histogram::CAPTURE_WRITE);
-    // Counters and histogram files are written on a thread of their own: a busy
-    // disk must not hold up the frame clock.
-    let mut files = FileWriter::spawn(&stage).context("starting the file writer")?;
-    let mut published = 0u64;
-    let mut dropped = 0u64;
-    let mut skipped = 0u64;
-    let mut copied = 0u64;
-    let mut reopens = 0u64;
-    let mut format_changes = 0u64;
-    let mut backoff_ms = cfg.capture.reopen_backoff_ms;
-    let mut discontinuity = cli.stage.generation > 0;
     // Clock-driven sources start at the frame the run clock is at now.
-    let mut next_seq = if source.self_paced() && cam.source == SourceKind::Sim {
+    let next_seq = if source.self_paced() && cam.source == SourceKind::Sim {
         mono_ns().saturating_sub(start) / period_ns
     } else {
         0
     };
-    let mut last_flush = mono_ns();
-    let mut ended = None;
-
-    'outer: loop {
-        if source.self_paced() {
-            let deadline = start + next_seq * period_ns;
-            let now = mono_ns();
-            if deadline > now {
-                if node.wait(Duration::from_nanos(deadline - now)).is_err() {
-                    break;
-                }
-            } else if now - deadline > period_ns && cam.source == SourceKind::Sim {
-                // Fell behind by more than a frame: skip to the current one.
-                let cur = (now - start) / period_ns;
-                dropped += cur - next_seq;
-                next_seq = cur;
-            }
-        } else if node.wait(Duration::ZERO).is_err() {
-            break;
-        }
-        if max_frames > 0 && published >= max_frames {
-            ended = Some("max_frames reached".to_string());
-            break;
-        }
-        let t0 = mono_ns();
-        let sample = match publisher.loan_slice_uninit(w * h) {
-            Ok(s) => s,
-            Err(e) => {
-                dropped += 1;
-                next_seq += 1;
-                warn!("{stage}: no sample to loan ({e:?}); frame dropped");
-                continue;
-            }
-        };
-        // SAFETY: the sample lives in shared memory that iceoryx2 mapped and
-        // initialised; every byte is a valid u8 whatever it holds. The source
-        // overwrites the whole frame before it is sent.
-        let mut sample = unsafe { sample.assume_init() };
-        let pulled = source.pull(next_seq, sample.payload_mut());
-        match pulled {
-            Pull::Frame {
-                sequence,
-                copied: c,
-            } => {
-                let header = sample.user_header_mut();
-                *header = FrameHeader::gray8(cam.id, w as u32, h as u32, sequence, t0, wall_ns());
-                if discontinuity {
-                    header.flags |= FrameHeader::FLAG_DISCONTINUITY;
-                    discontinuity = false;
-                }
-                if let Err(e) = sample.send() {
-                    dropped += 1;
-                    warn!("{stage}: send failed: {e:?}");
-                } else {
-                    published += 1;
-                    copied += c;
-                    let _ = notifier.notify();
-                }
-                render_hist.record_ns(mono_ns() - t0);
-                next_seq = sequence + 1;
-                backoff_ms = cfg.capture.reopen_backoff_ms;
-            }
-            Pull::Skip { reason } => {
-                skipped += 1;
-                warn!("{stage}: frame skipped: {reason}");
-                next_seq += 1;
-            }
-            Pull::FormatChanged { reason } => {
-                // Frames of the new size from the next loan on (the publisher's
-                // pool grows as needed); the tracker resets on the new size and
-                // the discontinuity.
-                drop(sample);
-                (w, h) = (source.width(), source.height());
-                format_changes += 1;
-                discontinuity = true;
-                warn!("{stage}: {reason}; frames are now {w}x{h}");
-                stats.note("source", source.describe());
-                stats.set(counter::FORMAT_CHANGES, format_changes);
-            }
-            Pull::End { reason } => {
-                drop(sample);
-                if !cam.reopen {
-                    info!("{stage}: source ended: {reason}");
-                    ended = Some(reason);
-                    break;
-                }
-                warn!("{stage}: source ended: {reason}; reopening in {backoff_ms} ms");
-                loop {
-                    // Wait in short steps that keep the heartbeat going.
-                    let until = mono_ns() + backoff_ms * 1_000_000;
-                    while mono_ns() < until {
-                        let step = (until - mono_ns()).min(250_000_000);
-                        if node.wait(Duration::from_nanos(step)).is_err() {
-                            break 'outer;
-                        }
-                        flush(
-                            &mut stats,
-                            &run_dir,
-                            &stage,
-                            &render_hist,
-                            Some(&files),
-                            [published, dropped, skipped, copied, reopens],
-                        );
-                    }
-                    backoff_ms = (backoff_ms * 2).min(cfg.capture.reopen_backoff_max_ms);
-                    match source.reopen() {
-                        Ok(()) => {
-                            reopens += 1;
-                            discontinuity = true;
-                            info!("{stage}: reopened {}", source.describe());
-                            break;
-                        }
-                        Err(e) => {
-                            warn!("{stage}: reopen failed: {e:#}; next try in {backoff_ms} ms")
-                        }
-                    }
-                }
-            }
-        }
-        if mono_ns() - last_flush > 500_000_000 {
-            last_flush = mono_ns();
-            flush(
-                &mut stats,
-                &run_dir,
-                &stage,
-                &render_hist,
-                Some(&files),
-                [published, dropped, skipped, copied, reopens],
-            );
-        }
-    }
-    // After the writer finishes, the last save is written directly.
-    files.finish();
-    flush(
-        &mut stats,
-        &run_dir,
-        &stage,
-        &render_hist,
-        Some(&files),
-        [published, dropped, skipped, copied, reopens],
-    );
-    if let Some(reason) = ended {
-        stats.note("ended", reason);
-        let _ = stats.save(&run_dir.stats_dir());
-    }
-    info!("{stage}: published {published}, dropped {dropped}, skipped {skipped}");
+    // Counters and histogram files are written on a thread of their own: a busy
+    // disk must not hold up the frame clock.
+    let files = FileWriter::spawn(&stage).context("starting the file writer")?;
+    let mut stage = Stage {
+        name: stage,
+        backoff: (
+            cfg.capture.reopen_backoff_ms,
+            cfg.capture.reopen_backoff_max_ms,
+        ),
+        cam,
+        source,
+        node,
+        publisher,
+        notifier,
+        size: (w, h),
+        period_ns,
+        start,
+        max_frames: cfg.pipeline.max_frames,
+        next_seq,
+        discontinuity: cli.stage.generation > 0,
+        backoff_ms: cfg.capture.reopen_backoff_ms,
+        counts: Counts::default(),
+        render_hist: LatencyHistogram::new(histogram::CAPTURE_WRITE),
+        last_flush: mono_ns(),
+        ended: None,
+        stats,
+        run_dir,
+        files,
+    };
+    stage.run();
+    stage.finish();
     Ok(())
-}
-
-/// Writes the counters and the histogram: through `files` (off the frame loop)
-/// while running, directly once `files` has finished.
-fn flush(
-    stats: &mut StatsFile,
-    run_dir: &RunDir,
-    stage: &str,
-    hist: &LatencyHistogram,
-    files: Option<&FileWriter>,
-    [published, dropped, skipped, copied, reopens]: [u64; 5],
-) {
-    stats.set(counter::FRAMES_PUBLISHED, published);
-    stats.set(counter::FRAMES_DROPPED, dropped);
-    stats.set(counter::FRAMES_SKIPPED, skipped);
-    stats.set(counter::FRAME_BYTES_COPIED, copied);
-    stats.set(counter::REOPENS, reopens);
-    skywatch_runtime::stats::save_stage(stats, &[hist], run_dir, stage, files);
 }

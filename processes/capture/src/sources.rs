@@ -12,13 +12,20 @@ use skywatch_media::video::{
     InputOptions, StreamWatch,
 };
 use skywatch_media::{decode_gray, image_files};
+use skywatch_runtime::mono_ns;
 use skywatch_sim::{CameraRenderer, Scene};
 
 /// What a source produced.
 #[derive(Debug, PartialEq, Eq)]
 pub enum Pull {
-    /// A frame was written; `copied` bytes went through an intermediate buffer.
-    Frame { sequence: u64, copied: u64 },
+    /// A frame was written; `copied` bytes went through an intermediate buffer;
+    /// `waited_ns` the pull spent waiting for the frame to exist (a decoder
+    /// that had not produced it yet), which is not the capture's own work.
+    Frame {
+        sequence: u64,
+        copied: u64,
+        waited_ns: u64,
+    },
     /// The frame could not be produced (corrupt file, wrong size); skip it.
     Skip { reason: String },
     /// The source ended.
@@ -91,6 +98,7 @@ impl FrameSource for SimSource {
             Pull::Frame {
                 sequence,
                 copied: 0,
+                waited_ns: 0,
             }
         } else {
             Pull::Skip {
@@ -264,6 +272,9 @@ impl FrameSource for VideoSource {
                 reason: format!("{}: not open", self.path),
             };
         };
+        // The frame exists once its first byte is in the pipe: the time until
+        // then is the decoder's (or the camera's), not the capture's.
+        let waited_ns = wait_readable(stdout);
         match read_frame(stdout, &mut out[..self.width * self.height]) {
             FrameRead::Full => {}
             FrameRead::End => {
@@ -287,6 +298,7 @@ impl FrameSource for VideoSource {
         Pull::Frame {
             sequence,
             copied: 0,
+            waited_ns,
         }
     }
     fn reopen(&mut self) -> Result<()> {
@@ -297,6 +309,25 @@ impl FrameSource for VideoSource {
             "video {} ({}x{} @ {:.2} fps)",
             self.path, self.width, self.height, self.fps
         )
+    }
+}
+
+/// Blocks until `pipe` has bytes to read (or its writer closed); the time it
+/// waited. A signal does not end the wait (the read that follows blocks anyway).
+fn wait_readable(pipe: &impl std::os::fd::AsRawFd) -> u64 {
+    let t0 = mono_ns();
+    let mut fd = libc::pollfd {
+        fd: pipe.as_raw_fd(),
+        events: libc::POLLIN,
+        revents: 0,
+    };
+    loop {
+        // SAFETY: one valid, initialised pollfd for a descriptor this source
+        // owns, and a count of 1.
+        let r = unsafe { libc::poll(&mut fd, 1, -1) };
+        if r >= 0 || std::io::Error::last_os_error().kind() != std::io::ErrorKind::Interrupted {
+            return mono_ns() - t0;
+        }
     }
 }
 
@@ -392,6 +423,7 @@ impl FrameSource for ImagesSource {
         Pull::Frame {
             sequence,
             copied: n as u64,
+            waited_ns: 0,
         }
     }
     fn reopen(&mut self) -> Result<()> {
@@ -444,7 +476,8 @@ mod tests {
             s.pull(0, &mut buf),
             Pull::Frame {
                 sequence: 0,
-                copied: 48
+                copied: 48,
+                waited_ns: 0
             }
         );
         assert!(matches!(s.pull(0, &mut buf), Pull::Skip { reason } if reason.contains("b.png")));
@@ -455,7 +488,8 @@ mod tests {
             s.pull(0, &mut buf),
             Pull::Frame {
                 sequence: 3,
-                copied: 48
+                copied: 48,
+                waited_ns: 0
             }
         );
         assert_eq!(buf[0], 200);
