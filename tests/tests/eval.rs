@@ -263,6 +263,159 @@ fn a_panning_camera_is_compensated_so_the_targets_are_tracked_and_the_field_and_
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Four videos of one class (the panning clip under four names) and a
+/// configuration that tracks them with motion compensation.
+fn four_panning_videos(dir: &std::path::Path) -> std::path::PathBuf {
+    write_panning_video(dir, 90);
+    for n in [1, 2, 3] {
+        for (sub, ext) in [("videos", "mp4"), ("gt", "txt")] {
+            std::fs::copy(
+                dir.join(format!("{sub}/V_DRONE_004.{ext}")),
+                dir.join(format!("{sub}/V_DRONE_00{n}.{ext}")),
+            )
+            .unwrap();
+        }
+    }
+    write_config(
+        dir,
+        "[pipeline]\nname = \"folds\"\n\n[tracker]\nconfirm_hits = 10\ngate_px = 30\n\n\
+         [tracker_stage]\nmotion_compensation = true\nclutter_texture = 1.8\n",
+    )
+}
+
+#[test]
+fn an_ablation_keeps_the_values_that_earn_their_place_on_the_training_folds() {
+    if !have_ffmpeg() {
+        panic!("ffmpeg is missing: ./launch/skywatch setup installs it");
+    }
+    let _g = serial();
+    let dir = temp_dir("ablate");
+    let config = four_panning_videos(&dir);
+    let r = halmstad_json(
+        &dir,
+        &config,
+        &dir.join("runs"),
+        &["--in-process", "--folds", "2", "--ablate"],
+    );
+    let a = &r["ablation"];
+    let keys: Vec<&str> = a["keys"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|k| k["key"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        keys,
+        [
+            "tracker.confirm_hits",
+            "tracker.gate_px",
+            "tracker_stage.clutter_texture",
+            "tracker_stage.motion_compensation"
+        ],
+        "{a}"
+    );
+    // Without motion compensation the panning field and mast make tracks:
+    // the value is kept in every fold.
+    let mc = &a["keys"][3];
+    assert!(mc["gain"].as_f64().unwrap() > 0.0, "{mc}");
+    assert_eq!(mc["kept_in_folds"].as_u64(), Some(2), "{mc}");
+    for fold in a["kept_per_fold"].as_array().unwrap() {
+        assert!(
+            fold.as_array()
+                .unwrap()
+                .iter()
+                .any(|k| k == "tracker_stage.motion_compensation"),
+            "{fold}"
+        );
+    }
+    let pruned = a["pruned"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|g| g["group"] == "all")
+        .unwrap();
+    let idf1 = pruned["figures"][0]["pooled"].as_f64().unwrap();
+    assert!(idf1 >= 0.8, "pruned IDF1 {idf1}: {pruned}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn cross_validation_scores_each_fold_with_the_value_chosen_on_the_other_folds() {
+    if !have_ffmpeg() {
+        panic!("ffmpeg is missing: ./launch/skywatch setup installs it");
+    }
+    let _g = serial();
+    let dir = temp_dir("folds");
+    let config = four_panning_videos(&dir);
+    // A value that never confirms a track is listed first: every fold's
+    // training folds show the second one better, so every fold takes it.
+    let r = halmstad_json(
+        &dir,
+        &config,
+        &dir.join("runs"),
+        &[
+            "--in-process",
+            "--folds",
+            "2",
+            "--try",
+            "tracker.confirm_hits=100000,10",
+        ],
+    );
+    let cv = &r["cross_validation"];
+    assert_eq!(cv["folds"].as_u64(), Some(2), "{cv}");
+    let assignment = cv["assignment"].as_array().unwrap();
+    assert_eq!(assignment.len(), 4);
+    for f in 0..2 {
+        let n = assignment
+            .iter()
+            .filter(|a| a[1].as_u64() == Some(f))
+            .count();
+        assert_eq!(n, 2, "fold {f}: {assignment:?}");
+    }
+    let choices = cv["choices"].as_array().unwrap();
+    assert!(
+        choices.iter().all(|c| c["chosen"].as_u64() == Some(1)),
+        "{choices:?}"
+    );
+    let idf1 = |groups: &serde_json::Value| {
+        let all = groups
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|g| g["group"] == "all")
+            .cloned()
+            .unwrap();
+        all["figures"][0]["pooled"].as_f64().unwrap()
+    };
+    // Candidate 0 (as given, with the first value) finds nothing; the chosen
+    // value's held-out figures are the tracked ones.
+    assert_eq!(idf1(&cv["given"]), 0.0, "{}", cv["given"]);
+    let chosen = idf1(&cv["chosen"]);
+    assert!(chosen >= 0.8, "chosen IDF1 {chosen}: {}", cv["chosen"]);
+    let candidates = cv["candidates"].as_array().unwrap();
+    assert_eq!(candidates.len(), 2);
+    assert!(
+        candidates[1]["mean"].as_f64().unwrap() >= 0.8,
+        "{candidates:?}"
+    );
+    // A key the configuration does not have is refused, naming it.
+    let out = run_launcher(&[
+        "eval",
+        "halmstad",
+        "--data",
+        dir.to_str().unwrap(),
+        "--in-process",
+        "--folds",
+        "2",
+        "--try",
+        "tracker.confirm_hitz=1,2",
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("tracker.confirm_hitz: no such key"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// The Halmstad folder beside the project (`../shared/data/halmstad`).
 fn halmstad_data() -> std::path::PathBuf {
     let dir = repo_root().join("../shared/data/halmstad");

@@ -126,6 +126,78 @@ impl PipelineConfig {
         Ok(cfg)
     }
 
+    /// This configuration with `key` (dotted, as in the reference:
+    /// `tracker.gate_px`) set to `value` (TOML: `3`, `0.5`, `true`,
+    /// `"text"`), checked like a file; `origin` names it in errors. A key the
+    /// configuration does not have is an error naming it.
+    pub fn with_value(&self, key: &str, value: &str, origin: &str) -> Result<Self, ConfigError> {
+        let parse = |message: String| ConfigError::Parse {
+            path: origin.to_string(),
+            message,
+        };
+        let mut root = toml::Value::try_from(self).map_err(|e| parse(e.to_string()))?;
+        let new: toml::Value = toml::from_str::<toml::Table>(&format!("v = {value}"))
+            .map_err(|e| parse(format!("{key} = {value}: not a TOML value ({e})")))?
+            .remove("v")
+            .ok_or_else(|| parse(format!("{key} = {value}: no value")))?;
+        let mut at = &mut root;
+        let parts: Vec<&str> = key.split('.').collect();
+        for (i, part) in parts.iter().enumerate() {
+            let table = at.as_table_mut().ok_or_else(|| {
+                parse(format!("{key}: {} is not a section", parts[..i].join(".")))
+            })?;
+            at = table
+                .get_mut(*part)
+                .ok_or_else(|| parse(format!("{key}: no such key")))?;
+        }
+        *at = new;
+        let text = toml::to_string(&root).map_err(|e| parse(e.to_string()))?;
+        Self::from_toml(&text, origin)
+    }
+
+    /// The keys under `sections` (dotted prefixes such as `tracker`) whose
+    /// value differs from the default: (key, this value, default value), both
+    /// as TOML text, in key order.
+    pub fn changed_keys(&self, sections: &[&str]) -> Vec<(String, String, String)> {
+        fn walk(
+            prefix: &str,
+            mine: &toml::Value,
+            default: Option<&toml::Value>,
+            out: &mut Vec<(String, String, String)>,
+        ) {
+            match (mine, default) {
+                (toml::Value::Table(t), Some(toml::Value::Table(d))) => {
+                    for (k, v) in t {
+                        let key = if prefix.is_empty() {
+                            k.clone()
+                        } else {
+                            format!("{prefix}.{k}")
+                        };
+                        walk(&key, v, d.get(k), out);
+                    }
+                }
+                (v, Some(d)) if v != d => {
+                    out.push((prefix.to_string(), v.to_string(), d.to_string()))
+                }
+                _ => {}
+            }
+        }
+        let (Ok(mine), Ok(default)) = (
+            toml::Value::try_from(self),
+            toml::Value::try_from(PipelineConfig::default()),
+        ) else {
+            return Vec::new();
+        };
+        let mut out = Vec::new();
+        walk("", &mine, Some(&default), &mut out);
+        out.retain(|(k, _, _)| {
+            sections
+                .iter()
+                .any(|s| k == s || k.starts_with(&format!("{s}.")))
+        });
+        out
+    }
+
     /// Reads and checks a configuration file.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
         let name = path.display().to_string();

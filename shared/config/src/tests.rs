@@ -287,3 +287,64 @@ fn an_out_of_range_scene_value_names_its_key_and_says_why() {
         .to_string();
     assert!(e.contains("scene.fps") && e.contains("(0, 240]"), "{e}");
 }
+
+#[test]
+fn one_value_set_by_its_dotted_key_is_checked_like_a_file() {
+    let base = PipelineConfig::default();
+    let c = base.with_value("tracker.gate_px", "42", "--try").unwrap();
+    assert_eq!(c.tracker.gate_px, 42.0);
+    assert_eq!(c.tracker.max_idle_frames, base.tracker.max_idle_frames);
+    // A key of the flattened camera chain.
+    let c = base
+        .with_value("tracker_stage.clutter_texture", "2.5", "--try")
+        .unwrap();
+    assert_eq!(c.tracker_stage.chain.clutter_texture, 2.5);
+    for (key, value, says) in [
+        ("tracker.gate_pxx", "3", "tracker.gate_pxx: no such key"),
+        ("tracker.gate_px", "\"wide\"", "gate_px"),
+        ("tracker.gate_px", "3 3", "not a TOML value"),
+        ("scene.fps", "0", "scene.fps"),
+    ] {
+        let e = base
+            .with_value(key, value, "--try")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("--try") && e.contains(says),
+            "{key} = {value}: {e}"
+        );
+    }
+}
+
+#[test]
+fn the_keys_a_configuration_changes_are_listed_with_their_defaults() {
+    let c = PipelineConfig::from_toml(
+        "[pipeline]\nname = \"x\"\n[tracker]\ngate_px = 30\n[tracker_stage.sky_search]\nevery_frames = 15\n",
+        "p.toml",
+    )
+    .unwrap();
+    let d = PipelineConfig::default();
+    let changed = c.changed_keys(&["tracker", "tracker_stage"]);
+    assert_eq!(
+        changed,
+        vec![
+            (
+                "tracker.gate_px".to_string(),
+                "30.0".to_string(),
+                format!("{:?}", d.tracker.gate_px)
+            ),
+            (
+                "tracker_stage.sky_search.every_frames".to_string(),
+                "15".to_string(),
+                d.tracker_stage.chain.sky_search.every_frames.to_string()
+            ),
+        ]
+    );
+    // Set back to the default, a key is no longer listed.
+    let (key, _, default) = &changed[0];
+    let back = c.with_value(key, default, "test").unwrap();
+    assert_eq!(back.changed_keys(&["tracker"]), vec![]);
+    assert!(PipelineConfig::default()
+        .changed_keys(&["tracker"])
+        .is_empty());
+}

@@ -18,7 +18,7 @@
 //! ```
 
 mod render;
-mod rng;
+pub mod rng;
 
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};

@@ -5,9 +5,11 @@
 pub struct Rng(u64);
 
 impl Rng {
+    /// The stream of `seed`.
     pub fn new(seed: u64) -> Self {
         Self(seed)
     }
+    /// The next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
         self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
         hash64(self.0)
@@ -16,6 +18,7 @@ impl Rng {
     pub fn unit(&mut self) -> f64 {
         (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
     }
+    /// Uniform in [lo, hi).
     pub fn range(&mut self, lo: f64, hi: f64) -> f64 {
         lo + (hi - lo) * self.unit()
     }
@@ -23,6 +26,7 @@ impl Rng {
     pub fn int(&mut self, lo: i32, hi: i32) -> i32 {
         lo + (self.next_u64() % (hi - lo + 1) as u64) as i32
     }
+    /// A fair coin.
     pub fn coin(&mut self) -> bool {
         self.next_u64() & 1 == 1
     }

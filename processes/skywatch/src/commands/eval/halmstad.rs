@@ -14,13 +14,13 @@ use crate::datasets::halmstad::{class_of, halmstad_videos};
 use crate::supervisor;
 
 #[derive(Debug, Serialize)]
-struct VideoResult {
-    video: String,
-    class: String,
+pub struct VideoResult {
+    pub video: String,
+    pub class: String,
     frames: u64,
     frames_dropped: u64,
     #[serde(flatten)]
-    figures: Figures,
+    pub figures: Figures,
 }
 
 /// How `eval halmstad` runs.
@@ -32,6 +32,13 @@ pub struct HalmstadRun<'a> {
     pub per_video: bool,
     pub in_process: bool,
     pub json: bool,
+    /// Cross-validation folds (0: none).
+    pub folds: usize,
+    /// `KEY=V1,V2,…` values to choose between on the training folds.
+    pub tries: &'a [String],
+    /// Set each detection and tracking value that differs from its default
+    /// back, one at a time, and prune on the training folds.
+    pub ablate: bool,
 }
 
 /// The tracks of one video as a pipeline run gives them: (frames, dropped, rows).
@@ -175,96 +182,90 @@ fn replay_all(
     Ok(all)
 }
 
-#[expect(
-    clippy::too_many_lines,
-    reason = "one evaluation: the pipeline run per video, then per-class and pooled scoring"
-)]
-pub fn halmstad(data: &Path, config: Option<&Path>, run: HalmstadRun<'_>) -> Result<i32> {
-    let HalmstadRun {
-        filter,
-        split,
-        limit,
-        runs_dir,
-        per_video,
-        in_process,
-        json,
-    } = run;
-    let selected = halmstad_videos(data, filter, split, limit)?;
-    let base = match config {
-        Some(p) => PipelineConfig::load(p)?,
-        None => PipelineConfig::default(),
-    };
-    let eval_dir = runs_dir.join(crate::paths::run_id("eval-halmstad"));
-    std::fs::create_dir_all(&eval_dir)
-        .with_context(|| format!("creating {}", eval_dir.display()))?;
-    let bar = crate::progress::bar(
-        selected.len(),
-        "{bar:40} {pos}/{len} videos  {elapsed} (eta {eta})  {msg}",
-        json,
-    );
-    let tracks: Vec<VideoTracks> = if in_process {
+/// The tracks of every selected video under `cfg`, through the real processes
+/// or in process; results are left in `<dir>/<video>/mot/cam0.txt` either way.
+fn track_all(
+    cfg: &PipelineConfig,
+    selected: &[(String, PathBuf, PathBuf)],
+    in_process: bool,
+    dir: &Path,
+    bar: &indicatif::ProgressBar,
+) -> Result<Vec<VideoTracks>> {
+    if in_process {
         bar.set_message("in process");
-        let all = replay_all(&base, &selected, &bar)?;
-        // The results as a pipeline run leaves them: <eval>/<video>/mot/cam0.txt.
+        let all = replay_all(cfg, selected, bar)?;
         for ((stem, _, _), (_, _, rows)) in selected.iter().zip(&all) {
-            let path = RunDir::new(eval_dir.join(stem)).mot(0);
-            write_results(&path, rows)?;
+            write_results(&RunDir::new(dir.join(stem)).mot(0), rows)?;
         }
-        all
-    } else {
-        let bin_dir = crate::paths::bin_dir()?;
-        let mut all = Vec::new();
-        for (stem, video, gt_path) in &selected {
-            if supervisor::stop_requested() {
-                break;
-            }
-            bar.set_message(stem.clone());
-            all.push(pipeline_tracks(
-                &base,
-                video,
-                gt_path,
-                &eval_dir.join(stem),
-                &bin_dir,
-            )?);
-            bar.inc(1);
+        return Ok(all);
+    }
+    let bin_dir = crate::paths::bin_dir()?;
+    let mut all = Vec::new();
+    for (stem, video, gt_path) in selected {
+        if supervisor::stop_requested() {
+            break;
         }
-        all
-    };
-    let mut results = Vec::new();
+        bar.set_message(stem.clone());
+        all.push(pipeline_tracks(
+            cfg,
+            video,
+            gt_path,
+            &dir.join(stem),
+            &bin_dir,
+        )?);
+        bar.inc(1);
+    }
+    Ok(all)
+}
+
+/// Each video's figures.
+fn score_all(
+    selected: &[(String, PathBuf, PathBuf)],
+    tracks: &[VideoTracks],
+) -> Result<Vec<VideoResult>> {
+    selected
+        .iter()
+        .zip(tracks)
+        .map(|((stem, _, gt_path), (frames, dropped, res))| {
+            let gt = read_mot(gt_path, true)?;
+            Ok(VideoResult {
+                video: stem.clone(),
+                class: class_of(stem),
+                frames: *frames,
+                frames_dropped: *dropped,
+                figures: figures(&gt, res, 0.5),
+            })
+        })
+        .collect()
+}
+
+/// The figures per class and over all videos (`all`), pooled from the rows of
+/// every video: (videos, figures, false tracks per video).
+fn pool(
+    selected: &[(String, PathBuf, PathBuf)],
+    tracks: &[VideoTracks],
+    results: &[VideoResult],
+) -> Result<BTreeMap<String, (usize, Figures, f64)>> {
     let mut pooled_gt: BTreeMap<String, Vec<MotRow>> = BTreeMap::new();
     let mut pooled_res: BTreeMap<String, Vec<MotRow>> = BTreeMap::new();
-    for (i, ((stem, _, gt_path), (frames, dropped, res))) in
-        selected.iter().zip(&tracks).enumerate()
-    {
+    for (i, ((stem, _, gt_path), (_, _, res))) in selected.iter().zip(tracks).enumerate() {
         let gt = read_mot(gt_path, true)?;
-        let class = class_of(stem);
-        for key in [class.clone(), "all".to_string()] {
+        let pack = |r: &MotRow| MotRow {
+            frame: pack_frame(i as u32, r.frame),
+            id: pack_id(i as u32, r.id),
+            ..*r
+        };
+        for key in [class_of(stem), "all".to_string()] {
             pooled_gt
                 .entry(key.clone())
                 .or_default()
-                .extend(gt.iter().map(|r| MotRow {
-                    frame: pack_frame(i as u32, r.frame),
-                    id: pack_id(i as u32, r.id),
-                    ..*r
-                }));
+                .extend(gt.iter().map(pack));
             pooled_res
                 .entry(key)
                 .or_default()
-                .extend(res.iter().map(|r| MotRow {
-                    frame: pack_frame(i as u32, r.frame),
-                    id: pack_id(i as u32, r.id),
-                    ..*r
-                }));
+                .extend(res.iter().map(pack));
         }
-        results.push(VideoResult {
-            video: stem.clone(),
-            class,
-            frames: *frames,
-            frames_dropped: *dropped,
-            figures: figures(&gt, res, 0.5),
-        });
     }
-    bar.finish_and_clear();
     let mut pooled = BTreeMap::new();
     for (k, gt) in &pooled_gt {
         let res = pooled_res.get(k).map(Vec::as_slice).unwrap_or(&[]);
@@ -276,53 +277,305 @@ pub fn halmstad(data: &Path, config: Option<&Path>, run: HalmstadRun<'_>) -> Res
         let false_per_video = f.tracks.false_tracks as f64 / videos.max(1) as f64;
         pooled.insert(k.clone(), (videos, f, false_per_video));
     }
-    #[derive(Serialize)]
-    struct Report<'a> {
-        data: String,
-        split: &'a str,
-        videos: &'a [VideoResult],
-        pooled: BTreeMap<String, serde_json::Value>,
-        run_folder: String,
+    Ok(pooled)
+}
+
+/// Candidate configurations of `--try KEY=V1,V2,…` (several: every
+/// combination), the first value of each key first: (label, configuration).
+fn candidates(base: &PipelineConfig, tries: &[String]) -> Result<Vec<Candidate>> {
+    let mut out = vec![(String::new(), base.clone())];
+    for t in tries {
+        let (key, values) = t
+            .split_once('=')
+            .with_context(|| format!("--try {t}: expected KEY=V1,V2,..."))?;
+        let values: Vec<&str> = values.split(',').map(str::trim).collect();
+        if values.len() < 2 {
+            bail!("--try {t}: give at least two values to choose between");
+        }
+        let mut next = Vec::new();
+        for (label, cfg) in &out {
+            for v in &values {
+                let origin = format!("--try {key}={v}");
+                let c = cfg.with_value(key.trim(), v, &origin)?;
+                let sep = if label.is_empty() { "" } else { " " };
+                next.push((format!("{label}{sep}{}={v}", key.trim()), c));
+            }
+        }
+        out = next;
     }
+    Ok(out)
+}
+
+/// A value the configuration changes: (key, value, default), as TOML text.
+type Changed = (String, String, String);
+/// A labelled candidate configuration.
+type Candidate = (String, PipelineConfig);
+
+/// The sections an ablation sets back: what the per-camera chain reads.
+const ABLATED_SECTIONS: [&str; 3] = ["detector", "tracker", "tracker_stage"];
+
+/// The configuration as given, then one candidate per value of
+/// [`ABLATED_SECTIONS`] that differs from its default, with that value set
+/// back; and those values: (key, value, default).
+fn ablation_candidates(base: &PipelineConfig) -> Result<(Vec<Candidate>, Vec<Changed>)> {
+    let mut keys = Vec::new();
+    let mut out = vec![(String::new(), base.clone())];
+    for (key, value, default) in base.changed_keys(&ABLATED_SECTIONS) {
+        let origin = format!("--ablate {key} = {default}");
+        match base.with_value(&key, &default, &origin) {
+            Ok(cfg) => {
+                out.push((format!("{key} = {default} (was {value})"), cfg));
+                keys.push((key, value, default));
+            }
+            // A value others depend on (motion compensation under zoom and
+            // roll compensation) cannot be set back alone: it stays.
+            Err(e) => eprintln!("skywatch: {e}; {key} is kept, not ablated"),
+        }
+    }
+    if keys.is_empty() {
+        bail!("--ablate: the configuration sets no detector, tracker or tracker_stage value beyond the defaults that can be set back alone");
+    }
+    Ok((out, keys))
+}
+
+/// Prunes on the training folds of each held-out fold (a value stays when it
+/// earns its place there), runs each fold's pruned configuration and scores
+/// it on its held-out fold.
+fn prune(
+    base: &PipelineConfig,
+    keys: &[Changed],
+    scored: &[(Vec<VideoTracks>, Vec<VideoResult>)],
+    cv: &super::folds::CvReport,
+    selected: &[(String, PathBuf, PathBuf)],
+    run: &HalmstadRun<'_>,
+    eval_dir: &Path,
+) -> Result<super::folds::AblationReport> {
+    use super::folds::{earns_place, Counts, KeyCv};
+    let k = cv.folds;
+    let folds: Vec<usize> = cv.assignment.iter().map(|(_, f)| *f).collect();
+    let classes: Vec<String> = scored[0].1.iter().map(|r| r.class.clone()).collect();
+    let by_candidate: Vec<Vec<Counts>> = scored
+        .iter()
+        .map(|(_, r)| r.iter().map(|v| Counts::of(&v.figures)).collect())
+        .collect();
+    let kept_per_fold: Vec<Vec<String>> = (0..k)
+        .map(|held| {
+            keys.iter()
+                .enumerate()
+                .filter(|(i, _)| earns_place(&by_candidate, i + 1, &folds, k, Some(held)).0)
+                .map(|(_, (key, _, _))| key.clone())
+                .collect()
+        })
+        .collect();
+    let key_cv = keys
+        .iter()
+        .enumerate()
+        .map(|(i, (key, value, default))| {
+            let (_, gain, gain_sd) = earns_place(&by_candidate, i + 1, &folds, k, None);
+            KeyCv {
+                key: key.clone(),
+                value: value.clone(),
+                default: default.clone(),
+                gain,
+                gain_sd,
+                kept_in_folds: kept_per_fold.iter().filter(|f| f.contains(key)).count(),
+            }
+        })
+        .collect();
+    // Each distinct pruned configuration runs once.
+    let mut runs: Vec<(Vec<String>, Vec<Counts>)> = Vec::new();
+    let mut held_out = vec![Counts::default(); selected.len()];
+    for (held, kept) in kept_per_fold.iter().enumerate() {
+        if !runs.iter().any(|(k, _)| k == kept) {
+            let mut cfg = base.clone();
+            for (key, _, default) in keys.iter().filter(|(key, _, _)| !kept.contains(key)) {
+                // A value another kept value needs stays.
+                match cfg.with_value(key, default, &format!("--ablate {key} = {default}")) {
+                    Ok(c) => cfg = c,
+                    Err(e) => eprintln!("skywatch: {e}; {key} is kept in fold {held}"),
+                }
+            }
+            let bar = crate::progress::bar(
+                selected.len(),
+                "{bar:40} {pos}/{len} videos  {msg}",
+                run.json,
+            );
+            bar.set_message(format!("pruned configuration of fold {held}"));
+            let dir = eval_dir.join(format!("pruned-{}", runs.len()));
+            let tracks = track_all(&cfg, selected, run.in_process, &dir, &bar)?;
+            bar.finish_and_clear();
+            let counts = score_all(selected, &tracks)?
+                .iter()
+                .map(|r| Counts::of(&r.figures))
+                .collect();
+            runs.push((kept.clone(), counts));
+        }
+        let counts = &runs
+            .iter()
+            .find(|(k, _)| k == kept)
+            .map(|(_, c)| c)
+            .unwrap_or(&by_candidate[0]);
+        for (v, &f) in folds.iter().enumerate() {
+            if f == held {
+                held_out[v] = counts[v];
+            }
+        }
+    }
+    Ok(super::folds::AblationReport {
+        keys: key_cv,
+        kept_per_fold,
+        pruned: cv.groups(&classes, &held_out),
+    })
+}
+
+pub fn halmstad(data: &Path, config: Option<&Path>, run: HalmstadRun<'_>) -> Result<i32> {
+    let selected = halmstad_videos(data, run.filter, run.split, run.limit)?;
+    let base = match config {
+        Some(p) => PipelineConfig::load(p)?,
+        None => PipelineConfig::default(),
+    };
+    let (cands, ablated) = if run.ablate {
+        if !run.tries.is_empty() {
+            bail!("--ablate and --try: one at a time");
+        }
+        ablation_candidates(&base)?
+    } else {
+        (candidates(&base, run.tries)?, Vec::new())
+    };
+    if run.folds == 1 || (cands.len() > 1 && run.folds < 2) {
+        bail!(
+            "--folds {}: cross-validation needs at least 2 folds (--try and --ablate need --folds)",
+            run.folds
+        );
+    }
+    let eval_dir = run.runs_dir.join(crate::paths::run_id("eval-halmstad"));
+    std::fs::create_dir_all(&eval_dir)
+        .with_context(|| format!("creating {}", eval_dir.display()))?;
+    let bar = crate::progress::bar(
+        selected.len() * cands.len(),
+        "{bar:40} {pos}/{len} videos  {elapsed} (eta {eta})  {msg}",
+        run.json,
+    );
+    let mut scored = Vec::new();
+    for (i, (label, cfg)) in cands.iter().enumerate() {
+        let dir = if cands.len() == 1 {
+            eval_dir.clone()
+        } else {
+            bar.println(format!("candidate {i}: {label}"));
+            eval_dir.join(format!("candidate-{i}"))
+        };
+        let tracks = track_all(cfg, &selected, run.in_process, &dir, &bar)?;
+        let results = score_all(&selected, &tracks)?;
+        scored.push((tracks, results));
+    }
+    bar.finish_and_clear();
+    let (tracks, results) = &scored[0];
+    let pooled = pool(&selected, tracks, results)?;
+    let cv = if run.folds >= 2 {
+        let n = if run.ablate { 1 } else { cands.len() };
+        let labels: Vec<String> = cands.iter().take(n).map(|(l, _)| l.clone()).collect();
+        let stems: Vec<String> = results.iter().map(|r| r.video.clone()).collect();
+        let classes: Vec<String> = results.iter().map(|r| r.class.clone()).collect();
+        let by_candidate: Vec<Vec<super::folds::Counts>> = scored
+            .iter()
+            .map(|(_, r)| {
+                r.iter()
+                    .map(|v| super::folds::Counts::of(&v.figures))
+                    .collect()
+            })
+            .collect();
+        Some(super::folds::CvReport::new(
+            labels,
+            stems,
+            classes,
+            &by_candidate[..n],
+            run.folds,
+        ))
+    } else {
+        None
+    };
+    let ablation = match &cv {
+        Some(cv) if run.ablate => Some(prune(
+            &base, &ablated, &scored, cv, &selected, &run, &eval_dir,
+        )?),
+        _ => None,
+    };
     let report = Report {
         data: data.display().to_string(),
-        split,
-        videos: &results,
-        pooled: pooled
-            .iter()
-            .map(|(k, (n, f, fpv))| {
-                let mut v = serde_json::to_value(f).unwrap_or_default();
-                if let Some(o) = v.as_object_mut() {
-                    o.insert("videos".into(), (*n).into());
-                    o.insert("false_tracks_per_video".into(), (*fpv).into());
-                }
-                (k.clone(), v)
-            })
-            .collect(),
+        split: run.split,
+        videos: results,
+        pooled: pooled_json(&pooled),
+        cross_validation: cv.as_ref(),
+        ablation: ablation.as_ref(),
         run_folder: eval_dir.display().to_string(),
     };
     let text = serde_json::to_string_pretty(&report)?;
     std::fs::write(eval_dir.join("report.json"), &text)?;
-    if json {
+    if run.json {
         println!("{text}");
         return Ok(0);
     }
+    if cands.len() == 1 {
+        print_pooled(&pooled, results, run.per_video, run.split);
+    }
+    if let Some(cv) = &cv {
+        cv.print();
+    }
+    if let Some(a) = &ablation {
+        a.print(run.folds);
+    }
+    println!("report: {}", eval_dir.join("report.json").display());
+    Ok(0)
+}
+
+#[derive(Serialize)]
+struct Report<'a> {
+    data: String,
+    split: &'a str,
+    videos: &'a [VideoResult],
+    pooled: BTreeMap<String, serde_json::Value>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    cross_validation: Option<&'a super::folds::CvReport>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    ablation: Option<&'a super::folds::AblationReport>,
+    run_folder: String,
+}
+
+fn pooled_json(
+    pooled: &BTreeMap<String, (usize, Figures, f64)>,
+) -> BTreeMap<String, serde_json::Value> {
+    pooled
+        .iter()
+        .map(|(k, (n, f, fpv))| {
+            let mut v = serde_json::to_value(f).unwrap_or_default();
+            if let Some(o) = v.as_object_mut() {
+                o.insert("videos".into(), (*n).into());
+                o.insert("false_tracks_per_video".into(), (*fpv).into());
+            }
+            (k.clone(), v)
+        })
+        .collect()
+}
+
+fn print_pooled(
+    pooled: &BTreeMap<String, (usize, Figures, f64)>,
+    results: &[VideoResult],
+    per_video: bool,
+    split: &str,
+) {
     print_figures_header();
     if per_video {
-        for r in &results {
+        for r in results {
             print_figures_row(&r.video, &r.figures);
         }
         println!();
     }
-    for (k, (n, f, fpv)) in &pooled {
+    for (k, (n, f, _)) in pooled {
         print_figures_row(&format!("{k} ({n} videos)"), f);
-        let _ = fpv;
     }
     if let Some((n, _, fpv)) = pooled.get("all") {
         println!("false tracks per video: {fpv:.2} over {n} videos (split {split})");
     }
     let dropped: u64 = results.iter().map(|r| r.frames_dropped).sum();
     println!("frames dropped: {dropped} (lossless runs)");
-    println!("report: {}", eval_dir.join("report.json").display());
-    Ok(0)
 }

@@ -2,6 +2,7 @@
 //! runs the real capture (video source) and tracker processes over each video.
 pub mod albl;
 pub mod classifier;
+pub mod folds;
 pub mod halmstad;
 pub mod matcher;
 pub mod mtmc;
@@ -166,6 +167,26 @@ pub enum EvalCmd {
         /// every video runs through the real capture and tracker processes.
         #[arg(long)]
         in_process: bool,
+        /// Cross-validate over K folds of the selected videos (by video,
+        /// stratified by class, the same assignment at every commit): each
+        /// fold's figures, their mean ± standard deviation, the worst fold and
+        /// a bootstrap interval over videos, per class and pooled. 0: no folds.
+        #[arg(long, default_value_t = 0)]
+        folds: usize,
+        /// KEY=V1,V2,... (repeatable: every combination): run each value over
+        /// every video and score each fold with the value chosen on the other
+        /// folds. The first value is kept unless another beats it on the
+        /// training folds by more than one standard deviation: list the
+        /// simplest first. Needs --folds.
+        #[arg(long = "try", value_name = "KEY=V1,V2,...")]
+        tries: Vec<String>,
+        /// Set each detector, tracker and tracker_stage value the
+        /// configuration changes back to its default, one at a time; a value
+        /// stays where it beats its default on the training folds by more than
+        /// one standard deviation. Reports what each value earns and the
+        /// held-out figures of each fold's pruned configuration. Needs --folds.
+        #[arg(long)]
+        ablate: bool,
         #[arg(long)]
         json: bool,
     },
@@ -293,6 +314,9 @@ fn eval(cmd: EvalCmd) -> Result<i32> {
             runs_dir,
             per_video,
             in_process,
+            folds,
+            tries,
+            ablate,
             json,
         } => halmstad::halmstad(
             &data,
@@ -305,6 +329,9 @@ fn eval(cmd: EvalCmd) -> Result<i32> {
                 per_video,
                 in_process,
                 json,
+                folds,
+                tries: &tries,
+                ablate,
             },
         ),
     }
