@@ -295,6 +295,77 @@ fn bench_runs_the_pipeline_per_camera_count_and_writes_its_report_and_plot() {
 }
 
 #[test]
+fn bench_with_h264_cameras_decodes_encoded_streams_and_counts_the_decoders_cpu() {
+    if !have_ffmpeg() {
+        panic!("ffmpeg is required (./launch/skywatch setup installs it)");
+    }
+    let _g = serial();
+    let dir = temp_dir("bench-h264");
+    let runs = dir.join("runs");
+    let cfg = write_config(&dir, &two_camera_config(&runs, 3));
+    let bench = || {
+        let out = run_launcher(&[
+            "bench",
+            "--source",
+            "h264",
+            "--size",
+            "320x240",
+            "--bitrate",
+            "1M",
+            "--cameras",
+            "2",
+            "--seconds",
+            "3",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--json",
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("bench prints JSON");
+        v[0].clone()
+    };
+    let r = bench();
+    assert!(
+        r["source"].as_str().unwrap().starts_with("h264 320x240"),
+        "{r}"
+    );
+    // Each camera's stream was read through the video source, to its end or
+    // the run's.
+    for p in r["frames_published"].as_array().unwrap() {
+        assert!(p.as_u64().unwrap() >= 60, "{r}");
+    }
+    let captures: Vec<&serde_json::Value> = r["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|p| p["name"].as_str().unwrap().starts_with("capture"))
+        .collect();
+    assert_eq!(captures.len(), 2);
+    for c in &captures {
+        assert!(c["children_cpu_s"].as_f64().unwrap() > 0.0, "{c}");
+    }
+    let decoders = r["decoder_cpu_pct_of_machine"].as_f64().unwrap();
+    assert!(
+        decoders > 0.0 && decoders < r["total_cpu_pct_of_machine"].as_f64().unwrap(),
+        "{r}"
+    );
+    // The streams carry their ground truth: the run is scored.
+    assert!(r["mean_idf1"].as_f64().is_some(), "{r}");
+    // A second run reuses the encoded streams.
+    let cache = runs.join("bench-cache/h264");
+    let files = || std::fs::read_dir(&cache).unwrap().count();
+    let before = files();
+    assert_eq!(before, 4, "two videos and their ground truth");
+    bench();
+    assert_eq!(files(), before);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn shared_memory_of_a_running_pipeline_is_private_to_its_user() {
     use std::os::unix::fs::{MetadataExt, PermissionsExt};
     let _g = serial();

@@ -78,6 +78,9 @@ pub struct ProcessSummary {
     pub cpu_s: f64,
     /// Peak resident memory of the last instance, kB.
     pub peak_rss_kb: u64,
+    /// CPU seconds of the last instance's child processes (a video source's
+    /// ffmpeg decoder).
+    pub children_cpu_s: f64,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub failed: Option<String>,
 }
@@ -269,7 +272,14 @@ fn tracker_range(stats: &[serde_json::Value]) -> Option<(u64, u64)> {
 
 /// Writes the ground truth of synthetic camera `cam` for frames `range` (1-based
 /// frame numbers in the file) and returns it.
-fn write_sim_gt(scene: &Scene, cam: u32, range: (u64, u64), path: &Path) -> Result<Vec<MotRow>> {
+/// Writes the ground truth of camera `cam`'s frames `range` (inclusive) of the
+/// synthetic scene in MOT form (1-based frames); the rows written.
+pub fn write_sim_gt(
+    scene: &Scene,
+    cam: u32,
+    range: (u64, u64),
+    path: &Path,
+) -> Result<Vec<MotRow>> {
     let mut rows = Vec::new();
     let mut f = std::io::BufWriter::new(
         std::fs::File::create(path).with_context(|| format!("writing {}", path.display()))?,
@@ -554,6 +564,7 @@ pub fn summarise(cfg: &PipelineConfig, run_dir: &RunDir, outcome: &RunOutcome) -
                 restarts: s.restarts,
                 cpu_s: s.cpu_s,
                 peak_rss_kb: s.peak_rss_kb,
+                children_cpu_s: s.children_cpu_s,
                 failed: s.failed.clone(),
             })
             .collect(),

@@ -113,6 +113,9 @@ pub struct Stage {
     /// read from /proc just before the stop.
     pub cpu_s: f64,
     pub peak_rss_kb: u64,
+    /// CPU time of the live instance's child processes (a video source's
+    /// ffmpeg decoder), read at the same moment.
+    pub children_cpu_s: f64,
     /// The last modification time seen on the running instance's counters file
     /// and when (monotonic) it was seen to change: the heartbeat, read so that
     /// a wall clock set forwards or backwards never looks like a hang. Cleared
@@ -129,6 +132,46 @@ pub struct Stage {
 /// CPU seconds (user + system) and peak RSS (kB) of a live process, from /proc.
 pub fn proc_usage(pid: u32) -> Option<(f64, u64)> {
     Some((proc_state(pid)?.1, status_kb(pid, "VmHWM:")?))
+}
+
+/// CPU seconds (user + system) of the live descendants of `pid` (children,
+/// their children, …), from /proc.
+pub fn descendants_cpu_s(pid: u32) -> f64 {
+    // (pid, parent) of every process.
+    let parents: Vec<(u32, u32)> = std::fs::read_dir("/proc")
+        .map(|d| {
+            d.flatten()
+                .filter_map(|e| e.file_name().to_str()?.parse::<u32>().ok())
+                .filter_map(|p| {
+                    let stat = std::fs::read_to_string(format!("/proc/{p}/stat")).ok()?;
+                    let ppid = stat
+                        .rsplit_once(')')?
+                        .1
+                        .split_whitespace()
+                        .nth(1)?
+                        .parse()
+                        .ok()?;
+                    Some((p, ppid))
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    let mut found = vec![pid];
+    let mut i = 0;
+    while i < found.len() {
+        let parent = found[i];
+        found.extend(
+            parents
+                .iter()
+                .filter(|(_, pp)| *pp == parent)
+                .map(|(p, _)| *p),
+        );
+        i += 1;
+    }
+    found[1..]
+        .iter()
+        .filter_map(|&p| proc_state(p).map(|(_, cpu)| cpu))
+        .fold(0.0, |a, b| a + b)
 }
 
 /// Scheduler state letter (`R` runnable, `S` sleeping, `T` stopped, …) and CPU
@@ -398,6 +441,7 @@ fn new_stage(name: String, kind: Kind, camera: Option<u32>, backoff: Duration) -
         failed: None,
         cpu_s: 0.0,
         peak_rss_kb: 0,
+        children_cpu_s: 0.0,
         beat: None,
         beat_cpu_s: 0.0,
         killed: false,
@@ -902,6 +946,7 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
                 s.cpu_s = cpu;
                 s.peak_rss_kb = rss;
             }
+            s.children_cpu_s = descendants_cpu_s(c.id());
         }
     }
     let grace = Duration::from_secs(5);

@@ -9,6 +9,7 @@
 //! `opencv-python-headless` that the launcher installs).
 pub mod camera;
 pub mod detect;
+pub mod h264;
 pub mod pipeline;
 
 use std::path::PathBuf;
@@ -30,6 +31,21 @@ pub struct BenchArgs {
     /// Frame rate of the synthetic cameras.
     #[arg(long, default_value_t = 30.0)]
     fps: f64,
+    /// Where the cameras' frames come from: sim (rendered in the capture) or
+    /// h264 (the scene encoded once per camera, cached under
+    /// <runs>/bench-cache, decoded by the video source's ffmpeg at the
+    /// stream's pace; the decoders' CPU is counted).
+    #[arg(long, default_value = "sim")]
+    source: String,
+    /// Frame size of the H.264 streams.
+    #[arg(long, default_value = "1280x720")]
+    size: String,
+    /// Bitrate of the H.264 streams (constant, as a camera's).
+    #[arg(long, default_value = "4M")]
+    bitrate: String,
+    /// Key-frame interval of the H.264 streams, seconds.
+    #[arg(long, default_value_t = 1.0)]
+    gop_s: f64,
     /// Base configuration (default: launch/configs/demo.toml).
     #[arg(long)]
     config: Option<PathBuf>,
@@ -80,6 +96,28 @@ enum BenchCmd {
 }
 
 impl BenchArgs {
+    /// The camera source `--source`, `--size`, `--bitrate` and `--gop-s` name.
+    fn source(&self) -> Result<pipeline::Source> {
+        match self.source.as_str() {
+            "sim" => Ok(pipeline::Source::Sim),
+            "h264" => {
+                let (width, height) = h264::parse_size(&self.size)?;
+                if !(self.gop_s > 0.0 && self.gop_s <= 10.0) {
+                    anyhow::bail!("--gop-s {}: in (0, 10]", self.gop_s);
+                }
+                Ok(pipeline::Source::H264(h264::Encoding {
+                    width,
+                    height,
+                    fps: self.fps,
+                    seconds: self.seconds,
+                    bitrate: h264::parse_bitrate(&self.bitrate)?,
+                    gop: ((self.gop_s * self.fps).round() as u32).max(1),
+                }))
+            }
+            other => anyhow::bail!("--source {other}: sim or h264"),
+        }
+    }
+
     pub fn run(self) -> Result<i32> {
         match self.what {
             Some(BenchCmd::Detect {
@@ -99,6 +137,7 @@ impl BenchArgs {
                 &pipeline::parse_counts(&self.cameras).unwrap_or_default(),
                 self.seconds,
                 self.fps,
+                self.source()?,
                 self.config.as_deref(),
                 self.json,
                 self.require_budget,

@@ -14,6 +14,8 @@ struct ProcessUsage {
     name: String,
     cpu_s: f64,
     cpu_pct_of_one_core: f64,
+    /// CPU of the process's children (a video camera's ffmpeg decoder).
+    children_cpu_s: f64,
     peak_rss_mb: f64,
     restarts: u32,
 }
@@ -21,6 +23,8 @@ struct ProcessUsage {
 #[derive(Debug, Serialize)]
 struct BenchRun {
     cameras: usize,
+    /// `sim` (frames rendered in the capture) or `h264 WxH @ bitrate`.
+    source: String,
     seconds: f64,
     fps: f64,
     budget_ms: f64,
@@ -34,10 +38,62 @@ struct BenchRun {
     frame_bytes_copied_per_frame_capture: f64,
     frame_bytes_copied_per_frame_tracker: f64,
     processes: Vec<ProcessUsage>,
+    /// Every process and its children.
     total_cpu_pct_of_machine: f64,
+    /// The cameras' decoders alone (0 for the synthetic source).
+    decoder_cpu_pct_of_machine: f64,
     mean_idf1: Option<f64>,
     mct_idf1: Option<f64>,
     run_dir: String,
+}
+
+/// Where the benchmark's cameras come from.
+#[derive(Debug, Clone, Copy)]
+pub enum Source {
+    /// Frames rendered by the capture process itself.
+    Sim,
+    /// The scene encoded per camera into H.264 files, read by the `video`
+    /// source (ffmpeg) at their own pace; `seconds` and `fps` come from the run.
+    H264(super::h264::Encoding),
+}
+
+impl Source {
+    fn describe(&self) -> String {
+        match self {
+            Source::Sim => "sim".into(),
+            Source::H264(e) => format!(
+                "h264 {}x{} @ {:.1} Mbit/s, GOP {}",
+                e.width,
+                e.height,
+                e.bitrate as f64 / 1e6,
+                e.gop
+            ),
+        }
+    }
+}
+
+/// The cameras of a run with `n` H.264 cameras of `base`'s scene: encoded
+/// (or taken from the cache) and read at their own pace.
+fn h264_cameras(
+    base: &skywatch_config::PipelineConfig,
+    n: usize,
+    enc: super::h264::Encoding,
+) -> Result<Vec<skywatch_config::CameraConfig>> {
+    let cache = base.runs_dir().join("bench-cache").join("h264");
+    let streams = super::h264::encode_cameras(&base.scene, n, enc, &base.capture.ffmpeg, &cache)?;
+    Ok(streams
+        .into_iter()
+        .enumerate()
+        .map(|(i, s)| skywatch_config::CameraConfig {
+            id: i as u32,
+            source: skywatch_config::SourceKind::Video,
+            path: Some(s.video.display().to_string()),
+            pace: skywatch_config::Pace::Source,
+            gt: Some(s.gt.display().to_string()),
+            fps: enc.fps,
+            ..skywatch_config::CameraConfig::default()
+        })
+        .collect())
 }
 
 /// Runs the pipeline benchmark; returns the process exit code.
@@ -49,6 +105,7 @@ pub fn pipeline(
     cameras: &[usize],
     seconds: f64,
     fps: f64,
+    source: Source,
     config: Option<&Path>,
     json: bool,
     require_budget: bool,
@@ -80,6 +137,17 @@ pub fn pipeline(
         cfg.scene.fps = fps;
         cfg.pipeline.seconds = seconds;
         cfg.pipeline.name = format!("bench{n}");
+        if let Source::H264(enc) = source {
+            bar.set_message(format!("{n} cameras: encoding"));
+            // A little longer than the run: the run's length decides its end.
+            let enc = super::h264::Encoding {
+                fps,
+                seconds: seconds + 2.0,
+                ..enc
+            };
+            cfg.camera = h264_cameras(&base, n, enc)?;
+            bar.set_message(format!("{n} cameras"));
+        }
         cfg.validate("bench")?;
         let run_dir = bench_dir.join(format!("cams{n}"));
         let opts = supervisor::RunOptions {
@@ -106,11 +174,17 @@ pub fn pipeline(
                 name: st.name.clone(),
                 cpu_s: st.cpu_s,
                 cpu_pct_of_one_core: 100.0 * st.cpu_s / outcome.elapsed_s.max(1e-9),
+                children_cpu_s: st.children_cpu_s,
                 peak_rss_mb: st.peak_rss_kb as f64 / 1024.0,
                 restarts: st.restarts,
             })
             .collect();
-        let total_cpu: f64 = procs.iter().map(|p| p.cpu_s).sum();
+        let total_cpu: f64 = procs.iter().map(|p| p.cpu_s + p.children_cpu_s).sum();
+        let decoder_cpu: f64 = procs
+            .iter()
+            .filter(|p| p.name.starts_with("capture"))
+            .map(|p| p.children_cpu_s)
+            .sum();
         // The budget is capture time → the last stage's output: global tracks
         // when the matcher runs, tracks otherwise.
         let (metric, p) = match s.latency_ms.get("end_to_end") {
@@ -119,6 +193,7 @@ pub fn pipeline(
         };
         runs.push(BenchRun {
             cameras: n,
+            source: source.describe(),
             seconds,
             fps,
             budget_ms: cfg.pipeline.budget_ms,
@@ -142,6 +217,7 @@ pub fn pipeline(
                 / frames as f64,
             processes: procs,
             total_cpu_pct_of_machine: 100.0 * total_cpu / (outcome.elapsed_s.max(1e-9) * cores),
+            decoder_cpu_pct_of_machine: 100.0 * decoder_cpu / (outcome.elapsed_s.max(1e-9) * cores),
             mean_idf1: s.mean_idf1,
             mct_idf1: s.mct.as_ref().map(|m| m.idf1),
             run_dir: run_dir.display().to_string(),
@@ -207,12 +283,25 @@ fn print_runs(runs: &[BenchRun], cores: f64) {
         );
     }
     println!();
-    println!("cams  process        CPU s  % of 1 core  peak RSS MB  restarts");
+    for r in runs.iter().filter(|r| r.source != "sim") {
+        println!(
+            "{:>4}  cameras: {}; decoders {:.1} % of the machine (in the CPU % above)",
+            r.cameras, r.source, r.decoder_cpu_pct_of_machine
+        );
+    }
+    println!();
+    println!("cams  process        CPU s  % of 1 core  children CPU s  peak RSS MB  restarts");
     for r in runs {
         for p in &r.processes {
             println!(
-                "{:>4}  {:<12} {:>7.2}  {:>11.1}  {:>11.1}  {:>8}",
-                r.cameras, p.name, p.cpu_s, p.cpu_pct_of_one_core, p.peak_rss_mb, p.restarts
+                "{:>4}  {:<12} {:>7.2}  {:>11.1}  {:>14.2}  {:>11.1}  {:>8}",
+                r.cameras,
+                p.name,
+                p.cpu_s,
+                p.cpu_pct_of_one_core,
+                p.children_cpu_s,
+                p.peak_rss_mb,
+                p.restarts
             );
         }
     }
