@@ -263,6 +263,72 @@ fn a_panning_camera_is_compensated_so_the_targets_are_tracked_and_the_field_and_
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+#[test]
+fn a_truncated_video_is_scored_up_to_where_it_ends_and_the_evaluation_names_the_frames_lost() {
+    if !have_ffmpeg() {
+        panic!("ffmpeg is missing: ./launch/skywatch setup installs it");
+    }
+    let _g = serial();
+    let dir = temp_dir("truncated-eval");
+    write_panning_video(&dir, 150);
+    // The index first (as a camera's recorder writes it), then cut in half: the
+    // first half decodes.
+    let video = dir.join("videos/V_DRONE_004.mp4");
+    let indexed = dir.join("indexed.mp4");
+    let st = std::process::Command::new("ffmpeg")
+        .args(["-loglevel", "error", "-y", "-i"])
+        .arg(&video)
+        .args(["-c", "copy", "-movflags", "+faststart"])
+        .arg(&indexed)
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let bytes = std::fs::read(&indexed).unwrap();
+    std::fs::write(&video, &bytes[..bytes.len() / 2]).unwrap();
+    // A second video whose file holds no index at all cannot be read: it is
+    // named and scored as missed, and the evaluation goes on.
+    let plain = std::fs::read(dir.join("gt/V_DRONE_004.txt")).unwrap();
+    std::fs::write(dir.join("gt/V_DRONE_008.txt"), plain).unwrap();
+    std::fs::write(
+        dir.join("videos/V_DRONE_008.mp4"),
+        &bytes[bytes.len() / 2..],
+    )
+    .unwrap();
+    let out = run_launcher(&[
+        "eval",
+        "halmstad",
+        "--data",
+        dir.to_str().unwrap(),
+        "--runs-dir",
+        dir.join("runs").to_str().unwrap(),
+        "--in-process",
+        "--json",
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let v = &r["videos"][0];
+    let (frames, labelled) = (
+        v["frames"].as_u64().unwrap(),
+        v["labelled_frames"].as_u64().unwrap(),
+    );
+    assert!(frames > 0 && frames < labelled && labelled == 150, "{v}");
+    assert!(
+        err.contains("V_DRONE_004")
+            && err.contains(&format!("frames {}-150 are scored as missed", frames + 1)),
+        "{err}"
+    );
+    let broken = &r["videos"][1];
+    assert_eq!(broken["video"], "V_DRONE_008", "{r}");
+    assert_eq!(broken["frames"].as_u64(), Some(0), "{broken}");
+    assert_eq!(broken["idtp"].as_u64(), Some(0), "{broken}");
+    assert!(
+        err.contains("V_DRONE_008") && err.contains("scored as missed"),
+        "{err}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// Four videos of one class (the panning clip under four names) and a
 /// configuration that tracks them with motion compensation.
 fn four_panning_videos(dir: &std::path::Path) -> std::path::PathBuf {

@@ -18,6 +18,8 @@ pub struct VideoResult {
     pub video: String,
     pub class: String,
     frames: u64,
+    /// The last frame the ground truth labels.
+    labelled_frames: u64,
     frames_dropped: u64,
     #[serde(flatten)]
     pub figures: Figures,
@@ -138,6 +140,13 @@ fn write_results(path: &Path, rows: &[MotRow]) -> Result<()> {
         .with_context(|| format!("writing {}", path.display()))
 }
 
+/// A video that could not be read or run: said with the reason, and scored
+/// with no tracks (every labelled box missed), so the other videos go on.
+fn unreadable(stem: &str, e: &anyhow::Error) -> VideoTracks {
+    eprintln!("skywatch: {stem}: {e:#}; scored as missed");
+    (0, 0, Vec::new())
+}
+
 /// [`replay_tracks`] of every video, one worker thread per core; results in the
 /// order of `videos`.
 fn replay_all(
@@ -175,7 +184,8 @@ fn replay_all(
     let mut all = Vec::with_capacity(videos.len());
     for (r, (stem, _, _)) in out.into_iter().zip(videos) {
         match r {
-            Some(r) => all.push(r.with_context(|| format!("replaying {stem}"))?),
+            Some(Ok(t)) => all.push(t),
+            Some(Err(e)) => all.push(unreadable(stem, &e)),
             None => bail!("interrupted before {stem}"),
         }
     }
@@ -206,13 +216,10 @@ fn track_all(
             break;
         }
         bar.set_message(stem.clone());
-        all.push(pipeline_tracks(
-            cfg,
-            video,
-            gt_path,
-            &dir.join(stem),
-            &bin_dir,
-        )?);
+        match pipeline_tracks(cfg, video, gt_path, &dir.join(stem), &bin_dir) {
+            Ok(t) => all.push(t),
+            Err(e) => all.push(unreadable(stem, &e)),
+        }
         bar.inc(1);
     }
     Ok(all)
@@ -232,11 +239,28 @@ fn score_all(
                 video: stem.clone(),
                 class: class_of(stem),
                 frames: *frames,
+                labelled_frames: gt.iter().map(|r| r.frame).max().unwrap_or(0),
                 frames_dropped: *dropped,
                 figures: figures(&gt, res, 0.5),
             })
         })
         .collect()
+}
+
+/// Says which videos ended before their labels do (a truncated or damaged
+/// file): those frames are scored as missed.
+fn warn_short(results: &[VideoResult]) {
+    for r in results.iter().filter(|r| r.frames < r.labelled_frames) {
+        eprintln!(
+            "skywatch: {}: {} frames decoded, the ground truth labels frames up to {}: \
+             frames {}-{} are scored as missed",
+            r.video,
+            r.frames,
+            r.labelled_frames,
+            r.frames + 1,
+            r.labelled_frames
+        );
+    }
 }
 
 /// The figures per class and over all videos (`all`), pooled from the rows of
@@ -466,6 +490,9 @@ pub fn halmstad(data: &Path, config: Option<&Path>, run: HalmstadRun<'_>) -> Res
         };
         let tracks = track_all(cfg, &selected, run.in_process, &dir, &bar)?;
         let results = score_all(&selected, &tracks)?;
+        if i == 0 {
+            warn_short(&results);
+        }
         scored.push((tracks, results));
     }
     bar.finish_and_clear();
