@@ -14,6 +14,7 @@
 mod commands;
 mod datasets;
 mod paths;
+mod procfs;
 mod progress;
 mod retention;
 mod sdnotify;
