@@ -5,11 +5,9 @@ pub fn proc_usage(pid: u32) -> Option<(f64, u64)> {
     Some((proc_state(pid)?.1, status_kb(pid, "VmHWM:")?))
 }
 
-/// CPU seconds (user + system) of the live descendants of `pid` (children,
-/// their children, …), from /proc.
-pub fn descendants_cpu_s(pid: u32) -> f64 {
-    // (pid, parent) of every process.
-    let parents: Vec<(u32, u32)> = std::fs::read_dir("/proc")
+/// (pid, parent pid) of every live process, from /proc.
+pub fn process_parents() -> Vec<(u32, u32)> {
+    std::fs::read_dir("/proc")
         .map(|d| {
             d.flatten()
                 .filter_map(|e| e.file_name().to_str()?.parse::<u32>().ok())
@@ -26,7 +24,12 @@ pub fn descendants_cpu_s(pid: u32) -> f64 {
                 })
                 .collect()
         })
-        .unwrap_or_default();
+        .unwrap_or_default()
+}
+
+/// CPU seconds (user + system) of the live descendants of `pid` (children,
+/// their children, …) in `parents` ([`process_parents`], read once for all).
+pub fn descendants_cpu_s(pid: u32, parents: &[(u32, u32)]) -> f64 {
     let mut found = vec![pid];
     let mut i = 0;
     while i < found.len() {

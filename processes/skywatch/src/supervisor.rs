@@ -26,7 +26,7 @@ use skywatch_config::PipelineConfig;
 use skywatch_runtime::{cleanup_dead_nodes, live_nodes, mono_ns, wall_ns, RunDir};
 use tracing::{error, info, warn};
 
-use crate::procfs::{descendants_cpu_s, proc_state, proc_usage, status_kb};
+use crate::procfs::{descendants_cpu_s, proc_state, proc_usage, process_parents, status_kb};
 use crate::retention;
 use crate::sdnotify::Notifier;
 
@@ -870,13 +870,14 @@ pub fn run_pipeline(cfg: &PipelineConfig, opts: &RunOptions) -> Result<RunOutcom
     }
     notify.send("STOPPING=1\nSTATUS=stopping");
     let elapsed_s = t_start.elapsed().as_secs_f64();
+    let parents = process_parents();
     for s in stages.iter_mut() {
         if let Some(c) = s.child.as_ref() {
             if let Some((cpu, rss)) = proc_usage(c.id()) {
                 s.cpu_s = cpu;
                 s.peak_rss_kb = rss;
             }
-            s.children_cpu_s = descendants_cpu_s(c.id());
+            s.children_cpu_s = descendants_cpu_s(c.id(), &parents);
         }
     }
     let grace = Duration::from_secs(5);
