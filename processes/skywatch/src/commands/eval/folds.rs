@@ -166,6 +166,14 @@ pub fn per_fold(videos: &[Counts], folds: &[usize], k: usize) -> Vec<Counts> {
     out
 }
 
+/// The pooled IDF1 of each fold.
+fn idf1_per_fold(videos: &[Counts], folds: &[usize], k: usize) -> Vec<f64> {
+    per_fold(videos, folds, k)
+        .iter()
+        .map(|c| c.headline().idf1)
+        .collect()
+}
+
 /// Which candidate a held-out fold is scored with, chosen on the other folds.
 #[derive(Debug, Clone, Serialize)]
 pub struct FoldChoice {
@@ -190,12 +198,7 @@ pub struct FoldChoice {
 pub fn choose(by_candidate: &[Vec<Counts>], folds: &[usize], k: usize) -> Vec<FoldChoice> {
     let fold_idf1: Vec<Vec<f64>> = by_candidate
         .iter()
-        .map(|videos| {
-            per_fold(videos, folds, k)
-                .iter()
-                .map(|c| c.headline().idf1)
-                .collect()
-        })
+        .map(|videos| idf1_per_fold(videos, folds, k))
         .collect();
     (0..k)
         .map(|held| {
@@ -378,10 +381,7 @@ impl CvReport {
                 .into_iter()
                 .zip(by_candidate)
                 .map(|(label, videos)| {
-                    let idf1: Vec<f64> = per_fold(videos, &folds, k)
-                        .iter()
-                        .map(|c| c.headline().idf1)
-                        .collect();
+                    let idf1 = idf1_per_fold(videos, &folds, k);
                     let (mean, sd) = mean_sd(&idf1);
                     CandidateCv {
                         label,
@@ -485,13 +485,10 @@ pub fn earns_place(
     k: usize,
     held: Option<usize>,
 ) -> (bool, f64, f64) {
-    let idf1 = |videos: &[Counts]| -> Vec<f64> {
-        per_fold(videos, folds, k)
-            .iter()
-            .map(|x| x.headline().idf1)
-            .collect()
-    };
-    let (given, reverted) = (idf1(&by_candidate[0]), idf1(&by_candidate[c]));
+    let (given, reverted) = (
+        idf1_per_fold(&by_candidate[0], folds, k),
+        idf1_per_fold(&by_candidate[c], folds, k),
+    );
     let gains: Vec<f64> = (0..k)
         .filter(|&j| Some(j) != held)
         .map(|j| given[j] - reverted[j])

@@ -9,6 +9,7 @@ use skywatch_config::{CameraConfig, Pace, PipelineConfig, SourceKind};
 use skywatch_eval::{pack_frame, pack_id, read_mot, MotRow};
 use skywatch_runtime::RunDir;
 
+use super::folds::Counts;
 use super::{figures, print_figures_header, print_figures_row, Figures};
 use crate::datasets::halmstad::{class_of, halmstad_videos};
 use crate::supervisor;
@@ -225,24 +226,31 @@ fn track_all(
     Ok(all)
 }
 
+/// The ground truth of every selected video, read once for every candidate.
+fn read_gts(selected: &[(String, PathBuf, PathBuf)]) -> Result<Vec<Vec<MotRow>>> {
+    selected
+        .iter()
+        .map(|(_, _, gt_path)| Ok(read_mot(gt_path, true)?))
+        .collect()
+}
+
 /// Each video's figures.
 fn score_all(
     selected: &[(String, PathBuf, PathBuf)],
+    gts: &[Vec<MotRow>],
     tracks: &[VideoTracks],
-) -> Result<Vec<VideoResult>> {
+) -> Vec<VideoResult> {
     selected
         .iter()
+        .zip(gts)
         .zip(tracks)
-        .map(|((stem, _, gt_path), (frames, dropped, res))| {
-            let gt = read_mot(gt_path, true)?;
-            Ok(VideoResult {
-                video: stem.clone(),
-                class: class_of(stem),
-                frames: *frames,
-                labelled_frames: gt.iter().map(|r| r.frame).max().unwrap_or(0),
-                frames_dropped: *dropped,
-                figures: figures(&gt, res, 0.5),
-            })
+        .map(|(((stem, _, _), gt), (frames, dropped, res))| VideoResult {
+            video: stem.clone(),
+            class: class_of(stem),
+            frames: *frames,
+            labelled_frames: gt.iter().map(|r| r.frame).max().unwrap_or(0),
+            frames_dropped: *dropped,
+            figures: figures(gt, res, 0.5),
         })
         .collect()
 }
@@ -267,13 +275,13 @@ fn warn_short(results: &[VideoResult]) {
 /// every video: (videos, figures, false tracks per video).
 fn pool(
     selected: &[(String, PathBuf, PathBuf)],
+    gts: &[Vec<MotRow>],
     tracks: &[VideoTracks],
     results: &[VideoResult],
-) -> Result<BTreeMap<String, (usize, Figures, f64)>> {
+) -> BTreeMap<String, (usize, Figures, f64)> {
     let mut pooled_gt: BTreeMap<String, Vec<MotRow>> = BTreeMap::new();
     let mut pooled_res: BTreeMap<String, Vec<MotRow>> = BTreeMap::new();
-    for (i, ((stem, _, gt_path), (_, _, res))) in selected.iter().zip(tracks).enumerate() {
-        let gt = read_mot(gt_path, true)?;
+    for (i, (((stem, _, _), gt), (_, _, res))) in selected.iter().zip(gts).zip(tracks).enumerate() {
         let pack = |r: &MotRow| MotRow {
             frame: pack_frame(i as u32, r.frame),
             id: pack_id(i as u32, r.id),
@@ -301,7 +309,7 @@ fn pool(
         let false_per_video = f.tracks.false_tracks as f64 / videos.max(1) as f64;
         pooled.insert(k.clone(), (videos, f, false_per_video));
     }
-    Ok(pooled)
+    pooled
 }
 
 /// Candidate configurations of `--try KEY=V1,V2,…` (several: every
@@ -365,28 +373,29 @@ fn ablation_candidates(base: &PipelineConfig) -> Result<(Vec<Candidate>, Vec<Cha
 /// Prunes on the training folds of each held-out fold (a value stays when it
 /// earns its place there), runs each fold's pruned configuration and scores
 /// it on its held-out fold.
+#[expect(
+    clippy::too_many_arguments,
+    reason = "the ablation's inputs: what was run, how it was scored, where the pruned runs go"
+)]
 fn prune(
     base: &PipelineConfig,
     keys: &[Changed],
-    scored: &[(Vec<VideoTracks>, Vec<VideoResult>)],
+    by_candidate: &[Vec<Counts>],
+    classes: &[String],
     cv: &super::folds::CvReport,
     selected: &[(String, PathBuf, PathBuf)],
+    gts: &[Vec<MotRow>],
     run: &HalmstadRun<'_>,
     eval_dir: &Path,
 ) -> Result<super::folds::AblationReport> {
-    use super::folds::{earns_place, Counts, KeyCv};
+    use super::folds::{earns_place, KeyCv};
     let k = cv.folds;
     let folds: Vec<usize> = cv.assignment.iter().map(|(_, f)| *f).collect();
-    let classes: Vec<String> = scored[0].1.iter().map(|r| r.class.clone()).collect();
-    let by_candidate: Vec<Vec<Counts>> = scored
-        .iter()
-        .map(|(_, r)| r.iter().map(|v| Counts::of(&v.figures)).collect())
-        .collect();
     let kept_per_fold: Vec<Vec<String>> = (0..k)
         .map(|held| {
             keys.iter()
                 .enumerate()
-                .filter(|(i, _)| earns_place(&by_candidate, i + 1, &folds, k, Some(held)).0)
+                .filter(|(i, _)| earns_place(by_candidate, i + 1, &folds, k, Some(held)).0)
                 .map(|(_, (key, _, _))| key.clone())
                 .collect()
         })
@@ -395,7 +404,7 @@ fn prune(
         .iter()
         .enumerate()
         .map(|(i, (key, value, default))| {
-            let (_, gain, gain_sd) = earns_place(&by_candidate, i + 1, &folds, k, None);
+            let (_, gain, gain_sd) = earns_place(by_candidate, i + 1, &folds, k, None);
             KeyCv {
                 key: key.clone(),
                 value: value.clone(),
@@ -410,46 +419,81 @@ fn prune(
     let mut runs: Vec<(Vec<String>, Vec<Counts>)> = Vec::new();
     let mut held_out = vec![Counts::default(); selected.len()];
     for (held, kept) in kept_per_fold.iter().enumerate() {
-        if !runs.iter().any(|(k, _)| k == kept) {
-            let mut cfg = base.clone();
-            for (key, _, default) in keys.iter().filter(|(key, _, _)| !kept.contains(key)) {
-                // A value another kept value needs stays.
-                match cfg.with_value(key, default, &format!("--ablate {key} = {default}")) {
-                    Ok(c) => cfg = c,
-                    Err(e) => eprintln!("skywatch: {e}; {key} is kept in fold {held}"),
+        let at = match runs.iter().position(|(k, _)| k == kept) {
+            Some(at) => at,
+            None => {
+                let mut cfg = base.clone();
+                for (key, _, default) in keys.iter().filter(|(key, _, _)| !kept.contains(key)) {
+                    // A value another kept value needs stays.
+                    match cfg.with_value(key, default, &format!("--ablate {key} = {default}")) {
+                        Ok(c) => cfg = c,
+                        Err(e) => eprintln!("skywatch: {e}; {key} is kept in fold {held}"),
+                    }
                 }
+                let bar = crate::progress::bar(
+                    selected.len(),
+                    "{bar:40} {pos}/{len} videos  {msg}",
+                    run.json,
+                );
+                bar.set_message(format!("pruned configuration of fold {held}"));
+                let dir = eval_dir.join(format!("pruned-{}", runs.len()));
+                let tracks = track_all(&cfg, selected, run.in_process, &dir, &bar)?;
+                bar.finish_and_clear();
+                let counts = score_all(selected, gts, &tracks)
+                    .iter()
+                    .map(|r| Counts::of(&r.figures))
+                    .collect();
+                runs.push((kept.clone(), counts));
+                runs.len() - 1
             }
-            let bar = crate::progress::bar(
-                selected.len(),
-                "{bar:40} {pos}/{len} videos  {msg}",
-                run.json,
-            );
-            bar.set_message(format!("pruned configuration of fold {held}"));
-            let dir = eval_dir.join(format!("pruned-{}", runs.len()));
-            let tracks = track_all(&cfg, selected, run.in_process, &dir, &bar)?;
-            bar.finish_and_clear();
-            let counts = score_all(selected, &tracks)?
-                .iter()
-                .map(|r| Counts::of(&r.figures))
-                .collect();
-            runs.push((kept.clone(), counts));
-        }
-        let counts = &runs
-            .iter()
-            .find(|(k, _)| k == kept)
-            .map(|(_, c)| c)
-            .unwrap_or(&by_candidate[0]);
+        };
         for (v, &f) in folds.iter().enumerate() {
             if f == held {
-                held_out[v] = counts[v];
+                held_out[v] = runs[at].1[v];
             }
         }
     }
     Ok(super::folds::AblationReport {
         keys: key_cv,
         kept_per_fold,
-        pruned: cv.groups(&classes, &held_out),
+        pruned: cv.groups(classes, &held_out),
     })
+}
+
+/// Every candidate over every video: the tracks of the first (the
+/// configuration as given, pooled by the caller) and every candidate's
+/// per-video figures.
+fn run_candidates(
+    cands: &[Candidate],
+    selected: &[(String, PathBuf, PathBuf)],
+    gts: &[Vec<MotRow>],
+    run: &HalmstadRun<'_>,
+    eval_dir: &Path,
+) -> Result<(Vec<VideoTracks>, Vec<Vec<VideoResult>>)> {
+    let bar = crate::progress::bar(
+        selected.len() * cands.len(),
+        "{bar:40} {pos}/{len} videos  {elapsed} (eta {eta})  {msg}",
+        run.json,
+    );
+    let mut given_tracks = Vec::new();
+    let mut scored = Vec::new();
+    for (i, (label, cfg)) in cands.iter().enumerate() {
+        let dir = if cands.len() == 1 {
+            eval_dir.to_path_buf()
+        } else {
+            bar.println(format!("candidate {i}: {label}"));
+            eval_dir.join(format!("candidate-{i}"))
+        };
+        let tracks = track_all(cfg, selected, run.in_process, &dir, &bar)?;
+        let results = score_all(selected, gts, &tracks);
+        if i == 0 {
+            warn_short(&results);
+            given_tracks = tracks;
+        }
+        scored.push(results);
+    }
+    bar.finish_and_clear();
+    Ok((given_tracks, scored))
 }
 
 pub fn halmstad(data: &Path, config: Option<&Path>, run: HalmstadRun<'_>) -> Result<i32> {
@@ -475,46 +519,23 @@ pub fn halmstad(data: &Path, config: Option<&Path>, run: HalmstadRun<'_>) -> Res
     let eval_dir = run.runs_dir.join(crate::paths::run_id("eval-halmstad"));
     std::fs::create_dir_all(&eval_dir)
         .with_context(|| format!("creating {}", eval_dir.display()))?;
-    let bar = crate::progress::bar(
-        selected.len() * cands.len(),
-        "{bar:40} {pos}/{len} videos  {elapsed} (eta {eta})  {msg}",
-        run.json,
-    );
-    let mut scored = Vec::new();
-    for (i, (label, cfg)) in cands.iter().enumerate() {
-        let dir = if cands.len() == 1 {
-            eval_dir.clone()
-        } else {
-            bar.println(format!("candidate {i}: {label}"));
-            eval_dir.join(format!("candidate-{i}"))
-        };
-        let tracks = track_all(cfg, &selected, run.in_process, &dir, &bar)?;
-        let results = score_all(&selected, &tracks)?;
-        if i == 0 {
-            warn_short(&results);
-        }
-        scored.push((tracks, results));
-    }
-    bar.finish_and_clear();
-    let (tracks, results) = &scored[0];
-    let pooled = pool(&selected, tracks, results)?;
+    let gts = read_gts(&selected)?;
+    let (given_tracks, scored) = run_candidates(&cands, &selected, &gts, &run, &eval_dir)?;
+    let results = &scored[0];
+    let pooled = pool(&selected, &gts, &given_tracks, results);
+    let classes: Vec<String> = results.iter().map(|r| r.class.clone()).collect();
+    let by_candidate: Vec<Vec<Counts>> = scored
+        .iter()
+        .map(|r| r.iter().map(|v| Counts::of(&v.figures)).collect())
+        .collect();
     let cv = if run.folds >= 2 {
         let n = if run.ablate { 1 } else { cands.len() };
         let labels: Vec<String> = cands.iter().take(n).map(|(l, _)| l.clone()).collect();
         let stems: Vec<String> = results.iter().map(|r| r.video.clone()).collect();
-        let classes: Vec<String> = results.iter().map(|r| r.class.clone()).collect();
-        let by_candidate: Vec<Vec<super::folds::Counts>> = scored
-            .iter()
-            .map(|(_, r)| {
-                r.iter()
-                    .map(|v| super::folds::Counts::of(&v.figures))
-                    .collect()
-            })
-            .collect();
         Some(super::folds::CvReport::new(
             labels,
             stems,
-            classes,
+            classes.clone(),
             &by_candidate[..n],
             run.folds,
         ))
@@ -523,7 +544,15 @@ pub fn halmstad(data: &Path, config: Option<&Path>, run: HalmstadRun<'_>) -> Res
     };
     let ablation = match &cv {
         Some(cv) if run.ablate => Some(prune(
-            &base, &ablated, &scored, cv, &selected, &run, &eval_dir,
+            &base,
+            &ablated,
+            &by_candidate,
+            &classes,
+            cv,
+            &selected,
+            &gts,
+            &run,
+            &eval_dir,
         )?),
         _ => None,
     };
