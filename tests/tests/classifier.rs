@@ -22,6 +22,15 @@ fn model(name: &str) -> PathBuf {
     repo_root().join("tests/corpus/models").join(name)
 }
 
+/// The final classes of the tracks that ended in a run (`classes.jsonl`).
+fn ended_classes(run_dir: &std::path::Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(run_dir.join("classes.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("every line is JSON"))
+        .collect()
+}
+
 fn softmax(z: &[f32]) -> Vec<f32> {
     let m = z.iter().copied().fold(f32::NEG_INFINITY, f32::max);
     let e: Vec<f32> = z.iter().map(|v| (v - m).exp()).collect();
@@ -157,11 +166,7 @@ fn the_demo_pipeline_classifies_snapshots_and_reports_the_fused_classes() {
     );
     // Fused classes reach the trackers' batches, the matcher and the monitor,
     // which writes every ended track's final class as a JSON line.
-    let lines: Vec<serde_json::Value> = std::fs::read_to_string(run_dir.join("classes.jsonl"))
-        .unwrap()
-        .lines()
-        .map(|l| serde_json::from_str(l).expect("every line is JSON"))
-        .collect();
+    let lines = ended_classes(&run_dir);
     let local: Vec<&serde_json::Value> = lines.iter().filter(|v| v["local_id"].is_u64()).collect();
     assert!(!local.is_empty(), "{lines:?}");
     for l in &local {
@@ -178,6 +183,79 @@ fn the_demo_pipeline_classifies_snapshots_and_reports_the_fused_classes() {
     assert!(!c["global_tracks"].as_array().unwrap().is_empty(), "{c}");
     assert_eq!(s["stale_nodes_after"].as_u64(), Some(0));
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_track_whose_calibrated_confidence_is_low_is_reported_unknown_rather_than_guessed() {
+    let _g = serial();
+    let dir = temp_dir("classifier-unknown");
+    let runs = dir.join("runs");
+    // The shipped model with a calibration beside it that flattens every
+    // track's class (a track temperature of 20): no class reaches 0.5.
+    let model = dir.join("flat.onnx");
+    std::fs::copy(
+        repo_root().join("processes/classifier/model/skywatch-cls.onnx"),
+        &model,
+    )
+    .unwrap();
+    std::fs::write(
+        dir.join("flat.calibration.json"),
+        r#"{"temperature": 1.0, "track_pool": "mean", "track_temperature": 20.0, "fitted_on": "test"}"#,
+    )
+    .unwrap();
+    let extra = format!(
+        "[snapshots]\nmin_hits = 3\ninterval_s = 0.3\n\n[classifier]\nmodel = \"{}\"\nunknown_below = 0.5\n",
+        model.display()
+    );
+    let cfg = write_config(&dir, &synthetic_config("unknown", 8, 1, &runs, &extra));
+    let (run_dir, s) = finished_run(run_launcher(&["run", cfg.to_str().unwrap()]), &runs);
+    assert!(
+        s["classification"]["snapshots_classified"]
+            .as_u64()
+            .unwrap()
+            > 5,
+        "{s}"
+    );
+    let lines = ended_classes(&run_dir);
+    let classified: Vec<&serde_json::Value> = lines
+        .iter()
+        .filter(|v| v["votes"].as_u64().unwrap_or(0) >= 1)
+        .collect();
+    assert!(!classified.is_empty(), "{lines:?}");
+    for l in &classified {
+        assert_eq!(l["class"], "unknown", "{l}");
+        let best = l["probs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| p.as_f64().unwrap())
+            .fold(0.0, f64::max);
+        assert!(best < 0.5, "the published class is the calibrated one: {l}");
+    }
+    let log = std::fs::read_to_string(run_dir.join("logs/tracker-0.log")).unwrap();
+    assert!(!log.contains("uncalibrated"), "{log}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_model_whose_output_is_not_finite_gives_no_class_rather_than_a_wrong_one() {
+    let mut c = OnnxClassifier::load(&lib(), &model("nan_when_dark.onnx"), 1, 4).unwrap();
+    let dark = vec![40u8; 16 * 16];
+    let bright = vec![220u8; 16 * 16];
+    let mut out = Vec::new();
+    c.classify(&[(&dark, 16, 16), (&bright, 16, 16)], &mut out)
+        .unwrap();
+    assert_eq!(out[0], [0.0; 4], "a NaN output is no class");
+    assert!(
+        (out[1].iter().sum::<f32>() - 1.0).abs() < 1e-5,
+        "{:?}",
+        out[1]
+    );
+    // Fusion takes no vote from it.
+    let mut b = skywatch_classify::ClassBelief::default();
+    b.add(&out[0]);
+    assert_eq!(b.votes, 0);
+    assert_eq!(b.best(), None);
 }
 
 #[test]

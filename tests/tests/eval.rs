@@ -589,3 +589,68 @@ fn the_albl_replay_joins_two_copies_of_a_real_flight_across_six_cameras() {
         "camera 2 alpha {alpha}"
     );
 }
+
+#[test]
+fn each_labelled_track_is_scored_by_the_class_the_system_reports_and_the_calibration_is_fitted_on_other_videos(
+) {
+    if !have_ffmpeg() {
+        panic!("ffmpeg is missing: ./launch/skywatch setup installs it");
+    }
+    let _g = serial();
+    let data = halmstad_data();
+    let dir = temp_dir("track-classes");
+    let cal = dir.join("fitted.calibration.json");
+    // One airplane, bird, drone and helicopter video of the validation split
+    // (the shipped model was trained on the others).
+    let r = launcher_json(&[
+        "eval",
+        "classifier",
+        "--tracks",
+        "--videos",
+        data.join("videos").to_str().unwrap(),
+        "--gt",
+        data.join("gt").to_str().unwrap(),
+        "--filter",
+        "_004",
+        "--folds",
+        "2",
+        "--write-calibration",
+        cal.to_str().unwrap(),
+        "--json",
+    ]);
+    assert_eq!(r["videos"].as_u64(), Some(4), "{r}");
+    assert_eq!(r["folds"].as_u64(), Some(2), "{r}");
+    let cv = &r["cross_validated"];
+    assert_eq!(cv["gt_tracks"].as_u64(), Some(5), "{cv}");
+    assert_eq!(cv["tracked"].as_u64(), Some(5), "{cv}");
+    // Every followed track is reported as its class, with its calibration
+    // fitted on the other fold's videos.
+    assert_eq!(cv["track_macro_f1"].as_f64(), Some(1.0), "{cv}");
+    // The drone raises the alert; nothing else does.
+    assert_eq!(cv["alert_recall"].as_f64(), Some(1.0), "{cv}");
+    assert_eq!(cv["alert_precision"].as_f64(), Some(1.0), "{cv}");
+    assert_eq!(cv["alerts_on_false_tracks"].as_u64(), Some(0), "{cv}");
+    assert!(cv["snapshots"].as_u64().unwrap() >= 20, "{cv}");
+    let secs = cv["seconds_to_class_p50"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&secs), "{cv}");
+    // Without calibration the unknown rule withholds classes the model is not
+    // sure of: fewer tracks reported right.
+    let plain = &r["uncalibrated"];
+    assert!(plain["unknown_share"].as_f64().unwrap() > 0.0, "{plain}");
+    assert_eq!(r["fold_calibrations"].as_array().unwrap().len(), 2);
+    // The calibration of every video is written where the classifier reads it.
+    let written: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&cal).unwrap()).unwrap();
+    assert_eq!(written, r["calibration_all"], "{written}");
+    let t = written["temperature"].as_f64().unwrap();
+    assert!((0.05..=20.0).contains(&t) && t != 1.0, "{written}");
+    assert!(
+        written["fitted_on"].as_str().unwrap().contains("4 videos"),
+        "{written}"
+    );
+    let model = dir.join("fitted.onnx");
+    let back = skywatch_classify::Calibration::load_beside(&model).unwrap();
+    let back = back.expect("the calibration beside fitted.onnx");
+    assert!((back.temperature as f64 - t).abs() < 1e-6, "{back:?}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

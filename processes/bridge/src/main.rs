@@ -206,7 +206,9 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
     stats.note("session", session.zid().to_string());
     let mut stage = Stage {
         feed: &feed,
-        objects: Objects::new(&site, b.update_every_s).with_camera_names(CameraNames::of(&cfg)),
+        objects: Objects::new(&site, b.update_every_s)
+            .with_camera_names(CameraNames::of(&cfg))
+            .with_unknown_below(cfg.classifier.unknown_below),
         events_pub,
         alerts_pub,
         objects_key,

@@ -1,7 +1,10 @@
 //! `classifier`: one. Blocks in a WaitSet on the snapshot event, drains every
 //! pending snapshot (validated against its header), classifies them in batches of
 //! at most `classifier.max_batch` with the ONNX model of `classifier.model`, and
-//! publishes one [`ClassResult`] per snapshot on `skywatch/<ns>/classes`.
+//! publishes one [`ClassResult`] per snapshot on `skywatch/<ns>/classes` (the
+//! model's probabilities; the trackers calibrate the classes of their tracks).
+//! A snapshot whose model output is not finite gets no result (counted as
+//! `bad_outputs`).
 //!
 //! It is never on the frame path: trackers publish snapshots into a buffer that
 //! overwrites its oldest entry when this stage is slow or stopped, and they never
@@ -151,9 +154,13 @@ impl Stage {
         let per = (mono_ns() - t0) / n as u64;
         self.st.batches += 1;
         for (p, pr) in self.pending[..n].iter_mut().zip(&self.probs) {
+            self.infer_hist.record_ns(per);
+            if pr.iter().sum::<f32>() <= 0.0 {
+                self.st.bad_outputs += 1;
+                continue;
+            }
             p.result.probs = *pr;
             p.result.inference_ns = per;
-            self.infer_hist.record_ns(per);
             match self.publisher.send_copy(p.result) {
                 Ok(_) => self.st.classified += 1,
                 Err(e) => warn!("classifier: send: {e:?}"),
@@ -182,8 +189,8 @@ impl Stage {
         self.files.finish();
         self.save();
         info!(
-            "classifier: {} snapshots classified in {} batches, {} rejected",
-            self.st.classified, self.st.batches, self.st.bad
+            "classifier: {} snapshots classified in {} batches, {} rejected, {} without a finite output",
+            self.st.classified, self.st.batches, self.st.bad, self.st.bad_outputs
         );
     }
 }
@@ -274,6 +281,8 @@ struct Counters {
     classified: u64,
     batches: u64,
     bad: u64,
+    /// Snapshots whose model output was not finite.
+    bad_outputs: u64,
 }
 
 /// Writes the counters and histograms: through `files` (off the snapshot path)
@@ -288,5 +297,6 @@ fn save(
     stats.set(counter::SNAPSHOTS_CLASSIFIED, st.classified);
     stats.set(counter::BATCHES, st.batches);
     stats.set(counter::BAD_SNAPSHOTS, st.bad);
+    stats.set(counter::BAD_OUTPUTS, st.bad_outputs);
     skywatch_runtime::stats::save_stage(stats, hists, run_dir, "classifier", files);
 }

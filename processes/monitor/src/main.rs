@@ -171,6 +171,7 @@ fn run(cli: &Cli) -> Result<()> {
     let open = |p: std::path::PathBuf| LineFile::open(p).rotate_at(rotate);
     let out = Outputs {
         line: String::with_capacity(256),
+        unknown_below: cfg.classifier.unknown_below,
         mot_global: cameras
             .iter()
             .map(|&c| open(run_dir.root.join("mot_global").join(format!("cam{c}.txt"))))
@@ -245,12 +246,13 @@ fn alert_of(b: &ClassBelief, capture_mono_ns: u64, fill: impl FnOnce(&mut Alert)
     a
 }
 
-/// One row of `classes.json`.
-fn class_row(b: &ClassBelief) -> serde_json::Value {
-    let (class, prob) = b
-        .best()
-        .map(|(c, p)| (c.name(), p))
-        .unwrap_or(("unknown", 0.0));
+/// One row of `classes.json`: the class is `unknown` before any snapshot and
+/// while the best class's probability is below `unknown_below`.
+fn class_row(b: &ClassBelief, unknown_below: f32) -> serde_json::Value {
+    let prob = b.best().map_or(0.0, |(_, p)| p);
+    let class = b
+        .reported(unknown_below)
+        .map_or("unknown", |(c, _)| c.name());
     serde_json::json!({
         "class": class,
         "prob": (prob * 1000.0).round() / 1000.0,
@@ -260,16 +262,21 @@ fn class_row(b: &ClassBelief) -> serde_json::Value {
 }
 
 /// Row of a local track (camera, local id).
-fn local_row(camera: u32, local_id: u64, b: &ClassBelief) -> serde_json::Value {
-    let mut v = class_row(b);
+fn local_row(camera: u32, local_id: u64, b: &ClassBelief, unknown_below: f32) -> serde_json::Value {
+    let mut v = class_row(b, unknown_below);
     v["camera"] = camera.into();
     v["local_id"] = local_id.into();
     v
 }
 
 /// Row of a global track (global id, number of cameras).
-fn global_row(global_id: u64, cameras: u32, b: &ClassBelief) -> serde_json::Value {
-    let mut v = class_row(b);
+fn global_row(
+    global_id: u64,
+    cameras: u32,
+    b: &ClassBelief,
+    unknown_below: f32,
+) -> serde_json::Value {
+    let mut v = class_row(b, unknown_below);
     v["global_id"] = global_id.into();
     v["cameras"] = cameras.into();
     v
@@ -281,19 +288,20 @@ impl Outputs {
     fn save_classes(&mut self, all_ended: bool) {
         let now = mono_ns();
         let gone = |t: u64| all_ended || now.saturating_sub(t) > TRACK_GONE_NS;
+        let unknown_below = self.unknown_below;
         let mut lines: Vec<serde_json::Value> = Vec::new();
         self.local_class.retain(|(c, id), (b, t)| {
             if !gone(*t) {
                 return true;
             }
-            lines.push(local_row(*c, *id, b));
+            lines.push(local_row(*c, *id, b, unknown_below));
             false
         });
         self.global_class.retain(|g, (b, n, t)| {
             if !gone(*t) {
                 return true;
             }
-            lines.push(global_row(*g, *n, b));
+            lines.push(global_row(*g, *n, b, unknown_below));
             false
         });
         for v in &lines {
@@ -313,13 +321,13 @@ impl Outputs {
         let mut local: Vec<serde_json::Value> = self
             .local_class
             .iter()
-            .map(|((c, id), (b, _))| local_row(*c, *id, b))
+            .map(|((c, id), (b, _))| local_row(*c, *id, b, self.unknown_below))
             .collect();
         local.sort_by_key(|v| (v["camera"].as_u64(), v["local_id"].as_u64()));
         let mut global: Vec<serde_json::Value> = self
             .global_class
             .iter()
-            .map(|(g, (b, n, _))| global_row(*g, *n, b))
+            .map(|(g, (b, n, _))| global_row(*g, *n, b, self.unknown_below))
             .collect();
         global.sort_by_key(|v| v["global_id"].as_u64());
         let doc = serde_json::json!({
@@ -358,6 +366,8 @@ struct Outputs {
     bad: u64,
     period_ns: u64,
     rule: AlertRule,
+    /// `classifier.unknown_below`.
+    unknown_below: f32,
     /// One camera: no matcher, local tracks alert.
     alert_on_local: bool,
     alerted_global: HashSet<u64>,

@@ -455,8 +455,9 @@ fn run(cli: &Cli, stop: &'static AtomicBool) -> Result<()> {
     );
 
     let feed = Feed::open(&node, &names, &cfg, "mqtt")?;
-    let mut objects =
-        Objects::new(&site, m.update_every_s).with_camera_names(CameraNames::of(&cfg));
+    let mut objects = Objects::new(&site, m.update_every_s)
+        .with_camera_names(CameraNames::of(&cfg))
+        .with_unknown_below(cfg.classifier.unknown_below);
     stats.note("broker", m.broker.clone());
     save(&mut stats, &out, &link, &feed, &run_dir);
 

@@ -22,8 +22,7 @@ use clap::Parser;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
-use skywatch_classify::snapshot::TrackView;
-use skywatch_classify::{copy_crop, crop_rect, ClassBelief, SnapshotScheduler};
+use skywatch_classify::{copy_crop, crop_rect, Calibration, ClassBelief, SnapshotScheduler};
 use skywatch_config::PipelineConfig;
 use skywatch_contract::{
     open_classes, open_event, open_frames, open_snapshots, open_tracks, validate_class,
@@ -64,20 +63,38 @@ struct Snapshots {
     notifier: iceoryx2::port::notifier::Notifier<Ipc>,
     classes: ClassSubscriber,
     schedule: SnapshotScheduler,
-    /// Fused class per live track.
-    beliefs: Vec<(u64, ClassBelief)>,
+    /// Per live track: its snapshots fused as the model gives them (what the
+    /// snapshot policy reads), and fused after the snapshot temperature.
+    beliefs: Vec<(u64, ClassBelief, ClassBelief)>,
+    /// How the tempered belief becomes the class the track is published with
+    /// (the model's calibration file).
+    calibration: Calibration,
     sent: u64,
     results: u64,
     bad_results: u64,
 }
 
 impl Snapshots {
+    /// The snapshots of track `id` fused as the model gives them (no snapshot
+    /// yet: the empty belief).
     fn belief(&self, id: u64) -> ClassBelief {
         self.beliefs
             .iter()
-            .find(|(i, _)| *i == id)
-            .map(|(_, b)| *b)
+            .find(|(i, _, _)| *i == id)
+            .map(|(_, b, _)| *b)
             .unwrap_or_default()
+    }
+
+    /// The class of track `id` as published: its tempered belief through the
+    /// calibration.
+    fn told(&self, id: u64) -> ClassBelief {
+        let b = self
+            .beliefs
+            .iter()
+            .find(|(i, _, _)| *i == id)
+            .map(|(_, _, b)| *b)
+            .unwrap_or_default();
+        self.calibration.track_belief(&b)
     }
 
     fn clear(&mut self) {
@@ -223,7 +240,17 @@ fn open_snapshot_ports(
         .subscriber_builder()
         .create()
         .ipc(format_args!("{stage}: class subscriber"))?;
+    let (model, _) = skywatch_stage::model_files(cfg);
+    // A calibration the classifier refuses ends that stage; the tracks go on
+    // with the model's classes as they are.
+    let calibration = Calibration::load_beside(&model)
+        .unwrap_or_else(|e| {
+            warn!("{stage}: {e}; track classes uncalibrated");
+            None
+        })
+        .unwrap_or_default();
     Ok(Some(Snapshots {
+        calibration,
         publisher,
         notifier,
         classes,
@@ -507,7 +534,7 @@ fn process(
             describe(curr, ox, oy, ow, oh, &mut ts.appearance);
         }
         if let Some(sn) = &st.snaps {
-            let b = sn.belief(t.id);
+            let b = sn.told(t.id);
             ts.class_votes = b.votes;
             ts.class_probs = b.probs;
         }
@@ -549,18 +576,23 @@ fn receive_classes(sn: &mut Snapshots, camera: u32, tracker: &Tracker) {
             continue;
         }
         let room = sn.beliefs.len() < sn.beliefs.capacity();
-        match sn.beliefs.iter_mut().find(|(i, _)| *i == r.local_id) {
-            Some((_, b)) => b.add(&r.probs),
-            None if room => {
-                let mut b = ClassBelief::default();
+        let tempered = sn.calibration.applied(r.probs);
+        match sn.beliefs.iter_mut().find(|(i, _, _)| *i == r.local_id) {
+            Some((_, b, c)) => {
                 b.add(&r.probs);
-                sn.beliefs.push((r.local_id, b));
+                c.add(&tempered);
+            }
+            None if room => {
+                let (mut b, mut c) = (ClassBelief::default(), ClassBelief::default());
+                b.add(&r.probs);
+                c.add(&tempered);
+                sn.beliefs.push((r.local_id, b, c));
             }
             None => {}
         }
     }
     let live = |id: u64| tracker.tracks().iter().any(|t| t.id == id);
-    sn.beliefs.retain(|(id, _)| live(*id));
+    sn.beliefs.retain(|(id, _, _)| live(*id));
     sn.schedule.retain(live);
 }
 
@@ -575,19 +607,8 @@ fn take_snapshots(
 ) {
     let pol = &cfg.snapshots;
     for t in tracker.tracks() {
-        let (x, y, w, h) = t.bbox();
-        let (vx, vy) = t.kf.velocity();
-        let view = TrackView {
-            id: t.id,
-            confirmed: t.phase == Phase::Confirmed,
-            hits: t.hits,
-            x,
-            y,
-            w,
-            h,
-            vx: vx as f32,
-            vy: vy as f32,
-        };
+        let view = skywatch_stage::track_view(t);
+        let (x, y, w, h) = (view.x, view.y, view.w, view.h);
         let belief = sn.belief(t.id);
         if !sn.schedule.due(pol, &view, &belief, header.capture_mono_ns) {
             continue;

@@ -6,22 +6,35 @@ use skywatch_contract::{ObjectClass, NUM_CLASSES};
 
 /// The fused class of a track: the running mean of its snapshots' probabilities
 /// (the last `MEMORY` snapshots weigh most, so a track whose look changes — a
-/// bird turning, a cloud edge becoming a drone — is not held by its past forever).
+/// bird turning, a cloud edge becoming a drone — is not held by its past forever),
+/// and the running mean of their logarithms, from which [`ClassBelief::pooled`]
+/// weighs the evidence of several snapshots.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct ClassBelief {
     /// The fused probabilities, [`ObjectClass`] order.
     pub probs: [f32; NUM_CLASSES],
     /// Snapshots fused.
     pub votes: u32,
+    /// Running mean of ln p per class (p floored at [`ClassBelief::LOG_FLOOR`]);
+    /// zero for a belief made by [`ClassBelief::new`].
+    pub log_mean: [f32; NUM_CLASSES],
 }
 
 impl ClassBelief {
     /// Snapshots over which the mean runs before it becomes exponential.
     pub const MEMORY: u32 = 20;
 
+    /// Smallest probability taken into the logarithm: one snapshot that rules
+    /// a class out does not veto it for good.
+    pub const LOG_FLOOR: f32 = 1e-3;
+
     /// A belief with these probabilities resting on `votes` snapshots.
     pub fn new(probs: [f32; NUM_CLASSES], votes: u32) -> Self {
-        Self { probs, votes }
+        Self {
+            probs,
+            votes,
+            log_mean: [0.0; NUM_CLASSES],
+        }
     }
 
     /// Adds one snapshot's probabilities (ignored unless finite, non-negative and
@@ -33,9 +46,29 @@ impl ClassBelief {
         }
         self.votes = self.votes.saturating_add(1);
         let k = self.votes.min(Self::MEMORY) as f32;
-        for (q, v) in self.probs.iter_mut().zip(p) {
+        for ((q, l), v) in self.probs.iter_mut().zip(&mut self.log_mean).zip(p) {
             *q += (v / sum - *q) / k;
+            *l += ((v / sum).max(Self::LOG_FLOOR).ln() - *l) / k;
         }
+    }
+
+    /// Log-linear pooling of the snapshots: `p_c ∝ exp(n · mean ln p_c / T)`
+    /// with `n` the snapshots within memory. Agreeing snapshots add up to more
+    /// certainty than any one of them; `T` (fitted: [`crate::Calibration`])
+    /// discounts them for not being independent. All zeros before any snapshot.
+    pub fn pooled(&self, temperature: f32) -> [f32; NUM_CLASSES] {
+        let mut out = [0.0f32; NUM_CLASSES];
+        if self.votes == 0 || !(temperature.is_finite() && temperature > 0.0) {
+            return out;
+        }
+        let n = self.votes.min(Self::MEMORY) as f32;
+        let max = self.log_mean.iter().copied().fold(f32::MIN, f32::max);
+        for (o, l) in out.iter_mut().zip(&self.log_mean) {
+            *o = (n * (l - max) / temperature).exp();
+        }
+        let s: f32 = out.iter().sum();
+        out.iter_mut().for_each(|o| *o /= s);
+        out
     }
 
     /// The most probable class and its probability; `None` before any snapshot.
@@ -49,6 +82,12 @@ impl ClassBelief {
             .enumerate()
             .max_by(|a, b| a.1.total_cmp(b.1))?;
         Some((ObjectClass::from_index(i)?, *p))
+    }
+
+    /// The class an operator is told: the best one, unless its probability is
+    /// below `unknown_below` (then `None`, reported as `unknown`).
+    pub fn reported(&self, unknown_below: f32) -> Option<(ObjectClass, f32)> {
+        self.best().filter(|(_, p)| *p >= unknown_below)
     }
 
     /// Whether the best class reaches `min_prob` over at least `min_votes` snapshots.
@@ -169,6 +208,8 @@ mod tests {
         assert!(!b.is_certain(0.8, 2));
         assert!(b.is_certain(0.7, 2));
         assert!(!b.is_certain(0.7, 3));
+        assert_eq!(b.reported(0.7).unwrap().0, ObjectClass::Drone);
+        assert_eq!(b.reported(0.8), None);
     }
 
     #[test]
@@ -181,6 +222,33 @@ mod tests {
             b.add(&[0.0, 1.0, 0.0, 0.0]);
         }
         assert_eq!(b.best().unwrap().0, ObjectClass::Drone);
+    }
+
+    #[test]
+    fn pooling_makes_agreeing_snapshots_surer_than_each_and_splits_on_disagreement() {
+        let mut b = ClassBelief::default();
+        assert_eq!(b.pooled(1.0), [0.0; NUM_CLASSES]);
+        b.add(&[0.1, 0.7, 0.1, 0.1]);
+        let one = b.pooled(1.0);
+        assert!(
+            (one[1] - 0.7).abs() < 1e-4,
+            "one snapshot is itself: {one:?}"
+        );
+        for _ in 0..3 {
+            b.add(&[0.1, 0.7, 0.1, 0.1]);
+        }
+        let four = b.pooled(1.0);
+        assert!(four[1] > 0.99, "{four:?}");
+        // Discounted by a temperature of 4, four snapshots weigh one.
+        assert!((b.pooled(4.0)[1] - 0.7).abs() < 1e-3);
+        let mut split = ClassBelief::default();
+        split.add(&[0.0, 0.9, 0.1, 0.0]);
+        split.add(&[0.0, 0.1, 0.9, 0.0]);
+        let p = split.pooled(1.0);
+        assert!(
+            (p[1] - 0.5).abs() < 1e-4 && (p[2] - 0.5).abs() < 1e-4,
+            "{p:?}"
+        );
     }
 
     #[test]

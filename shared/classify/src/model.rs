@@ -34,6 +34,14 @@ pub enum ModelError {
         /// What loading it said.
         reason: String,
     },
+    /// A model's calibration file cannot be used.
+    #[error("{file}: {reason}")]
+    Calibration {
+        /// The calibration file.
+        file: String,
+        /// What is wrong with it.
+        reason: String,
+    },
     /// The model lacks its input contract or disagrees with it.
     #[error("{model}: {reason}")]
     Contract {

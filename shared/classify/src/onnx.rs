@@ -192,7 +192,8 @@ impl OnnxClassifier {
 
     /// Classifies gray crops `(pixels, width, height)`; writes one probability
     /// array per crop, in [`skywatch_contract::ObjectClass`] order, into `out`
-    /// (cleared first). A crop too small for its size is an error.
+    /// (cleared first). A crop too small for its size is an error. A crop whose
+    /// model output is not finite (NaN, infinity) gets all zeros: no class.
     pub fn classify(
         &mut self,
         crops: &[(&[u8], u32, u32)],
@@ -254,12 +255,18 @@ impl OnnxClassifier {
             self.raw[..n * NUM_CLASSES].copy_from_slice(&data[..n * NUM_CLASSES]);
             drop(outputs);
             for row in self.raw[..n * NUM_CLASSES].chunks_exact_mut(NUM_CLASSES) {
+                let mut p = [0.0f32; NUM_CLASSES];
+                // A row with any value not finite says nothing: all zeros, which
+                // no fusion takes as a class (see `classify_each`).
+                if row.iter().any(|v| !v.is_finite()) {
+                    out.push(p);
+                    continue;
+                }
                 if self.spec.output == "logits" {
                     softmax(row);
                 }
-                let mut p = [0.0f32; NUM_CLASSES];
                 for (i, v) in row.iter().enumerate() {
-                    p[self.map[i]] = if v.is_finite() { v.max(0.0) } else { 0.0 };
+                    p[self.map[i]] = v.max(0.0);
                 }
                 let s: f32 = p.iter().sum();
                 if s > 0.0 {

@@ -179,6 +179,9 @@ pub struct ClassifierSection {
     /// Scheduling niceness of the stage (0..=19): it yields the CPU to capture,
     /// tracking and matching, which carry the real-time budget.
     pub nice: i32,
+    /// A track whose fused, calibrated best-class probability is below this is
+    /// reported `unknown` rather than guessed (0: always the best class).
+    pub unknown_below: f32,
 }
 
 impl Default for ClassifierSection {
@@ -190,6 +193,7 @@ impl Default for ClassifierSection {
             threads: 1,
             max_batch: 8,
             nice: 10,
+            unknown_below: 0.5,
         }
     }
 }
@@ -297,6 +301,9 @@ impl ClassifierSection {
         }
         if self.max_batch == 0 || self.max_batch > 256 {
             return bad("max_batch", "must be 1..=256");
+        }
+        if !(self.unknown_below.is_finite() && (0.0..1.0).contains(&self.unknown_below)) {
+            return bad("unknown_below", "must be in 0..1");
         }
         if self.enabled && (self.model.is_empty() || self.onnxruntime.is_empty()) {
             return bad("model", "model and onnxruntime paths must not be empty");

@@ -16,7 +16,9 @@
 pub mod metrics;
 pub mod mot;
 
-pub use metrics::{mot_metrics, track_metrics, MotMetrics, TrackMetrics, TrackThresholds};
+pub use metrics::{
+    identity_pairs, mot_metrics, track_metrics, MotMetrics, TrackMetrics, TrackThresholds,
+};
 pub use mot::{iou, parse_mot, read_mot, MotError, MotRow};
 
 /// Packs a camera (or video) index into the frame key, so several sequences are

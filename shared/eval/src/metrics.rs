@@ -236,10 +236,40 @@ pub fn mot_metrics(gt: &[MotRow], hyp: &[MotRow], threshold: f64) -> MotMetrics 
     m
 }
 
+/// The identity correspondence of the IDF1: each ground-truth track paired with
+/// at most one hypothesis track (and each hypothesis with at most one ground
+/// truth) so that the frames where a pair overlaps with IoU ≥ `threshold` are
+/// most in total. (gt id, hypothesis id, frames overlapping), by gt id; pairs
+/// that never overlap are left out.
+pub fn identity_pairs(gt: &[MotRow], hyp: &[MotRow], threshold: f64) -> Vec<(u64, u64, u64)> {
+    let gt_f = by_frame(gt);
+    let hyp_f = by_frame(hyp);
+    let mut pair_overlap: HashMap<(u64, u64), u64> = HashMap::new();
+    for (f, g) in &gt_f {
+        let Some(h) = hyp_f.get(f) else { continue };
+        for &gi in g {
+            for &hj in h {
+                if iou(&gt[gi], &hyp[hj]) >= threshold {
+                    *pair_overlap.entry((gt[gi].id, hyp[hj].id)).or_default() += 1;
+                }
+            }
+        }
+    }
+    let mut pairs = identity_assignment(&pair_overlap);
+    pairs.sort_unstable();
+    pairs
+}
+
 /// Max-weight bipartite matching of identities; returns the total overlap.
 fn identity_matching(pair_overlap: &HashMap<(u64, u64), u64>) -> u64 {
+    identity_assignment(pair_overlap).iter().map(|p| p.2).sum()
+}
+
+/// Max-weight bipartite matching of identities: the pairs (gt, hyp, overlap)
+/// with an overlap.
+fn identity_assignment(pair_overlap: &HashMap<(u64, u64), u64>) -> Vec<(u64, u64, u64)> {
     if pair_overlap.is_empty() {
-        return 0;
+        return Vec::new();
     }
     let mut gids: Vec<u64> = pair_overlap.keys().map(|k| k.0).collect();
     let mut hids: Vec<u64> = pair_overlap.keys().map(|k| k.1).collect();
@@ -257,15 +287,18 @@ fn identity_matching(pair_overlap: &HashMap<(u64, u64), u64>) -> u64 {
     }
     let mut lap = Assignment::default();
     if lap.solve(&cost, n, mm).is_err() {
-        return 0;
+        return Vec::new();
     }
-    let mut total = 0;
+    let mut pairs = Vec::new();
     for (r, c) in lap.row_to_col().iter().enumerate() {
         if let Some(c) = c {
-            total += pair_overlap.get(&(gids[r], hids[*c])).copied().unwrap_or(0);
+            let o = pair_overlap.get(&(gids[r], hids[*c])).copied().unwrap_or(0);
+            if o > 0 {
+                pairs.push((gids[r], hids[*c], o));
+            }
         }
     }
-    total
+    pairs
 }
 
 #[derive(Default, Clone, Copy)]
@@ -389,6 +422,21 @@ mod tests {
             conf: 1.0,
             class: -1,
         }
+    }
+
+    #[test]
+    fn each_ground_truth_track_is_paired_with_the_hypothesis_that_covers_it_longest() {
+        // GT 1 is covered by hyp 7 for 6 frames, then by hyp 8 for 4; GT 2 by hyp 8
+        // for 5 frames: the pairing takes 1-7 and 2-8, never one hyp twice.
+        let mut gt: Vec<_> = (1..=10).map(|f| r(f, 1, 0.0)).collect();
+        gt.extend((11..=15).map(|f| r(f, 2, 50.0)));
+        let mut hyp: Vec<_> = (1..=6).map(|f| r(f, 7, 0.0)).collect();
+        hyp.extend((7..=10).map(|f| r(f, 8, 0.0)));
+        hyp.extend((11..=15).map(|f| r(f, 8, 50.0)));
+        hyp.push(r(3, 9, 300.0));
+        assert_eq!(identity_pairs(&gt, &hyp, 0.5), vec![(1, 7, 6), (2, 8, 5)]);
+        assert_eq!(mot_metrics(&gt, &hyp, 0.5).idtp, 11);
+        assert!(identity_pairs(&gt, &[], 0.5).is_empty());
     }
 
     #[test]

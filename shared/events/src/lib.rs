@@ -166,6 +166,8 @@ impl CameraNames {
 pub struct Objects {
     site: String,
     update_every_ns: u64,
+    /// A best class below this probability is reported as no class (`unknown`).
+    unknown_below: f32,
     live: HashMap<ObjectKey, Object>,
     cameras: CameraNames,
 }
@@ -177,6 +179,7 @@ impl Objects {
         Self {
             site: site.to_string(),
             update_every_ns: (update_every_s.max(0.0) * 1e9) as u64,
+            unknown_below: 0.0,
             live: HashMap::new(),
             cameras: CameraNames::default(),
         }
@@ -186,6 +189,20 @@ impl Objects {
     pub fn with_camera_names(mut self, cameras: CameraNames) -> Self {
         self.cameras = cameras;
         self
+    }
+
+    /// Objects whose best class has a (fused, calibrated) probability below
+    /// `p` are reported without a class: `label` `unknown`, `class` null
+    /// (`classifier.unknown_below`).
+    pub fn with_unknown_below(mut self, p: f32) -> Self {
+        self.unknown_below = if p.is_finite() { p } else { 0.0 };
+        self
+    }
+
+    /// The class reported for these fused probabilities: none before any
+    /// snapshot or below [`Objects::with_unknown_below`].
+    fn reported(&self, probs: &[f32; NUM_CLASSES], votes: u32) -> Option<(usize, f32)> {
+        best_class(probs, votes).filter(|(_, p)| *p >= self.unknown_below)
     }
 
     /// The cameras' names.
@@ -333,7 +350,7 @@ impl Objects {
             );
             self.see(
                 ObjectKey::Global(g.global_id),
-                (best_class(&g.class_probs, g.class_votes), g.class_votes),
+                (self.reported(&g.class_probs, g.class_votes), g.class_votes),
                 &members,
                 (now_ns, wall_ns),
                 out,
@@ -361,7 +378,7 @@ impl Objects {
             };
             self.see(
                 key,
-                (best_class(&t.class_probs, t.class_votes), t.class_votes),
+                (self.reported(&t.class_probs, t.class_votes), t.class_votes),
                 &[(camera, t.local_id)],
                 (now_ns, wall_ns),
                 out,
@@ -726,6 +743,23 @@ mod tests {
         o.end_all(t0 + 12_500_000_000, &mut ev);
         let end = ev.iter().find(|e| e.step == Step::End).unwrap();
         assert_eq!(end.payload["end_time"], 1_766_230_012.625);
+    }
+
+    #[test]
+    fn an_object_whose_best_class_is_not_confident_enough_is_reported_unknown() {
+        let mut o = Objects::new("s", 0.0).with_unknown_below(0.5);
+        let mut ev = Vec::new();
+        let unsure = global(1, &[(0, 1)], [0.4, 0.35, 0.25, 0.0], 6);
+        let sure = global(2, &[(0, 2)], [0.1, 0.6, 0.3, 0.0], 6);
+        o.on_global(&[unsure, sure], 0, 0, &mut ev);
+        assert_eq!(ev[0].payload["label"], "unknown");
+        assert_eq!(ev[0].payload["class"], Value::Null);
+        assert_eq!(ev[1].payload["label"], "drone");
+        assert_eq!(o.counts(), ([0, 1, 0, 0], 1));
+        // Without the rule the same fused class is reported as it is.
+        let mut plain = Objects::new("s", 0.0);
+        plain.on_global(&[unsure], 0, 0, &mut ev);
+        assert_eq!(ev[2].payload["label"], "aircraft");
     }
 
     #[test]

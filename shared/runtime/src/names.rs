@@ -15,6 +15,7 @@ pub mod counter {
     pub const BAD_BATCHES: &str = "bad_batches";
     pub const BAD_CLASS_RESULTS: &str = "bad_class_results";
     pub const BAD_FRAMES: &str = "bad_frames";
+    pub const BAD_OUTPUTS: &str = "bad_outputs";
     pub const BAD_REQUESTS: &str = "bad_requests";
     pub const BAD_SNAPSHOTS: &str = "bad_snapshots";
     pub const BATCHES: &str = "batches";

@@ -90,3 +90,21 @@ impl StageCtx {
         })
     }
 }
+
+/// What the snapshot policy reads of a track: its id, phase, hits, the box it
+/// follows (the object's extent, not the reported box) and its velocity.
+pub fn track_view(t: &skywatch_vision::Track) -> skywatch_classify::snapshot::TrackView {
+    let (x, y, w, h) = t.bbox();
+    let (vx, vy) = t.kf.velocity();
+    skywatch_classify::snapshot::TrackView {
+        id: t.id,
+        confirmed: t.phase == skywatch_vision::Phase::Confirmed,
+        hits: t.hits,
+        x,
+        y,
+        w,
+        h,
+        vx: vx as f32,
+        vy: vy as f32,
+    }
+}

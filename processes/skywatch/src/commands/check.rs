@@ -3,7 +3,8 @@
 //! Validates the file, finds the stage binaries, writes into the runs folder,
 //! resolves every credential placeholder, opens every camera's source as the
 //! capture stage would (ffprobe with the camera's own transport and timeout),
-//! loads the classifier model with ONNX Runtime and connects to the MQTT broker.
+//! loads the classifier model with ONNX Runtime (and reads its calibration file)
+//! and connects to the MQTT broker.
 //! Prints one line per check; exit code 0 when everything passed, 1 when
 //! something failed. `--unreachable-ok` reports cameras and brokers that do not
 //! answer without failing (the pipeline waits for them itself), which is how
@@ -231,8 +232,16 @@ pub fn check(config: &Path, runs_dir: Option<&Path>) -> Report {
             skywatch_stage::load_classifier(&cfg, None)
                 .and_then(|mut c| {
                     c.warm_up()?;
+                    let (model, _) = skywatch_stage::model_files(&cfg);
+                    let calibration = match skywatch_classify::Calibration::load_beside(&model)? {
+                        Some(k) => format!(
+                            "calibrated (snapshot temperature {:.2}, track pool {:?}, track temperature {:.2})",
+                            k.temperature, k.track_pool, k.track_temperature
+                        ),
+                        None => "no calibration file: probabilities as the model gives them".into(),
+                    };
                     Ok(format!(
-                        "{} ({}x{}) loads and runs",
+                        "{} ({}x{}) loads and runs; {calibration}",
                         cfg.classifier.model,
                         c.spec().width,
                         c.spec().height

@@ -34,8 +34,9 @@ pub struct Sampling {
     pub limit: Option<usize>,
 }
 
-/// The videos of a folder in the split, with their ground truth.
-fn videos(
+/// The videos of a folder in the split, with their ground truth:
+/// (stem, video, gt), by name.
+pub fn videos(
     videos_dir: &Path,
     gt_dir: &Path,
     s: &Sampling,

@@ -89,6 +89,29 @@ fn pipeline_tracks(
 /// this process: every frame in order, confirmed tracks seen in the frame as
 /// results (what the monitor writes from the tracker's batches).
 pub fn replay_tracks(cfg: &PipelineConfig, video: &Path) -> Result<VideoTracks> {
+    let (frames, rows) = replay(cfg, video, |_, _, _, _| Ok(()))?;
+    Ok((frames, 0, rows))
+}
+
+/// What [`replay`] shows its per-frame hook: the video's frame rate.
+pub struct ReplayInfo {
+    /// Frames per second as the video says.
+    pub fps: f64,
+}
+
+/// [`replay_tracks`] with `after(sequence, frame, camera, info)` called after
+/// each frame has been tracked (`frame`: the gray frame just stepped, its
+/// sequence number from 0): (frames, rows).
+pub fn replay(
+    cfg: &PipelineConfig,
+    video: &Path,
+    mut after: impl FnMut(
+        u64,
+        skywatch_vision::GrayRef<'_>,
+        &skywatch_vision::CameraTracker,
+        &ReplayInfo,
+    ) -> Result<()>,
+) -> Result<(u64, Vec<MotRow>)> {
     use skywatch_media::video::{GrayPairs, GrayVideo};
     use skywatch_vision::{CameraTracker, Phase};
     let path = video.display().to_string();
@@ -97,6 +120,9 @@ pub fn replay_tracks(cfg: &PipelineConfig, video: &Path) -> Result<VideoTracks> 
         &cfg.capture.ffprobe,
         &path,
     )?);
+    let info = ReplayInfo {
+        fps: frames.video.fps,
+    };
     let mut cam = CameraTracker::new(cfg.camera_params(), 1);
     if let Some(v) = skywatch_stage::sky_verifier(cfg)? {
         cam.set_verifier(v);
@@ -106,6 +132,7 @@ pub fn replay_tracks(cfg: &PipelineConfig, video: &Path) -> Result<VideoTracks> 
     while let Some((prev, curr)) = frames.next_pair()? {
         cam.step(prev, curr, seq)
             .with_context(|| format!("{path}: frame {seq}"))?;
+        after(seq, curr, &cam, &info).with_context(|| format!("{path}: frame {seq}"))?;
         for t in cam.tracker().tracks() {
             if t.phase != Phase::Confirmed || t.missed != 0 {
                 continue;
@@ -124,7 +151,7 @@ pub fn replay_tracks(cfg: &PipelineConfig, video: &Path) -> Result<VideoTracks> 
         }
         seq += 1;
     }
-    Ok((seq, 0, rows))
+    Ok((seq, rows))
 }
 
 fn write_results(path: &Path, rows: &[MotRow]) -> Result<()> {
@@ -148,30 +175,29 @@ fn unreadable(stem: &str, e: &anyhow::Error) -> VideoTracks {
     (0, 0, Vec::new())
 }
 
-/// [`replay_tracks`] of every video, one worker thread per core; results in the
-/// order of `videos`.
-fn replay_all(
-    cfg: &PipelineConfig,
-    videos: &[(String, PathBuf, PathBuf)],
+/// `f` of every item, one worker thread per core, results in the order of
+/// `items`; `None` when a stop was asked for before every item was done.
+pub fn parallel_map<T: Sync, R: Send>(
+    items: &[T],
     bar: &indicatif::ProgressBar,
-) -> Result<Vec<VideoTracks>> {
+    f: impl Fn(&T) -> R + Sync,
+) -> Result<Vec<Option<R>>> {
     use std::sync::atomic::{AtomicUsize, Ordering};
     use std::sync::Mutex;
     let next = AtomicUsize::new(0);
-    let out: Mutex<Vec<Option<Result<VideoTracks>>>> =
-        Mutex::new((0..videos.len()).map(|_| None).collect());
+    let out: Mutex<Vec<Option<R>>> = Mutex::new((0..items.len()).map(|_| None).collect());
     let workers = std::thread::available_parallelism()
         .map(|n| n.get())
         .unwrap_or(1)
-        .min(videos.len());
+        .min(items.len());
     std::thread::scope(|s| {
         for _ in 0..workers {
             s.spawn(|| loop {
                 let i = next.fetch_add(1, Ordering::Relaxed);
-                if i >= videos.len() || supervisor::stop_requested() {
+                if i >= items.len() || supervisor::stop_requested() {
                     break;
                 }
-                let r = replay_tracks(cfg, &videos[i].1);
+                let r = f(&items[i]);
                 if let Ok(mut o) = out.lock() {
                     o[i] = Some(r);
                 }
@@ -179,9 +205,18 @@ fn replay_all(
             });
         }
     });
-    let out = out
-        .into_inner()
-        .map_err(|_| anyhow::anyhow!("a replay worker panicked"))?;
+    out.into_inner()
+        .map_err(|_| anyhow::anyhow!("a worker thread panicked"))
+}
+
+/// [`replay_tracks`] of every video in parallel; results in the order of
+/// `videos`.
+fn replay_all(
+    cfg: &PipelineConfig,
+    videos: &[(String, PathBuf, PathBuf)],
+    bar: &indicatif::ProgressBar,
+) -> Result<Vec<VideoTracks>> {
+    let out = parallel_map(videos, bar, |(_, video, _)| replay_tracks(cfg, video))?;
     let mut all = Vec::with_capacity(videos.len());
     for (r, (stem, _, _)) in out.into_iter().zip(videos) {
         match r {

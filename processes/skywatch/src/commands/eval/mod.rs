@@ -6,6 +6,7 @@ pub mod folds;
 pub mod halmstad;
 pub mod matcher;
 pub mod mtmc;
+pub mod track_classes;
 
 use std::path::PathBuf;
 
@@ -96,7 +97,10 @@ pub enum EvalCmd {
     },
     /// Classify target and clutter snapshots of labelled videos (or a folder of
     /// images) with the Rust classification code of the classifier stage; per-class
-    /// recall, precision, F1, macro F1 and the confusion matrix.
+    /// recall, precision, F1, macro F1 and the confusion matrix. With --tracks:
+    /// the class the system reports for each labelled track (tracker, snapshot
+    /// policy, model, calibration and fusion in process), the drone alert per
+    /// track and the calibration, by video folds.
     Classifier {
         /// Folder of videos (*.mp4), with --gt.
         #[arg(long, requires = "gt", conflicts_with = "images")]
@@ -130,6 +134,18 @@ pub enum EvalCmd {
         /// classifier (default: launch/configs/halmstad.toml).
         #[arg(long)]
         config: Option<PathBuf>,
+        /// Videos: score each labelled track by the class the system reports for
+        /// it (needs --videos and --gt).
+        #[arg(long, requires = "videos")]
+        tracks: bool,
+        /// With --tracks: video folds for fitting and judging the calibration.
+        #[arg(long, default_value_t = 5, requires = "tracks")]
+        folds: usize,
+        /// With --tracks: write the temperature fitted on every selected video
+        /// to this file (the classifier reads `<model stem>.calibration.json`
+        /// beside its model).
+        #[arg(long, requires = "tracks")]
+        write_calibration: Option<PathBuf>,
         #[arg(long)]
         json: bool,
     },
@@ -222,6 +238,37 @@ fn eval(cmd: EvalCmd) -> Result<i32> {
         EvalCmd::Classifier {
             videos,
             gt,
+            split,
+            filter,
+            model,
+            config,
+            tracks: true,
+            folds,
+            write_calibration,
+            json,
+            ..
+        } => {
+            let cfg = crate::datasets::halmstad::halmstad_config(config.as_deref())?;
+            let (Some(videos), Some(gt)) = (videos, gt) else {
+                anyhow::bail!("--tracks needs --videos DIR and --gt DIR");
+            };
+            track_classes::eval_track_classes(
+                &cfg,
+                &track_classes::TrackClassRun {
+                    videos: &videos,
+                    gt: &gt,
+                    split: &split,
+                    filter: filter.as_deref(),
+                    model: model.as_deref(),
+                    folds,
+                    write_calibration: write_calibration.as_deref(),
+                    json,
+                },
+            )
+        }
+        EvalCmd::Classifier {
+            videos,
+            gt,
             images,
             label,
             split,
@@ -231,6 +278,7 @@ fn eval(cmd: EvalCmd) -> Result<i32> {
             model,
             config,
             json,
+            ..
         } => classifier::eval_classifier(
             videos,
             gt,
