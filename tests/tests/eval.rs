@@ -614,10 +614,13 @@ fn each_labelled_track_is_scored_by_the_class_the_system_reports_and_the_calibra
         "_004",
         "--folds",
         "2",
+        "--motion-from",
+        "none",
         "--write-calibration",
         cal.to_str().unwrap(),
         "--json",
     ]);
+    assert!(r["motion"].is_null(), "{r}");
     assert_eq!(r["videos"].as_u64(), Some(4), "{r}");
     assert_eq!(r["folds"].as_u64(), Some(2), "{r}");
     let cv = &r["cross_validated"];
@@ -652,5 +655,74 @@ fn each_labelled_track_is_scored_by_the_class_the_system_reports_and_the_calibra
     let back = skywatch_classify::Calibration::load_beside(&model).unwrap();
     let back = back.expect("the calibration beside fitted.onnx");
     assert!((back.temperature as f64 - t).abs() < 1e-6, "{back:?}");
+    assert!(back.motion.is_none());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn the_motion_model_learns_from_the_other_split_and_its_fusion_is_judged_by_folds() {
+    if !have_ffmpeg() {
+        panic!("ffmpeg is missing: ./launch/skywatch setup installs it");
+    }
+    let _g = serial();
+    let data = halmstad_data();
+    let dir = temp_dir("track-motion");
+    let cal = dir.join("m.calibration.json");
+    let videos = data.join("videos");
+    let gt = data.join("gt");
+    let args = |split: &'static str, motion: &'static str| {
+        vec![
+            "eval".to_string(),
+            "classifier".into(),
+            "--tracks".into(),
+            "--videos".into(),
+            videos.display().to_string(),
+            "--gt".into(),
+            gt.display().to_string(),
+            "--split".into(),
+            split.into(),
+            "--motion-from".into(),
+            motion.into(),
+            "--filter".into(),
+            "_00".into(),
+            "--folds".into(),
+            "2".into(),
+        ]
+    };
+    // Learning motion from the videos it is judged on is refused.
+    let same = args("val", "val");
+    let out = run_launcher(&same.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(out.status.code(), Some(2), "{out:?}");
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("other videos"),
+        "{out:?}"
+    );
+    // Videos 001-009 of the development split teach the motion model; 004 and
+    // 008 of the validation split judge it.
+    let mut a = args("val", "dev");
+    a.extend([
+        "--write-calibration".into(),
+        cal.display().to_string(),
+        "--json".into(),
+    ]);
+    let r = launcher_json(&a.iter().map(String::as_str).collect::<Vec<_>>());
+    assert_eq!(r["videos"].as_u64(), Some(8), "{r}");
+    let m = &r["motion"];
+    assert!(m["videos"].as_u64().unwrap() >= 20, "{m}");
+    assert!(m["tracks"].as_u64().unwrap() >= 20, "{m}");
+    assert_eq!(
+        m["figures"]["tracked"], r["cross_validated"]["tracked"],
+        "{m}"
+    );
+    assert_eq!(m["fold_calibrations"].as_array().unwrap().len(), 2, "{m}");
+    let f1 = m["figures"]["track_macro_f1"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&f1), "{m}");
+    // The calibration written carries the motion model the trackers fuse.
+    let back = skywatch_classify::Calibration::load_beside(&dir.join("m.onnx"))
+        .unwrap()
+        .expect("the calibration beside m.onnx");
+    let motion = back.motion.expect("a motion model");
+    assert!(motion.is_valid(), "{motion:?}");
+    assert_eq!(motion.min_frames, 10);
     let _ = std::fs::remove_dir_all(&dir);
 }

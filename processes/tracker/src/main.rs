@@ -22,6 +22,7 @@ use clap::Parser;
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
+use skywatch_classify::motion::MotionCues;
 use skywatch_classify::{copy_crop, crop_rect, Calibration, ClassBelief, SnapshotScheduler};
 use skywatch_config::PipelineConfig;
 use skywatch_contract::{
@@ -69,6 +70,8 @@ struct Snapshots {
     /// How the tempered belief becomes the class the track is published with
     /// (the model's calibration file).
     calibration: Calibration,
+    /// How each live track moves (read only when the calibration fuses motion).
+    cues: Vec<(u64, MotionCues)>,
     sent: u64,
     results: u64,
     bad_results: u64,
@@ -86,7 +89,7 @@ impl Snapshots {
     }
 
     /// The class of track `id` as published: its tempered belief through the
-    /// calibration.
+    /// calibration, with its motion.
     fn told(&self, id: u64) -> ClassBelief {
         let b = self
             .beliefs
@@ -94,12 +97,36 @@ impl Snapshots {
             .find(|(i, _, _)| *i == id)
             .map(|(_, _, b)| *b)
             .unwrap_or_default();
-        self.calibration.track_belief(&b)
+        let cues = self.cues.iter().find(|(i, _)| *i == id).map(|(_, c)| c);
+        self.calibration.track_belief(&b, cues)
+    }
+
+    /// Takes in where each matched track is in frame `sequence`; forgets the
+    /// motion of tracks that ended.
+    fn follow_motion(&mut self, tracker: &Tracker, sequence: u64) {
+        if self.calibration.motion.is_none() {
+            return;
+        }
+        self.cues
+            .retain(|(id, _)| tracker.tracks().iter().any(|t| t.id == *id));
+        for t in tracker.tracks().iter().filter(|t| t.missed == 0) {
+            let room = self.cues.len() < self.cues.capacity();
+            match self.cues.iter_mut().find(|(i, _)| *i == t.id) {
+                Some((_, c)) => c.update(sequence, t.bbox()),
+                None if room => {
+                    let mut c = MotionCues::default();
+                    c.update(sequence, t.bbox());
+                    self.cues.push((t.id, c));
+                }
+                None => {}
+            }
+        }
     }
 
     fn clear(&mut self) {
         self.schedule.clear();
         self.beliefs.clear();
+        self.cues.clear();
     }
 }
 
@@ -251,6 +278,7 @@ fn open_snapshot_ports(
         .unwrap_or_default();
     Ok(Some(Snapshots {
         calibration,
+        cues: Vec::with_capacity(MAX_TRACKS * 2),
         publisher,
         notifier,
         classes,
@@ -487,6 +515,7 @@ fn process(
     }
     if let Some(sn) = st.snaps.as_mut() {
         receive_classes(sn, st.camera, st.cam.tracker());
+        sn.follow_motion(st.cam.tracker(), header.sequence);
     }
     // Publish this frame's tracks.
     let mut out = publisher.loan().ipc("track sample")?;

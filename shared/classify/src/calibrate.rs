@@ -23,6 +23,7 @@ use skywatch_contract::NUM_CLASSES;
 
 use crate::fusion::ClassBelief;
 use crate::model::ModelError;
+use crate::motion::{MotionCues, MotionModel};
 
 /// How a track's snapshots make its class.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -49,6 +50,10 @@ pub struct Calibration {
     /// The temperature of a track's pooled class, in [`Calibration::RANGE`].
     #[serde(default = "one")]
     pub track_temperature: f32,
+    /// How a track moves, fused with its look ([`MotionModel::fuse`]); none:
+    /// the look alone.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub motion: Option<MotionModel>,
     /// Free text: which snapshots and tracks it was fitted on.
     #[serde(default)]
     pub fitted_on: String,
@@ -64,6 +69,7 @@ impl Default for Calibration {
             temperature: 1.0,
             track_pool: TrackPool::Mean,
             track_temperature: 1.0,
+            motion: None,
             fitted_on: String::new(),
         }
     }
@@ -110,6 +116,12 @@ impl Calibration {
                 return Err(bad_file(&path, format!("{key} {t} outside {lo}..={hi}")));
             }
         }
+        if c.motion.as_ref().is_some_and(|m| !m.is_valid()) {
+            return Err(bad_file(
+                &path,
+                "motion: values must be finite, std > 0, fusion_weight >= 0",
+            ));
+        }
         Ok(Some(c))
     }
 
@@ -127,9 +139,15 @@ impl Calibration {
     }
 
     /// The belief as the operator is told it: [`Calibration::track_probs`] on
-    /// the same snapshots.
-    pub fn track_belief(&self, b: &ClassBelief) -> ClassBelief {
-        ClassBelief::new(self.track_probs(b), b.votes)
+    /// the same snapshots, fused with the track's motion `cues` when the
+    /// calibration has a motion model.
+    pub fn track_belief(&self, b: &ClassBelief, cues: Option<&MotionCues>) -> ClassBelief {
+        let look = self.track_probs(b);
+        let probs = match (&self.motion, cues) {
+            (Some(m), Some(c)) => m.fuse(&look, c),
+            _ => look,
+        };
+        ClassBelief::new(probs, b.votes)
     }
 
     /// Writes the calibration to `path` (JSON).
@@ -251,9 +269,15 @@ pub fn fit_track(tracks: &[(ClassBelief, usize)], pool: TrackPool) -> (f32, f64)
 /// unimodal in log T for a fixed set of samples).
 fn least_loss_temperature(loss: impl Fn(f32) -> f64) -> f32 {
     let (lo, hi) = Calibration::RANGE;
-    let (mut a, mut b) = ((lo as f64).ln(), (hi as f64).ln());
+    let x = golden_min((lo as f64).ln(), (hi as f64).ln(), |x| loss(x.exp() as f32));
+    (x.exp() as f32).clamp(lo, hi)
+}
+
+/// The `x` in `[lo, hi]` of least `f` by golden-section search (for a
+/// unimodal `f`), to within 1e-4.
+pub fn golden_min(lo: f64, hi: f64, f: impl Fn(f64) -> f64) -> f64 {
+    let (mut a, mut b) = (lo, hi);
     let g = (5f64.sqrt() - 1.0) / 2.0;
-    let f = |x: f64| loss(x.exp() as f32);
     let mut c = b - g * (b - a);
     let mut d = a + g * (b - a);
     let (mut fc, mut fd) = (f(c), f(d));
@@ -272,7 +296,7 @@ fn least_loss_temperature(loss: impl Fn(f32) -> f64) -> f32 {
             fd = f(d);
         }
     }
-    (((a + b) / 2.0).exp() as f32).clamp(lo, hi)
+    (a + b) / 2.0
 }
 
 /// Expected calibration error of (confidence, correct) pairs over `bins`
@@ -404,6 +428,7 @@ mod tests {
             temperature: 1.5,
             track_pool: TrackPool::Log,
             track_temperature: 3.0,
+            motion: None,
             fitted_on: "test".into(),
         };
         c.save(&Calibration::path_beside(&model)).unwrap();

@@ -8,6 +8,8 @@
 //!   channels, normalisation, class order) and the pre-processing it implies;
 //! - [`calibrate`]: temperature scaling of a model's probabilities and the
 //!   expected calibration error;
+//! - [`motion`]: how a track moves (constant-memory cues) and the small model
+//!   that fuses them with the look;
 //! - [`fusion`]: the running fusion of a track's snapshot probabilities, across
 //!   cameras, and the alert rule;
 //! - `onnx` (feature `onnx`): inference through ONNX Runtime, loaded at run time.
@@ -17,6 +19,7 @@
 pub mod calibrate;
 pub mod fusion;
 pub mod model;
+pub mod motion;
 #[cfg(feature = "onnx")]
 pub mod onnx;
 #[cfg(feature = "onnx")]

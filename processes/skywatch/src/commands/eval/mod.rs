@@ -141,9 +141,14 @@ pub enum EvalCmd {
         /// With --tracks: video folds for fitting and judging the calibration.
         #[arg(long, default_value_t = 5, requires = "tracks")]
         folds: usize,
-        /// With --tracks: write the temperature fitted on every selected video
-        /// to this file (the classifier reads `<model stem>.calibration.json`
-        /// beside its model).
+        /// With --tracks: the split whose tracks (videos named by --filter too)
+        /// the motion model learns from: dev (when --split is val), val (when
+        /// --split is dev) or none.
+        #[arg(long, default_value = "dev", requires = "tracks")]
+        motion_from: String,
+        /// With --tracks: write the calibration fitted on every selected video
+        /// (with the motion model) to this file; the trackers read
+        /// `<model stem>.calibration.json` beside the model.
         #[arg(long, requires = "tracks")]
         write_calibration: Option<PathBuf>,
         #[arg(long)]
@@ -244,6 +249,7 @@ fn eval(cmd: EvalCmd) -> Result<i32> {
             config,
             tracks: true,
             folds,
+            motion_from,
             write_calibration,
             json,
             ..
@@ -261,6 +267,7 @@ fn eval(cmd: EvalCmd) -> Result<i32> {
                     filter: filter.as_deref(),
                     model: model.as_deref(),
                     folds,
+                    motion_from: (motion_from != "none").then_some(motion_from.as_str()),
                     write_calibration: write_calibration.as_deref(),
                     json,
                 },

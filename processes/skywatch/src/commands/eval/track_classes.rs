@@ -24,8 +24,9 @@ use std::path::Path;
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
 use skywatch_classify::calibrate::{
-    confidence_pair, expected_calibration_error, fit_temperature, fit_track, TrackPool,
+    confidence_pair, expected_calibration_error, fit_temperature, fit_track, golden_min, TrackPool,
 };
+use skywatch_classify::motion::{self, MotionCues, MotionModel};
 use skywatch_classify::{
     class_of_mot, copy_crop, crop_rect, AlertRule, Calibration, ClassBelief, SnapshotScheduler,
 };
@@ -38,37 +39,42 @@ use super::halmstad::{parallel_map, replay};
 use crate::datasets::halmstad::class_of;
 use crate::progress::bar as progress;
 
-/// One snapshot of a system track: its frame (1-based) and the model's
-/// probabilities before calibration.
+/// One snapshot of a system track: its frame (1-based), the model's
+/// probabilities before calibration, and the track's motion up to then.
 #[derive(Debug, Clone, Copy)]
 struct Snap {
     frame: u64,
     probs: [f32; NUM_CLASSES],
+    cues: MotionCues,
 }
 
 /// Every system track's snapshots, by track id.
 type TrackSnaps = BTreeMap<u64, Vec<Snap>>;
 
-/// One video's replay: its tracks' rows and every track's snapshots.
+/// Every system track's motion at its end, by track id.
+type TrackCues = BTreeMap<u64, MotionCues>;
+
+/// One video's replay: its tracks' rows, every track's snapshots and motion.
 struct VideoReplay {
     stem: String,
     fps: f64,
     rows: Vec<MotRow>,
     snaps: TrackSnaps,
+    cues: TrackCues,
     gt: Vec<MotRow>,
 }
 
+/// What [`replay_video`] gives: frame rate, rows, snapshots, motion.
+type Replayed = (f64, Vec<MotRow>, TrackSnaps, TrackCues);
+
 /// Replays one video with the snapshot policy and the model.
-fn replay_video(
-    cfg: &PipelineConfig,
-    model: Option<&Path>,
-    video: &Path,
-) -> Result<(f64, Vec<MotRow>, TrackSnaps)> {
+fn replay_video(cfg: &PipelineConfig, model: Option<&Path>, video: &Path) -> Result<Replayed> {
     let mut cls = skywatch_stage::load_classifier(cfg, model)?;
     let pol = &cfg.snapshots;
     let mut schedule = SnapshotScheduler::new(4 * skywatch_contract::MAX_TRACKS);
     let mut beliefs: BTreeMap<u64, ClassBelief> = BTreeMap::new();
     let mut snaps = TrackSnaps::new();
+    let mut cues = TrackCues::new();
     let side = pol.max_side as usize;
     let mut crop = vec![0u8; side * side];
     let mut probs = Vec::with_capacity(1);
@@ -79,6 +85,9 @@ fn replay_video(
         let tracks = cam.tracker().tracks();
         beliefs.retain(|id, _| tracks.iter().any(|t| t.id == *id));
         schedule.retain(|id| tracks.iter().any(|t| t.id == id));
+        for t in tracks.iter().filter(|t| t.missed == 0) {
+            cues.entry(t.id).or_default().update(seq, t.bbox());
+        }
         for t in tracks {
             let view = skywatch_stage::track_view(t);
             let (x, y, w, h) = (view.x, view.y, view.w, view.h);
@@ -110,11 +119,12 @@ fn replay_video(
             snaps.entry(t.id).or_default().push(Snap {
                 frame: seq + 1,
                 probs: raw,
+                cues: cues.get(&t.id).copied().unwrap_or_default(),
             });
         }
         Ok(())
     })?;
-    Ok((fps, rows, snaps))
+    Ok((fps, rows, snaps, cues))
 }
 
 /// What the class of a track is compared with: the four classes and `unknown`.
@@ -185,7 +195,7 @@ struct Fused {
 }
 
 fn fuse(
-    snaps: &[Snap],
+    (snaps, end): (&[Snap], Option<&MotionCues>),
     cal: &Calibration,
     rule: &AlertRule,
     unknown_below: f32,
@@ -196,7 +206,7 @@ fn fuse(
     let mut alerted = false;
     for s in snaps {
         b.add(&cal.applied(s.probs));
-        let told = cal.track_belief(&b);
+        let told = cal.track_belief(&b, Some(&s.cues));
         alerted |= rule.fires(&told);
         if right_from.is_none()
             && truth.is_some()
@@ -206,7 +216,7 @@ fn fuse(
         }
     }
     Fused {
-        last: cal.track_belief(&b),
+        last: cal.track_belief(&b, end),
         right_from,
         alerted,
     }
@@ -244,7 +254,13 @@ fn score_video(
         let t = truth as usize;
         out.tracked[t] += 1;
         let snaps = v.snaps.get(h).unwrap_or(&none);
-        let f = fuse(snaps, cal, rule, unknown_below, Some(truth));
+        let f = fuse(
+            (snaps, v.cues.get(h)),
+            cal,
+            rule,
+            unknown_below,
+            Some(truth),
+        );
         let reported = f.last.reported(unknown_below).map(|r| r.0 as usize);
         out.confusion[t][reported.unwrap_or(NUM_CLASSES)] += 1;
         if let Some((best, p)) = f.last.best() {
@@ -275,7 +291,7 @@ fn score_video(
     for h in first_frame.keys().filter(|h| !paired.contains(h)) {
         out.false_tracks += 1;
         let snaps = v.snaps.get(h).unwrap_or(&none);
-        let f = fuse(snaps, cal, rule, unknown_below, None);
+        let f = fuse((snaps, v.cues.get(h)), cal, rule, unknown_below, None);
         if f.alerted {
             out.alerts_on_false_tracks += 1;
         }
@@ -449,27 +465,88 @@ pub struct TrackClassReport {
     /// The per-track macro F1 and the track ECE of each fold (cross-validated).
     pub fold_track_macro_f1: Vec<f64>,
     pub fold_track_ece: Vec<f64>,
-    /// The calibration fitted on every video (what `--write-calibration`
-    /// writes).
+    /// The calibration fitted on every video, with motion when there is a
+    /// motion model (what `--write-calibration` writes).
     pub calibration_all: Calibration,
+    /// The same folds with motion fused (when a motion model was learnt).
+    pub motion: Option<MotionCv>,
 }
 
-/// The snapshots (their probabilities) of each followed track of `videos` with
-/// its true class.
-fn followed(videos: &[&VideoReplay]) -> Vec<(Vec<[f32; NUM_CLASSES]>, usize)> {
+/// Cross-validated figures with motion fused.
+#[derive(Debug, Serialize)]
+pub struct MotionCv {
+    /// Videos and tracks the motion model learnt from.
+    pub videos: usize,
+    pub tracks: usize,
+    /// The regression's L2 penalty, chosen by folds of those videos.
+    pub l2: f64,
+    pub figures: TrackClassFigures,
+    pub fold_calibrations: Vec<Calibration>,
+    pub fold_track_macro_f1: Vec<f64>,
+}
+
+/// A followed track of a replay: its snapshots, its motion at its end and its
+/// true class.
+struct Followed<'a> {
+    snaps: &'a [Snap],
+    end: MotionCues,
+    class: usize,
+}
+
+/// The true class of each ground-truth id of a replay.
+fn gt_classes(v: &VideoReplay) -> BTreeMap<u64, ObjectClass> {
+    let mut gt_class = BTreeMap::new();
+    for r in &v.gt {
+        if let Some(c) = class_of_mot(r.class) {
+            gt_class.entry(r.id).or_insert(c);
+        }
+    }
+    gt_class
+}
+
+/// The followed tracks of `videos` that have snapshots.
+fn followed<'a>(videos: &[&'a VideoReplay]) -> Vec<Followed<'a>> {
     let mut out = Vec::new();
     for v in videos {
-        let mut gt_class: BTreeMap<u64, ObjectClass> = BTreeMap::new();
-        for r in &v.gt {
-            if let Some(c) = class_of_mot(r.class) {
-                gt_class.entry(r.id).or_insert(c);
-            }
-        }
+        let gt_class = gt_classes(v);
         for (g, h, _) in identity_pairs(&v.gt, &v.rows, 0.5) {
             let (Some(c), Some(snaps)) = (gt_class.get(&g), v.snaps.get(&h)) else {
                 continue;
             };
-            out.push((snaps.iter().map(|s| s.probs).collect(), *c as usize));
+            out.push(Followed {
+                snaps,
+                end: v.cues.get(&h).copied().unwrap_or_default(),
+                class: *c as usize,
+            });
+        }
+    }
+    out
+}
+
+/// The motion of every system track of `videos` followed for at least
+/// `min_frames` frames, with its class: the ground truth's for a followed
+/// track, cloud (clutter) for a false track.
+fn motion_samples(
+    videos: &[VideoReplay],
+    min_frames: u32,
+) -> Vec<([f32; motion::FEATURES], usize)> {
+    let mut out = Vec::new();
+    for v in videos {
+        let gt_class = gt_classes(v);
+        let pairs = identity_pairs(&v.gt, &v.rows, 0.5);
+        for (h, cues) in &v.cues {
+            let seen = v.rows.iter().any(|r| r.id == *h);
+            if !seen || cues.frames() < min_frames {
+                continue;
+            }
+            let class = match pairs.iter().find(|p| p.1 == *h) {
+                Some((g, _, _)) => match gt_class.get(g) {
+                    Some(c) => *c,
+                    None => continue,
+                },
+                None => ObjectClass::Cloud,
+            };
+            out.push((cues.features(), class as usize));
         }
     }
     out
@@ -477,23 +554,25 @@ fn followed(videos: &[&VideoReplay]) -> Vec<(Vec<[f32; NUM_CLASSES]>, usize)> {
 
 /// The calibration fitted on `videos`: the snapshot temperature on their
 /// snapshots, then for each way of pooling the track temperature on their
-/// tracks' final beliefs; the pooling with the smaller loss is taken.
-fn fit(videos: &[&VideoReplay]) -> (Calibration, usize) {
+/// tracks' final beliefs (the pooling with the smaller loss is taken), then,
+/// with a motion model, the weight of its fusion (0 when motion does not help
+/// on these tracks).
+fn fit(videos: &[&VideoReplay], motion: Option<&MotionModel>) -> (Calibration, usize) {
     let tracks = followed(videos);
     let snapshots: Vec<([f32; NUM_CLASSES], usize)> = tracks
         .iter()
-        .flat_map(|(s, c)| s.iter().map(move |p| (*p, *c)))
+        .flat_map(|t| t.snaps.iter().map(move |s| (s.probs, t.class)))
         .collect();
     let temperature = fit_temperature(&snapshots);
     let snap = Calibration::with_temperature(temperature);
     let beliefs: Vec<(ClassBelief, usize)> = tracks
         .iter()
-        .map(|(s, c)| {
+        .map(|t| {
             let mut b = ClassBelief::default();
-            for p in s {
-                b.add(&snap.applied(*p));
+            for s in t.snaps {
+                b.add(&snap.applied(s.probs));
             }
-            (b, *c)
+            (b, t.class)
         })
         .collect();
     let (mut best, mut best_loss) = (Calibration::default(), f64::INFINITY);
@@ -505,11 +584,93 @@ fn fit(videos: &[&VideoReplay]) -> (Calibration, usize) {
                 temperature,
                 track_pool: pool,
                 track_temperature: t,
+                motion: None,
                 fitted_on: String::new(),
             };
         }
     }
+    if let Some(m) = motion {
+        let looks: Vec<[f32; NUM_CLASSES]> =
+            beliefs.iter().map(|(b, _)| best.track_probs(b)).collect();
+        let loss = |a: f64, w: f64| {
+            let mw = MotionModel {
+                fusion_weight: w as f32,
+                look_weight: a as f32,
+                ..m.clone()
+            };
+            let sum: f64 = tracks
+                .iter()
+                .zip(&looks)
+                .map(|(t, look)| {
+                    let p = mw.fuse(look, &t.end);
+                    -(p[t.class] as f64).max(1e-7).ln()
+                })
+                .sum();
+            sum / tracks.len().max(1) as f64
+        };
+        // Both weights by turns (each loss is unimodal in one weight).
+        let (mut a, mut w) = (1.0, 1.0);
+        for _ in 0..4 {
+            w = golden_min(0.0, 4.0, |w| loss(a, w));
+            a = golden_min(0.05, 4.0, |a| loss(a, w));
+        }
+        // The look alone unless motion lowers the loss.
+        let (a, w) = if loss(a, w) < loss(1.0, 0.0) {
+            (a, w)
+        } else {
+            (1.0, 0.0)
+        };
+        best.motion = Some(MotionModel {
+            fusion_weight: w as f32,
+            look_weight: a as f32,
+            ..m.clone()
+        });
+    }
     (best, snapshots.len())
+}
+
+/// Each fold's videos scored with the calibration fitted on the other folds:
+/// the pooled counts, and per fold the calibration and the track macro F1
+/// and ECE.
+struct FoldRun {
+    counts: TrackClassCounts,
+    calibrations: Vec<Calibration>,
+    track_macro_f1: Vec<f64>,
+    track_ece: Vec<f64>,
+}
+
+fn cross_validate(
+    replays: &[VideoReplay],
+    folds: &[usize],
+    k: usize,
+    motion: Option<&MotionModel>,
+    (rule, unknown_below, alert_class): (&AlertRule, f32, usize),
+) -> FoldRun {
+    let mut run = FoldRun {
+        counts: TrackClassCounts::default(),
+        calibrations: Vec::new(),
+        track_macro_f1: Vec::new(),
+        track_ece: Vec::new(),
+    };
+    for f in 0..k {
+        let train: Vec<&VideoReplay> = replays
+            .iter()
+            .zip(folds)
+            .filter(|(_, g)| **g != f)
+            .map(|(v, _)| v)
+            .collect();
+        let (cal, _) = fit(&train, motion);
+        let mut fold = TrackClassCounts::default();
+        for (v, _) in replays.iter().zip(folds).filter(|(_, g)| **g == f) {
+            fold.add(&score_video(v, &cal, rule, unknown_below));
+        }
+        let fig = fold.figures(alert_class);
+        run.track_macro_f1.push(fig.track_macro_f1);
+        run.track_ece.push(fig.track_ece);
+        run.counts.add(&fold);
+        run.calibrations.push(cal);
+    }
+    run
 }
 
 /// How `eval classifier --tracks` runs.
@@ -520,28 +681,34 @@ pub struct TrackClassRun<'a> {
     pub filter: Option<&'a str>,
     pub model: Option<&'a Path>,
     pub folds: usize,
+    /// The split whose tracks the motion model learns from (none: no motion).
+    pub motion_from: Option<&'a str>,
     pub write_calibration: Option<&'a Path>,
     pub json: bool,
 }
 
-pub fn eval_track_classes(cfg: &PipelineConfig, run: &TrackClassRun) -> Result<i32> {
+/// Replays the videos of `split` (with the run's filter); a video that cannot
+/// be read is said and kept with no tracks (its labelled tracks count as not
+/// followed).
+fn replay_split(
+    cfg: &PipelineConfig,
+    run: &TrackClassRun,
+    split: &str,
+) -> Result<Vec<VideoReplay>> {
     let selected = crate::datasets::crops::videos(
         run.videos,
         run.gt,
         &crate::datasets::crops::Sampling {
-            split: run.split.to_string(),
+            split: split.to_string(),
             every: 1,
             clutter_per_video: 0,
             filter: run.filter.map(str::to_string),
             limit: None,
         },
     )?;
-    let (default_model, _) = skywatch_stage::model_files(cfg);
-    let model_path = run.model.map_or(default_model, Path::to_path_buf);
-    let shipped = Calibration::load_beside(&model_path)?;
     let bar = progress(
         selected.len(),
-        "{bar:30} {pos}/{len} videos [{elapsed}]",
+        &format!("{{bar:30}} {{pos}}/{{len}} videos ({split}) [{{elapsed}}]"),
         run.json,
     );
     let out = parallel_map(&selected, &bar, |(_, video, _)| {
@@ -551,33 +718,118 @@ pub fn eval_track_classes(cfg: &PipelineConfig, run: &TrackClassRun) -> Result<i
     let mut replays = Vec::new();
     for (r, (stem, _, gt_path)) in out.into_iter().zip(&selected) {
         let gt = read_mot(gt_path, true)?;
-        match r {
-            Some(Ok((fps, rows, snaps))) => replays.push(VideoReplay {
-                stem: stem.clone(),
-                fps,
-                rows,
-                snaps,
-                gt,
-            }),
+        let (fps, rows, snaps, cues) = match r {
+            Some(Ok(r)) => r,
             Some(Err(e)) => {
                 eprintln!("skywatch: {stem}: {e:#}; its tracks are scored as not followed");
-                replays.push(VideoReplay {
-                    stem: stem.clone(),
-                    fps: 30.0,
-                    rows: Vec::new(),
-                    snaps: BTreeMap::new(),
-                    gt,
-                });
+                (30.0, Vec::new(), TrackSnaps::new(), TrackCues::new())
             }
             None => bail!("interrupted before {stem}"),
+        };
+        replays.push(VideoReplay {
+            stem: stem.clone(),
+            fps,
+            rows,
+            snaps,
+            cues,
+            gt,
+        });
+    }
+    Ok(replays)
+}
+
+/// Fewest frames of a track whose motion is learnt from or fused.
+const MOTION_MIN_FRAMES: u32 = 10;
+/// L2 penalties of the motion regression (on standardised features) that
+/// [`choose_motion_l2`] chooses between.
+const MOTION_L2: [f64; 4] = [1e-3, 1e-2, 1e-1, 1.0];
+
+/// The L2 penalty of least held-out loss over 5 folds of the videos the
+/// motion model learns from (the smaller penalty on a tie).
+fn choose_motion_l2(learn: &[VideoReplay]) -> f64 {
+    let stems: Vec<String> = learn.iter().map(|v| v.stem.clone()).collect();
+    let classes: Vec<String> = stems.iter().map(|s| class_of(s)).collect();
+    let k = 5.min(learn.len()).max(2);
+    let folds = assign_folds(&stems, &classes, k);
+    let per_video: Vec<_> = learn
+        .iter()
+        .map(|v| motion_samples(std::slice::from_ref(v), MOTION_MIN_FRAMES))
+        .collect();
+    let mut best = (MOTION_L2[0], f64::INFINITY);
+    for l2 in MOTION_L2 {
+        let (mut loss, mut n) = (0.0, 0usize);
+        for f in 0..k {
+            let pick = |held: bool| -> Vec<_> {
+                per_video
+                    .iter()
+                    .zip(&folds)
+                    .filter(|(_, g)| (**g == f) == held)
+                    .flat_map(|(s, _)| s.iter().copied())
+                    .collect()
+            };
+            let Some(m) = MotionModel::fit(&pick(false), l2) else {
+                continue;
+            };
+            for (x, c) in pick(true) {
+                loss -= (m.probs(&x)[c] as f64).max(1e-7).ln();
+                n += 1;
+            }
+        }
+        let mean = loss / n.max(1) as f64;
+        if mean < best.1 - 1e-9 {
+            best = (l2, mean);
         }
     }
-    let mut report = evaluate(cfg, &replays, run.folds, shipped);
-    let (_, snapshots) = fit(&replays.iter().collect::<Vec<_>>());
+    best.0
+}
+
+pub fn eval_track_classes(cfg: &PipelineConfig, run: &TrackClassRun) -> Result<i32> {
+    if let Some(m) = run.motion_from {
+        let disjoint = matches!((run.split, m), ("dev", "val") | ("val", "dev"));
+        if !disjoint {
+            bail!(
+                "--motion-from {m} with --split {}: the motion model must learn from other \
+                 videos than those it is judged on (val and dev, or --motion-from none)",
+                run.split
+            );
+        }
+    }
+    let (default_model, _) = skywatch_stage::model_files(cfg);
+    let model_path = run.model.map_or(default_model, Path::to_path_buf);
+    let shipped = Calibration::load_beside(&model_path)?;
+    let replays = replay_split(cfg, run, run.split)?;
+    let motion = match run.motion_from {
+        Some(split) => {
+            let learn = replay_split(cfg, run, split)?;
+            let samples = motion_samples(&learn, MOTION_MIN_FRAMES);
+            let l2 = choose_motion_l2(&learn);
+            let model = MotionModel::fit(&samples, l2).map(|mut m| {
+                m.min_frames = MOTION_MIN_FRAMES;
+                m
+            });
+            if model.is_none() {
+                eprintln!("skywatch: the {split} videos give fewer than two classes of tracks: no motion model");
+            }
+            model.map(|m| (m, learn.len(), samples.len(), l2))
+        }
+        None => None,
+    };
+    let mut report = evaluate(cfg, &replays, run.folds, shipped, motion);
+    let (_, snapshots) = fit(&replays.iter().collect::<Vec<_>>(), None);
     report.calibration_all.fitted_on = format!(
-        "{snapshots} snapshots of {} videos (split {}), skywatch eval classifier --tracks",
+        "{snapshots} snapshots of {} videos (split {}){}, skywatch eval classifier --tracks",
         replays.len(),
-        run.split
+        run.split,
+        report
+            .motion
+            .as_ref()
+            .map(|m| format!(
+                "; motion learnt from {} tracks of {} videos (split {})",
+                m.tracks,
+                m.videos,
+                run.motion_from.unwrap_or("-")
+            ))
+            .unwrap_or_default()
     );
     if let Some(path) = run.write_calibration {
         report
@@ -596,12 +848,14 @@ pub fn eval_track_classes(cfg: &PipelineConfig, run: &TrackClassRun) -> Result<i
     Ok(0)
 }
 
-/// Scores the replays uncalibrated and by folds.
+/// Scores the replays uncalibrated and by folds, with the look alone and, with
+/// a motion model (model, videos and tracks it learnt from), with motion.
 fn evaluate(
     cfg: &PipelineConfig,
     replays: &[VideoReplay],
     k: usize,
     shipped: Option<Calibration>,
+    motion: Option<(MotionModel, usize, usize, f64)>,
 ) -> TrackClassReport {
     let rule = cfg.alerts.clone();
     let unknown_below = cfg.classifier.unknown_below;
@@ -624,28 +878,19 @@ fn evaluate(
     let best_class_only = score_all(&one, 0.0);
     let uncalibrated = score_all(&one, unknown_below);
     let with_model_calibration = shipped.as_ref().map(|c| score_all(c, unknown_below));
-    let mut cv = TrackClassCounts::default();
-    let mut cals = Vec::new();
-    let mut fold_f1 = Vec::new();
-    let mut fold_ece = Vec::new();
-    for f in 0..k {
-        let train: Vec<&VideoReplay> = replays
-            .iter()
-            .zip(&folds)
-            .filter(|(_, g)| **g != f)
-            .map(|(v, _)| v)
-            .collect();
-        let (cal, _) = fit(&train);
-        let mut fold = TrackClassCounts::default();
-        for (v, _) in replays.iter().zip(&folds).filter(|(_, g)| **g == f) {
-            fold.add(&score_video(v, &cal, &rule, unknown_below));
+    let how = (&rule, unknown_below, alert_class);
+    let look = cross_validate(replays, &folds, k, None, how);
+    let with_motion = motion.as_ref().map(|(m, videos, tracks, l2)| {
+        let cv = cross_validate(replays, &folds, k, Some(m), how);
+        MotionCv {
+            videos: *videos,
+            tracks: *tracks,
+            l2: *l2,
+            figures: cv.counts.figures(alert_class),
+            fold_calibrations: cv.calibrations,
+            fold_track_macro_f1: cv.track_macro_f1,
         }
-        let fig = fold.figures(alert_class);
-        fold_f1.push(fig.track_macro_f1);
-        fold_ece.push(fig.track_ece);
-        cv.add(&fold);
-        cals.push(cal);
-    }
+    });
     let all: Vec<&VideoReplay> = replays.iter().collect();
     TrackClassReport {
         videos: replays.len(),
@@ -656,11 +901,12 @@ fn evaluate(
         with_model_calibration,
         best_class_only,
         uncalibrated,
-        cross_validated: cv.figures(alert_class),
-        fold_calibrations: cals,
-        fold_track_macro_f1: fold_f1,
-        fold_track_ece: fold_ece,
-        calibration_all: fit(&all).0,
+        cross_validated: look.counts.figures(alert_class),
+        fold_calibrations: look.calibrations,
+        fold_track_macro_f1: look.track_macro_f1,
+        fold_track_ece: look.track_ece,
+        calibration_all: fit(&all, motion.as_ref().map(|m| &m.0)).0,
+        motion: with_motion,
     }
 }
 
@@ -684,6 +930,24 @@ fn render(r: &TrackClassReport) -> String {
         ("cross-validated calibration", &r.cross_validated),
     ] {
         s.push_str(&render_figures(title, fig));
+    }
+    if let Some(m) = &r.motion {
+        s.push_str(&render_figures(
+            &format!(
+                "cross-validated calibration with motion (learnt from {} tracks of {} videos, L2 {})",
+                m.tracks, m.videos, m.l2
+            ),
+            &m.figures,
+        ));
+        let (mm, msd) = mean_sd(&m.fold_track_macro_f1);
+        s.push_str(&format!(
+            "per fold with motion: track macro F1 {mm:.3} ± {msd:.3}; fusion weights {}\n",
+            m.fold_calibrations
+                .iter()
+                .map(|c| format!("{:.2}", c.motion.as_ref().map_or(0.0, |x| x.fusion_weight)))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ));
     }
     let (m, sd) = mean_sd(&r.fold_track_macro_f1);
     let worst = r
@@ -788,7 +1052,16 @@ fn render_figures(title: &str, fig: &TrackClassFigures) -> String {
 
 fn describe(c: &Calibration) -> String {
     format!(
-        "snapshot temperature {:.3}, track pool {:?}, track temperature {:.3}",
-        c.temperature, c.track_pool, c.track_temperature
+        "snapshot temperature {:.3}, track pool {:?}, track temperature {:.3}{}",
+        c.temperature,
+        c.track_pool,
+        c.track_temperature,
+        c.motion
+            .as_ref()
+            .map(|m| format!(
+                ", motion weight {:.2}, look weight {:.2}",
+                m.fusion_weight, m.look_weight
+            ))
+            .unwrap_or_default()
     )
 }
