@@ -119,31 +119,13 @@ fn scene_pixel(x: i32, y: i32) -> u8 {
 /// two dark 10x10 targets flying in the sky: writes `videos/V_DRONE_004.mp4`
 /// (lossless H.264, 320x256, 30 fps) and its ground truth `gt/V_DRONE_004.txt`.
 fn write_panning_video(dir: &std::path::Path, frames: usize) {
-    use std::io::Write;
     let (w, h) = (320usize, 256usize);
     std::fs::create_dir_all(dir.join("videos")).unwrap();
     std::fs::create_dir_all(dir.join("gt")).unwrap();
-    let video = dir.join("videos/V_DRONE_004.mp4");
-    let mut ff = std::process::Command::new("ffmpeg")
-        .args([
-            "-loglevel",
-            "error",
-            "-y",
-            "-f",
-            "rawvideo",
-            "-pix_fmt",
-            "gray",
-        ])
-        .args(["-s", &format!("{w}x{h}"), "-r", "30", "-i", "-"])
-        .args(["-c:v", "libx264", "-qp", "0", "-pix_fmt", "yuv420p"])
-        .arg(&video)
-        .stdin(std::process::Stdio::piped())
-        .spawn()
-        .expect("ffmpeg starts");
-    let mut stdin = ff.stdin.take().unwrap();
     let mut gt = String::new();
-    let mut frame = vec![0u8; w * h];
+    let mut all = Vec::with_capacity(frames);
     for f in 0..frames {
+        let mut frame = vec![0u8; w * h];
         let t = f as f64;
         // Camera offset in the scene: a pan right with a slow tilt.
         let (ox, oy) = ((3.0 * t) as i32, (8.0 * (t / 15.0).sin()) as i32);
@@ -170,10 +152,9 @@ fn write_panning_video(dir: &std::path::Path, frames: usize) {
             }
             gt.push_str(&format!("{},{id},{x0},{y0},10,10,1,3,1\n", f + 1));
         }
-        stdin.write_all(&frame).unwrap();
+        all.push(frame);
     }
-    drop(stdin);
-    assert!(ff.wait().unwrap().success(), "ffmpeg encoded the video");
+    encode_gray(&dir.join("videos/V_DRONE_004.mp4"), (w, h), &all, &[]);
     std::fs::write(dir.join("gt/V_DRONE_004.txt"), gt).unwrap();
 }
 
@@ -724,5 +705,183 @@ fn the_motion_model_learns_from_the_other_split_and_its_fusion_is_judged_by_fold
     let motion = back.motion.expect("a motion model");
     assert!(motion.is_valid(), "{motion:?}");
     assert_eq!(motion.min_frames, 10);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The first `n` frames of a Halmstad clip as gray bytes (640 x 512 each).
+fn gray_frames(video: &std::path::Path, n: usize) -> Vec<Vec<u8>> {
+    let out = std::process::Command::new("ffmpeg")
+        .args(["-loglevel", "error", "-i"])
+        .arg(video)
+        .args([
+            "-frames:v",
+            &n.to_string(),
+            "-f",
+            "rawvideo",
+            "-pix_fmt",
+            "gray",
+            "-",
+        ])
+        .output()
+        .expect("ffmpeg runs");
+    assert!(out.status.success(), "{out:?}");
+    out.stdout.chunks(640 * 512).map(<[u8]>::to_vec).collect()
+}
+
+/// Encodes gray `frames` of `w` x `h` losslessly; `extra` goes before the
+/// output (filters, container).
+fn encode_gray(out: &std::path::Path, (w, h): (usize, usize), frames: &[Vec<u8>], extra: &[&str]) {
+    use std::io::Write;
+    let mut ff = std::process::Command::new("ffmpeg")
+        .args([
+            "-loglevel",
+            "error",
+            "-y",
+            "-f",
+            "rawvideo",
+            "-pix_fmt",
+            "gray",
+        ])
+        .args(["-s", &format!("{w}x{h}"), "-r", "30", "-i", "-"])
+        .args(extra)
+        .args(["-c:v", "libx264", "-qp", "0", "-pix_fmt", "yuv420p"])
+        .arg(out)
+        .stdin(std::process::Stdio::piped())
+        .spawn()
+        .expect("ffmpeg starts");
+    let mut stdin = ff.stdin.take().unwrap();
+    for f in frames {
+        stdin.write_all(f).unwrap();
+    }
+    drop(stdin);
+    assert!(ff.wait().unwrap().success());
+}
+
+#[test]
+fn black_frozen_resized_and_variable_rate_videos_are_tracked_through_and_said_by_frame() {
+    if !have_ffmpeg() {
+        panic!("ffmpeg is missing: ./launch/skywatch setup installs it");
+    }
+    let _g = serial();
+    let data = halmstad_data();
+    let dir = temp_dir("bad-input");
+    for sub in ["videos", "gt"] {
+        std::fs::create_dir_all(dir.join(sub)).unwrap();
+    }
+    let frames = gray_frames(&data.join("videos/V_DRONE_004.mp4"), 120);
+    assert_eq!(frames.len(), 120);
+    // 001: frames 21-30 black, 41-50 the same picture as frame 40.
+    let mut stalled = frames[..90].to_vec();
+    for f in &mut stalled[20..30] {
+        f.fill(0);
+    }
+    for i in 40..50 {
+        stalled[i] = stalled[39].clone();
+    }
+    encode_gray(
+        &dir.join("videos/V_DRONE_001.mp4"),
+        (640, 512),
+        &stalled,
+        &[],
+    );
+    // 002: 60 frames at 640 x 512, then 60 at 320 x 256 in the same stream.
+    let half: Vec<Vec<u8>> = frames[60..]
+        .iter()
+        .map(|f| {
+            (0..256)
+                .flat_map(|y| (0..320).map(move |x| f[2 * y * 640 + 2 * x]))
+                .collect()
+        })
+        .collect();
+    let (a, b) = (dir.join("a.ts"), dir.join("b.ts"));
+    encode_gray(&a, (640, 512), &frames[..60], &["-f", "mpegts"]);
+    encode_gray(&b, (320, 256), &half, &["-f", "mpegts"]);
+    let mut both = std::fs::read(&a).unwrap();
+    both.extend(std::fs::read(&b).unwrap());
+    std::fs::write(dir.join("ab.ts"), both).unwrap();
+    let remux = std::process::Command::new("ffmpeg")
+        .args(["-loglevel", "error", "-y", "-i"])
+        .arg(dir.join("ab.ts"))
+        .args(["-c", "copy"])
+        .arg(dir.join("videos/V_DRONE_002.mp4"))
+        .status()
+        .unwrap();
+    assert!(remux.success());
+    // 003: the second half of the clip at half the frame rate (variable rate):
+    // each stored frame is one frame, none repeated to fill the gaps.
+    encode_gray(
+        &dir.join("videos/V_DRONE_003.mp4"),
+        (640, 512),
+        &frames[..90],
+        &[
+            "-vf",
+            "setpts='if(lt(N,45),N,2*N-45)/(30*TB)'",
+            "-fps_mode",
+            "vfr",
+        ],
+    );
+    // Each video's labels are those of the frames it holds.
+    let gt = std::fs::read_to_string(data.join("gt/V_DRONE_004.txt")).unwrap();
+    for (n, frames) in [(1, 90u64), (2, 120), (3, 90)] {
+        let kept: String = gt
+            .lines()
+            .filter(|l| {
+                l.split(',')
+                    .next()
+                    .and_then(|f| f.parse::<u64>().ok())
+                    .is_some_and(|f| f <= frames)
+            })
+            .map(|l| format!("{l}\n"))
+            .collect();
+        std::fs::write(dir.join(format!("gt/V_DRONE_00{n}.txt")), kept).unwrap();
+    }
+    let config = repo_root().join("launch/configs/halmstad.toml");
+    let out = run_launcher(&[
+        "eval",
+        "halmstad",
+        "--data",
+        dir.to_str().unwrap(),
+        "--config",
+        config.to_str().unwrap(),
+        "--runs-dir",
+        dir.join("runs").to_str().unwrap(),
+        "--in-process",
+        "--per-video",
+        "--json",
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let videos = r["videos"].as_array().expect("per-video results");
+    let v = |name: &str| {
+        videos
+            .iter()
+            .find(|v| v["video"] == name)
+            .unwrap_or_else(|| panic!("{name} in {r}"))
+            .clone()
+    };
+    let stalled = v("V_DRONE_001");
+    let said = &stalled["input"];
+    assert_eq!(said["black"], serde_json::json!([[21, 30]]), "{stalled}");
+    assert_eq!(said["frozen"], serde_json::json!([[41, 50]]), "{stalled}");
+    assert!(
+        err.contains("V_DRONE_001: black frames 21-30; frozen frames 41-50; tracking went on"),
+        "{err}"
+    );
+    // The drone is found before and after the stretches.
+    assert!(stalled["idf1"].as_f64().unwrap() > 0.3, "{stalled}");
+    let resized = v("V_DRONE_002");
+    assert_eq!(resized["frames"].as_u64(), Some(120), "{resized}");
+    let change = resized["input"]["format_change"]
+        .as_str()
+        .unwrap_or_default();
+    assert!(
+        change.contains("320x256") && change.contains("640x512"),
+        "{resized}"
+    );
+    let vfr = v("V_DRONE_003");
+    assert_eq!(vfr["frames"].as_u64(), Some(90), "{vfr}");
+    assert!(vfr["input"].is_null(), "no frozen frames: {vfr}");
+    assert!(vfr["idf1"].as_f64().unwrap() > 0.3, "{vfr}");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -141,8 +141,11 @@ pub fn probe_video(ffprobe: &str, path: &str, input: &InputOptions) -> Result<(u
 }
 
 /// The `ffmpeg` command that decodes `path` to raw gray `width`x`height` frames on
-/// its stdout (`realtime`: at the file's own rate, `-re`). The path is one
-/// argument; no shell ever sees it. The child dies with its parent. Its stderr
+/// its stdout (`realtime`: at the file's own rate, `-re`), one per frame of the
+/// stream as it is stored (`-fps_mode passthrough`, ffmpeg 5.1 or newer: a
+/// variable-rate stream is not padded with repeated frames, which a frame
+/// difference would see as a still sky). The path is one argument; no shell
+/// ever sees it. The child dies with its parent. Its stderr
 /// is piped: hand the child to [`relay_stderr`] so that its messages reach the
 /// log with passwords masked.
 pub fn gray_ffmpeg_command(
@@ -170,6 +173,8 @@ pub fn gray_ffmpeg_command(
     cmd.arg("-i").arg(path);
     cmd.args([
         "-an",
+        "-fps_mode",
+        "passthrough",
         "-vf",
         &format!("scale={width}:{height},format=gray"),
         "-f",
@@ -399,6 +404,7 @@ pub struct GrayVideo {
     path: String,
     child: Child,
     stdout: ChildStdout,
+    watch: std::sync::Arc<StreamWatch>,
 }
 
 impl GrayVideo {
@@ -410,7 +416,10 @@ impl GrayVideo {
         let mut child = gray_ffmpeg_command(ffmpeg, path, width, height, false, &input)
             .spawn()
             .with_context(|| format!("starting {ffmpeg} for {path}"))?;
-        let _ = relay_stderr(&mut child);
+        let watch = relay_stderr_into(
+            &mut child,
+            std::sync::Arc::new(StreamWatch::expecting(width, height)),
+        );
         let stdout = child.stdout.take().context("ffmpeg stdout")?;
         Ok(Self {
             width,
@@ -419,7 +428,14 @@ impl GrayVideo {
             path: path.to_string(),
             child,
             stdout,
+            watch,
         })
+    }
+
+    /// The stream's new format once it changed from the one probed (its
+    /// frames are still scaled to the probed size).
+    pub fn format_change(&self) -> Option<StreamFormat> {
+        self.watch.changed()
     }
 
     /// Reads the next frame into `out` (`width * height` bytes); `false` at the end.

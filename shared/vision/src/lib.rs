@@ -10,7 +10,8 @@
 //! - [`motion`]: global motion of a panning camera between frames;
 //! - [`sky`]: single-frame search for compact objects on the sky (still targets);
 //! - [`streak`]: the head of a straight streak (an aircraft at the tip of its contrail);
-//! - [`camera`]: all of the above, frame after frame, for one camera.
+//! - [`camera`]: all of the above, frame after frame, for one camera;
+//! - [`input`]: black and frozen frames, what they say of the camera.
 //!
 //! All of them keep their buffers between calls: a caller builds one per camera and
 //! feeds it frame after frame without allocation.
@@ -18,6 +19,7 @@
 pub mod appearance;
 pub mod camera;
 pub mod detector;
+pub mod input;
 pub mod kalman;
 pub mod motion;
 pub mod sky;

@@ -22,8 +22,41 @@ pub struct VideoResult {
     /// The last frame the ground truth labels.
     labelled_frames: u64,
     frames_dropped: u64,
+    /// What the frames said of the camera (in process only).
+    #[serde(skip_serializing_if = "InputNotes::is_empty")]
+    input: InputNotes,
     #[serde(flatten)]
     pub figures: Figures,
+}
+
+/// What a video's frames said of the camera: black and frozen stretches, and
+/// a change of the stream's format (its frames scaled to the first size).
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct InputNotes {
+    #[serde(flatten)]
+    pub stretches: skywatch_vision::input::Stretches,
+    /// The new format and the frame near which it was noticed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub format_change: Option<String>,
+}
+
+impl InputNotes {
+    fn is_empty(&self) -> bool {
+        self.stretches.is_empty() && self.format_change.is_none()
+    }
+
+    /// "black frames …; frozen frames …; the stream changed to …".
+    fn describe(&self) -> String {
+        let mut parts = Vec::new();
+        let s = self.stretches.describe();
+        if !s.is_empty() {
+            parts.push(s);
+        }
+        if let Some(c) = &self.format_change {
+            parts.push(c.clone());
+        }
+        parts.join("; ")
+    }
 }
 
 /// How `eval halmstad` runs.
@@ -44,8 +77,18 @@ pub struct HalmstadRun<'a> {
     pub ablate: bool,
 }
 
-/// The tracks of one video as a pipeline run gives them: (frames, dropped, rows).
-pub type VideoTracks = (u64, u64, Vec<MotRow>);
+/// The tracks of one video as a pipeline run gives them.
+#[derive(Debug, Default)]
+pub struct VideoTracks {
+    /// Frames tracked.
+    pub frames: u64,
+    /// Frames dropped (pipeline runs).
+    pub dropped: u64,
+    /// The confirmed tracks seen in each frame.
+    pub rows: Vec<MotRow>,
+    /// What the frames said of the camera (in process).
+    pub input: InputNotes,
+}
 
 /// One video through the real capture and tracker processes.
 fn pipeline_tracks(
@@ -82,15 +125,19 @@ fn pipeline_tracks(
     let s = crate::summary::summarise(&cfg, &RunDir::new(run_dir), &outcome)?;
     let res = read_mot(&RunDir::new(run_dir).mot(0), false).unwrap_or_default();
     let cam = &s.cameras[0];
-    Ok((cam.frames_processed, cam.frames_dropped, res))
+    Ok(VideoTracks {
+        frames: cam.frames_processed,
+        dropped: cam.frames_dropped,
+        rows: res,
+        input: InputNotes::default(),
+    })
 }
 
 /// One video through the tracker stage's per-frame code ([`CameraTracker`]) in
 /// this process: every frame in order, confirmed tracks seen in the frame as
 /// results (what the monitor writes from the tracker's batches).
 pub fn replay_tracks(cfg: &PipelineConfig, video: &Path) -> Result<VideoTracks> {
-    let (frames, rows) = replay(cfg, video, |_, _, _, _| Ok(()))?;
-    Ok((frames, 0, rows))
+    replay(cfg, video, |_, _, _, _| Ok(()))
 }
 
 /// What [`replay`] shows its per-frame hook: the video's frame rate.
@@ -101,7 +148,8 @@ pub struct ReplayInfo {
 
 /// [`replay_tracks`] with `after(sequence, frame, camera, info)` called after
 /// each frame has been tracked (`frame`: the gray frame just stepped, its
-/// sequence number from 0): (frames, rows).
+/// sequence number from 0). Black and frozen frames and a change of the
+/// stream's format are noted on the way; tracking goes on through them.
 pub fn replay(
     cfg: &PipelineConfig,
     video: &Path,
@@ -111,8 +159,9 @@ pub fn replay(
         &skywatch_vision::CameraTracker,
         &ReplayInfo,
     ) -> Result<()>,
-) -> Result<(u64, Vec<MotRow>)> {
+) -> Result<VideoTracks> {
     use skywatch_media::video::{GrayPairs, GrayVideo};
+    use skywatch_vision::input::frame_kind;
     use skywatch_vision::{CameraTracker, Phase};
     let path = video.display().to_string();
     let mut frames = GrayPairs::new(GrayVideo::open(
@@ -128,8 +177,10 @@ pub fn replay(
         cam.set_verifier(v);
     }
     let mut rows = Vec::new();
+    let mut input = InputNotes::default();
     let mut seq = 0u64;
     while let Some((prev, curr)) = frames.next_pair()? {
+        input.stretches.push(seq + 1, frame_kind(prev, curr));
         cam.step(prev, curr, seq)
             .with_context(|| format!("{path}: frame {seq}"))?;
         after(seq, curr, &cam, &info).with_context(|| format!("{path}: frame {seq}"))?;
@@ -150,8 +201,21 @@ pub fn replay(
             });
         }
         seq += 1;
+        if input.format_change.is_none() {
+            if let Some(f) = frames.video.format_change() {
+                input.format_change = Some(format!(
+                    "the stream changed to {f} near frame {seq}; its frames are scaled to {}x{}",
+                    frames.video.width, frames.video.height
+                ));
+            }
+        }
     }
-    Ok((seq, rows))
+    Ok(VideoTracks {
+        frames: seq,
+        dropped: 0,
+        rows,
+        input,
+    })
 }
 
 fn write_results(path: &Path, rows: &[MotRow]) -> Result<()> {
@@ -172,7 +236,7 @@ fn write_results(path: &Path, rows: &[MotRow]) -> Result<()> {
 /// with no tracks (every labelled box missed), so the other videos go on.
 fn unreadable(stem: &str, e: &anyhow::Error) -> VideoTracks {
     eprintln!("skywatch: {stem}: {e:#}; scored as missed");
-    (0, 0, Vec::new())
+    VideoTracks::default()
 }
 
 /// `f` of every item, one worker thread per core, results in the order of
@@ -240,8 +304,8 @@ fn track_all(
     if in_process {
         bar.set_message("in process");
         let all = replay_all(cfg, selected, bar)?;
-        for ((stem, _, _), (_, _, rows)) in selected.iter().zip(&all) {
-            write_results(&RunDir::new(dir.join(stem)).mot(0), rows)?;
+        for ((stem, _, _), t) in selected.iter().zip(&all) {
+            write_results(&RunDir::new(dir.join(stem)).mot(0), &t.rows)?;
         }
         return Ok(all);
     }
@@ -279,20 +343,29 @@ fn score_all(
         .iter()
         .zip(gts)
         .zip(tracks)
-        .map(|(((stem, _, _), gt), (frames, dropped, res))| VideoResult {
+        .map(|(((stem, _, _), gt), t)| VideoResult {
             video: stem.clone(),
             class: class_of(stem),
-            frames: *frames,
+            frames: t.frames,
             labelled_frames: gt.iter().map(|r| r.frame).max().unwrap_or(0),
-            frames_dropped: *dropped,
-            figures: figures(gt, res, 0.5),
+            frames_dropped: t.dropped,
+            input: t.input.clone(),
+            figures: figures(gt, &t.rows, 0.5),
         })
         .collect()
 }
 
 /// Says which videos ended before their labels do (a truncated or damaged
-/// file): those frames are scored as missed.
+/// file): those frames are scored as missed; and which had black or frozen
+/// stretches or changed their format.
 fn warn_short(results: &[VideoResult]) {
+    for r in results.iter().filter(|r| !r.input.is_empty()) {
+        eprintln!(
+            "skywatch: {}: {}; tracking went on through them",
+            r.video,
+            r.input.describe()
+        );
+    }
     for r in results.iter().filter(|r| r.frames < r.labelled_frames) {
         eprintln!(
             "skywatch: {}: {} frames decoded, the ground truth labels frames up to {}: \
@@ -316,7 +389,8 @@ fn pool(
 ) -> BTreeMap<String, (usize, Figures, f64)> {
     let mut pooled_gt: BTreeMap<String, Vec<MotRow>> = BTreeMap::new();
     let mut pooled_res: BTreeMap<String, Vec<MotRow>> = BTreeMap::new();
-    for (i, (((stem, _, _), gt), (_, _, res))) in selected.iter().zip(gts).zip(tracks).enumerate() {
+    for (i, (((stem, _, _), gt), t)) in selected.iter().zip(gts).zip(tracks).enumerate() {
+        let res = &t.rows;
         let pack = |r: &MotRow| MotRow {
             frame: pack_frame(i as u32, r.frame),
             id: pack_id(i as u32, r.id),
