@@ -3,21 +3,22 @@
 //!
 //! Each video runs through the tracker stage's per-frame code in process (as
 //! `eval halmstad --in-process`) with the tracker's snapshot policy: a track
-//! that is due gets its snapshot cropped as the tracker crops it, classified by
-//! the model at batch 1, tempered by the calibration and fused into the track's
-//! belief, which the policy reads back as the pipeline does (certain classes
-//! are looked at less often). Each ground-truth track is paired with the
-//! system track that covers it longest (the IDF1 correspondence at IoU 0.5) and
-//! gets the class that track reports at its end (`unknown` below
-//! `classifier.unknown_below`); the drone alert is the `[alerts]` rule over the
-//! same belief, snapshot by snapshot. A system track paired with no ground
-//! truth is a false track: an alert on it is a false alarm.
+//! that is due gets its snapshot cropped as the tracker crops it and
+//! classified by the model at batch 1; the policy reads back the fusion of the
+//! model's own probabilities, as the tracker does (certain classes are looked
+//! at less often), so the snapshots taken do not depend on the calibration.
+//! Each ground-truth track is paired with the system track that covers it
+//! longest (the IDF1 correspondence at IoU 0.5) and gets the class that track
+//! reports at its end through the calibration and the motion fusion
+//! (`unknown` below `classifier.unknown_below`); the drone alert is the
+//! `[alerts]` rule over the same class, snapshot by snapshot. A system track
+//! paired with no ground truth is a false track: an alert on it is a false
+//! alarm.
 //!
-//! Calibration is fitted and judged by video folds: the temperature of each fold
-//! is fitted on the snapshots of the other folds' videos and every figure of a
-//! fold's videos is computed with it. The snapshots of a replay are taken once
-//! (with the model's current calibration steering the policy) and re-fused for
-//! each temperature.
+//! Calibration is fitted and judged by video folds: each fold's calibration is
+//! fitted on the other folds' videos and every figure of a fold's videos is
+//! computed with it. The snapshots of a replay are taken once and re-fused for
+//! each calibration. The motion model learns from another split's videos.
 mod fit;
 mod score;
 
