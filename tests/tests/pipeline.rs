@@ -303,8 +303,8 @@ fn bench_with_h264_cameras_decodes_encoded_streams_and_counts_the_decoders_cpu()
     let dir = temp_dir("bench-h264");
     let runs = dir.join("runs");
     let cfg = write_config(&dir, &two_camera_config(&runs, 3));
-    let bench = || {
-        let out = run_launcher(&[
+    let bench = |extra: &[&str]| {
+        let mut args = vec![
             "bench",
             "--source",
             "h264",
@@ -319,7 +319,9 @@ fn bench_with_h264_cameras_decodes_encoded_streams_and_counts_the_decoders_cpu()
             "--config",
             cfg.to_str().unwrap(),
             "--json",
-        ]);
+        ];
+        args.extend_from_slice(extra);
+        let out = run_launcher(&args);
         assert!(
             out.status.success(),
             "{}",
@@ -328,7 +330,7 @@ fn bench_with_h264_cameras_decodes_encoded_streams_and_counts_the_decoders_cpu()
         let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("bench prints JSON");
         v[0].clone()
     };
-    let r = bench();
+    let r = bench(&[]);
     assert!(
         r["source"].as_str().unwrap().starts_with("h264 320x240"),
         "{r}"
@@ -355,13 +357,24 @@ fn bench_with_h264_cameras_decodes_encoded_streams_and_counts_the_decoders_cpu()
     );
     // The streams carry their ground truth: the run is scored.
     assert!(r["mean_idf1"].as_f64().is_some(), "{r}");
-    // A second run reuses the encoded streams.
+    // A second run reuses the encoded streams, here with one decoder thread
+    // per camera: the option reaches every camera's ffmpeg, which reads on.
     let cache = runs.join("bench-cache/h264");
     let files = || std::fs::read_dir(&cache).unwrap().count();
     let before = files();
     assert_eq!(before, 4, "two videos and their ground truth");
-    bench();
+    let r = bench(&["--decoder-args", "-threads 1"]);
     assert_eq!(files(), before);
+    assert!(
+        r["source"]
+            .as_str()
+            .unwrap()
+            .ends_with("decoder -threads 1"),
+        "{r}"
+    );
+    for p in r["frames_published"].as_array().unwrap() {
+        assert!(p.as_u64().unwrap() >= 60, "{r}");
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 

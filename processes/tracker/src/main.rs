@@ -268,8 +268,8 @@ fn open_snapshot_ports(
         .create()
         .ipc(format_args!("{stage}: class subscriber"))?;
     let (model, _) = skywatch_stage::model_files(cfg);
-    // A calibration the classifier refuses ends that stage; the tracks go on
-    // with the model's classes as they are.
+    // A calibration file that cannot be used is named in the log; the tracks
+    // go on with the model's classes as they are.
     let calibration = Calibration::load_beside(&model)
         .unwrap_or_else(|e| {
             warn!("{stage}: {e}; track classes uncalibrated");

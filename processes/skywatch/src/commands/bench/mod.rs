@@ -46,6 +46,10 @@ pub struct BenchArgs {
     /// Key-frame interval of the H.264 streams, seconds.
     #[arg(long, default_value_t = 1.0)]
     gop_s: f64,
+    /// Decoder options of the H.264 cameras, as a camera's `input_args` (e.g.
+    /// "-threads 1", "-skip_loop_filter all"), split at spaces.
+    #[arg(long, default_value = "", allow_hyphen_values = true)]
+    decoder_args: String,
     /// Base configuration (default: launch/configs/demo.toml).
     #[arg(long)]
     config: Option<PathBuf>,
@@ -105,14 +109,20 @@ impl BenchArgs {
                 if !(self.gop_s > 0.0 && self.gop_s <= 10.0) {
                     anyhow::bail!("--gop-s {}: in (0, 10]", self.gop_s);
                 }
-                Ok(pipeline::Source::H264(h264::Encoding {
-                    width,
-                    height,
-                    fps: self.fps,
-                    seconds: self.seconds,
-                    bitrate: h264::parse_bitrate(&self.bitrate)?,
-                    gop: ((self.gop_s * self.fps).round() as u32).max(1),
-                }))
+                Ok(pipeline::Source::H264(
+                    h264::Encoding {
+                        width,
+                        height,
+                        fps: self.fps,
+                        seconds: self.seconds,
+                        bitrate: h264::parse_bitrate(&self.bitrate)?,
+                        gop: ((self.gop_s * self.fps).round() as u32).max(1),
+                    },
+                    self.decoder_args
+                        .split_whitespace()
+                        .map(str::to_string)
+                        .collect(),
+                ))
             }
             other => anyhow::bail!("--source {other}: sim or h264"),
         }

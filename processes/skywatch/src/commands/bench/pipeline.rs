@@ -48,25 +48,31 @@ struct BenchRun {
 }
 
 /// Where the benchmark's cameras come from.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub enum Source {
     /// Frames rendered by the capture process itself.
     Sim,
     /// The scene encoded per camera into H.264 files, read by the `video`
     /// source (ffmpeg) at their own pace; `seconds` and `fps` come from the run.
-    H264(super::h264::Encoding),
+    /// The strings are each camera's `input_args` (decoder options).
+    H264(super::h264::Encoding, Vec<String>),
 }
 
 impl Source {
     fn describe(&self) -> String {
         match self {
             Source::Sim => "sim".into(),
-            Source::H264(e) => format!(
-                "h264 {}x{} @ {:.1} Mbit/s, GOP {}",
+            Source::H264(e, args) => format!(
+                "h264 {}x{} @ {:.1} Mbit/s, GOP {}{}",
                 e.width,
                 e.height,
                 e.bitrate as f64 / 1e6,
-                e.gop
+                e.gop,
+                if args.is_empty() {
+                    String::new()
+                } else {
+                    format!(", decoder {}", args.join(" "))
+                }
             ),
         }
     }
@@ -78,6 +84,7 @@ fn h264_cameras(
     base: &skywatch_config::PipelineConfig,
     n: usize,
     enc: super::h264::Encoding,
+    decoder_args: &[String],
 ) -> Result<Vec<skywatch_config::CameraConfig>> {
     let cache = base.runs_dir().join("bench-cache").join("h264");
     let streams = super::h264::encode_cameras(&base.scene, n, enc, &base.capture.ffmpeg, &cache)?;
@@ -91,6 +98,7 @@ fn h264_cameras(
             pace: skywatch_config::Pace::Source,
             gt: Some(s.gt.display().to_string()),
             fps: enc.fps,
+            input_args: decoder_args.to_vec(),
             ..skywatch_config::CameraConfig::default()
         })
         .collect())
@@ -137,15 +145,15 @@ pub fn pipeline(
         cfg.scene.fps = fps;
         cfg.pipeline.seconds = seconds;
         cfg.pipeline.name = format!("bench{n}");
-        if let Source::H264(enc) = source {
+        if let Source::H264(enc, args) = &source {
             bar.set_message(format!("{n} cameras: encoding"));
             // A little longer than the run: the run's length decides its end.
             let enc = super::h264::Encoding {
                 fps,
                 seconds: seconds + 2.0,
-                ..enc
+                ..*enc
             };
-            cfg.camera = h264_cameras(&base, n, enc)?;
+            cfg.camera = h264_cameras(&base, n, enc, args)?;
             bar.set_message(format!("{n} cameras"));
         }
         cfg.validate("bench")?;
