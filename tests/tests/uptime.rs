@@ -508,10 +508,42 @@ fn a_run_writing_far_past_the_retention_cap_keeps_the_runs_folder_under_it_and_a
     }
     let out = child.wait_with_output().unwrap();
     succeeded(out);
-    let limit = ((cap_mb + rotate_mb) * 1e6) as u64;
+    // Every sweep leaves the folder within the cap: what the retention events
+    // still in the run's event files say.
+    let cap = (cap_mb * 1e6) as u64;
+    let run = runs.join(std::fs::read_link(runs.join("latest")).expect("runs/latest"));
+    let sweeps: Vec<serde_json::Value> = files_under(&run)
+        .iter()
+        .filter(|p| {
+            p.file_name()
+                .unwrap()
+                .to_string_lossy()
+                .starts_with("events")
+        })
+        .flat_map(|p| {
+            std::fs::read_to_string(p)
+                .unwrap()
+                .lines()
+                .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+                .filter(|v| v["event"] == "retention")
+                .collect::<Vec<_>>()
+        })
+        .collect();
+    assert!(
+        !sweeps.is_empty(),
+        "no retention event in {}",
+        run.display()
+    );
+    for s in &sweeps {
+        assert!(s["bytes_left"].as_u64().unwrap() <= cap, "{s}");
+    }
+    // Between sweeps the run writes on: sampled every 100 ms, the folder stays
+    // near the cap (the bytes one sweep interval writes, on a loaded box up to
+    // two rotation units), never near the 6 MB it would reach unswept.
+    let limit = ((cap_mb + 2.0 * rotate_mb) * 1e6) as u64;
     assert!(
         peak <= limit,
-        "the runs folder reached {peak} bytes, cap {limit}"
+        "the runs folder reached {peak} bytes, cap {cap} (+ two rotations {limit})"
     );
     assert!(!ancient.exists(), "a run past max_age_days is kept");
     assert!(
@@ -522,7 +554,6 @@ fn a_run_writing_far_past_the_retention_cap_keeps_the_runs_folder_under_it_and_a
         alerted.exists(),
         "the run with alerts went before the others"
     );
-    let run = runs.join(std::fs::read_link(runs.join("latest")).expect("runs/latest"));
     let s = read_summary(&run);
     assert!(
         s["retention"]["runs_removed"].as_u64().unwrap() >= 5,
