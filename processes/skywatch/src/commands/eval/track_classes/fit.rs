@@ -1,13 +1,11 @@
 //! Fitting on training videos: the calibration (snapshot and track
 //! temperatures, pooling, motion fusion weights), the motion model's penalty,
 //! and the folds that judge them.
-use std::collections::BTreeMap;
 
 use skywatch_classify::calibrate::{fit_temperature, fit_track, golden_min, TrackPool};
 use skywatch_classify::motion::{self, MotionCues, MotionModel};
-use skywatch_classify::{class_of_mot, AlertRule, Calibration, ClassBelief};
+use skywatch_classify::{AlertRule, Calibration, ClassBelief};
 use skywatch_contract::{ObjectClass, NUM_CLASSES};
-use skywatch_eval::identity_pairs;
 
 use super::score::{score_video, TrackClassCounts};
 use super::{Snap, VideoReplay};
@@ -22,29 +20,17 @@ pub struct Followed<'a> {
     pub class: usize,
 }
 
-/// The true class of each ground-truth id of a replay.
-pub fn gt_classes(v: &VideoReplay) -> BTreeMap<u64, ObjectClass> {
-    let mut gt_class = BTreeMap::new();
-    for r in &v.gt {
-        if let Some(c) = class_of_mot(r.class) {
-            gt_class.entry(r.id).or_insert(c);
-        }
-    }
-    gt_class
-}
-
 /// The followed tracks of `videos` that have snapshots.
 pub fn followed<'a>(videos: &[&'a VideoReplay]) -> Vec<Followed<'a>> {
     let mut out = Vec::new();
     for v in videos {
-        let gt_class = gt_classes(v);
-        for (g, h, _) in identity_pairs(&v.gt, &v.rows, 0.5) {
-            let (Some(c), Some(snaps)) = (gt_class.get(&g), v.snaps.get(&h)) else {
+        for (g, h, _) in &v.pairs {
+            let (Some(c), Some(snaps)) = (v.gt_class.get(g), v.snaps.get(h)) else {
                 continue;
             };
             out.push(Followed {
                 snaps,
-                end: v.cues.get(&h).copied().unwrap_or_default(),
+                end: v.cues.get(h).copied().unwrap_or_default(),
                 class: *c as usize,
             });
         }
@@ -61,15 +47,13 @@ pub fn motion_samples(
 ) -> Vec<([f32; motion::FEATURES], usize)> {
     let mut out = Vec::new();
     for v in videos {
-        let gt_class = gt_classes(v);
-        let pairs = identity_pairs(&v.gt, &v.rows, 0.5);
         for (h, cues) in &v.cues {
-            let seen = v.rows.iter().any(|r| r.id == *h);
-            if !seen || cues.frames() < min_frames {
+            // Only tracks confirmed at some frame (the rows) count.
+            if !v.first_frame.contains_key(h) || cues.frames() < min_frames {
                 continue;
             }
-            let class = match pairs.iter().find(|p| p.1 == *h) {
-                Some((g, _, _)) => match gt_class.get(g) {
+            let class = match v.pairs.iter().find(|p| p.1 == *h) {
+                Some((g, _, _)) => match v.gt_class.get(g) {
                     Some(c) => *c,
                     None => continue,
                 },

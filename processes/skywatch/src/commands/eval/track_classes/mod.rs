@@ -29,11 +29,11 @@ use anyhow::{bail, Context, Result};
 use serde::Serialize;
 use skywatch_classify::motion::{MotionCues, MotionModel};
 use skywatch_classify::{
-    copy_crop, crop_rect, AlertRule, Calibration, ClassBelief, SnapshotScheduler,
+    class_of_mot, copy_crop, crop_rect, AlertRule, Calibration, ClassBelief, SnapshotScheduler,
 };
 use skywatch_config::PipelineConfig;
 use skywatch_contract::{ObjectClass, NUM_CLASSES};
-use skywatch_eval::{read_mot, MotRow};
+use skywatch_eval::{identity_pairs, read_mot, MotRow};
 
 use super::folds::{assign_folds, mean_sd};
 use super::halmstad::{parallel_map, replay};
@@ -61,10 +61,46 @@ type TrackCues = BTreeMap<u64, MotionCues>;
 pub struct VideoReplay {
     pub stem: String,
     pub fps: f64,
-    pub rows: Vec<MotRow>,
     pub snaps: TrackSnaps,
     pub cues: TrackCues,
-    pub gt: Vec<MotRow>,
+    /// The true class of each ground-truth id.
+    pub gt_class: BTreeMap<u64, ObjectClass>,
+    /// The first frame each system track is seen in.
+    pub first_frame: BTreeMap<u64, u64>,
+    /// (ground-truth id, system track, frames) of the IDF1 correspondence.
+    pub pairs: Vec<(u64, u64, u64)>,
+}
+
+impl VideoReplay {
+    /// A replay's tracks against its ground truth, paired once for every
+    /// calibration and fold that scores them.
+    fn new(
+        stem: String,
+        fps: f64,
+        (rows, snaps, cues): (Vec<MotRow>, TrackSnaps, TrackCues),
+        gt: &[MotRow],
+    ) -> Self {
+        let mut gt_class = BTreeMap::new();
+        for r in gt {
+            if let Some(c) = class_of_mot(r.class) {
+                gt_class.entry(r.id).or_insert(c);
+            }
+        }
+        let mut first_frame: BTreeMap<u64, u64> = BTreeMap::new();
+        for r in &rows {
+            let f = first_frame.entry(r.id).or_insert(r.frame);
+            *f = (*f).min(r.frame);
+        }
+        Self {
+            stem,
+            fps,
+            pairs: identity_pairs(gt, &rows, 0.5),
+            snaps,
+            cues,
+            gt_class,
+            first_frame,
+        }
+    }
 }
 
 /// What [`replay_video`] gives: frame rate, rows, snapshots, motion.
@@ -157,6 +193,8 @@ pub struct TrackClassReport {
     /// The calibration fitted on every video, with motion when there is a
     /// motion model (what `--write-calibration` writes).
     pub calibration_all: Calibration,
+    /// The snapshots that calibration was fitted on.
+    pub calibration_snapshots: usize,
     /// The same folds with motion fused (when a motion model was learnt).
     pub motion: Option<MotionCv>,
 }
@@ -227,14 +265,12 @@ fn replay_split(
             }
             None => bail!("interrupted before {stem}"),
         };
-        replays.push(VideoReplay {
-            stem: stem.clone(),
+        replays.push(VideoReplay::new(
+            stem.clone(),
             fps,
-            rows,
-            snaps,
-            cues,
-            gt,
-        });
+            (rows, snaps, cues),
+            &gt,
+        ));
     }
     Ok(replays)
 }
@@ -271,7 +307,7 @@ pub fn eval_track_classes(cfg: &PipelineConfig, run: &TrackClassRun) -> Result<i
         None => None,
     };
     let mut report = evaluate(cfg, &replays, run.folds, shipped, motion);
-    let (_, snapshots) = fit(&replays.iter().collect::<Vec<_>>(), None);
+    let snapshots = report.calibration_snapshots;
     report.calibration_all.fitted_on = format!(
         "{snapshots} snapshots of {} videos (split {}){}, skywatch eval classifier --tracks",
         replays.len(),
@@ -348,6 +384,7 @@ fn evaluate(
         }
     });
     let all: Vec<&VideoReplay> = replays.iter().collect();
+    let (calibration_all, calibration_snapshots) = fit(&all, motion.as_ref().map(|m| &m.0));
     TrackClassReport {
         videos: replays.len(),
         folds: k,
@@ -361,7 +398,8 @@ fn evaluate(
         fold_calibrations: look.calibrations,
         fold_track_macro_f1: look.track_macro_f1,
         fold_track_ece: look.track_ece,
-        calibration_all: fit(&all, motion.as_ref().map(|m| &m.0)).0,
+        calibration_all,
+        calibration_snapshots,
         motion: with_motion,
     }
 }

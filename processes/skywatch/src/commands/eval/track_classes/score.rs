@@ -1,13 +1,11 @@
 //! Scoring a replay's tracks: the class each labelled track is reported as,
 //! the drone alert, the calibration error, and the figures of pooled counts.
-use std::collections::BTreeMap;
 
 use serde::Serialize;
 use skywatch_classify::calibrate::{confidence_pair, expected_calibration_error};
 use skywatch_classify::motion::MotionCues;
-use skywatch_classify::{class_of_mot, AlertRule, Calibration, ClassBelief};
+use skywatch_classify::{AlertRule, Calibration, ClassBelief};
 use skywatch_contract::{ObjectClass, NUM_CLASSES};
-use skywatch_eval::identity_pairs;
 
 use super::{Snap, VideoReplay};
 
@@ -115,23 +113,12 @@ pub fn score_video(
 ) -> TrackClassCounts {
     let mut out = TrackClassCounts::default();
     let none: Vec<Snap> = Vec::new();
-    let mut gt_class: BTreeMap<u64, ObjectClass> = BTreeMap::new();
-    for r in &v.gt {
-        if let Some(c) = class_of_mot(r.class) {
-            gt_class.entry(r.id).or_insert(c);
-        }
-    }
-    let mut first_frame: BTreeMap<u64, u64> = BTreeMap::new();
-    for r in &v.rows {
-        let f = first_frame.entry(r.id).or_insert(r.frame);
-        *f = (*f).min(r.frame);
-    }
-    let pairs = identity_pairs(&v.gt, &v.rows, 0.5);
+    let (gt_class, first_frame, pairs) = (&v.gt_class, &v.first_frame, &v.pairs);
     for c in gt_class.values() {
         out.gt_tracks[*c as usize] += 1;
     }
     let rule_class = rule.class.as_str();
-    for (g, h, _) in &pairs {
+    for (g, h, _) in pairs {
         let Some(&truth) = gt_class.get(g) else {
             continue;
         };
