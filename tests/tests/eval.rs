@@ -102,6 +102,56 @@ fn eval_matcher_refuses_a_run_without_recorded_tracks_saying_how_to_record() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+fn scene_json(extra: &[&str]) -> serde_json::Value {
+    let config = repo_root().join("launch/configs/demo.toml");
+    let mut args = vec![
+        "eval",
+        "scene",
+        "--config",
+        config.to_str().unwrap(),
+        "--json",
+    ];
+    args.extend_from_slice(extra);
+    launcher_json(&args)
+}
+
+#[test]
+fn the_synthetic_scene_is_tracked_in_process_per_camera_and_seed_against_its_truth() {
+    let report = scene_json(&["--seeds", "7-8", "--seconds", "10"]);
+    let cams = report["cameras"].as_array().unwrap();
+    assert_eq!(cams.len(), 8, "4 cameras of 2 seeds: {report}");
+    for c in cams {
+        assert_eq!(c["frames"], 300, "{c}");
+        assert!(c["gt_tracks"].as_u64().unwrap() > 0, "{c}");
+    }
+    let idf1: Vec<f64> = cams.iter().map(|c| c["idf1"].as_f64().unwrap()).collect();
+    let mean = idf1.iter().sum::<f64>() / idf1.len() as f64;
+    assert!((report["mean_idf1"].as_f64().unwrap() - mean).abs() < 1e-9);
+    // The demo's configuration follows the scene's targets.
+    assert!(report["pooled"]["idf1"].as_f64().unwrap() > 0.6, "{report}");
+    assert!(
+        report["pooled"]["tp_tracks_pct"].as_f64().unwrap() > 90.0,
+        "{report}"
+    );
+    // Rendering and tracking are deterministic: one seed gives the same
+    // figures alone as beside another.
+    let alone = scene_json(&["--seeds", "8", "--seconds", "10"]);
+    let seed8: Vec<&serde_json::Value> = cams.iter().filter(|c| c["seed"] == 8).collect();
+    assert_eq!(
+        alone["cameras"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .collect::<Vec<_>>(),
+        seed8
+    );
+    // A seed list that is not one says so.
+    let out = run_launcher(&["eval", "scene", "--seeds", "9-3"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("--seeds 9-3"), "{err}");
+}
+
 /// Grey level of the scene at scene point (x, y): a smooth sky above y = 170, a
 /// textured field below, a bright mast at x = 260 rising from the field.
 fn scene_pixel(x: i32, y: i32) -> u8 {

@@ -270,6 +270,21 @@ fn tracker_range(stats: &[serde_json::Value]) -> Option<(u64, u64)> {
     range
 }
 
+/// A synthetic truth box of frame `frame` (0-based) as a MOT ground-truth row
+/// (1-based frame).
+pub(crate) fn truth_row(frame: u64, b: &skywatch_sim::TruthBox) -> MotRow {
+    MotRow {
+        frame: frame + 1,
+        id: b.id as u64,
+        x: b.x,
+        y: b.y,
+        w: b.w,
+        h: b.h,
+        conf: 1.0,
+        class: b.kind.mot_class() as i64,
+    }
+}
+
 /// Writes the ground truth of synthetic camera `cam` for frames `range` (1-based
 /// frame numbers in the file) and returns it.
 /// Writes the ground truth of camera `cam`'s frames `range` (inclusive) of the
@@ -286,16 +301,7 @@ pub fn write_sim_gt(
     );
     for frame in range.0..=range.1 {
         for b in scene.truth(cam as usize, frame) {
-            let row = MotRow {
-                frame: frame + 1,
-                id: b.id as u64,
-                x: b.x,
-                y: b.y,
-                w: b.w,
-                h: b.h,
-                conf: 1.0,
-                class: b.kind.mot_class() as i64,
-            };
+            let row = truth_row(frame, &b);
             write_gt_line(&mut f, &row)?;
             rows.push(row);
         }

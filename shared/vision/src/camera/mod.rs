@@ -13,8 +13,8 @@
 use serde::{Deserialize, Serialize};
 
 use crate::detector::{
-    find_object_near, grow_box, sized_detector, surround_texture, DetectError, Detection, Detector,
-    DetectorParams,
+    find_object_near, grow_box, plain_texture, sized_detector, surround_texture, DetectError,
+    Detection, Detector, DetectorParams,
 };
 use crate::motion::{warp_into, MotionEstimator, Similarity};
 use crate::sky::{SkySearch, SkySearchParams};
@@ -76,8 +76,12 @@ pub struct ChainParams {
     /// Boxes as reported (published and written as results).
     pub boxes: BoxConvention,
     /// A detection whose background texture ([`surround_texture`] within 8 px)
-    /// exceeds this is clutter: it can keep a track going but not confirm a new
-    /// one (0: off, every detection counts).
+    /// exceeds this beyond the camera's own grain is clutter: it can keep a
+    /// track going but not confirm a new one (0: off, every detection counts).
+    /// The grain is the texture of the plainest tenth of the frame
+    /// ([`plain_texture`], measured every [`GRAIN_EVERY_FRAMES`]); the two add
+    /// in quadrature, as independent noises do, so a detection is clutter when
+    /// its ring's texture exceeds √(clutter_texture² + grain²).
     pub clutter_texture: f32,
     /// A detection whose difference pixels fill less than this share of its box
     /// is clutter too: the scattered edges of a cloud or of textured ground that
@@ -191,13 +195,19 @@ pub const WARP_PX: f64 = 1.0;
 /// Width of the background ring of [`surround_texture`], px.
 const SURROUND_PX: u32 = 8;
 
+/// Frames between two measurements of the camera's grain ([`plain_texture`]).
+pub const GRAIN_EVERY_FRAMES: u64 = 30;
+
+/// Is the background ring of `b` textured beyond `limit` (0: never)?
+fn textured(curr: GrayRef<'_>, b: &PixelBox, limit: f32) -> bool {
+    limit > 0.0 && surround_texture(curr, b, SURROUND_PX) > limit
+}
+
 /// Is a detection of the frame difference clutter: its difference pixels fill
 /// less than `clutter_min_fill` of its box, or its background ring is textured
-/// beyond `clutter_texture`?
-fn is_clutter(params: &CameraParams, curr: GrayRef<'_>, d: &Detection) -> bool {
-    d.fill() < params.chain.clutter_min_fill
-        || (params.chain.clutter_texture > 0.0
-            && surround_texture(curr, &d.tight, SURROUND_PX) > params.chain.clutter_texture)
+/// beyond `texture_limit` ([`ChainParams::clutter_texture`] over the grain)?
+fn is_clutter(params: &CameraParams, curr: GrayRef<'_>, d: &Detection, texture_limit: f32) -> bool {
+    d.fill() < params.chain.clutter_min_fill || textured(curr, &d.tight, texture_limit)
 }
 
 /// Detection and tracking state of one camera.
@@ -233,6 +243,13 @@ pub struct CameraTracker {
     still_dets: Vec<Detection>,
     /// Detections the slow-target difference added so far.
     pub still_added: u64,
+    /// The camera's grain ([`plain_texture`]) at the last measurement, the
+    /// frame it was measured at, the texture beyond which a detection is
+    /// clutter (0: off) and the blocks' buffer.
+    grain: f32,
+    grain_at: Option<u64>,
+    texture_limit: f32,
+    grain_blocks: Vec<f32>,
     /// Model checks (sky-search candidates and tentative tracks) made and
     /// accepted so far.
     pub sky_checked: u64,
@@ -265,6 +282,10 @@ impl CameraTracker {
             still_detector: None,
             still_dets: Vec::with_capacity(params.detector.max_detections),
             still_added: 0,
+            grain: 0.0,
+            grain_at: None,
+            texture_limit: 0.0,
+            grain_blocks: Vec::new(),
             sky_checked: 0,
             sky_accepted: 0,
         }
@@ -274,6 +295,30 @@ impl CameraTracker {
     /// `verifier` accepts start or confirm tracks.
     pub fn set_verifier(&mut self, verifier: Verifier) {
         self.verifier = Some(verifier);
+    }
+
+    /// Measures the camera's grain every [`GRAIN_EVERY_FRAMES`] (with
+    /// `clutter_texture` on) and sets the clutter texture limit over it.
+    fn measure_grain(&mut self, curr: GrayRef<'_>, sequence: u64) {
+        let ct = self.params.chain.clutter_texture;
+        if ct <= 0.0 {
+            return;
+        }
+        let due = self
+            .grain_at
+            .is_none_or(|at| sequence.abs_diff(at) >= GRAIN_EVERY_FRAMES);
+        if !due {
+            return;
+        }
+        self.grain = plain_texture(curr, &mut self.grain_blocks);
+        self.grain_at = Some(sequence);
+        self.texture_limit = (ct * ct + self.grain * self.grain).sqrt();
+    }
+
+    /// The camera's grain at the last measurement (0 with `clutter_texture`
+    /// off): the texture of its plainest tenth, grey levels.
+    pub fn grain(&self) -> f32 {
+        self.grain
     }
 
     /// What it was built with.
@@ -366,6 +411,7 @@ impl CameraTracker {
         sequence: u64,
     ) -> Result<(), DetectError> {
         self.meas.clear();
+        self.measure_grain(curr, sequence);
         let Some(prev) = prev else {
             self.dets.clear();
             self.shift = (0, 0);
@@ -390,7 +436,7 @@ impl CameraTracker {
                 w: b.width() as f32,
                 h: b.height() as f32,
                 score: d.fill(),
-                clutter: is_clutter(&self.params, curr, d),
+                clutter: is_clutter(&self.params, curr, d, self.texture_limit),
                 verified: false,
                 head: false,
             });
@@ -400,10 +446,7 @@ impl CameraTracker {
         }
         self.remember_still(curr, still);
         let checked = self.search_sky(curr, sequence)?;
-        let (rescue, clutter_texture) = (
-            self.params.chain.rescue_search,
-            self.params.chain.clutter_texture,
-        );
+        let (rescue, texture_limit) = (self.params.chain.rescue_search, self.texture_limit);
         let (head_px, head_contrast) = (
             self.params.chain.sky_search.contrail_head_px,
             self.params.chain.sky_search.contrast,
@@ -435,10 +478,7 @@ impl CameraTracker {
                         .flatten()
                         .map(|b| (b, true))
                 })
-                .filter(|(b, _)| {
-                    clutter_texture <= 0.0
-                        || surround_texture(curr, b, SURROUND_PX) <= clutter_texture
-                });
+                .filter(|(b, _)| !textured(curr, b, texture_limit));
             found.map(|(b, head)| Measurement {
                 x: b.x0 as f32,
                 y: b.y0 as f32,
@@ -500,7 +540,7 @@ impl CameraTracker {
             if seen || self.meas.len() >= self.params.detector.max_detections {
                 continue;
             }
-            if is_clutter(&self.params, curr, d) {
+            if is_clutter(&self.params, curr, d, self.texture_limit) {
                 continue;
             }
             self.meas.push(Measurement {

@@ -531,3 +531,54 @@ fn a_panning_camera_gets_no_slow_target_detections() {
     assert_eq!(cam.shift(), (-2, 0));
     assert_eq!(cam.still_added, 0);
 }
+
+/// Grey 100 with per-pixel grain of ±3 that changes every frame (a sensor's
+/// noise, σ ≈ 2), a dark 6x6 object crossing at rows `top..top + 6`, and
+/// rows 60..100 a tree line (columns alternating 80 / 120).
+fn grainy_sky(img: &mut [u8], f: u64, top: usize) {
+    for (i, p) in img.iter_mut().enumerate() {
+        let h = (i as u64 ^ (f << 20)).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 59;
+        *p = (97 + (h % 7)) as u8;
+    }
+    for y in 60..100 {
+        for x in 0..160 {
+            img[y * 160 + x] = if x % 2 == 0 { 80 } else { 120 };
+        }
+    }
+    let left = 20 + 3 * f as usize;
+    for y in top..top + 6 {
+        img[y * 160 + left..y * 160 + left + 6].fill(20);
+    }
+}
+
+#[test]
+fn the_clutter_texture_is_counted_beyond_the_cameras_own_grain() {
+    let mut params = CameraParams {
+        chain: ChainParams {
+            clutter_texture: 1.8,
+            ..plain_chain()
+        },
+        ..Default::default()
+    };
+    params.detector.thresh_min = 30;
+    params.detector.dilate_iterations = 2;
+    let confirmed = |cam: &CameraTracker| {
+        cam.tracker()
+            .tracks()
+            .iter()
+            .any(|t| t.id != 0 && t.phase == crate::Phase::Confirmed)
+    };
+    // On the grainy sky the ring's texture (about 2.3) is above 1.8, but it is
+    // the grain: the object is confirmed.
+    let sky = run_frames(params, |img, f| grainy_sky(img, f, 20));
+    assert!(sky.grain() > 1.8, "grain {}", sky.grain());
+    assert!(confirmed(&sky));
+    // In front of the tree line it is still clutter.
+    let trees = run_frames(params, |img, f| grainy_sky(img, f, 75));
+    assert!(!confirmed(&trees));
+    // Off, both are confirmed: the rule is what holds the second back.
+    params.chain.clutter_texture = 0.0;
+    assert!(confirmed(&run_frames(params, |img, f| grainy_sky(
+        img, f, 75
+    ))));
+}

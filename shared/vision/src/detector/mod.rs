@@ -23,7 +23,7 @@
 
 mod refine;
 
-pub use refine::{find_object_near, refine_box, surround_texture};
+pub use refine::{find_object_near, plain_texture, refine_box, surround_texture};
 use serde::{Deserialize, Serialize};
 
 /// Parameters of the detector (seed-001 defaults).

@@ -133,6 +133,42 @@ pub fn surround_texture(img: GrayRef<'_>, object: &PixelBox, margin: u32) -> f32
     }
 }
 
+/// Side of the blocks [`plain_texture`] measures, px.
+const PLAIN_BLOCK: usize = 16;
+/// Step between those blocks, px.
+const PLAIN_STEP: usize = 48;
+
+/// The texture of the plainest part of the frame, in the units of
+/// [`surround_texture`]: the mean absolute difference of neighbouring pixels
+/// in 16 × 16 blocks on a 48-px grid, at the tenth of the blocks with the
+/// least. In a camera that sees sky, that is the sky's own grain: sensor and
+/// compression noise (about 0–1 grey levels on compressed video, 2.3 for
+/// Gaussian noise of σ 2). `blocks` is the caller's buffer. 0 for a frame
+/// smaller than one block.
+pub fn plain_texture(img: GrayRef<'_>, blocks: &mut Vec<f32>) -> f32 {
+    blocks.clear();
+    let (w, h) = (img.width, img.height);
+    if w <= PLAIN_BLOCK || h <= PLAIN_BLOCK {
+        return 0.0;
+    }
+    for by in (0..h - PLAIN_BLOCK).step_by(PLAIN_STEP) {
+        for bx in (0..w - PLAIN_BLOCK).step_by(PLAIN_STEP) {
+            let mut sum = 0u32;
+            for y in by..by + PLAIN_BLOCK {
+                let (row, below) = (img.row(y), img.row(y + 1));
+                for x in bx..bx + PLAIN_BLOCK {
+                    let v = row[x] as i32;
+                    sum += ((row[x + 1] as i32 - v).abs() + (below[x] as i32 - v).abs()) as u32;
+                }
+            }
+            blocks.push(sum as f32 / (2 * PLAIN_BLOCK * PLAIN_BLOCK) as f32);
+        }
+    }
+    let k = blocks.len() / 10;
+    let (_, v, _) = blocks.select_nth_unstable_by(k, f32::total_cmp);
+    *v
+}
+
 /// The extent of the object in `img` around `tight`: the background is the median
 /// of a ring 3 px outside the box grown by 2 px; object pixels deviate from it by at
 /// least `fraction` of the strongest deviation inside and by at least `floor`.

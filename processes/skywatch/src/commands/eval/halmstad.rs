@@ -162,7 +162,7 @@ pub fn replay(
 ) -> Result<VideoTracks> {
     use skywatch_media::video::{GrayPairs, GrayVideo};
     use skywatch_vision::input::frame_kind;
-    use skywatch_vision::{CameraTracker, Phase};
+    use skywatch_vision::CameraTracker;
     let path = video.display().to_string();
     let mut frames = GrayPairs::new(GrayVideo::open(
         &cfg.capture.ffmpeg,
@@ -184,22 +184,7 @@ pub fn replay(
         cam.step(prev, curr, seq)
             .with_context(|| format!("{path}: frame {seq}"))?;
         after(seq, curr, &cam, &info).with_context(|| format!("{path}: frame {seq}"))?;
-        for t in cam.tracker().tracks() {
-            if t.phase != Phase::Confirmed || t.missed != 0 {
-                continue;
-            }
-            let (x, y, bw, bh) = cam.report_box(t);
-            rows.push(MotRow {
-                frame: seq + 1,
-                id: t.id,
-                x: x as f64,
-                y: y as f64,
-                w: bw as f64,
-                h: bh as f64,
-                conf: t.score as f64,
-                class: -1,
-            });
-        }
+        push_seen_tracks(&cam, seq, &mut rows);
         seq += 1;
         if input.format_change.is_none() {
             if let Some(f) = frames.video.format_change() {
@@ -216,6 +201,31 @@ pub fn replay(
         rows,
         input,
     })
+}
+
+/// The confirmed tracks `cam` saw in frame `sequence` (0-based), as the
+/// monitor writes them from the tracker's batch: MOT rows of frame `sequence + 1`.
+pub fn push_seen_tracks(
+    cam: &skywatch_vision::CameraTracker,
+    sequence: u64,
+    rows: &mut Vec<MotRow>,
+) {
+    for t in cam.tracker().tracks() {
+        if t.phase != skywatch_vision::Phase::Confirmed || t.missed != 0 {
+            continue;
+        }
+        let (x, y, bw, bh) = cam.report_box(t);
+        rows.push(MotRow {
+            frame: sequence + 1,
+            id: t.id,
+            x: x as f64,
+            y: y as f64,
+            w: bw as f64,
+            h: bh as f64,
+            conf: t.score as f64,
+            class: -1,
+        });
+    }
 }
 
 fn write_results(path: &Path, rows: &[MotRow]) -> Result<()> {

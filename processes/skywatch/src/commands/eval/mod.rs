@@ -6,6 +6,7 @@ pub mod folds;
 pub mod halmstad;
 pub mod matcher;
 pub mod mtmc;
+pub mod scene;
 pub mod track_classes;
 
 use std::path::PathBuf;
@@ -151,6 +152,26 @@ pub enum EvalCmd {
         /// `<model stem>.calibration.json` beside the model.
         #[arg(long, requires = "tracks")]
         write_calibration: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Render every camera of the synthetic scene in process and track it with
+    /// the tracker stage's per-frame code, for each scene seed; single-camera
+    /// figures per camera, their mean (the demo's mean IDF1) and pooled. The
+    /// demo is seed 7.
+    Scene {
+        /// Configuration (default: the built-in defaults, scene included).
+        #[arg(long)]
+        config: Option<PathBuf>,
+        /// Scene seeds: 7, 1-6 or 1,3,8-12.
+        #[arg(long, default_value = "7")]
+        seeds: String,
+        /// Seconds of each scene (default: pipeline.seconds of the configuration).
+        #[arg(long)]
+        seconds: Option<f64>,
+        /// KEY=VALUE over the configuration (repeatable), e.g. detector.thresh_min=20.
+        #[arg(long = "set", value_name = "KEY=VALUE")]
+        sets: Vec<String>,
         #[arg(long)]
         json: bool,
     },
@@ -360,6 +381,21 @@ fn eval(cmd: EvalCmd) -> Result<i32> {
             }
             Ok(0)
         }
+        EvalCmd::Scene {
+            config,
+            seeds,
+            seconds,
+            sets,
+            json,
+        } => scene::scene(
+            config.as_deref(),
+            scene::SceneRun {
+                seeds: &scene::parse_seeds(&seeds)?,
+                seconds,
+                sets: &sets,
+                json,
+            },
+        ),
         EvalCmd::Halmstad {
             data,
             config,
