@@ -13,8 +13,8 @@
 use serde::{Deserialize, Serialize};
 
 use crate::detector::{
-    find_object_near, grow_box, plain_texture, sized_detector, surround_texture, DetectError,
-    Detection, Detector, DetectorParams,
+    find_object_near, grow_box, plain_difference, plain_texture, sized_detector, surround_texture,
+    DetectError, Detection, Detector, DetectorParams,
 };
 use crate::motion::{warp_into, MotionEstimator, Similarity};
 use crate::sky::{SkySearch, SkySearchParams};
@@ -198,6 +198,15 @@ const SURROUND_PX: u32 = 8;
 /// Frames between two measurements of the camera's grain ([`plain_texture`]).
 pub const GRAIN_EVERY_FRAMES: u64 = 30;
 
+/// The difference threshold rises to this many standard deviations of the
+/// camera's measured difference noise ([`plain_difference`], as a Gaussian's:
+/// σ = mean absolute difference × √(π/2)) when that is above
+/// `detector.thresh_min`: one noise pixel in a few million passes it.
+pub const NOISE_SIGMAS: f32 = 5.0;
+
+/// Measurements of the difference noise whose median is the noise.
+pub const NOISE_KEPT: usize = 5;
+
 /// Is the background ring of `b` textured beyond `limit` (0: never)?
 fn textured(curr: GrayRef<'_>, b: &PixelBox, limit: f32) -> bool {
     limit > 0.0 && surround_texture(curr, b, SURROUND_PX) > limit
@@ -250,6 +259,16 @@ pub struct CameraTracker {
     grain_at: Option<u64>,
     texture_limit: f32,
     grain_blocks: Vec<f32>,
+    /// The difference noise at the last measurement (mean absolute
+    /// difference of plain blocks), the frame it was measured at, and the
+    /// difference threshold in force (`thresh_min` or [`NOISE_SIGMAS`] of it).
+    noise: f32,
+    noise_at: Option<u64>,
+    thresh: u8,
+    /// The last [`NOISE_KEPT`] measurements of the noise (the median of them
+    /// is the noise: a pan or an exposure step lifts one, not the sensor).
+    noise_seen: [f32; NOISE_KEPT],
+    noise_count: usize,
     /// Model checks (sky-search candidates and tentative tracks) made and
     /// accepted so far.
     pub sky_checked: u64,
@@ -286,6 +305,11 @@ impl CameraTracker {
             grain_at: None,
             texture_limit: 0.0,
             grain_blocks: Vec::new(),
+            noise: 0.0,
+            noise_at: None,
+            thresh: params.detector.thresh_min,
+            noise_seen: [0.0; NOISE_KEPT],
+            noise_count: 0,
             sky_checked: 0,
             sky_accepted: 0,
         }
@@ -313,6 +337,45 @@ impl CameraTracker {
         self.grain = plain_texture(curr, &mut self.grain_blocks);
         self.grain_at = Some(sequence);
         self.texture_limit = (ct * ct + self.grain * self.grain).sqrt();
+    }
+
+    /// Measures the difference noise every [`GRAIN_EVERY_FRAMES`] (the median
+    /// of the last [`NOISE_KEPT`] measurements) and raises
+    /// the difference threshold to [`NOISE_SIGMAS`] of it where that is above
+    /// `detector.thresh_min`.
+    fn measure_noise(&mut self, prev: GrayRef<'_>, curr: GrayRef<'_>, sequence: u64) {
+        let due = self
+            .noise_at
+            .is_none_or(|at| sequence.abs_diff(at) >= GRAIN_EVERY_FRAMES);
+        if !due {
+            return;
+        }
+        let now = plain_difference(prev, curr, &mut self.grain_blocks);
+        self.noise_seen[self.noise_count % NOISE_KEPT] = now;
+        self.noise_count += 1;
+        let mut kept = self.noise_seen;
+        let kept = &mut kept[..self.noise_count.min(NOISE_KEPT)];
+        kept.sort_unstable_by(f32::total_cmp);
+        self.noise = kept[kept.len() / 2];
+        self.noise_at = Some(sequence);
+        let sigma = self.noise * std::f32::consts::FRAC_PI_2.sqrt();
+        let d = self.params.detector;
+        self.thresh = ((NOISE_SIGMAS * sigma).round().min(255.0) as u8)
+            .max(d.thresh_min)
+            .min(d.thresh_max);
+    }
+
+    /// The difference threshold in force: `detector.thresh_min`, or
+    /// [`NOISE_SIGMAS`] of the camera's difference noise where that is higher.
+    pub fn thresh(&self) -> u8 {
+        self.thresh
+    }
+
+    /// The camera's difference noise: the median of the last [`NOISE_KEPT`]
+    /// measurements of the mean absolute difference of consecutive frames in
+    /// their plainest tenth.
+    pub fn noise(&self) -> f32 {
+        self.noise
     }
 
     /// The camera's grain at the last measurement (0 with `clutter_texture`
@@ -375,6 +438,7 @@ impl CameraTracker {
         self.shift = (0, 0);
         self.warp = None;
         let det = sized_detector(&mut self.detector, self.params.detector, curr)?;
+        det.set_thresh_min(self.thresh);
         let max_shift = i32::try_from(self.params.chain.max_shift_px).unwrap_or(i32::MAX);
         let shift = match (
             self.params.chain.motion_compensation,
@@ -419,9 +483,10 @@ impl CameraTracker {
             self.remember_still(curr, false);
             return Ok(());
         };
+        self.measure_noise(prev, curr, sequence);
         self.detect(prev, curr)?;
         let still = self.shift == (0, 0) && self.warp.is_none();
-        let thresh = self.params.detector.thresh_min;
+        let thresh = self.thresh;
         if let Some(m) = self.warp {
             self.tracker.warp_all(|x, y| m.apply(x, y), (m.a, m.b));
         } else if self.shift != (0, 0) {
@@ -532,6 +597,7 @@ impl CameraTracker {
             return Ok(());
         }
         let det = sized_detector(&mut self.still_detector, self.params.detector, curr)?;
+        det.set_thresh_min(self.thresh);
         det.detect_still(older, old, curr, &mut self.still_dets)?;
         for d in &self.still_dets {
             let b = d.tight;

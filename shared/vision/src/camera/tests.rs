@@ -582,3 +582,43 @@ fn the_clutter_texture_is_counted_beyond_the_cameras_own_grain() {
         img, f, 75
     ))));
 }
+
+#[test]
+fn the_difference_threshold_rises_above_a_noisy_sensors_noise_and_stays_on_a_clean_one() {
+    let mut params = CameraParams {
+        chain: plain_chain(),
+        ..Default::default()
+    };
+    params.detector.thresh_min = 12;
+    params.detector.dilate_iterations = 1;
+    // Grain of ±8 grey levels, new every frame (σ ≈ 4.9, a difference σ of
+    // 6.9: 12 is 1.7 σ of it), and a dark 6x6 object crossing.
+    let noisy = |img: &mut [u8], f: u64| {
+        for (i, p) in img.iter_mut().enumerate() {
+            let h = (i as u64 ^ (f << 20)).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 59;
+            *p = (92 + (h % 17)) as u8;
+        }
+        let left = 20 + 3 * f as usize;
+        for y in 50..56 {
+            img[y * 160 + left..y * 160 + left + 6].fill(10);
+        }
+    };
+    let cam = run_frames(params, noisy);
+    assert!(cam.thresh() > 30, "threshold {}", cam.thresh());
+    // The object is what is found, not the grain.
+    let dets = cam.detections();
+    assert!(
+        !dets.is_empty() && dets.len() <= 2,
+        "{} detections",
+        dets.len()
+    );
+    assert!(dets.iter().any(|d| (48..58).contains(&d.tight.y0)));
+    // A clean sensor keeps the configured threshold.
+    let clean = run_frames(params, |img, f| {
+        let left = 20 + 3 * f as usize;
+        for y in 50..56 {
+            img[y * 160 + left..y * 160 + left + 6].fill(10);
+        }
+    });
+    assert_eq!(clean.thresh(), 12);
+}

@@ -23,7 +23,7 @@
 
 mod refine;
 
-pub use refine::{find_object_near, plain_texture, refine_box, surround_texture};
+pub use refine::{find_object_near, plain_difference, plain_texture, refine_box, surround_texture};
 use serde::{Deserialize, Serialize};
 
 /// Parameters of the detector (seed-001 defaults).
@@ -297,6 +297,12 @@ impl Detector {
     pub fn params(&self) -> &DetectorParams {
         &self.params
     }
+    /// Sets the difference threshold's lower end (the camera's noise raised
+    /// it); held within 1..=`thresh_max`.
+    pub fn set_thresh_min(&mut self, thresh: u8) {
+        self.params.thresh_min = thresh.clamp(1, self.params.thresh_max);
+    }
+
     /// Frame width, px.
     pub fn width(&self) -> usize {
         self.width

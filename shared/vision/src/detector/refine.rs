@@ -169,6 +169,39 @@ pub fn plain_texture(img: GrayRef<'_>, blocks: &mut Vec<f32>) -> f32 {
     *v
 }
 
+/// The noise of the difference of two frames: the mean absolute difference of
+/// `curr` and `prev` in the blocks of [`plain_texture`], at the tenth of the
+/// blocks with the least (plain sky, where a small camera motion changes
+/// nothing). Gaussian noise of σ per frame gives 1.13 σ. `blocks` is the
+/// caller's buffer; 0 for frames of other sizes or smaller than one block.
+pub fn plain_difference(prev: GrayRef<'_>, curr: GrayRef<'_>, blocks: &mut Vec<f32>) -> f32 {
+    blocks.clear();
+    let (w, h) = (curr.width, curr.height);
+    if w <= PLAIN_BLOCK || h <= PLAIN_BLOCK || prev.width != w || prev.height != h {
+        return 0.0;
+    }
+    for by in (0..h - PLAIN_BLOCK).step_by(PLAIN_STEP) {
+        for bx in (0..w - PLAIN_BLOCK).step_by(PLAIN_STEP) {
+            let mut sum = 0u32;
+            for y in by..by + PLAIN_BLOCK {
+                let (a, b) = (
+                    &prev.row(y)[bx..bx + PLAIN_BLOCK],
+                    &curr.row(y)[bx..bx + PLAIN_BLOCK],
+                );
+                sum += a
+                    .iter()
+                    .zip(b)
+                    .map(|(&p, &c)| p.abs_diff(c) as u32)
+                    .sum::<u32>();
+            }
+            blocks.push(sum as f32 / (PLAIN_BLOCK * PLAIN_BLOCK) as f32);
+        }
+    }
+    let k = blocks.len() / 10;
+    let (_, v, _) = blocks.select_nth_unstable_by(k, f32::total_cmp);
+    *v
+}
+
 /// The extent of the object in `img` around `tight`: the background is the median
 /// of a ring 3 px outside the box grown by 2 px; object pixels deviate from it by at
 /// least `fraction` of the strongest deviation inside and by at least `floor`.
