@@ -75,6 +75,9 @@ pub struct HalmstadRun<'a> {
     /// Set each detection and tracking value that differs from its default
     /// back, one at a time, and prune on the training folds.
     pub ablate: bool,
+    /// Fit the labels' box convention on the training folds and score each
+    /// held-out fold with it.
+    pub fit_boxes: bool,
 }
 
 /// The tracks of one video as a pipeline run gives them.
@@ -603,7 +606,10 @@ fn run_candidates(
             bar.println(format!("candidate {i}: {label}"));
             eval_dir.join(format!("candidate-{i}"))
         };
-        let tracks = track_all(cfg, selected, run.in_process, &dir, &bar)?;
+        let mut tracks = track_all(cfg, selected, run.in_process, &dir, &bar)?;
+        if run.fit_boxes {
+            fit_boxes_by_fold(selected, gts, &mut tracks, run.folds, &bar);
+        }
         let results = score_all(selected, gts, &tracks);
         if i == 0 {
             warn_short(&results);
@@ -613,6 +619,50 @@ fn run_candidates(
     }
     bar.finish_and_clear();
     Ok((given_tracks, scored))
+}
+
+/// Each fold's tracks redrawn in the box convention fitted on the other
+/// folds' tracks and labels (the folds of the cross-validation); the fits are
+/// said on stderr.
+fn fit_boxes_by_fold(
+    selected: &[(String, PathBuf, PathBuf)],
+    gts: &[Vec<MotRow>],
+    tracks: &mut [VideoTracks],
+    folds: usize,
+    bar: &indicatif::ProgressBar,
+) {
+    let stems: Vec<String> = selected.iter().map(|(s, _, _)| s.clone()).collect();
+    let classes: Vec<String> = stems.iter().map(|s| class_of(s)).collect();
+    let fold = super::folds::assign_folds(&stems, &classes, folds);
+    let fits: Vec<_> = (0..folds)
+        .map(|k| {
+            super::boxfit::fit(
+                (0..tracks.len())
+                    .filter(|&v| fold[v] != k)
+                    .map(|v| (&gts[v][..], &tracks[v].rows[..])),
+            )
+        })
+        .collect();
+    for (k, c) in fits.iter().enumerate() {
+        match c {
+            Some(c) => bar.suspend(|| {
+                eprintln!(
+                    "fold {k}: box convention fitted on the other folds: scale {:.3}, pad_px {:.1}",
+                    c.scale, c.pad_px
+                )
+            }),
+            None => bar.suspend(|| {
+                eprintln!(
+                    "fold {k}: too few tracked labels on the other folds to fit a box convention; boxes as reported"
+                )
+            }),
+        }
+    }
+    for (v, t) in tracks.iter_mut().enumerate() {
+        if let Some(c) = &fits[fold[v]] {
+            super::boxfit::apply(c, &mut t.rows);
+        }
+    }
 }
 
 pub fn halmstad(data: &Path, config: Option<&Path>, run: HalmstadRun<'_>) -> Result<i32> {
@@ -629,6 +679,16 @@ pub fn halmstad(data: &Path, config: Option<&Path>, run: HalmstadRun<'_>) -> Res
     } else {
         (candidates(&base, run.tries)?, Vec::new())
     };
+    if run.fit_boxes {
+        if run.folds < 2 {
+            bail!("--fit-boxes fits on the training folds: give --folds 2 or more");
+        }
+        if base.tracker_stage.chain.boxes != skywatch_vision::BoxConvention::default() {
+            bail!(
+                "--fit-boxes fits the box convention itself: leave tracker_stage.boxes at its default (scale 1, pad_px 0) in the configuration"
+            );
+        }
+    }
     if run.folds == 1 || (cands.len() > 1 && run.folds < 2) {
         bail!(
             "--folds {}: cross-validation needs at least 2 folds (--try and --ablate need --folds)",

@@ -1,6 +1,7 @@
 //! `skywatch eval ...`: metrics of result files, and the Halmstad evaluation that
 //! runs the real capture (video source) and tracker processes over each video.
 pub mod albl;
+pub mod boxfit;
 pub mod classifier;
 pub mod folds;
 pub mod halmstad;
@@ -229,6 +230,13 @@ pub enum EvalCmd {
         /// held-out figures of each fold's pruned configuration. Needs --folds.
         #[arg(long)]
         ablate: bool,
+        /// Fit the box convention of the labels (how much larger than the
+        /// object each box is drawn: tracker_stage.boxes scale and pad_px) on
+        /// the training folds' tracks and labels, and score each held-out
+        /// fold with its fit. Needs --folds and tracker_stage.boxes at its
+        /// default.
+        #[arg(long)]
+        fit_boxes: bool,
         #[arg(long)]
         json: bool,
     },
@@ -408,6 +416,7 @@ fn eval(cmd: EvalCmd) -> Result<i32> {
             folds,
             tries,
             ablate,
+            fit_boxes,
             json,
         } => halmstad::halmstad(
             &data,
@@ -423,6 +432,7 @@ fn eval(cmd: EvalCmd) -> Result<i32> {
                 folds,
                 tries: &tries,
                 ablate,
+                fit_boxes,
             },
         ),
     }
