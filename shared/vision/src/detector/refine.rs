@@ -138,6 +138,28 @@ const PLAIN_BLOCK: usize = 16;
 /// Step between those blocks, px.
 const PLAIN_STEP: usize = 48;
 
+/// `measure(x0, y0)` of the 16 × 16 blocks on a 48-px grid over a `w` × `h`
+/// frame, at the tenth of the blocks with the least; `blocks` is the caller's
+/// buffer. 0 for a frame that holds no block with a row and a column after it.
+fn plainest_tenth(
+    (w, h): (usize, usize),
+    blocks: &mut Vec<f32>,
+    mut measure: impl FnMut(usize, usize) -> f32,
+) -> f32 {
+    blocks.clear();
+    if w <= PLAIN_BLOCK || h <= PLAIN_BLOCK {
+        return 0.0;
+    }
+    for by in (0..h - PLAIN_BLOCK).step_by(PLAIN_STEP) {
+        for bx in (0..w - PLAIN_BLOCK).step_by(PLAIN_STEP) {
+            blocks.push(measure(bx, by));
+        }
+    }
+    let k = blocks.len() / 10;
+    let (_, v, _) = blocks.select_nth_unstable_by(k, f32::total_cmp);
+    *v
+}
+
 /// The texture of the plainest part of the frame, in the units of
 /// [`surround_texture`]: the mean absolute difference of neighbouring pixels
 /// in 16 × 16 blocks on a 48-px grid, at the tenth of the blocks with the
@@ -146,27 +168,17 @@ const PLAIN_STEP: usize = 48;
 /// Gaussian noise of σ 2). `blocks` is the caller's buffer. 0 for a frame
 /// smaller than one block.
 pub fn plain_texture(img: GrayRef<'_>, blocks: &mut Vec<f32>) -> f32 {
-    blocks.clear();
-    let (w, h) = (img.width, img.height);
-    if w <= PLAIN_BLOCK || h <= PLAIN_BLOCK {
-        return 0.0;
-    }
-    for by in (0..h - PLAIN_BLOCK).step_by(PLAIN_STEP) {
-        for bx in (0..w - PLAIN_BLOCK).step_by(PLAIN_STEP) {
-            let mut sum = 0u32;
-            for y in by..by + PLAIN_BLOCK {
-                let (row, below) = (img.row(y), img.row(y + 1));
-                for x in bx..bx + PLAIN_BLOCK {
-                    let v = row[x] as i32;
-                    sum += ((row[x + 1] as i32 - v).abs() + (below[x] as i32 - v).abs()) as u32;
-                }
+    plainest_tenth((img.width, img.height), blocks, |bx, by| {
+        let mut sum = 0u32;
+        for y in by..by + PLAIN_BLOCK {
+            let (row, below) = (img.row(y), img.row(y + 1));
+            for x in bx..bx + PLAIN_BLOCK {
+                let v = row[x] as i32;
+                sum += ((row[x + 1] as i32 - v).abs() + (below[x] as i32 - v).abs()) as u32;
             }
-            blocks.push(sum as f32 / (2 * PLAIN_BLOCK * PLAIN_BLOCK) as f32);
         }
-    }
-    let k = blocks.len() / 10;
-    let (_, v, _) = blocks.select_nth_unstable_by(k, f32::total_cmp);
-    *v
+        sum as f32 / (2 * PLAIN_BLOCK * PLAIN_BLOCK) as f32
+    })
 }
 
 /// The noise of the difference of two frames: the mean absolute difference of
@@ -175,31 +187,25 @@ pub fn plain_texture(img: GrayRef<'_>, blocks: &mut Vec<f32>) -> f32 {
 /// nothing). Gaussian noise of σ per frame gives 1.13 σ. `blocks` is the
 /// caller's buffer; 0 for frames of other sizes or smaller than one block.
 pub fn plain_difference(prev: GrayRef<'_>, curr: GrayRef<'_>, blocks: &mut Vec<f32>) -> f32 {
-    blocks.clear();
-    let (w, h) = (curr.width, curr.height);
-    if w <= PLAIN_BLOCK || h <= PLAIN_BLOCK || prev.width != w || prev.height != h {
+    if prev.width != curr.width || prev.height != curr.height {
+        blocks.clear();
         return 0.0;
     }
-    for by in (0..h - PLAIN_BLOCK).step_by(PLAIN_STEP) {
-        for bx in (0..w - PLAIN_BLOCK).step_by(PLAIN_STEP) {
-            let mut sum = 0u32;
-            for y in by..by + PLAIN_BLOCK {
-                let (a, b) = (
-                    &prev.row(y)[bx..bx + PLAIN_BLOCK],
-                    &curr.row(y)[bx..bx + PLAIN_BLOCK],
-                );
-                sum += a
-                    .iter()
-                    .zip(b)
-                    .map(|(&p, &c)| p.abs_diff(c) as u32)
-                    .sum::<u32>();
-            }
-            blocks.push(sum as f32 / (PLAIN_BLOCK * PLAIN_BLOCK) as f32);
+    plainest_tenth((curr.width, curr.height), blocks, |bx, by| {
+        let mut sum = 0u32;
+        for y in by..by + PLAIN_BLOCK {
+            let (a, b) = (
+                &prev.row(y)[bx..bx + PLAIN_BLOCK],
+                &curr.row(y)[bx..bx + PLAIN_BLOCK],
+            );
+            sum += a
+                .iter()
+                .zip(b)
+                .map(|(&p, &c)| p.abs_diff(c) as u32)
+                .sum::<u32>();
         }
-    }
-    let k = blocks.len() / 10;
-    let (_, v, _) = blocks.select_nth_unstable_by(k, f32::total_cmp);
-    *v
+        sum as f32 / (PLAIN_BLOCK * PLAIN_BLOCK) as f32
+    })
 }
 
 /// The extent of the object in `img` around `tight`: the background is the median
