@@ -179,7 +179,14 @@ def main():
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 2)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--export-only", metavar="STATE_DICT", help="only export a trained state dict (.pt) to --out")
+    ap.add_argument("--crop-box", default="1,0", metavar="SCALE,PAD",
+                    help="how the boxes the crops were cut around relate to the objects' own extent "
+                         "(w' = SCALE*w + PAD): the labels' convention, which "
+                         "`skywatch eval halmstad --folds 5 --fit-boxes` prints for the training videos; "
+                         "recorded in the model so that its checks crop alike")
     a = ap.parse_args()
+    scale, pad = (float(v) for v in a.crop_box.split(","))
+    a.crop_box = {"scale": scale, "pad_px": pad}
 
     torch.set_num_threads(a.threads)
     torch.manual_seed(a.seed)
@@ -261,6 +268,7 @@ def export(model, mean, std, desc, a, n_train, counts, history):
         "classes": CLASSES,
         "output": "probabilities",
         "description": f"{desc} on {n_train} gray snapshot crops, {a.epochs} epochs, seed {a.seed}",
+        "crop_box": a.crop_box,
     }
     entry = m.metadata_props.add()
     entry.key = "skywatch.input"

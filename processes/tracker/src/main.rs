@@ -334,14 +334,14 @@ fn run(cli: &Cli) -> Result<()> {
         cam.fps
     };
     let mut tracker = CameraTracker::new(cfg.camera_params(), first_id);
-    if let Some(v) =
+    if let Some((v, view)) =
         skywatch_stage::sky_verifier(&cfg).with_context(|| format!("{stage}: sky search"))?
     {
         info!(
             "{stage}: sky search every {} frames",
             cfg.tracker_stage.chain.sky_search.every_frames
         );
-        tracker.set_verifier(v);
+        tracker.set_verifier(v, view);
     }
     let mut st = State {
         cam: tracker,

@@ -28,5 +28,5 @@ pub mod snapshot;
 
 pub use calibrate::Calibration;
 pub use fusion::{class_of_mot, AlertRule, ClassBelief};
-pub use model::{preprocess, ModelError, ModelSpec, METADATA_KEY};
+pub use model::{preprocess, CropBox, ModelError, ModelSpec, METADATA_KEY};
 pub use snapshot::{copy_crop, crop_rect, CropRect, SnapshotPolicy, SnapshotScheduler};

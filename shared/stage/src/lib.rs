@@ -7,7 +7,7 @@
 use anyhow::{Context, Result};
 use skywatch_config::PipelineConfig;
 use skywatch_runtime::resolve_file;
-use skywatch_vision::camera::Verifier;
+use skywatch_vision::camera::{BoxConvention, Verifier};
 
 /// The classifier's model and ONNX Runtime library as `cfg` names them
 /// (relative paths: working folder, then project folder).
@@ -16,12 +16,13 @@ pub fn model_files(cfg: &PipelineConfig) -> (std::path::PathBuf, std::path::Path
     (resolve_file(&c.model), resolve_file(&c.onnxruntime))
 }
 
-/// The verifier of `cfg`'s sky search, `None` when the search is off
+/// The verifier of `cfg`'s sky search and how it wants an object's box drawn
+/// (the model's `crop_box`), `None` when the search is off
 /// (`tracker_stage.sky_search.every_frames = 0`). Loads `classifier.model` with
 /// `classifier.onnxruntime` (relative paths: working folder, then project
 /// folder) on one thread; a missing or unusable model or library is an error
 /// naming it.
-pub fn sky_verifier(cfg: &PipelineConfig) -> Result<Option<Verifier>> {
+pub fn sky_verifier(cfg: &PipelineConfig) -> Result<Option<(Verifier, BoxConvention)>> {
     if cfg.tracker_stage.chain.sky_search.every_frames == 0 {
         return Ok(None);
     }

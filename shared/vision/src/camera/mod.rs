@@ -163,9 +163,10 @@ pub struct CameraParams {
 }
 
 /// A learned check of a sky-search candidate: the probability that the box
-/// `[left, top, width, height]` (in the reported convention, [`BoxConvention`])
-/// of the frame shows a target rather than cloud or clutter; `None` when it could
-/// not tell (the check reports its own errors).
+/// `[left, top, width, height]` of the frame (the object's box in the check's
+/// own convention, given with [`CameraTracker::set_verifier`]) shows a target
+/// rather than cloud or clutter; `None` when it could not tell (the check
+/// reports its own errors).
 pub type Verifier = Box<dyn FnMut(GrayRef<'_>, [f32; 4]) -> Option<f32> + Send>;
 
 /// Do two boxes `(left, top, width, height)` overlap once `a` is grown by `grow`
@@ -234,6 +235,8 @@ pub struct CameraTracker {
     warped: Vec<u8>,
     sky: SkySearch,
     verifier: Option<Verifier>,
+    /// How the verifier wants an object's box drawn (its training crops').
+    verifier_box: BoxConvention,
     /// Candidates of the last search not checked yet, the next last.
     sky_pending: Vec<Measurement>,
     /// Places of candidates the model rejected (box at the last search, seen
@@ -291,6 +294,7 @@ impl CameraTracker {
             warped: Vec::new(),
             sky: SkySearch::new(params.chain.sky_search),
             verifier: None,
+            verifier_box: BoxConvention::default(),
             sky_pending: Vec::with_capacity(params.chain.sky_search.max_candidates),
             sky_rejected: Vec::with_capacity(REJECTED_KEPT),
             sky_moved: (0.0, 0.0),
@@ -316,9 +320,13 @@ impl CameraTracker {
     }
 
     /// Turns the sky search on (with `sky.every_frames` > 0): its candidates that
-    /// `verifier` accepts start or confirm tracks.
-    pub fn set_verifier(&mut self, verifier: Verifier) {
+    /// `verifier` accepts start or confirm tracks. `view` is how the verifier
+    /// wants an object's box drawn (a model sees crops cut as its training
+    /// crops were), whatever boxes `tracker_stage.boxes` reports; a candidate
+    /// within a confirmed track's box so drawn is part of that track.
+    pub fn set_verifier(&mut self, verifier: Verifier, view: BoxConvention) {
         self.verifier = Some(verifier);
+        self.verifier_box = view;
     }
 
     /// Measures the camera's grain every [`GRAIN_EVERY_FRAMES`] (with
@@ -664,9 +672,10 @@ impl CameraTracker {
         };
         self.sky_moved.0 += self.shift.0 as f32;
         self.sky_moved.1 += self.shift.1 as f32;
-        let boxes = self.params.chain.boxes;
-        // Within a confirmed track's reported box (a part of a large object, or
-        // the object a little off the prediction): already followed.
+        let boxes = self.verifier_box;
+        // Within a confirmed track's box as the verifier sees it (a part of a
+        // large object, or the object a little off the prediction): already
+        // followed.
         let tracks = self.tracker.tracks();
         let followed = |m: &Measurement| {
             tracks
@@ -776,7 +785,7 @@ impl CameraTracker {
         let Some((i, b, on_clean_hits)) = best else {
             return;
         };
-        let (x, y, w, h) = self.params.chain.boxes.apply(b);
+        let (x, y, w, h) = self.verifier_box.apply(b);
         self.sky_checked += 1;
         let p = verify(curr, [x, y, w, h]);
         if on_clean_hits {

@@ -152,10 +152,13 @@ fn still_target(p: Option<f32>) -> (CameraTracker, usize) {
     let asked = Arc::new(AtomicUsize::new(0));
     if let Some(p) = p {
         let count = Arc::clone(&asked);
-        cam.set_verifier(Box::new(move |_, _| {
-            count.fetch_add(1, Ordering::Relaxed);
-            Some(p)
-        }));
+        cam.set_verifier(
+            Box::new(move |_, _| {
+                count.fetch_add(1, Ordering::Relaxed);
+                Some(p)
+            }),
+            BoxConvention::default(),
+        );
     }
     let mut img = vec![150u8; w * h];
     for y in 50..58 {
@@ -225,7 +228,7 @@ fn still_contrail(head_px: f32) -> Vec<Track> {
         img[y * w + 118..y * w + 123].fill(90);
     }
     let mut cam = CameraTracker::new(params, 1);
-    cam.set_verifier(Box::new(|_, _| Some(0.99)));
+    cam.set_verifier(Box::new(|_, _| Some(0.99)), BoxConvention::default());
     for f in 0..60u64 {
         let g = GrayRef::new(&img, w, h, w);
         cam.step(Some(g), g, f).unwrap();
@@ -297,7 +300,7 @@ fn confirmed_at(p: f32, reject_below: f32) -> Option<u64> {
     };
     let (w, h) = (160, 120);
     let mut cam = CameraTracker::new(params, 1);
-    cam.set_verifier(Box::new(move |_, _| Some(p)));
+    cam.set_verifier(Box::new(move |_, _| Some(p)), BoxConvention::default());
     let frame = |f: u64| {
         let mut img = vec![100u8; w * h];
         for y in 50..56 {
@@ -349,10 +352,13 @@ fn confirmed_from_texture(check_clutter_hits: u32, answers: &'static [f32]) -> O
     let (w, h) = (160, 120);
     let mut cam = CameraTracker::new(params, 1);
     let mut looks = 0;
-    cam.set_verifier(Box::new(move |_, _| {
-        looks += 1;
-        answers.get(looks - 1).or(answers.last()).copied()
-    }));
+    cam.set_verifier(
+        Box::new(move |_, _| {
+            looks += 1;
+            answers.get(looks - 1).or(answers.last()).copied()
+        }),
+        BoxConvention::default(),
+    );
     let frame = |f: u64| {
         let mut img = vec![100u8; w * h];
         for y in 40..80 {
@@ -621,4 +627,56 @@ fn the_difference_threshold_rises_above_a_noisy_sensors_noise_and_stays_on_a_cle
         }
     });
     assert_eq!(clean.thresh(), 12);
+}
+
+#[test]
+fn the_verifier_sees_the_object_drawn_in_its_own_convention_whatever_boxes_are_reported() {
+    use std::sync::{Arc, Mutex};
+    let mut params = sky_search_params(0.0);
+    params.chain.boxes = BoxConvention {
+        scale: 3.0,
+        pad_px: 40.0,
+    };
+    let (w, h) = (160, 120);
+    let mut cam = CameraTracker::new(params, 1);
+    let seen = Arc::new(Mutex::new(Vec::new()));
+    let log = Arc::clone(&seen);
+    let view = BoxConvention {
+        scale: 1.5,
+        pad_px: 4.0,
+    };
+    cam.set_verifier(
+        Box::new(move |_, b| {
+            log.lock().unwrap().push(b);
+            Some(0.99)
+        }),
+        view,
+    );
+    let mut img = vec![150u8; w * h];
+    for y in 50..58 {
+        img[y * w + 70..y * w + 78].fill(30);
+    }
+    for f in 0..20u64 {
+        let g = GrayRef::new(&img, w, h, w);
+        cam.step(Some(g), g, f).unwrap();
+    }
+    let seen = seen.lock().unwrap();
+    assert_eq!(seen.len(), 1, "{seen:?}");
+    // The 8x8 object at (70, 50): 1.5 x 8 + 4 = 16 px about its centre, not
+    // the reported 3 x 8 + 40 = 64 px.
+    let b = seen[0];
+    assert!(
+        (b[2] - 16.0).abs() < 1.5 && (b[3] - 16.0).abs() < 1.5,
+        "{b:?}"
+    );
+    assert!(
+        (b[0] - 66.0).abs() < 1.5 && (b[1] - 46.0).abs() < 1.5,
+        "{b:?}"
+    );
+    let t = &cam.tracker().tracks()[0];
+    assert!(
+        (cam.report_box(t).2 - 64.0).abs() < 3.0,
+        "{:?}",
+        cam.report_box(t)
+    );
 }

@@ -132,8 +132,8 @@ pub fn camera(video: &Path, config: Option<&Path>, passes: usize, json: bool) ->
         for _ in 0..passes {
             let mut cam = CameraTracker::new(params, 1);
             if verified {
-                if let Some(v) = skywatch_stage::sky_verifier(&cfg)? {
-                    cam.set_verifier(v);
+                if let Some((v, view)) = skywatch_stage::sky_verifier(&cfg)? {
+                    cam.set_verifier(v, view);
                 }
             }
             for (i, pair) in frames.windows(2).enumerate() {

@@ -176,8 +176,8 @@ pub fn replay(
         fps: frames.video.fps,
     };
     let mut cam = CameraTracker::new(cfg.camera_params(), 1);
-    if let Some(v) = skywatch_stage::sky_verifier(cfg)? {
-        cam.set_verifier(v);
+    if let Some((v, view)) = skywatch_stage::sky_verifier(cfg)? {
+        cam.set_verifier(v, view);
     }
     let mut rows = Vec::new();
     let mut input = InputNotes::default();
@@ -657,6 +657,19 @@ fn fit_boxes_by_fold(
                 )
             }),
         }
+    }
+    // On every video at once: the convention of a model's crops trained on them.
+    if let Some(c) =
+        super::boxfit::fit((0..tracks.len()).map(|v| (&gts[v][..], &tracks[v].rows[..])))
+    {
+        bar.suspend(|| {
+            eprintln!(
+                "all {} videos: box convention scale {:.3}, pad_px {:.1}",
+                tracks.len(),
+                c.scale,
+                c.pad_px
+            )
+        });
     }
     for (v, t) in tracks.iter_mut().enumerate() {
         if let Some(c) = &fits[fold[v]] {

@@ -94,8 +94,8 @@ fn replay_camera(
         .with_context(|| format!("camera {cam} is not in the scene"))?;
     let (w, h) = (renderer.width(), renderer.height());
     let mut tracker = CameraTracker::new(cfg.camera_params(), 1);
-    if let Some(v) = skywatch_stage::sky_verifier(cfg)? {
-        tracker.set_verifier(v);
+    if let Some((v, view)) = skywatch_stage::sky_verifier(cfg)? {
+        tracker.set_verifier(v, view);
     }
     let mut bufs = [vec![0u8; w * h], vec![0u8; w * h]];
     let mut gt = Vec::new();

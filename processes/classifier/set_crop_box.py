@@ -1,0 +1,38 @@
+#!/usr/bin/env python3
+"""Record in an exported model how its training crops were boxed.
+
+The `crop_box` of a model's input contract (ONNX metadata `skywatch.input`)
+says how the boxes its training crops were cut around relate to the objects'
+own extent, `w' = scale * w + pad_px`: labels drawn with a margin give a scale
+above 1 or a positive pad. skywatch crops the sky search's checks for the
+model that way, whatever boxes the tracker stage reports. `train.py
+--crop-box` records it at export; this script records it in a model exported
+without it. Needs only the `onnx` package.
+
+    python3 set_crop_box.py MODEL.onnx SCALE PAD_PX
+"""
+
+import json
+import sys
+
+import onnx
+
+
+def main():
+    if len(sys.argv) != 4:
+        sys.exit(__doc__.strip().splitlines()[-1].strip())
+    path, scale, pad = sys.argv[1], float(sys.argv[2]), float(sys.argv[3])
+    m = onnx.load(path)
+    entry = next((e for e in m.metadata_props if e.key == "skywatch.input"), None)
+    if entry is None:
+        sys.exit(f"{path}: no skywatch.input metadata (not a skywatch model)")
+    spec = json.loads(entry.value)
+    spec["crop_box"] = {"scale": scale, "pad_px": pad}
+    entry.value = json.dumps(spec)
+    onnx.checker.check_model(m)
+    onnx.save(m, path)
+    print(f"{path}: crop_box scale {scale}, pad_px {pad}")
+
+
+if __name__ == "__main__":
+    main()
