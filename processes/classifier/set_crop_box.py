@@ -21,8 +21,17 @@ import onnx
 def main():
     if len(sys.argv) != 4:
         sys.exit(__doc__.strip().splitlines()[-1].strip())
-    path, scale, pad = sys.argv[1], float(sys.argv[2]), float(sys.argv[3])
-    m = onnx.load(path)
+    path = sys.argv[1]
+    try:
+        scale, pad = float(sys.argv[2]), float(sys.argv[3])
+    except ValueError:
+        sys.exit(f"scale and pad must be numbers, got {sys.argv[2]!r} {sys.argv[3]!r}")
+    if not (0.1 <= scale <= 10 and -64 <= pad <= 256):
+        sys.exit(f"scale {scale} must be 0.1..10 and pad {pad} -64..256")
+    try:
+        m = onnx.load(path)
+    except Exception as e:  # a missing file or not an ONNX model
+        sys.exit(f"{path}: cannot read the model: {e}")
     entry = next((e for e in m.metadata_props if e.key == "skywatch.input"), None)
     if entry is None:
         sys.exit(f"{path}: no skywatch.input metadata (not a skywatch model)")

@@ -164,6 +164,17 @@ def evaluate(model, x, y, mean, std, batch=256):
     return (pred == y).float().mean().item(), sum(f1s) / max(len(f1s), 1)
 
 
+def crop_box_arg(v):
+    """SCALE,PAD as the input contract's crop_box."""
+    try:
+        scale, pad = (float(x) for x in v.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{v}': expected SCALE,PAD such as 1.184,21.7")
+    if not (0.1 <= scale <= 10 and -64 <= pad <= 256):
+        raise argparse.ArgumentTypeError(f"'{v}': scale 0.1..10, pad -64..256")
+    return {"scale": scale, "pad_px": pad}
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--data", required=True, help="training crops: DIR/<class>/*.png")
@@ -179,14 +190,12 @@ def main():
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 2)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--export-only", metavar="STATE_DICT", help="only export a trained state dict (.pt) to --out")
-    ap.add_argument("--crop-box", default="1,0", metavar="SCALE,PAD",
+    ap.add_argument("--crop-box", default="1,0", metavar="SCALE,PAD", type=crop_box_arg,
                     help="how the boxes the crops were cut around relate to the objects' own extent "
                          "(w' = SCALE*w + PAD): the labels' convention, which "
                          "`skywatch eval halmstad --folds 5 --fit-boxes` prints for the training videos; "
                          "recorded in the model so that its checks crop alike")
     a = ap.parse_args()
-    scale, pad = (float(v) for v in a.crop_box.split(","))
-    a.crop_box = {"scale": scale, "pad_px": pad}
 
     torch.set_num_threads(a.threads)
     torch.manual_seed(a.seed)
