@@ -260,8 +260,8 @@ fn a_panning_camera_is_compensated_so_the_targets_are_tracked_and_the_field_and_
         write_config(
             &dir.join(if mc { "mc" } else { "plain" }),
             &format!(
-                "[pipeline]\nname = \"panning\"\n\n[tracker]\nconfirm_hits = 10\ngate_px = 30\n\n\
-                 [tracker_stage]\nmotion_compensation = {mc}\nclutter_texture = 1.8\n"
+                "[pipeline]\nname = \"panning\"\n\n[tracker_stage]\nmotion_compensation = {mc}\n\n\
+                 {NO_MODEL_CHECKS}"
             ),
         )
     };
@@ -360,8 +360,14 @@ fn a_truncated_video_is_scored_up_to_where_it_ends_and_the_evaluation_names_the_
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// The panning clip's targets are dark squares, not the footage the
+/// classifier's model knows: its checks (the sky search) are left out where a
+/// test is about the chain around them.
+const NO_MODEL_CHECKS: &str = "[tracker_stage.sky_search]\nevery_frames = 0\n";
+
 /// Four videos of one class (the panning clip under four names) and a
-/// configuration that tracks them with motion compensation.
+/// configuration that tracks them on the defaults (motion compensation on)
+/// with two values changed: one that does nothing here, and no model checks.
 fn four_panning_videos(dir: &std::path::Path) -> std::path::PathBuf {
     write_panning_video(dir, 90);
     for n in [1, 2, 3] {
@@ -375,8 +381,9 @@ fn four_panning_videos(dir: &std::path::Path) -> std::path::PathBuf {
     }
     write_config(
         dir,
-        "[pipeline]\nname = \"folds\"\n\n[tracker]\nconfirm_hits = 10\ngate_px = 30\n\n\
-         [tracker_stage]\nmotion_compensation = true\nclutter_texture = 1.8\n",
+        &format!(
+            "[pipeline]\nname = \"folds\"\n\n[tracker]\nmax_idle_frames = 30\n\n{NO_MODEL_CHECKS}"
+        ),
     )
 }
 
@@ -404,24 +411,22 @@ fn an_ablation_keeps_the_values_that_earn_their_place_on_the_training_folds() {
     assert_eq!(
         keys,
         [
-            "tracker.confirm_hits",
-            "tracker.gate_px",
-            "tracker_stage.clutter_texture",
-            "tracker_stage.motion_compensation"
+            "tracker.max_idle_frames",
+            "tracker_stage.sky_search.every_frames"
         ],
         "{a}"
     );
-    // Without motion compensation the panning field and mast make tracks:
-    // the value is kept in every fold.
-    let mc = &a["keys"][3];
-    assert!(mc["gain"].as_f64().unwrap() > 0.0, "{mc}");
-    assert_eq!(mc["kept_in_folds"].as_u64(), Some(2), "{mc}");
+    // The model rejects a dark square and confirms a false track: the search
+    // left off earns its place in every fold; the idle frames make no
+    // difference here and are set back in every fold.
+    let (idle, sky) = (&a["keys"][0], &a["keys"][1]);
+    assert!(sky["gain"].as_f64().unwrap() > 0.0, "{sky}");
+    assert_eq!(sky["kept_in_folds"].as_u64(), Some(2), "{sky}");
+    assert_eq!(idle["kept_in_folds"].as_u64(), Some(0), "{idle}");
     for fold in a["kept_per_fold"].as_array().unwrap() {
-        assert!(
-            fold.as_array()
-                .unwrap()
-                .iter()
-                .any(|k| k == "tracker_stage.motion_compensation"),
+        assert_eq!(
+            fold.as_array().unwrap(),
+            &[serde_json::json!("tracker_stage.sky_search.every_frames")],
             "{fold}"
         );
     }
@@ -534,18 +539,16 @@ fn an_airplane_the_camera_holds_still_is_found_only_by_the_sky_search_with_the_c
     let dir = temp_dir("sky-search");
     // V_AIRPLANE_042: a distant airplane the pan/tilt camera keeps in the middle
     // of a plain sky from the first frame on; it leaves almost no frame difference.
+    // The Halmstad configuration leaves the search at its default, which is on.
     let tuned = std::fs::read_to_string(repo_root().join("launch/configs/halmstad.toml")).unwrap();
-    assert!(
-        tuned.contains("every_frames = 15"),
-        "the Halmstad configuration searches the sky"
-    );
+    assert!(!tuned.contains("sky_search"), "{tuned}");
     for sub in ["with", "without"] {
         std::fs::create_dir_all(dir.join(sub)).unwrap();
     }
     let with = write_config(&dir.join("with"), &tuned);
     let without = write_config(
         &dir.join("without"),
-        &tuned.replace("every_frames = 15", "every_frames = 0"),
+        &format!("{tuned}\n[tracker_stage.sky_search]\nevery_frames = 0\n"),
     );
     let runs = dir.join("runs");
     let run = |config: &std::path::Path, in_process: bool| {

@@ -33,13 +33,33 @@ fn broker_addresses_are_read_as_plain_tcp_or_tls_with_default_ports() {
 }
 
 #[test]
-fn empty_config_gives_the_four_camera_synthetic_default() {
+fn empty_config_gives_the_four_camera_synthetic_scene_and_the_chain_of_every_camera() {
     let c = PipelineConfig::from_toml("", "x.toml").unwrap();
     assert_eq!(c.cameras().len(), 4);
-    assert_eq!(c.detector.thresh_min, 30);
-    assert_eq!(c.detector.dilate_iterations, 15);
-    assert_eq!(c.tracker.gate_px, 75.0);
-    assert_eq!(c.tracker.max_idle_frames, 20);
+    assert_eq!(c.detector, skywatch_vision::DetectorParams::default());
+    assert_eq!(c.tracker, skywatch_vision::TrackerParams::default());
+    assert_eq!(
+        c.tracker_stage.chain,
+        skywatch_vision::ChainParams::default()
+    );
+    // One chain for still and moving cameras: motion measured, clutter rules,
+    // the slow-target difference and the model-checked sky search all on.
+    let chain = &c.tracker_stage.chain;
+    assert!(chain.motion_compensation && chain.zoom_roll_compensation);
+    assert!(chain.clutter_texture > 0.0 && chain.still_baseline_frames > 0);
+    assert!(chain.sky_search.every_frames > 0 && !c.classifier.model.is_empty());
+    // Nested sections left out of a file take the same defaults.
+    let partial = PipelineConfig::from_toml(
+        "[tracker_stage]
+max_shift_px = 32
+",
+        "x.toml",
+    )
+    .unwrap()
+    .tracker_stage
+    .chain;
+    assert_eq!(partial.sky_search, chain.sky_search);
+    assert_eq!(partial.clutter_texture, chain.clutter_texture);
 }
 
 #[test]
@@ -91,10 +111,6 @@ const OUT_OF_RANGE: &[(&str, &str)] = &[
         (
             "[tracker_stage]\nstill_baseline_frames = 61\n",
             "tracker_stage.still_baseline_frames",
-        ),
-        (
-            "[tracker_stage]\nzoom_roll_compensation = true\n",
-            "tracker_stage.zoom_roll_compensation",
         ),
         (
             "[tracker_stage.sky_search]\ncontrast = 0\n",
@@ -319,7 +335,7 @@ fn one_value_set_by_its_dotted_key_is_checked_like_a_file() {
 #[test]
 fn the_keys_a_configuration_changes_are_listed_with_their_defaults() {
     let c = PipelineConfig::from_toml(
-        "[pipeline]\nname = \"x\"\n[tracker]\ngate_px = 30\n[tracker_stage.sky_search]\nevery_frames = 15\n",
+        "[pipeline]\nname = \"x\"\n[tracker]\ngate_px = 50\n[tracker_stage.sky_search]\nevery_frames = 5\n",
         "p.toml",
     )
     .unwrap();
@@ -330,12 +346,12 @@ fn the_keys_a_configuration_changes_are_listed_with_their_defaults() {
         vec![
             (
                 "tracker.gate_px".to_string(),
-                "30.0".to_string(),
+                "50.0".to_string(),
                 format!("{:?}", d.tracker.gate_px)
             ),
             (
                 "tracker_stage.sky_search.every_frames".to_string(),
-                "15".to_string(),
+                "5".to_string(),
                 d.tracker_stage.chain.sky_search.every_frames.to_string()
             ),
         ]

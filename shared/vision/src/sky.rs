@@ -61,7 +61,27 @@ pub struct SkySearchParams {
 }
 
 impl Default for SkySearchParams {
+    /// The values of every camera (docs/configuration.md): a search every half
+    /// second, and the model's look confirms, rejects and finds contrail heads.
     fn default() -> Self {
+        Self {
+            every_frames: 15,
+            contrast: 22,
+            min_probability: 0.98,
+            // tracks on clutter hits are looked at too
+            check_clutter_hits: 10,
+            // what the model rejects is confirmed by no number of hits
+            reject_below: 0.6,
+            // an aircraft at the tip of its own contrail
+            contrail_head_px: 40.0,
+            ..Self::off()
+        }
+    }
+}
+
+impl SkySearchParams {
+    /// No search, and no model checks beyond those of tentative tracks.
+    pub fn off() -> Self {
         Self {
             every_frames: 0,
             contrast: 25,
@@ -74,9 +94,7 @@ impl Default for SkySearchParams {
             contrail_head_px: 0.0,
         }
     }
-}
 
-impl SkySearchParams {
     /// The first value out of range: its key within `[tracker_stage.sky_search]`
     /// and why.
     pub fn validate(&self) -> Result<(), (String, String)> {
@@ -364,7 +382,7 @@ mod tests {
         paint(&mut img, (80, 60, 88, 66), 40);
         let mut s = SkySearch::new(SkySearchParams {
             every_frames: 1,
-            ..Default::default()
+            ..SkySearchParams::off()
         });
         let c = s.candidates(GrayRef::new(&img, 200, 160, 200)).unwrap();
         assert_eq!(c.len(), 1, "{c:?}");
@@ -389,7 +407,7 @@ mod tests {
                 img[(110 + 3 * j) * 200 + 140 + 3 * i] = 30;
             }
         }
-        let mut s = SkySearch::new(SkySearchParams::default());
+        let mut s = SkySearch::new(SkySearchParams::off());
         let c = s.candidates(GrayRef::new(&img, 200, 160, 200)).unwrap();
         assert!(c.is_empty(), "{c:?}");
     }
@@ -402,7 +420,7 @@ mod tests {
         paint(&mut img, (100, 20, 106, 26), 40);
         let mut s = SkySearch::new(SkySearchParams {
             max_candidates: 2,
-            ..Default::default()
+            ..SkySearchParams::off()
         });
         let c = s.candidates(GrayRef::new(&img, 200, 160, 200)).unwrap();
         let x0: Vec<u32> = c.iter().map(|d| d.tight.x0).collect();

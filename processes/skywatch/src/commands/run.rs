@@ -21,7 +21,9 @@ pub struct RunArgs {
     /// Folder of the run folders (overrides pipeline.runs_dir).
     #[arg(long)]
     runs_dir: Option<PathBuf>,
-    /// Run without the classifier stage (overrides classifier.enabled).
+    /// Run without the classifier's model: no classifier stage and no
+    /// model-checked sky search in the trackers (overrides classifier.enabled
+    /// and tracker_stage.sky_search.every_frames).
     #[arg(long)]
     no_classifier: bool,
     /// Print the summary as JSON instead of a table.
@@ -51,6 +53,7 @@ fn run(a: RunArgs) -> Result<i32> {
     }
     if a.no_classifier {
         cfg.classifier.enabled = false;
+        cfg.tracker_stage.chain.sky_search.every_frames = 0;
     }
     cfg.validate(&a.config.display().to_string())?;
     let runs_dir = cfg.runs_dir();

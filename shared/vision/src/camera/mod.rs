@@ -64,7 +64,7 @@ pub struct ChainParams {
     pub motion_compensation: bool,
     /// Largest frame-to-frame camera motion searched, px.
     pub max_shift_px: u32,
-    /// With `motion_compensation`: also measure zoom and roll (a similarity,
+    /// With `motion_compensation` (without it, nothing): also measure zoom and roll (a similarity,
     /// [`crate::motion::MotionEstimator::estimate_similarity`]) and, where they
     /// move some corner of the frame by more than [`WARP_PX`] beyond the
     /// translation, difference against the previous frame warped by it.
@@ -100,7 +100,32 @@ pub struct ChainParams {
 }
 
 impl Default for ChainParams {
+    /// The values of every camera, still or moving (docs/configuration.md): the
+    /// camera's own motion is measured on every frame (a still camera measures
+    /// none and differences as one), clutter confirms no track, a still camera
+    /// also looks for slow targets, and the sky search runs.
     fn default() -> Self {
+        Self {
+            // a pan/tilt camera moves after its target
+            motion_compensation: true,
+            // ... and zooms and rolls
+            zoom_roll_compensation: true,
+            // detections against ground, trees, buildings confirm no track
+            clutter_texture: 1.8,
+            // nor do the scattered edges of clouds a pan moves
+            clutter_min_fill: 0.1,
+            // targets too slow for consecutive frames, on a still camera
+            still_baseline_frames: 12,
+            sky_search: SkySearchParams::default(),
+            ..Self::plain()
+        }
+    }
+}
+
+impl ChainParams {
+    /// The detector and the tracker alone, on a still camera: no motion
+    /// compensation, no clutter rules, no slow-target difference, no sky search.
+    pub fn plain() -> Self {
         Self {
             motion_compensation: false,
             max_shift_px: 48,
@@ -109,13 +134,11 @@ impl Default for ChainParams {
             boxes: BoxConvention::default(),
             clutter_texture: 0.0,
             clutter_min_fill: 0.0,
-            sky_search: SkySearchParams::default(),
+            sky_search: SkySearchParams::off(),
             still_baseline_frames: 0,
         }
     }
-}
 
-impl ChainParams {
     /// The first value out of range: its key within `[tracker_stage]` and why
     /// (`sky_search` needing a model is checked by the configuration, which
     /// knows the classifier's).
@@ -131,12 +154,6 @@ impl ChainParams {
         let ct = self.clutter_texture;
         if !(ct.is_finite() && ct >= 0.0) {
             return bad("clutter_texture", "must be a number >= 0");
-        }
-        if self.zoom_roll_compensation && !self.motion_compensation {
-            return bad(
-                "zoom_roll_compensation",
-                "needs tracker_stage.motion_compensation = true",
-            );
         }
         let mf = self.clutter_min_fill;
         if !(mf.is_finite() && (0.0..=1.0).contains(&mf)) {
@@ -160,6 +177,18 @@ pub struct CameraParams {
     pub tracker: TrackerParams,
     /// Everything around them.
     pub chain: ChainParams,
+}
+
+impl CameraParams {
+    /// The seed-001 detector and tracker alone ([`DetectorParams::plain`],
+    /// [`TrackerParams::plain`], [`ChainParams::plain`]).
+    pub fn plain() -> Self {
+        Self {
+            detector: DetectorParams::plain(),
+            tracker: TrackerParams::plain(),
+            chain: ChainParams::plain(),
+        }
+    }
 }
 
 /// A learned check of a sky-search candidate: the probability that the box

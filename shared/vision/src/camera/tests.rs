@@ -6,7 +6,7 @@ fn plain_chain() -> ChainParams {
     ChainParams {
         rescue_search: false,
         max_shift_px: 0,
-        ..Default::default()
+        ..ChainParams::plain()
     }
 }
 
@@ -46,7 +46,7 @@ fn scattered_difference_pixels_never_confirm_a_track_under_clutter_min_fill() {
             clutter_min_fill: 0.1,
             ..plain_chain()
         },
-        ..Default::default()
+        ..CameraParams::plain()
     };
     params.detector.thresh_min = 20;
     params.detector.dilate_iterations = 4;
@@ -83,7 +83,7 @@ fn stops_in_front_of_trees(clutter_texture: f32) -> (bool, Vec<Track>) {
             clutter_texture,
             ..plain_chain()
         },
-        ..Default::default()
+        ..CameraParams::plain()
     };
     params.detector.thresh_min = 20;
     params.detector.dilate_iterations = 2;
@@ -129,13 +129,13 @@ fn sky_search_params(contrail_head_px: f32) -> CameraParams {
             rescue_search: true,
             ..plain_chain()
         },
-        ..Default::default()
+        ..CameraParams::plain()
     };
     params.detector.thresh_min = 20;
     params.chain.sky_search = SkySearchParams {
         every_frames: 5,
         contrail_head_px,
-        ..Default::default()
+        ..SkySearchParams::off()
     };
     params
 }
@@ -287,7 +287,7 @@ fn first_confirmed(
 fn confirmed_at(p: f32, reject_below: f32) -> Option<u64> {
     let mut params = CameraParams {
         chain: plain_chain(),
-        ..Default::default()
+        ..CameraParams::plain()
     };
     params.detector.thresh_min = 20;
     params.detector.dilate_iterations = 4;
@@ -296,7 +296,7 @@ fn confirmed_at(p: f32, reject_below: f32) -> Option<u64> {
     params.chain.sky_search = SkySearchParams {
         every_frames: 1000,
         reject_below,
-        ..Default::default()
+        ..SkySearchParams::off()
     };
     let (w, h) = (160, 120);
     let mut cam = CameraTracker::new(params, 1);
@@ -338,7 +338,7 @@ fn confirmed_from_texture(check_clutter_hits: u32, answers: &'static [f32]) -> O
             clutter_texture: 1.8,
             ..plain_chain()
         },
-        ..Default::default()
+        ..CameraParams::plain()
     };
     params.detector.thresh_min = 20;
     params.detector.dilate_iterations = 2;
@@ -347,7 +347,7 @@ fn confirmed_from_texture(check_clutter_hits: u32, answers: &'static [f32]) -> O
         every_frames: 1000,
         reject_below: 0.6,
         check_clutter_hits,
-        ..Default::default()
+        ..SkySearchParams::off()
     };
     let (w, h) = (160, 120);
     let mut cam = CameraTracker::new(params, 1);
@@ -438,14 +438,14 @@ fn a_zooming_camera_leaves_only_the_moving_object_under_zoom_roll_compensation()
     let base = CameraParams {
         detector: DetectorParams {
             thresh_min: 12,
-            ..Default::default()
+            ..DetectorParams::plain()
         },
         chain: ChainParams {
             motion_compensation: true,
             max_shift_px: 16,
             ..plain_chain()
         },
-        ..Default::default()
+        ..CameraParams::plain()
     };
     let (w, h) = (320, 256);
     let (prev, curr) = (zooming_frame(4), zooming_frame(5));
@@ -490,7 +490,7 @@ fn creeping_object(still_baseline_frames: u32) -> (bool, u64) {
             still_baseline_frames,
             ..plain_chain()
         },
-        ..Default::default()
+        ..CameraParams::plain()
     };
     params.detector.thresh_min = 20;
     params.detector.dilate_iterations = 2;
@@ -523,7 +523,7 @@ fn a_panning_camera_gets_no_slow_target_detections() {
             still_baseline_frames: 3,
             ..plain_chain()
         },
-        ..Default::default()
+        ..CameraParams::plain()
     };
     params.detector.thresh_min = 20;
     let cam = run_n_frames(params, 40, |img, f| {
@@ -564,7 +564,7 @@ fn the_clutter_texture_is_counted_beyond_the_cameras_own_grain() {
             clutter_texture: 1.8,
             ..plain_chain()
         },
-        ..Default::default()
+        ..CameraParams::plain()
     };
     params.detector.thresh_min = 30;
     params.detector.dilate_iterations = 2;
@@ -593,7 +593,7 @@ fn the_clutter_texture_is_counted_beyond_the_cameras_own_grain() {
 fn the_difference_threshold_rises_above_a_noisy_sensors_noise_and_stays_on_a_clean_one() {
     let mut params = CameraParams {
         chain: plain_chain(),
-        ..Default::default()
+        ..CameraParams::plain()
     };
     params.detector.thresh_min = 12;
     params.detector.dilate_iterations = 1;

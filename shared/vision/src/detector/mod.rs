@@ -50,7 +50,20 @@ pub struct DetectorParams {
 }
 
 impl Default for DetectorParams {
+    /// The values of every camera (docs/configuration.md): the seed-001 method's
+    /// ([`DetectorParams::plain`]) with a lower threshold, for faint, distant
+    /// targets on plain sky (clutter is the tracker stage's job).
     fn default() -> Self {
+        Self {
+            thresh_min: 12,
+            ..Self::plain()
+        }
+    }
+}
+
+impl DetectorParams {
+    /// The seed-001 method's thresholds (`Thresh_MIN` 30, `D_I` 15), boxes refined.
+    pub fn plain() -> Self {
         Self {
             thresh_min: 30,
             thresh_max: 255,
@@ -61,9 +74,7 @@ impl Default for DetectorParams {
             refine_fraction: 0.5,
         }
     }
-}
 
-impl DetectorParams {
     /// The first value out of range: its key within `[detector]` and why.
     pub fn validate(&self) -> Result<(), (String, String)> {
         let bad = |k: &str, r: &str| Err((k.to_string(), r.to_string()));

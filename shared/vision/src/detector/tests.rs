@@ -63,7 +63,7 @@ fn detector_reused_across_frames_gives_the_same_answer_as_a_fresh_one() {
     let params = DetectorParams {
         dilate_iterations: 3,
         refine_boxes: false,
-        ..Default::default()
+        ..DetectorParams::plain()
     };
     let mut det = Detector::new(params, w, h).unwrap();
     let mut out = Vec::new();
@@ -85,7 +85,7 @@ fn single_changed_pixel_gives_a_dilated_blob_and_a_one_pixel_tight_box() {
     let params = DetectorParams {
         dilate_iterations: 2,
         refine_boxes: false,
-        ..Default::default()
+        ..DetectorParams::plain()
     };
     let mut det = Detector::new(params, w, h).unwrap();
     let mut out = Vec::new();
@@ -128,7 +128,7 @@ fn two_objects_closer_than_twice_the_dilation_merge_into_one() {
     let params = DetectorParams {
         dilate_iterations: 2,
         refine_boxes: false,
-        ..Default::default()
+        ..DetectorParams::plain()
     };
     let mut det = Detector::new(params, w, h).unwrap();
     let mut out = Vec::new();
@@ -156,7 +156,7 @@ fn refined_box_is_the_object_now_not_its_old_and_new_positions() {
             curr[y * w + x + 3] = 40;
         }
     }
-    let mut det = Detector::new(DetectorParams::default(), w, h).unwrap();
+    let mut det = Detector::new(DetectorParams::plain(), w, h).unwrap();
     let mut out = Vec::new();
     det.detect(
         GrayRef::new(&prev, w, h, w),
@@ -239,7 +239,7 @@ fn shifted_detection_of_a_panning_view_finds_only_the_moving_object() {
     }
     let params = DetectorParams {
         dilate_iterations: 1,
-        ..Default::default()
+        ..DetectorParams::plain()
     };
     let mut det = Detector::new(params, w, h).unwrap();
     let mut out = Vec::new();
@@ -308,7 +308,7 @@ fn the_slow_difference_finds_an_object_where_it_is_now_not_where_it_was() {
     let (older, old, curr) = (frame(10), frame(30), frame(50));
     let params = DetectorParams {
         dilate_iterations: 1,
-        ..Default::default()
+        ..DetectorParams::plain()
     };
     let mut det = Detector::new(params, w, h).unwrap();
     fn g(f: &[u8]) -> GrayRef<'_> {
@@ -337,7 +337,7 @@ fn the_slow_difference_finds_an_object_where_it_is_now_not_where_it_was() {
 
 #[test]
 fn frame_of_the_wrong_size_is_an_error_not_a_panic() {
-    let mut det = Detector::new(DetectorParams::default(), 16, 16).unwrap();
+    let mut det = Detector::new(DetectorParams::plain(), 16, 16).unwrap();
     let a = vec![0u8; 16 * 16];
     let b = vec![0u8; 15 * 16];
     let mut out = Vec::new();

@@ -481,8 +481,7 @@ fn ablation_candidates(base: &PipelineConfig) -> Result<(Vec<Candidate>, Vec<Cha
                 out.push((format!("{key} = {default} (was {value})"), cfg));
                 keys.push((key, value, default));
             }
-            // A value others depend on (motion compensation under zoom and
-            // roll compensation) cannot be set back alone: it stays.
+            // A value others depend on cannot be set back alone: it stays.
             Err(e) => eprintln!("skywatch: {e}; {key} is kept, not ablated"),
         }
     }
@@ -678,7 +677,31 @@ fn fit_boxes_by_fold(
     }
 }
 
-pub fn halmstad(data: &Path, config: Option<&Path>, run: HalmstadRun<'_>) -> Result<i32> {
+/// Whether the labels' box convention is fitted on the training folds: when
+/// asked (`--fit-boxes`, which needs folds and no configured boxes), and
+/// whenever there are folds and the configuration does not state the
+/// convention (a fact of the ground truth, estimated from it).
+fn fit_boxes(base: &PipelineConfig, run: &HalmstadRun<'_>) -> Result<bool> {
+    let boxes_unset = base.tracker_stage.chain.boxes == skywatch_vision::BoxConvention::default();
+    if run.fit_boxes {
+        if run.folds < 2 {
+            bail!("--fit-boxes fits on the training folds: give --folds 2 or more");
+        }
+        if !boxes_unset {
+            bail!(
+                "--fit-boxes fits the box convention itself: leave tracker_stage.boxes at its default (scale 1, pad_px 0) in the configuration"
+            );
+        }
+    }
+    if boxes_unset && run.folds < 2 && !run.json {
+        eprintln!(
+            "skywatch: boxes as reported (the configuration sets no tracker_stage.boxes, and without --folds there are no training folds to fit the labels' convention on): the Halmstad labels draw their boxes larger than the objects, so overlaps will be low"
+        );
+    }
+    Ok(boxes_unset && run.folds >= 2)
+}
+
+pub fn halmstad(data: &Path, config: Option<&Path>, mut run: HalmstadRun<'_>) -> Result<i32> {
     let selected = halmstad_videos(data, run.filter, run.split, run.limit)?;
     let base = match config {
         Some(p) => PipelineConfig::load(p)?,
@@ -692,16 +715,7 @@ pub fn halmstad(data: &Path, config: Option<&Path>, run: HalmstadRun<'_>) -> Res
     } else {
         (candidates(&base, run.tries)?, Vec::new())
     };
-    if run.fit_boxes {
-        if run.folds < 2 {
-            bail!("--fit-boxes fits on the training folds: give --folds 2 or more");
-        }
-        if base.tracker_stage.chain.boxes != skywatch_vision::BoxConvention::default() {
-            bail!(
-                "--fit-boxes fits the box convention itself: leave tracker_stage.boxes at its default (scale 1, pad_px 0) in the configuration"
-            );
-        }
-    }
+    run.fit_boxes = fit_boxes(&base, &run)?;
     if run.folds == 1 || (cands.len() > 1 && run.folds < 2) {
         bail!(
             "--folds {}: cross-validation needs at least 2 folds (--try and --ablate need --folds)",

@@ -234,7 +234,8 @@ pub enum EvalCmd {
         /// object each box is drawn: tracker_stage.boxes scale and pad_px) on
         /// the training folds' tracks and labels, and score each held-out
         /// fold with its fit. Needs --folds and tracker_stage.boxes at its
-        /// default.
+        /// default; with --folds and no tracker_stage.boxes in the
+        /// configuration this is what happens anyway.
         #[arg(long)]
         fit_boxes: bool,
         #[arg(long)]

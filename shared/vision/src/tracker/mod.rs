@@ -69,7 +69,26 @@ pub struct TrackerParams {
 }
 
 impl Default for TrackerParams {
+    /// The values of every camera (docs/configuration.md): the seed-001 tracker
+    /// ([`TrackerParams::plain`]) made to hold on clutter, still targets and
+    /// large objects.
     fn default() -> Self {
+        Self {
+            confirm_hits: 10,        // clutter lives a few frames, targets for seconds
+            tentative_max_missed: 3, // a target held still leaves the difference now and then
+            gate_px: 30.0,
+            size_gate: 2.0,          // nor a far larger blob next to a still target
+            link_gate_per_size: 1.0, // a large helicopter's blob centre jumps by
+            link_velocity_per_size: 0.1, // a share of its size
+            max_idle_frames: 40,
+            ..Self::plain()
+        }
+    }
+}
+
+impl TrackerParams {
+    /// The seed-001 tracker (`Q` 10, `R` 0.001, `D_V` 75, `F_S` 20, 3 hits).
+    pub fn plain() -> Self {
         Self {
             process_noise: 10.0,
             measurement_noise: 0.001,
@@ -88,9 +107,7 @@ impl Default for TrackerParams {
             max_tracks: 64,
         }
     }
-}
 
-impl TrackerParams {
     /// The first value out of range: its key within `[tracker]` and why
     /// (`max_tracks` is capped by the message contract, checked by its user).
     pub fn validate(&self) -> Result<(), (String, String)> {
@@ -694,306 +711,4 @@ impl Tracker {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn det(x: f32, y: f32) -> Measurement {
-        Measurement {
-            x: x - 2.0,
-            y: y - 2.0,
-            w: 4.0,
-            h: 4.0,
-            score: 1.0,
-            clutter: false,
-            verified: false,
-            head: false,
-        }
-    }
-
-    #[test]
-    fn two_crossing_targets_keep_their_ids() {
-        let mut tr = Tracker::new(TrackerParams::default(), 1);
-        let mut ids_a = std::collections::HashSet::new();
-        for f in 0..60u64 {
-            let t = f as f32;
-            let a = det(100.0 + 3.0 * t, 100.0 + 0.5 * t);
-            let b = det(280.0 - 3.0 * t, 100.0 + 2.0 * t);
-            tr.step(f, &[a, b]);
-            for trk in tr.tracks() {
-                if trk.phase == Phase::Confirmed {
-                    let (x, y, _, _) = trk.bbox();
-                    // Track whose box is near target a.
-                    if (x + 2.0 - (100.0 + 3.0 * t)).abs() < 2.0
-                        && (y + 2.0 - (100.0 + 0.5 * t)).abs() < 2.0
-                    {
-                        ids_a.insert(trk.id);
-                    }
-                }
-            }
-        }
-        assert_eq!(ids_a.len(), 1, "target a changed id: {ids_a:?}");
-        let confirmed: Vec<_> = tr.tracks().iter().filter(|t| t.id != 0).collect();
-        assert_eq!(confirmed.len(), 2);
-    }
-
-    #[test]
-    fn detections_marked_as_clutter_keep_a_track_going_but_never_confirm_one() {
-        let p = TrackerParams {
-            confirm_hits: 5,
-            ..Default::default()
-        };
-        let clutter = |x: f32| Measurement {
-            clutter: true,
-            ..det(x, 300.0)
-        };
-        let mut tr = Tracker::new(p, 1);
-        for f in 0..30u64 {
-            tr.step(f, &[clutter(100.0 + f as f32)]);
-        }
-        assert!(tr.tracks().iter().all(|t| t.id == 0), "clutter confirmed");
-        // A clean object is confirmed after five hits and then followed over
-        // clutter-marked detections (a target crossing a tree line).
-        let mut tr = Tracker::new(p, 1);
-        for f in 0..30u64 {
-            let x = 100.0 + 2.0 * f as f32;
-            let m = if f < 5 { det(x, 300.0) } else { clutter(x) };
-            tr.step(f, &[m]);
-        }
-        let ids: Vec<_> = tr.tracks().iter().map(|t| t.id).collect();
-        assert_eq!(ids, vec![1], "{ids:?}");
-        assert_eq!(tr.tracks()[0].phase, Phase::Confirmed);
-        assert_eq!(tr.tracks()[0].hits, 30);
-    }
-
-    #[test]
-    fn a_verified_measurement_confirms_the_track_it_starts_or_updates_at_once() {
-        let p = TrackerParams {
-            confirm_hits: 10,
-            confirm_min_travel_px: 50.0,
-            ..Default::default()
-        };
-        let verified = |x: f32, y: f32| Measurement {
-            verified: true,
-            ..det(x, y)
-        };
-        // A new track from a verified measurement is confirmed in its first frame,
-        // though it has neither the hits nor the travel.
-        let mut tr = Tracker::new(p, 1);
-        tr.step(0, &[verified(100.0, 100.0)]);
-        assert_eq!(tr.tracks().len(), 1);
-        assert_eq!(
-            (tr.tracks()[0].id, tr.tracks()[0].phase),
-            (1, Phase::Confirmed)
-        );
-        // A tentative track is confirmed by the first verified measurement it
-        // gets, and keeps its state (hits so far).
-        let mut tr = Tracker::new(p, 1);
-        for f in 0..3u64 {
-            tr.step(f, &[det(200.0, 100.0)]);
-        }
-        assert_eq!(tr.tracks()[0].id, 0);
-        tr.step(3, &[verified(200.0, 100.0)]);
-        assert_eq!(tr.tracks().len(), 1);
-        assert_eq!((tr.tracks()[0].id, tr.tracks()[0].hits), (1, 4));
-        // Unverified, the same measurements leave it tentative.
-        let mut tr = Tracker::new(p, 1);
-        for f in 0..4u64 {
-            tr.step(f, &[det(200.0, 100.0)]);
-        }
-        assert_eq!(tr.tracks()[0].id, 0);
-    }
-
-    #[test]
-    fn a_track_that_has_not_travelled_far_enough_stays_tentative() {
-        let p = TrackerParams {
-            confirm_hits: 3,
-            confirm_min_travel_px: 10.0,
-            ..Default::default()
-        };
-        let mut still = Tracker::new(p, 1);
-        let mut moving = Tracker::new(p, 1);
-        for f in 0..20u64 {
-            still.step(f, &[det(200.0 + 0.1 * f as f32, 100.0)]);
-            moving.step(f, &[det(200.0 + 1.5 * f as f32, 100.0)]);
-        }
-        assert!(still.tracks().iter().all(|t| t.id == 0));
-        assert!(moving.tracks().iter().any(|t| t.id != 0));
-    }
-
-    #[test]
-    fn clutter_seen_once_never_becomes_a_confirmed_track() {
-        let mut tr = Tracker::new(TrackerParams::default(), 1);
-        for f in 0..50u64 {
-            // A new blink somewhere else every frame.
-            let x = 50.0 + (f * 97 % 500) as f32;
-            tr.step(f, &[det(x, 300.0)]);
-            assert!(tr.tracks().iter().all(|t| t.id == 0));
-        }
-    }
-
-    #[test]
-    fn track_lost_longer_than_idle_limit_is_removed_and_relinked_when_motion_agrees() {
-        let params = TrackerParams {
-            max_idle_frames: 5,
-            ..Default::default()
-        };
-        let mut tr = Tracker::new(params, 1);
-        let mut first_id = 0;
-        for f in 0..20u64 {
-            tr.step(f, &[det(100.0 + 2.0 * f as f32, 200.0)]);
-            if let Some(t) = tr.tracks().iter().find(|t| t.id != 0) {
-                first_id = t.id;
-            }
-        }
-        assert_ne!(first_id, 0);
-        // Occluded for 15 frames (longer than F_S = 5): the track is removed.
-        for f in 20..35u64 {
-            tr.step(f, &[]);
-        }
-        assert!(tr.tracks().iter().all(|t| t.id != first_id));
-        // Reappears where constant motion puts it: the old id comes back.
-        let mut relinked = None;
-        for f in 35..45u64 {
-            tr.step(f, &[det(100.0 + 2.0 * f as f32, 200.0)]);
-            if let Some(t) = tr.tracks().iter().find(|t| t.id != 0) {
-                relinked = Some(t.id);
-            }
-        }
-        assert_eq!(relinked, Some(first_id));
-    }
-
-    #[test]
-    fn a_large_object_whose_centre_jumps_is_relinked_under_a_size_scaled_link_gate() {
-        // A 60-px object lost for 15 frames comes back 55 px from where constant
-        // motion puts it: beyond the 40 px (+ 0.5 px per frame away) link gate of
-        // a point target, within one grown by its size.
-        let run = |link_gate_per_size: f64| {
-            let params = TrackerParams {
-                max_idle_frames: 5,
-                link_gate_per_size,
-                ..Default::default()
-            };
-            let big = |x: f32, y: f32| Measurement {
-                x: x - 30.0,
-                y: y - 30.0,
-                w: 60.0,
-                h: 60.0,
-                ..det(x, y)
-            };
-            let mut tr = Tracker::new(params, 1);
-            for f in 0..20u64 {
-                tr.step(f, &[big(100.0 + 2.0 * f as f32, 200.0)]);
-            }
-            for f in 20..35u64 {
-                tr.step(f, &[]);
-            }
-            for f in 35..45u64 {
-                tr.step(f, &[big(100.0 + 2.0 * f as f32, 255.0)]);
-            }
-            let ids: Vec<u64> = tr.tracks().iter().map(|t| t.id).collect();
-            ids
-        };
-        assert_eq!(run(0.0), vec![2], "a point target's gate gives a new id");
-        assert_eq!(
-            run(1.0),
-            vec![1],
-            "the size-scaled gate gives the old id back"
-        );
-    }
-
-    #[test]
-    fn target_reappearing_elsewhere_gets_a_new_id() {
-        let params = TrackerParams {
-            max_idle_frames: 5,
-            ..Default::default()
-        };
-        let mut tr = Tracker::new(params, 1);
-        for f in 0..20u64 {
-            tr.step(f, &[det(100.0 + 2.0 * f as f32, 200.0)]);
-        }
-        for f in 20..35u64 {
-            tr.step(f, &[]);
-        }
-        let mut ids = Vec::new();
-        for f in 35..45u64 {
-            tr.step(f, &[det(600.0, 50.0 + f as f32)]);
-            ids.extend(tr.tracks().iter().filter(|t| t.id != 0).map(|t| t.id));
-        }
-        assert!(!ids.is_empty() && ids.iter().all(|&i| i == 2), "{ids:?}");
-    }
-
-    #[test]
-    fn confirmed_track_without_detection_is_kept_by_the_rescue_search() {
-        let mut tr = Tracker::new(TrackerParams::default(), 1);
-        for f in 0..10u64 {
-            tr.step(f, &[det(100.0 + 2.0 * f as f32, 50.0)]);
-        }
-        let id = tr.tracks()[0].id;
-        // The target stops: no detection; the rescue finds it where it stands.
-        for f in 10..60u64 {
-            tr.step_with_rescue(f, &[], |_| Some(det(120.0, 50.0)));
-            assert_eq!(tr.tracks().len(), 1);
-            assert_eq!(tr.tracks()[0].id, id);
-            assert_eq!(tr.tracks()[0].phase, Phase::Confirmed);
-        }
-        // Without the rescue it would have been removed after F_S frames.
-        for f in 60..90u64 {
-            tr.step(f, &[]);
-        }
-        assert!(tr.tracks().is_empty());
-    }
-
-    #[test]
-    fn a_still_target_keeps_its_track_when_a_far_larger_blob_passes_within_the_gate() {
-        // A 4 px target the rescue search holds where it stands; a 60 x 40 blob
-        // (tree-line flicker) appears 12 px away and moves off to the right.
-        let run = |size_gate: f64| {
-            let p = TrackerParams {
-                size_gate,
-                gate_px: 30.0,
-                ..Default::default()
-            };
-            let mut tr = Tracker::new(p, 1);
-            for f in 0..10u64 {
-                tr.step(f, &[det(100.0, 100.0)]);
-            }
-            let id = tr.tracks()[0].id;
-            for f in 10..16u64 {
-                let x = 112.0 + 20.0 * (f - 10) as f32;
-                let blob = Measurement {
-                    x: x - 30.0,
-                    y: 80.0,
-                    w: 60.0,
-                    h: 40.0,
-                    ..det(x, 100.0)
-                };
-                tr.step_with_rescue(f, &[blob], |_| Some(det(100.0, 100.0)));
-            }
-            let t = tr
-                .tracks()
-                .iter()
-                .find(|t| t.id == id)
-                .map(|t| t.kf.position());
-            t.map(|(x, y)| (x - 100.0).hypot(y - 100.0))
-        };
-        let off = run(0.0).expect("the track lives on without the gate too");
-        assert!(
-            off > 20.0,
-            "without the gate the blob takes the track ({off} px)"
-        );
-        let kept = run(2.0).expect("the track lives on");
-        assert!(
-            kept < 1.0,
-            "the gated track stays on its target ({kept} px off)"
-        );
-    }
-
-    #[test]
-    fn restarted_tracker_hands_out_ids_from_its_own_range() {
-        let mut tr = Tracker::new(TrackerParams::default(), 1_000_001);
-        for f in 0..5u64 {
-            tr.step(f, &[det(10.0 + f as f32, 10.0)]);
-        }
-        assert_eq!(tr.tracks()[0].id, 1_000_001);
-    }
-}
+mod tests;
