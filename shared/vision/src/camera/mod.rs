@@ -222,6 +222,23 @@ const REJECTED_KEPT: usize = 64;
 /// corner of the frame by more than this beyond the global translation, px.
 pub const WARP_PX: f64 = 1.0;
 
+/// A camera whose motion was measured as none on this many frames in a row
+/// (two seconds at 30 fps) is taken as still: its motion is then measured on
+/// one frame in [`STILL_MEASURE_EVERY`] only, and the first motion measured
+/// brings back the measurement on every frame. A fixed camera pays a quarter
+/// of the motion estimate; a parked pan/tilt camera that starts to move is
+/// differenced uncompensated on at most three frames.
+pub const STILL_AFTER_FRAMES: u64 = 60;
+
+/// See [`STILL_AFTER_FRAMES`].
+pub const STILL_MEASURE_EVERY: u64 = 4;
+
+/// A frame counts as unmoved for [`STILL_AFTER_FRAMES`] when its translation is
+/// none and its zoom and roll move no corner by more than this, px: the
+/// similarity fitted between two frames of a fixed camera moves the corners
+/// of a large frame by about a pixel with compression noise alone.
+pub const STILL_WARP_PX: f64 = 3.0;
+
 /// Width of the background ring of [`surround_texture`], px.
 const SURROUND_PX: u32 = 8;
 
@@ -280,6 +297,15 @@ pub struct CameraTracker {
     still_frames: Vec<u8>,
     still_stored: u64,
     still_run: u64,
+    /// Frames in a row whose motion was measured (or taken) as none, whether
+    /// this frame's motion was measured ([`STILL_AFTER_FRAMES`]), and whether
+    /// the slow-target difference's baseline was still at its last measure.
+    unmoved: u64,
+    measured: bool,
+    /// How far the last measured zoom and roll moved a corner beyond the
+    /// translation, px.
+    warp_off: f64,
+    baseline_still: bool,
     still_detector: Option<Detector>,
     still_dets: Vec<Detection>,
     /// Detections the slow-target difference added so far.
@@ -331,6 +357,10 @@ impl CameraTracker {
             still_frames: Vec::new(),
             still_stored: 0,
             still_run: 0,
+            unmoved: 0,
+            measured: true,
+            warp_off: 0.0,
+            baseline_still: false,
             still_detector: None,
             still_dets: Vec::with_capacity(params.detector.max_detections),
             still_added: 0,
@@ -460,6 +490,13 @@ impl CameraTracker {
         self.sky_rejected.clear();
         self.sky_moved = (0.0, 0.0);
         self.still_run = 0;
+        self.unmoved = 0;
+    }
+
+    /// Whether the camera's motion was measured on the last frame (always,
+    /// unless the camera has been still for [`STILL_AFTER_FRAMES`]).
+    pub fn motion_measured(&self) -> bool {
+        self.measured
     }
 
     /// The detections of `curr` against `prev` (the first half of
@@ -477,8 +514,11 @@ impl CameraTracker {
         let det = sized_detector(&mut self.detector, self.params.detector, curr)?;
         det.set_thresh_min(self.thresh);
         let max_shift = i32::try_from(self.params.chain.max_shift_px).unwrap_or(i32::MAX);
+        self.measured =
+            self.unmoved < STILL_AFTER_FRAMES || self.unmoved.is_multiple_of(STILL_MEASURE_EVERY);
+        self.warp_off = 0.0;
         let shift = match (
-            self.params.chain.motion_compensation,
+            self.params.chain.motion_compensation && self.measured,
             self.params.chain.zoom_roll_compensation,
         ) {
             (false, _) => (0, 0),
@@ -486,6 +526,7 @@ impl CameraTracker {
             (true, true) => {
                 let (m, t) = self.motion.estimate_similarity(prev, curr, max_shift);
                 let off = m.deviation_from((t.0 as f64, t.1 as f64), curr.width, curr.height);
+                self.warp_off = off;
                 if off > WARP_PX && prev.width == curr.width && prev.height == curr.height {
                     warp_into(prev, curr, &m, &mut self.warped);
                     let w = GrayRef::new(&self.warped, curr.width, curr.height, curr.width);
@@ -516,6 +557,7 @@ impl CameraTracker {
         let Some(prev) = prev else {
             self.dets.clear();
             self.shift = (0, 0);
+            self.unmoved = 0;
             sized_detector(&mut self.detector, self.params.detector, curr)?;
             self.remember_still(curr, false);
             return Ok(());
@@ -523,6 +565,8 @@ impl CameraTracker {
         self.measure_noise(prev, curr, sequence);
         self.detect(prev, curr)?;
         let still = self.shift == (0, 0) && self.warp.is_none();
+        let unmoved = self.shift == (0, 0) && self.warp_off <= STILL_WARP_PX;
+        self.unmoved = if unmoved { self.unmoved + 1 } else { 0 };
         let thresh = self.thresh;
         if let Some(m) = self.warp {
             self.tracker.warp_all(|x, y| m.apply(x, y), (m.a, m.b));
@@ -600,8 +644,8 @@ impl CameraTracker {
 
     /// The slow-target difference (`still_baseline_frames`), once the camera
     /// has been still for the whole baseline (each step's motion, and the motion
-    /// from the oldest frame to `curr` measured directly, as a slow drift adds
-    /// up). Its detections outside every (dilated) component of the consecutive
+    /// from the oldest frame to `curr` measured directly on the frames whose
+    /// motion is measured, as a slow drift adds up). Its detections outside every (dilated) component of the consecutive
     /// difference (inside one, the object is part of that detection already)
     /// and on plain background (not clutter by `clutter_texture` or
     /// `clutter_min_fill`: ground, trees and cloud edges change slowly too)
@@ -628,10 +672,13 @@ impl CameraTracker {
         };
         let (older, old) = (slot(2 * k), slot(k));
         let max_shift = i32::try_from(self.params.chain.max_shift_px).unwrap_or(i32::MAX);
-        if self.params.chain.motion_compensation
-            && self.motion.estimate(older, curr, max_shift) != (0, 0)
-        {
-            return Ok(());
+        if self.params.chain.motion_compensation {
+            if self.measured {
+                self.baseline_still = self.motion.estimate(older, curr, max_shift) == (0, 0);
+            }
+            if !self.baseline_still {
+                return Ok(());
+            }
         }
         let det = sized_detector(&mut self.still_detector, self.params.detector, curr)?;
         det.set_thresh_min(self.thresh);

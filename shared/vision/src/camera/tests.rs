@@ -680,3 +680,63 @@ fn the_verifier_sees_the_object_drawn_in_its_own_convention_whatever_boxes_are_r
         cam.report_box(t)
     );
 }
+
+#[test]
+fn a_camera_measured_still_for_two_seconds_measures_its_motion_on_one_frame_in_four_until_it_moves()
+{
+    let params = CameraParams {
+        chain: ChainParams {
+            motion_compensation: true,
+            ..ChainParams::plain()
+        },
+        ..CameraParams::plain()
+    };
+    let (w, h) = (160, 120);
+    // A textured view; from frame 100 on the camera pans 3 px a frame.
+    let view = |f: u64| {
+        let ox = f.saturating_sub(100) as usize * 3;
+        let mut img = vec![0u8; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let (u, v) = ((x + ox) as u32, y as u32);
+                let n =
+                    u.wrapping_mul(2_654_435_761) ^ v.wrapping_mul(40_503) ^ (u / 7 * 31 + v / 5);
+                img[y * w + x] = 60 + (n % 97) as u8;
+            }
+        }
+        img
+    };
+    let mut cam = CameraTracker::new(params, 1);
+    let mut prev: Option<Vec<u8>> = None;
+    let mut seen = Vec::new();
+    for f in 0..140 {
+        let img = view(f);
+        cam.step(
+            prev.as_deref().map(|p| GrayRef::new(p, w, h, w)),
+            GrayRef::new(&img, w, h, w),
+            f,
+        )
+        .unwrap();
+        seen.push((cam.motion_measured(), cam.shift()));
+        prev = Some(img);
+    }
+    // Still: measured on every frame for two seconds, then on one in four.
+    assert!(seen[1..=STILL_AFTER_FRAMES as usize]
+        .iter()
+        .all(|s| s.0 && s.1 == (0, 0)));
+    let sparse = &seen[70..100];
+    let measured = sparse.iter().filter(|s| s.0).count();
+    assert!(
+        (7..=8).contains(&measured),
+        "{measured} of {} measured",
+        sparse.len()
+    );
+    assert!(sparse.iter().all(|s| s.1 == (0, 0)));
+    // The pan is measured within four frames, and from then on every frame.
+    let found = (100..104)
+        .find(|&f| seen[f].1 != (0, 0))
+        .expect("the pan measured within four frames");
+    for (f, s) in seen.iter().enumerate().skip(found) {
+        assert!(s.0 && s.1 .0.abs() == 3 && s.1 .1 == 0, "frame {f}: {s:?}");
+    }
+}

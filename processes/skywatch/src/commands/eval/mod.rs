@@ -173,6 +173,10 @@ pub enum EvalCmd {
         /// KEY=VALUE over the configuration (repeatable), e.g. detector.thresh_min=20.
         #[arg(long = "set", value_name = "KEY=VALUE")]
         sets: Vec<String>,
+        /// Write each camera's truth and tracks as MOTChallenge files
+        /// (DIR/seed<S>/gt/cam<N>.txt and DIR/seed<S>/mot/cam<N>.txt).
+        #[arg(long, value_name = "DIR")]
+        write: Option<PathBuf>,
         #[arg(long)]
         json: bool,
     },
@@ -395,6 +399,7 @@ fn eval(cmd: EvalCmd) -> Result<i32> {
             seeds,
             seconds,
             sets,
+            write,
             json,
         } => scene::scene(
             config.as_deref(),
@@ -402,6 +407,7 @@ fn eval(cmd: EvalCmd) -> Result<i32> {
                 seeds: &scene::parse_seeds(&seeds)?,
                 seconds,
                 sets: &sets,
+                write: write.as_deref(),
                 json,
             },
         ),

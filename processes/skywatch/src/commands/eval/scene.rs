@@ -21,7 +21,42 @@ pub struct SceneRun<'a> {
     pub seconds: Option<f64>,
     /// `KEY=VALUE` settings applied over the configuration.
     pub sets: &'a [String],
+    /// Where each camera's truth and tracks are written, if anywhere.
+    pub write: Option<&'a std::path::Path>,
     pub json: bool,
+}
+
+/// `dir/seed<S>/gt/cam<N>.txt` and `dir/seed<S>/mot/cam<N>.txt`.
+fn write_camera(
+    dir: &std::path::Path,
+    seed: u64,
+    cam: usize,
+    gt: &[MotRow],
+    res: &[MotRow],
+) -> Result<()> {
+    use std::io::Write;
+    for (sub, rows, line) in [
+        (
+            "gt",
+            gt,
+            skywatch_eval::mot::write_gt_line as fn(&mut _, &MotRow) -> _,
+        ),
+        ("mot", res, skywatch_eval::mot::write_result_line),
+    ] {
+        let folder = dir.join(format!("seed{seed}/{sub}"));
+        std::fs::create_dir_all(&folder)
+            .with_context(|| format!("creating {}", folder.display()))?;
+        let path = folder.join(format!("cam{cam}.txt"));
+        let mut out = std::io::BufWriter::new(
+            std::fs::File::create(&path).with_context(|| format!("writing {}", path.display()))?,
+        );
+        for r in rows {
+            line(&mut out, r).with_context(|| format!("writing {}", path.display()))?;
+        }
+        out.flush()
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
 }
 
 #[derive(Debug, Serialize)]
@@ -165,6 +200,9 @@ pub fn scene(config: Option<&std::path::Path>, run: SceneRun<'_>) -> Result<i32>
             Some(r) => r?,
             None => bail!("interrupted before scene seed {seed} camera {cam}"),
         };
+        if let Some(dir) = run.write {
+            write_camera(dir, seed, cam, &gt, &res)?;
+        }
         let f = figures(&gt, &res, 0.5);
         // One sequence per camera of each scene.
         let key = (i * 64 + cam) as u32;
