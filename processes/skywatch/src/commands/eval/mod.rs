@@ -187,9 +187,10 @@ pub enum EvalCmd {
         #[arg(long)]
         data: PathBuf,
         /// Pipeline configuration for detector and tracker settings (the camera
-        /// list is replaced by each video). Default: the built-in seed-001
-        /// settings; launch/configs/halmstad.toml holds the ones tuned for these
-        /// pan/tilt videos.
+        /// list is replaced by each video). Default: the built-in defaults,
+        /// the same for every camera; launch/configs/halmstad.toml adds the
+        /// labels' box convention (fitted on the training folds instead when
+        /// --folds is given and the configuration sets no boxes).
         #[arg(long)]
         config: Option<PathBuf>,
         /// Only videos whose name contains this (e.g. DRONE).
