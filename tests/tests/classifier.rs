@@ -280,10 +280,24 @@ fn a_pipeline_whose_model_is_missing_runs_on_without_classes_and_says_why() {
         log.contains("/nonexistent/model.onnx: no such model file"),
         "{log}"
     );
-    // Tracking went on.
+    // Tracking went on, without the sky search that needs the same model, and
+    // the tracker said so.
     assert!(
         s["cameras"][0]["frames_processed"].as_u64().unwrap() > 60,
         "{s}"
+    );
+    let tracker = s["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == "tracker-0")
+        .unwrap()
+        .clone();
+    assert_eq!(tracker["restarts"].as_u64(), Some(0), "{tracker}");
+    let log = std::fs::read_to_string(run_dir.join("logs/tracker-0.log")).unwrap();
+    assert!(
+        log.contains("sky search off") && log.contains("/nonexistent/model.onnx"),
+        "{log}"
     );
     let _ = std::fs::remove_dir_all(&dir);
 }

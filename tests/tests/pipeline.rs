@@ -15,9 +15,6 @@ record_tracks = true
 
 [scene]
 cameras = 2
-
-[detector]
-dilate_iterations = 4
 "#,
         runs.display()
     )
@@ -28,7 +25,7 @@ fn launcher_runs_two_synthetic_cameras_and_reports_accuracy_and_latency() {
     let _g = serial();
     let dir = temp_dir("two-cams");
     let runs = dir.join("runs");
-    let cfg = write_config(&dir, &two_camera_config(&runs, 10));
+    let cfg = write_config(&dir, &two_camera_config(&runs, 20));
     let out = run_launcher(&["run", cfg.to_str().unwrap()]);
     let stderr = String::from_utf8_lossy(&out.stderr);
     let stdout = String::from_utf8_lossy(&out.stdout);

@@ -38,6 +38,19 @@ runs_dir = "{}"
 [detector]
 dilate_iterations = 4
 
+# The fixtures' square and ball are drawn shapes, not footage the model knows,
+# and their runs are a few seconds: the seed-001 tracker, no model checks.
+# The square's frames are noiseless and plain but for it: the motion estimate
+# would take the square's motion for the camera's.
+[tracker]
+confirm_hits = 3
+
+[tracker_stage]
+motion_compensation = false
+
+[tracker_stage.sky_search]
+every_frames = 0
+
 [[camera]]
 id = 0
 source = "{source}"
@@ -232,6 +245,14 @@ reopen_backoff_max_ms = 800
 
 [detector]
 dilate_iterations = 4
+
+# The fixtures' square and ball are drawn shapes, not footage the model knows,
+# and their runs are a few seconds: the seed-001 tracker, no model checks.
+[tracker]
+confirm_hits = 3
+
+[tracker_stage.sky_search]
+every_frames = 0
 
 [[camera]]
 id = 0

@@ -290,6 +290,23 @@ fn open_snapshot_ports(
     }))
 }
 
+/// The sky search's model check. Without its model the search is off and
+/// tracking goes on on the frame difference alone, as the classifier stage
+/// goes on without classes; the log says why, naming the model.
+fn set_sky_verifier(tracker: &mut CameraTracker, cfg: &PipelineConfig, stage: &str) {
+    match skywatch_stage::sky_verifier(cfg) {
+        Ok(Some((v, view))) => {
+            info!(
+                "{stage}: sky search every {} frames",
+                cfg.tracker_stage.chain.sky_search.every_frames
+            );
+            tracker.set_verifier(v, view);
+        }
+        Ok(None) => {}
+        Err(e) => error!("{stage}: sky search off, tracking on the frame difference alone: {e:#}"),
+    }
+}
+
 fn run(cli: &Cli) -> Result<()> {
     let StageCtx {
         name: stage,
@@ -334,15 +351,7 @@ fn run(cli: &Cli) -> Result<()> {
         cam.fps
     };
     let mut tracker = CameraTracker::new(cfg.camera_params(), first_id);
-    if let Some((v, view)) =
-        skywatch_stage::sky_verifier(&cfg).with_context(|| format!("{stage}: sky search"))?
-    {
-        info!(
-            "{stage}: sky search every {} frames",
-            cfg.tracker_stage.chain.sky_search.every_frames
-        );
-        tracker.set_verifier(v, view);
-    }
+    set_sky_verifier(&mut tracker, &cfg, &stage);
     let mut st = State {
         cam: tracker,
         cfg,
