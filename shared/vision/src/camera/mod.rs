@@ -101,9 +101,10 @@ pub struct ChainParams {
 
 impl Default for ChainParams {
     /// The values of every camera, still or moving (docs/configuration.md): the
-    /// camera's own motion is measured on every frame (a still camera measures
-    /// none and differences as one), clutter confirms no track, a still camera
-    /// also looks for slow targets, and the sky search runs.
+    /// camera's own motion is measured (a still camera measures none, on one
+    /// frame in [`STILL_MEASURE_EVERY`] once still, and differences as one),
+    /// clutter confirms no track, a still camera also looks for slow targets,
+    /// and the sky search runs.
     fn default() -> Self {
         Self {
             // a pan/tilt camera moves after its target
@@ -235,8 +236,9 @@ pub const STILL_MEASURE_EVERY: u64 = 4;
 
 /// A frame counts as unmoved for [`STILL_AFTER_FRAMES`] when its translation is
 /// none and its zoom and roll move no corner by more than this, px: the
-/// similarity fitted between two frames of a fixed camera moves the corners
-/// of a large frame by about a pixel with compression noise alone.
+/// similarity fitted between two frames of a fixed camera can move the
+/// corners of a large frame by a pixel or so with noise alone (with 1 px
+/// here, the 720p H.264 synthetic camera was rarely taken as still).
 pub const STILL_WARP_PX: f64 = 3.0;
 
 /// Width of the background ring of [`surround_texture`], px.
