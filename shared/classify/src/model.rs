@@ -175,29 +175,6 @@ impl ModelSpec {
         Ok(())
     }
 
-    /// The contract recorded in the ONNX file `model`, read without ONNX
-    /// Runtime (a stage that only crops for the model needs no inference).
-    pub fn read(model: &std::path::Path) -> Result<Self, ModelError> {
-        let name = model.display().to_string();
-        let bytes = std::fs::read(model).map_err(|e| match e.kind() {
-            std::io::ErrorKind::NotFound => ModelError::ModelMissing(name.clone()),
-            _ => ModelError::Contract {
-                model: name.clone(),
-                reason: format!("cannot read: {e}"),
-            },
-        })?;
-        let json = onnx_metadata(&bytes, METADATA_KEY)
-            .map_err(|reason| ModelError::Contract {
-                model: name.clone(),
-                reason: format!("not an ONNX model: {reason}"),
-            })?
-            .ok_or_else(|| ModelError::Contract {
-                model: name.clone(),
-                reason: format!("no '{METADATA_KEY}' metadata"),
-            })?;
-        Self::from_json(&name, &json)
-    }
-
     /// For each output index, the [`ObjectClass`] index it stands for. Every class
     /// must be present exactly once.
     pub fn class_map(&self, model: &str) -> Result<[usize; NUM_CLASSES], ModelError> {
@@ -237,70 +214,6 @@ impl ModelSpec {
     pub fn input_len(&self) -> usize {
         (self.width * self.height * self.channels) as usize
     }
-}
-
-/// A protobuf varint at `*at`, moving past it.
-fn varint(b: &[u8], at: &mut usize) -> Result<u64, String> {
-    let mut v = 0u64;
-    for shift in (0..64).step_by(7) {
-        let byte = *b.get(*at).ok_or("truncated varint")?;
-        *at += 1;
-        v |= u64::from(byte & 0x7f) << shift;
-        if byte & 0x80 == 0 {
-            return Ok(v);
-        }
-    }
-    Err("varint longer than 10 bytes".into())
-}
-
-/// The fields of one protobuf message: `(field number, payload)` of the
-/// length-delimited ones (the others are skipped).
-fn length_fields(b: &[u8]) -> Result<Vec<(u64, &[u8])>, String> {
-    let mut out = Vec::new();
-    let mut at = 0;
-    while at < b.len() {
-        let key = varint(b, &mut at)?;
-        let skip = match key & 7 {
-            0 => {
-                varint(b, &mut at)?;
-                0
-            }
-            1 => 8,
-            5 => 4,
-            2 => {
-                let len = usize::try_from(varint(b, &mut at)?).map_err(|e| e.to_string())?;
-                let end = at.checked_add(len).filter(|e| *e <= b.len());
-                let end = end.ok_or("field runs past the end")?;
-                out.push((key >> 3, &b[at..end]));
-                len
-            }
-            t => return Err(format!("wire type {t}")),
-        };
-        at = at
-            .checked_add(skip)
-            .filter(|e| *e <= b.len())
-            .ok_or("field runs past the end")?;
-    }
-    Ok(out)
-}
-
-/// The value of metadata entry `key` of a serialised ONNX `ModelProto`
-/// (field 14, `metadata_props`: entries of key 1 and value 2).
-fn onnx_metadata(model: &[u8], key: &str) -> Result<Option<String>, String> {
-    for (field, entry) in length_fields(model)? {
-        if field != 14 {
-            continue;
-        }
-        let kv = length_fields(entry)?;
-        let get = |n| kv.iter().find(|(f, _)| *f == n).map(|(_, v)| *v);
-        if get(1) == Some(key.as_bytes()) {
-            let v = get(2).unwrap_or_default();
-            return String::from_utf8(v.to_vec())
-                .map(Some)
-                .map_err(|e| format!("metadata {key}: {e}"));
-        }
-    }
-    Ok(None)
 }
 
 /// Resizes a gray crop to the model's input (bilinear, pixel centres aligned as
@@ -381,30 +294,9 @@ mod tests {
         }
     }
 
-    fn corpus_model(name: &str) -> std::path::PathBuf {
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-            .join("../../tests/corpus/models")
-            .join(name)
-    }
-
     #[test]
-    fn the_contract_is_read_from_the_onnx_file_without_onnx_runtime() {
-        let s = ModelSpec::read(&corpus_model("mean_nchw_gray_logits.onnx")).unwrap();
-        assert_eq!((s.width, s.height, s.channels), (16, 16, 1));
-        assert_eq!(s.output, "logits");
-        assert_eq!(s.crop_box, CropBox::default(), "absent: the object's box");
-        let none = ModelSpec::read(&corpus_model("no_metadata.onnx")).unwrap_err();
-        assert!(
-            none.to_string().contains("no 'skywatch.input' metadata"),
-            "{none}"
-        );
-        let missing = ModelSpec::read(&corpus_model("nope.onnx")).unwrap_err();
-        assert!(matches!(missing, ModelError::ModelMissing(_)), "{missing}");
-    }
-
-    #[test]
-    fn a_truncated_or_foreign_file_is_refused_by_name_and_a_crop_box_is_read() {
-        // ModelProto { ir_version: 8, metadata_props: [{key, value}] } by hand.
+    fn a_crop_box_is_read_from_the_contract_absent_means_the_objects_box_and_a_bad_one_is_refused()
+    {
         let json = serde_json::to_string(&ModelSpec {
             crop_box: CropBox {
                 scale: 1.2,
@@ -413,39 +305,19 @@ mod tests {
             ..spec(71, 71, 1, "nchw")
         })
         .unwrap();
-        let field = |out: &mut Vec<u8>, key: u8, payload: &[u8]| {
-            out.push(key);
-            let mut n = payload.len();
-            while n >= 0x80 {
-                out.push((n as u8 & 0x7f) | 0x80);
-                n >>= 7;
-            }
-            out.push(n as u8);
-            out.extend_from_slice(payload);
-        };
-        let mut entry = Vec::new();
-        field(&mut entry, 0x0a, METADATA_KEY.as_bytes());
-        field(&mut entry, 0x12, json.as_bytes());
-        let mut model = vec![0x08, 8];
-        field(&mut model, 0x72, &entry);
-        let read = onnx_metadata(&model, METADATA_KEY).unwrap().unwrap();
-        let s = ModelSpec::from_json("m", &read).unwrap();
+        let s = ModelSpec::from_json("m", &json).unwrap();
         assert_eq!((s.crop_box.scale, s.crop_box.pad_px), (1.2, 22.0));
-        assert!(onnx_metadata(&model[..model.len() - 3], METADATA_KEY).is_err());
-        assert!(onnx_metadata(b"\x89PNG\r\n\x1a\n", METADATA_KEY).is_err());
-        let dir = std::env::temp_dir().join(format!("skywatch-spec-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let png = dir.join("photo.onnx");
-        std::fs::write(&png, b"\x89PNG\r\n\x1a\n").unwrap();
-        let e = ModelSpec::read(&png).unwrap_err().to_string();
-        assert!(
-            e.contains("photo.onnx") && e.contains("not an ONNX model"),
-            "{e}"
+        let mut plain: serde_json::Value = serde_json::from_str(&json).unwrap();
+        plain.as_object_mut().unwrap().remove("crop_box");
+        let absent = ModelSpec::from_json("m", &plain.to_string()).unwrap();
+        assert_eq!(
+            absent.crop_box,
+            CropBox::default(),
+            "absent: the object's box"
         );
         let mut bad = s.clone();
         bad.crop_box.scale = 0.0;
         assert!(bad.check("m").unwrap_err().to_string().contains("crop_box"));
-        std::fs::remove_dir_all(&dir).ok();
     }
 
     #[test]
