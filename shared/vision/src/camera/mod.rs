@@ -647,8 +647,9 @@ impl CameraTracker {
     /// The slow-target difference (`still_baseline_frames`), once the camera
     /// has been still for the whole baseline (each step's motion, and the motion
     /// from the oldest frame to `curr` measured directly on the frames whose
-    /// motion is measured, as a slow drift adds up). Its detections outside every (dilated) component of the consecutive
-    /// difference (inside one, the object is part of that detection already)
+    /// motion is measured, as a slow drift adds up). Its detections outside
+    /// every (dilated) component of the consecutive difference (inside one,
+    /// the object is part of that detection already)
     /// and on plain background (not clutter by `clutter_texture` or
     /// `clutter_min_fill`: ground, trees and cloud edges change slowly too)
     /// become measurements that keep tracks going but confirm none by
