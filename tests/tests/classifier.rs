@@ -266,13 +266,7 @@ fn a_pipeline_whose_model_is_missing_runs_on_without_classes_and_says_why() {
     let extra = "[classifier]\nmodel = \"/nonexistent/model.onnx\"\n";
     let cfg = write_config(&dir, &synthetic_config("nomodel", 5, 1, &runs, extra));
     let (run_dir, s) = finished_run(run_launcher(&["run", cfg.to_str().unwrap()]), &runs);
-    let p = s["processes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|p| p["name"] == "classifier")
-        .unwrap()
-        .clone();
+    let p = summary_process(&s, "classifier");
     assert_eq!(p["restarts"].as_u64(), Some(0), "{p}");
     assert!(p["failed"].as_str().unwrap().contains("model"), "{p}");
     let log = std::fs::read_to_string(run_dir.join("logs/classifier.log")).unwrap();
@@ -286,13 +280,7 @@ fn a_pipeline_whose_model_is_missing_runs_on_without_classes_and_says_why() {
         s["cameras"][0]["frames_processed"].as_u64().unwrap() > 60,
         "{s}"
     );
-    let tracker = s["processes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|p| p["name"] == "tracker-0")
-        .unwrap()
-        .clone();
+    let tracker = summary_process(&s, "tracker-0");
     assert_eq!(tracker["restarts"].as_u64(), Some(0), "{tracker}");
     let log = std::fs::read_to_string(run_dir.join("logs/tracker-0.log")).unwrap();
     assert!(
