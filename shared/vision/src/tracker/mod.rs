@@ -186,6 +186,15 @@ impl Measurement {
             (self.y + self.h * 0.5) as f64,
         )
     }
+
+    /// Do the two describe one object: boxes overlapping by more than half
+    /// their union?
+    pub fn same_object(&self, other: &Measurement) -> bool {
+        let ix = (self.x + self.w).min(other.x + other.w) - self.x.max(other.x);
+        let iy = (self.y + self.h).min(other.y + other.h) - self.y.max(other.y);
+        let inter = ix.max(0.0) * iy.max(0.0);
+        2.0 * inter > self.w * self.h + other.w * other.h - inter
+    }
 }
 
 /// Lifecycle of a track.
@@ -412,7 +421,18 @@ impl Tracker {
         let n = dets.len();
         for t in self.tracks.iter_mut() {
             if t.matched.is_none() && t.ever_confirmed {
-                if let Some(m) = rescue(t) {
+                let Some(m) = rescue(t) else { continue };
+                // An object another track took this frame (by its detection or
+                // its own rescue) is not this track's: two tracks fed one
+                // measurement would stay one box for good. It coasts instead.
+                let taken = dets
+                    .iter()
+                    .zip(&self.det_used)
+                    .filter(|(_, used)| **used)
+                    .map(|(d, _)| d)
+                    .chain(&self.rescued)
+                    .any(|d| d.same_object(&m));
+                if !taken {
                     t.matched = Some(n + self.rescued.len());
                     self.rescued.push(m);
                 }

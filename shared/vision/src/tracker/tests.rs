@@ -248,6 +248,67 @@ fn confirmed_track_without_detection_is_kept_by_the_rescue_search() {
 }
 
 #[test]
+fn an_object_the_rescue_finds_for_two_tracks_goes_to_one_and_the_other_coasts_to_its_own_target() {
+    // Two targets pass 8 px apart; for eight frames the difference shows one
+    // blob around both, and the rescue finds that blob for any track near it.
+    let mut tr = Tracker::new(TrackerParams::plain(), 1);
+    let (a, b) = (
+        |t: f32| (100.0 + 3.0 * t, 100.0_f32),
+        |t: f32| (300.0 - 3.0 * t, 108.0_f32),
+    );
+    let merged = |t: f32| {
+        let ((xa, ya), (xb, yb)) = (a(t), b(t));
+        Measurement {
+            x: xa.min(xb) - 2.0,
+            y: ya.min(yb) - 2.0,
+            w: (xa - xb).abs() + 4.0,
+            h: (ya - yb).abs() + 4.0,
+            ..det(0.0, 0.0)
+        }
+    };
+    let id_near = |tr: &Tracker, (x, y): (f32, f32)| {
+        tr.tracks()
+            .iter()
+            .filter(|k| k.id != 0)
+            .find(|k| {
+                let (kx, ky) = k.kf.position();
+                (kx - x as f64).hypot(ky - y as f64) < 2.0
+            })
+            .map(|k| k.id)
+    };
+    let mut ids = None;
+    for f in 0..50u64 {
+        let t = f as f32;
+        if (30..38).contains(&f) {
+            let m = merged(t);
+            tr.step_with_rescue(f, &[m], |_| Some(m));
+            let mut at: Vec<(f64, f64)> = tr
+                .tracks()
+                .iter()
+                .filter(|k| k.id != 0)
+                .map(|k| k.kf.position())
+                .collect();
+            at.sort_by(|p, q| p.0.total_cmp(&q.0));
+            assert_eq!(at.len(), 2, "frame {f}: {at:?}");
+            assert!(
+                (at[0].0 - at[1].0).hypot(at[0].1 - at[1].1) > 1.0,
+                "frame {f}: both tracks on one box {at:?}"
+            );
+        } else {
+            let ((xa, ya), (xb, yb)) = (a(t), b(t));
+            tr.step(f, &[det(xa, ya), det(xb, yb)]);
+        }
+        if f == 20 {
+            ids = Some((id_near(&tr, a(t)), id_near(&tr, b(t))));
+        }
+    }
+    let (ia, ib) = ids.unwrap();
+    assert!(ia.is_some() && ib.is_some() && ia != ib, "{ia:?} {ib:?}");
+    assert_eq!(id_near(&tr, a(49.0)), ia, "target a changed id");
+    assert_eq!(id_near(&tr, b(49.0)), ib, "target b changed id");
+}
+
+#[test]
 fn a_still_target_keeps_its_track_when_a_far_larger_blob_passes_within_the_gate() {
     // A 4 px target the rescue search holds where it stands; a 60 x 40 blob
     // (tree-line flicker) appears 12 px away and moves off to the right.
