@@ -150,6 +150,34 @@ impl TrackerParams {
     }
 }
 
+/// A box: left, top, width, height, px.
+type Bbox = (f32, f32, f32, f32);
+
+/// Is the point inside the box (edges included)?
+fn inside((x, y): (f32, f32), b: Bbox) -> bool {
+    x >= b.0 && x <= b.0 + b.2 && y >= b.1 && y <= b.1 + b.3
+}
+
+/// Centre of a box.
+fn centre_of(b: Bbox) -> (f32, f32) {
+    (b.0 + b.2 * 0.5, b.1 + b.3 * 0.5)
+}
+
+/// Is the centre of each box inside the other (two boxes of one object, of
+/// comparable extent: a far larger box never contains its centre in a small
+/// one's)?
+fn one_object(a: Bbox, b: Bbox) -> bool {
+    inside(centre_of(a), b) && inside(centre_of(b), a)
+}
+
+/// Do boxes (left, top, width, height) overlap by over half their union?
+fn boxes_overlap_by_half(a: Bbox, b: Bbox) -> bool {
+    let ix = (a.0 + a.2).min(b.0 + b.2) - a.0.max(b.0);
+    let iy = (a.1 + a.3).min(b.1 + b.3) - a.1.max(b.1);
+    let inter = ix.max(0.0) * iy.max(0.0);
+    2.0 * inter > a.2 * a.3 + b.2 * b.3 - inter
+}
+
 /// Added to both larger sides that [`TrackerParams::size_gate`] compares, px: a
 /// target a pixel or two across may double its extent from frame to frame.
 pub const SIZE_GATE_FLOOR_PX: f64 = 8.0;
@@ -187,13 +215,13 @@ impl Measurement {
         )
     }
 
-    /// Do the two describe one object: boxes overlapping by more than half
-    /// their union?
+    /// Do the two describe one object: boxes overlapping by over half their
+    /// union?
     pub fn same_object(&self, other: &Measurement) -> bool {
-        let ix = (self.x + self.w).min(other.x + other.w) - self.x.max(other.x);
-        let iy = (self.y + self.h).min(other.y + other.h) - self.y.max(other.y);
-        let inter = ix.max(0.0) * iy.max(0.0);
-        2.0 * inter > self.w * self.h + other.w * other.h - inter
+        boxes_overlap_by_half(
+            (self.x, self.y, self.w, self.h),
+            (other.x, other.y, other.w, other.h),
+        )
     }
 }
 
@@ -250,6 +278,9 @@ pub struct Track {
     pub(crate) checked_early: bool,
     /// A measurement of it was the head of a contrail (it stays one).
     pub head: bool,
+    /// Consecutive frames its box has covered the same object as another
+    /// confirmed track's (see [`Tracker::merge_duplicates`]).
+    shared: u32,
 }
 
 impl Track {
@@ -515,6 +546,7 @@ impl Tracker {
                 t.missed += 1;
             }
         }
+        self.merge_duplicates();
         // Promote, demote, remove.
         let mut i = 0;
         while i < self.tracks.len() {
@@ -570,12 +602,28 @@ impl Tracker {
                 self.tracks[i].phase = Phase::Lost;
             }
         }
-        // New tentative tracks.
+        // New tentative tracks; none on a part of an object a confirmed track
+        // holds this frame (a large object's difference falls apart in pieces):
+        // a detection whose centre is inside its box, of a size its size gate
+        // would let it take (a far smaller one is an object of its own).
+        let g = match p.size_gate {
+            g if g > 0.0 && g < 1.0 => 1.0 / g,
+            g => g,
+        };
+        let side = |w: f32, h: f32| w.max(h) as f64 + SIZE_GATE_FLOOR_PX;
         for (j, d) in dets.iter().enumerate() {
-            if self.det_used[j] {
+            let (cx, cy) = d.centre();
+            let part_of_held = || {
+                g > 0.0
+                    && self.tracks.iter().any(|t| {
+                        t.phase == Phase::Confirmed
+                            && inside((cx as f32, cy as f32), t.bbox())
+                            && side(d.w, d.h) * g >= side(t.w, t.h)
+                    })
+            };
+            if self.det_used[j] || part_of_held() {
                 continue;
             }
-            let (cx, cy) = d.centre();
             self.tracks.push(Track {
                 id: 0,
                 phase: Phase::Tentative,
@@ -603,6 +651,7 @@ impl Tracker {
                 rejected: false,
                 checked_early: false,
                 head: d.head,
+                shared: 0,
             });
             if d.verified {
                 self.confirm(self.tracks.len() - 1);
@@ -617,6 +666,68 @@ impl Tracker {
                 )
             });
             self.tracks.truncate(p.max_tracks);
+        }
+    }
+
+    /// Two confirmed tracks on one object (the parts of a large object's
+    /// difference taking turns at the detection, or two tracks that met on a
+    /// blob) become one: once the centre of each box has been inside the
+    /// other for `confirm_hits` frames with one of them matched (frames where
+    /// neither is matched do not break the run; the evidence a track needs to
+    /// exist), the later-confirmed one ends and the earlier one keeps its id,
+    /// taking the later one's state when only that one holds this frame's
+    /// measurement. Crossing targets share a spot for a frame or two only.
+    fn merge_duplicates(&mut self) {
+        let n = self.tracks.len();
+        for i in 0..n {
+            let a = &self.tracks[i];
+            // 0: no other confirmed track on its object; 1: one, but neither
+            // was matched this frame (the count holds); 2: one, and matched.
+            let mut shares = 0;
+            if a.ever_confirmed {
+                for b in self.tracks.iter().take(n) {
+                    if !std::ptr::eq(a, b) && b.ever_confirmed && one_object(a.bbox(), b.bbox()) {
+                        shares =
+                            shares.max(1 + u8::from(a.matched.is_some() || b.matched.is_some()));
+                    }
+                }
+            }
+            let t = &mut self.tracks[i];
+            t.shared = match shares {
+                0 => 0,
+                1 => t.shared,
+                _ => t.shared + 1,
+            };
+        }
+        let need = self.params.confirm_hits;
+        let mut i = 0;
+        while i < self.tracks.len() {
+            let partner = (0..self.tracks.len()).find(|&j| {
+                let (a, b) = (&self.tracks[i], &self.tracks[j]);
+                j != i && a.shared >= need && b.shared >= need && one_object(a.bbox(), b.bbox())
+            });
+            let Some(j) = partner else {
+                i += 1;
+                continue;
+            };
+            // Ids grow with confirmation (a linked id is older still).
+            let (keep, end) = if self.tracks[i].id < self.tracks[j].id {
+                (i, j)
+            } else {
+                (j, i)
+            };
+            let gone = self.tracks[end].clone();
+            let kept = &mut self.tracks[keep];
+            if gone.matched.is_some() && kept.matched.is_none() {
+                kept.kf = gone.kf;
+                (kept.w, kept.h, kept.matched) = (gone.w, gone.h, gone.matched);
+                (kept.missed, kept.last_frame, kept.score) = (0, gone.last_frame, gone.score);
+            }
+            kept.hits = kept.hits.max(gone.hits);
+            kept.head |= gone.head;
+            self.events.push(TrackEvent::Removed { id: gone.id });
+            self.tracks.swap_remove(end);
+            // Index `i` now holds another track (or the kept one): look again.
         }
     }
 

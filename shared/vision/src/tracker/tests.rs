@@ -308,6 +308,94 @@ fn an_object_the_rescue_finds_for_two_tracks_goes_to_one_and_the_other_coasts_to
     assert_eq!(id_near(&tr, b(49.0)), ib, "target b changed id");
 }
 
+fn boxed(x: f32, y: f32, w: f32, h: f32) -> Measurement {
+    Measurement {
+        x,
+        y,
+        w,
+        h,
+        ..det(0.0, 0.0)
+    }
+}
+
+#[test]
+fn two_confirmed_tracks_on_the_parts_of_one_large_object_become_one_with_the_earlier_id() {
+    // A large object's difference in two overlapping parts, each seen on
+    // every frame: two tracks are confirmed on it, then one of them ends;
+    // then the parts take turns, and the part the track does not take starts
+    // no new track.
+    let p = TrackerParams {
+        size_gate: 2.0,
+        ..TrackerParams::plain()
+    };
+    let mut tr = Tracker::new(p, 1);
+    let mut removed = Vec::new();
+    let mut both = 0;
+    for f in 0..30u64 {
+        let x = 100.0 + f as f32;
+        let parts = [
+            boxed(x, 100.0, 40.0, 40.0),
+            boxed(x + 15.0, 105.0, 40.0, 40.0),
+        ];
+        let shown: &[Measurement] = if f < 15 {
+            &parts
+        } else {
+            &parts[(f % 2) as usize..][..1]
+        };
+        tr.step(f, shown);
+        let confirmed = tr.tracks().iter().filter(|t| t.id != 0).count();
+        both = both.max(confirmed);
+        removed.extend(tr.events().iter().filter_map(|e| match e {
+            TrackEvent::Removed { id } => Some(*id),
+            _ => None,
+        }));
+    }
+    assert_eq!(both, 2, "the two parts were confirmed as two tracks first");
+    let ids: Vec<u64> = tr
+        .tracks()
+        .iter()
+        .filter(|t| t.id != 0)
+        .map(|t| t.id)
+        .collect();
+    assert_eq!(ids, [1], "one track with the earlier id holds the object");
+    assert_eq!(removed, [2], "the later one ended");
+    let (x, _, _, _) = tr.tracks()[0].bbox();
+    assert!((x - 129.0).abs() < 20.0, "it follows the object: {x}");
+}
+
+#[test]
+fn a_detection_inside_a_held_objects_box_starts_a_track_only_when_far_smaller() {
+    let p = TrackerParams {
+        size_gate: 2.0,
+        ..TrackerParams::plain()
+    };
+    let mut tr = Tracker::new(p, 1);
+    for f in 0..5u64 {
+        tr.step(f, &[boxed(100.0, 100.0, 40.0, 40.0)]);
+    }
+    assert_eq!(tr.tracks().iter().filter(|t| t.id != 0).count(), 1);
+    // A 24 px part of it inside its box: no new track.
+    tr.step(
+        5,
+        &[
+            boxed(100.0, 100.0, 40.0, 40.0),
+            boxed(112.0, 112.0, 24.0, 24.0),
+        ],
+    );
+    assert_eq!(
+        tr.tracks().len(),
+        1,
+        "a part of the held object started a track"
+    );
+    // A 4 px target inside its box is an object of its own.
+    tr.step(6, &[boxed(100.0, 100.0, 40.0, 40.0), det(110.0, 110.0)]);
+    assert_eq!(
+        tr.tracks().len(),
+        2,
+        "a small target in front of it started no track"
+    );
+}
+
 #[test]
 fn a_still_target_keeps_its_track_when_a_far_larger_blob_passes_within_the_gate() {
     // A 4 px target the rescue search holds where it stands; a 60 x 40 blob
