@@ -278,8 +278,9 @@ pub struct Track {
     pub(crate) checked_early: bool,
     /// A measurement of it was the head of a contrail (it stays one).
     pub head: bool,
-    /// Consecutive frames its box has covered the same object as another
-    /// confirmed track's (see [`Tracker::merge_duplicates`]).
+    /// Frames of the current run in which its box and another confirmed
+    /// track's have been on one object with one of them matched (see
+    /// [`Tracker::merge_duplicates`]).
     shared: u32,
 }
 
