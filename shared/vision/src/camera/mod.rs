@@ -208,11 +208,6 @@ fn overlaps(a: (f32, f32, f32, f32), b: (f32, f32, f32, f32), grow: f32) -> bool
         && b.1 < a.1 + a.3 + grow
 }
 
-/// Box of a measurement, `(left, top, width, height)`.
-fn meas_box(m: &Measurement) -> (f32, f32, f32, f32) {
-    (m.x, m.y, m.w, m.h)
-}
-
 /// A place whose sky-search candidate the model rejected is checked again at
 /// every this many searches only.
 const RECHECK_SEARCHES: u64 = 4;
@@ -759,7 +754,7 @@ impl CameraTracker {
         let followed = |m: &Measurement| {
             tracks
                 .iter()
-                .any(|t| t.id != 0 && overlaps(boxes.apply(t.bbox()), meas_box(m), 4.0))
+                .any(|t| t.id != 0 && overlaps(boxes.apply(t.bbox()), m.bbox(), 4.0))
         };
         if sequence.is_multiple_of(every) {
             // Places rejected last time, moved with the background since.
@@ -788,9 +783,9 @@ impl CameraTracker {
                 let known = self
                     .sky_rejected
                     .iter_mut()
-                    .find(|(r, _)| overlaps(*r, meas_box(&m), 4.0));
+                    .find(|(r, _)| overlaps(*r, m.bbox(), 4.0));
                 match known {
-                    Some((r, seen)) if !recheck => (*r, *seen) = (meas_box(&m), true),
+                    Some((r, seen)) if !recheck => (*r, *seen) = (m.bbox(), true),
                     _ => self.sky_pending.push(m),
                 }
             }
@@ -805,14 +800,14 @@ impl CameraTracker {
         if followed(&m) {
             return Ok(false);
         }
-        let (x, y, w, h) = boxes.apply(meas_box(&m));
+        let (x, y, w, h) = boxes.apply(m.bbox());
         self.sky_checked += 1;
         if verify(curr, [x, y, w, h])
             .is_none_or(|p| p < self.params.chain.sky_search.min_probability)
         {
             if self.sky_rejected.len() < REJECTED_KEPT {
                 // Kept in the coordinates of the last search, as the others.
-                self.sky_rejected.push((meas_box(&m), true));
+                self.sky_rejected.push((m.bbox(), true));
             }
             return Ok(true);
         }
@@ -820,7 +815,7 @@ impl CameraTracker {
         match self
             .meas
             .iter_mut()
-            .find(|o| overlaps(meas_box(o), meas_box(&m), 0.0))
+            .find(|o| overlaps(o.bbox(), m.bbox(), 0.0))
         {
             Some(o) => (o.verified, o.clutter, o.head) = (true, false, m.head),
             None => self.meas.push(m),

@@ -108,6 +108,15 @@ impl TrackerParams {
         }
     }
 
+    /// [`TrackerParams::size_gate`] as a ratio of at least 1 (its inverse for
+    /// a value between 0 and 1); 0 when off.
+    fn size_ratio(&self) -> f64 {
+        match self.size_gate {
+            g if g > 0.0 && g < 1.0 => 1.0 / g,
+            g => g,
+        }
+    }
+
     /// The first value out of range: its key within `[tracker]` and why
     /// (`max_tracks` is capped by the message contract, checked by its user).
     pub fn validate(&self) -> Result<(), (String, String)> {
@@ -182,6 +191,12 @@ fn boxes_overlap_by_half(a: Bbox, b: Bbox) -> bool {
 /// target a pixel or two across may double its extent from frame to frame.
 pub const SIZE_GATE_FLOOR_PX: f64 = 8.0;
 
+/// The side of a box that [`TrackerParams::size_gate`] compares: its larger
+/// side plus [`SIZE_GATE_FLOOR_PX`].
+fn gate_side(w: f32, h: f32) -> f64 {
+    w.max(h) as f64 + SIZE_GATE_FLOOR_PX
+}
+
 /// One detection as the tracker sees it.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Measurement {
@@ -215,13 +230,15 @@ impl Measurement {
         )
     }
 
+    /// Box (left, top, width, height).
+    pub fn bbox(&self) -> (f32, f32, f32, f32) {
+        (self.x, self.y, self.w, self.h)
+    }
+
     /// Do the two describe one object: boxes overlapping by over half their
     /// union?
     pub fn same_object(&self, other: &Measurement) -> bool {
-        boxes_overlap_by_half(
-            (self.x, self.y, self.w, self.h),
-            (other.x, other.y, other.w, other.h),
-        )
+        boxes_overlap_by_half(self.bbox(), other.bbox())
     }
 }
 
@@ -482,20 +499,18 @@ impl Tracker {
             return;
         }
         let gate = self.params.gate_px;
-        let g = self.params.size_gate;
-        let size_gate = if g > 0.0 && g < 1.0 { 1.0 / g } else { g };
-        let side = |w: f32, h: f32| w.max(h) as f64 + SIZE_GATE_FLOOR_PX;
+        let size_gate = self.params.size_ratio();
         // Pairs beyond the gate get a cost no valid pair can reach, so they are
         // only chosen when nothing else is possible and then rejected.
         let forbidden = gate * 4.0 + 1e3;
         self.cost.clear();
         for t in &self.tracks {
             let (px, py) = t.kf.position();
-            let ts = side(t.w, t.h);
+            let ts = gate_side(t.w, t.h);
             for d in dets {
                 let (dx, dy) = d.centre();
                 let dist = ((px - dx).powi(2) + (py - dy).powi(2)).sqrt();
-                let ratio = side(d.w, d.h) / ts;
+                let ratio = gate_side(d.w, d.h) / ts;
                 let sized = size_gate <= 0.0 || (ratio <= size_gate && ratio * size_gate >= 1.0);
                 self.cost.push(if dist < gate && sized {
                     dist
@@ -607,11 +622,7 @@ impl Tracker {
         // holds this frame (a large object's difference falls apart in pieces):
         // a detection whose centre is inside its box, of a size its size gate
         // would let it take (a far smaller one is an object of its own).
-        let g = match p.size_gate {
-            g if g > 0.0 && g < 1.0 => 1.0 / g,
-            g => g,
-        };
-        let side = |w: f32, h: f32| w.max(h) as f64 + SIZE_GATE_FLOOR_PX;
+        let g = p.size_ratio();
         for (j, d) in dets.iter().enumerate() {
             let (cx, cy) = d.centre();
             let part_of_held = || {
@@ -619,7 +630,7 @@ impl Tracker {
                     && self.tracks.iter().any(|t| {
                         t.phase == Phase::Confirmed
                             && inside((cx as f32, cy as f32), t.bbox())
-                            && side(d.w, d.h) * g >= side(t.w, t.h)
+                            && gate_side(d.w, d.h) * g >= gate_side(t.w, t.h)
                     })
             };
             if self.det_used[j] || part_of_held() {
@@ -679,15 +690,14 @@ impl Tracker {
     /// taking the later one's state when only that one holds this frame's
     /// measurement. Crossing targets share a spot for a frame or two only.
     fn merge_duplicates(&mut self) {
-        let n = self.tracks.len();
-        for i in 0..n {
+        for i in 0..self.tracks.len() {
             let a = &self.tracks[i];
             // 0: no other confirmed track on its object; 1: one, but neither
             // was matched this frame (the count holds); 2: one, and matched.
             let mut shares = 0;
             if a.ever_confirmed {
-                for b in self.tracks.iter().take(n) {
-                    if !std::ptr::eq(a, b) && b.ever_confirmed && one_object(a.bbox(), b.bbox()) {
+                for (j, b) in self.tracks.iter().enumerate() {
+                    if j != i && b.ever_confirmed && one_object(a.bbox(), b.bbox()) {
                         shares =
                             shares.max(1 + u8::from(a.matched.is_some() || b.matched.is_some()));
                     }
@@ -712,12 +722,15 @@ impl Tracker {
                 continue;
             };
             // Ids grow with confirmation (a linked id is older still).
-            let (keep, end) = if self.tracks[i].id < self.tracks[j].id {
+            let (mut keep, end) = if self.tracks[i].id < self.tracks[j].id {
                 (i, j)
             } else {
                 (j, i)
             };
-            let gone = self.tracks[end].clone();
+            let gone = self.tracks.swap_remove(end);
+            if keep == self.tracks.len() {
+                keep = end; // the last track, moved into the freed slot
+            }
             let kept = &mut self.tracks[keep];
             if gone.matched.is_some() && kept.matched.is_none() {
                 kept.kf = gone.kf;
@@ -727,7 +740,6 @@ impl Tracker {
             kept.hits = kept.hits.max(gone.hits);
             kept.head |= gone.head;
             self.events.push(TrackEvent::Removed { id: gone.id });
-            self.tracks.swap_remove(end);
             // Index `i` now holds another track (or the kept one): look again.
         }
     }
