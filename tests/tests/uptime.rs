@@ -594,9 +594,18 @@ fn a_run_writing_far_past_the_retention_cap_keeps_the_runs_folder_under_it_and_a
 fn a_wall_clock_set_an_hour_forwards_and_back_changes_no_track_and_no_latency_and_is_an_event() {
     let _g = serial();
     let dir = temp_dir("clock-step");
+    // The two runs start a few frames apart on the scene's clock-driven time
+    // line; without the sky search, no single model look at a different frame
+    // decides whether a track is confirmed, so they can be compared.
     let scene = |runs: &Path| {
-        synthetic_config("clock", 16, 2, runs, "[classifier]\nenabled = false\n")
-            .replace("[scene]", "lossless = true\n\n[scene]")
+        synthetic_config(
+            "clock",
+            16,
+            2,
+            runs,
+            "[classifier]\nenabled = false\n\n[tracker_stage.sky_search]\nevery_frames = 0\n",
+        )
+        .replace("[scene]", "lossless = true\n\n[scene]")
     };
     // The same scene without a step, for comparison.
     let runs_a = dir.join("steady");
