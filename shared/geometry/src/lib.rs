@@ -335,13 +335,19 @@ where
         let Some(m) = model(&sa, &sb) else { continue };
         let mut count = 0;
         let mut cost = 0.0;
-        for (pa, pb) in a.iter().zip(b) {
+        // A model that can no longer reach the best count is not scored to the
+        // end (the same model wins as when every model is).
+        let floor = best.as_ref().map_or(0, |b| b.0);
+        for (k, (pa, pb)) in a.iter().zip(b).enumerate() {
             let e = error(&m, pa, pb);
             if e < threshold {
                 count += 1;
                 cost += e;
             } else {
                 cost += threshold;
+            }
+            if count + (a.len() - k - 1) < floor {
+                break;
             }
         }
         if best

@@ -65,8 +65,9 @@ pub(crate) fn median(mut v: Vec<f64>) -> f64 {
     if v.is_empty() {
         return f64::INFINITY;
     }
-    v.sort_by(|a, b| a.total_cmp(b));
-    v[v.len() / 2]
+    // The element a sort would put in the middle, without the sort.
+    let mid = v.len() / 2;
+    *v.select_nth_unstable_by(mid, f64::total_cmp).1
 }
 
 /// Geometric affinity of a pair in 0..=1, or None when the geometry is degenerate.

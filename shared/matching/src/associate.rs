@@ -25,12 +25,26 @@ pub struct PairMatch {
 }
 
 /// A pair that has a geometry learns it again every this many rounds (a new
-/// learning may find a better matrix or another time offset).
+/// learning may find a better matrix or another time offset); a pair without
+/// one tries every round.
 pub const RELEARN_EVERY_ROUNDS: u64 = 8;
 /// The accepted matches refit a pair's geometry every this many rounds: the
 /// geometry of static cameras changes slowly and a refit over the reservoir is
 /// the costly part of a round.
 pub const REFIT_EVERY_ROUNDS: u64 = 4;
+
+/// Each pair's place in the periodic work (relearning, refits): its index when
+/// the pairs are counted {0,1}, {0,2}, {1,2}, {0,3}, …, so that the pairs of a
+/// network take their turns evenly over the rounds instead of all on one.
+fn phase(pair: PairKey) -> u64 {
+    let (lo, hi) = (pair.0.min(pair.1) as u64, pair.0.max(pair.1) as u64);
+    hi * hi.saturating_sub(1) / 2 + lo
+}
+
+/// Is `every` due for `pair` at `round` (its turn of the period)?
+fn turn(pair: PairKey, round: u64, every: u64) -> bool {
+    round.wrapping_add(phase(pair)).is_multiple_of(every)
+}
 
 /// Association of one window (seed 000, Alg. 1) between the reference camera and
 /// every other camera. Updates the learned pair geometry from the accepted matches.
@@ -84,7 +98,7 @@ pub fn associate(
         let learning = params.learn_geometry && matches!(params.mode, Mode::F | Mode::AppF);
         if learning
             && (!geometry.fundamental.contains_key(&cam)
-                || geometry.rounds.is_multiple_of(RELEARN_EVERY_ROUNDS))
+                || turn(cam, geometry.rounds, RELEARN_EVERY_ROUNDS))
         {
             let need = 3.min(n.min(m)).max(2);
             let drifting = geometry.clock.get(&cam).is_some_and(PairClock::drifting);
@@ -231,7 +245,7 @@ pub fn associate(
                 thin_reservoir(res, RESERVOIR);
             }
             if res.0.len() >= params.min_points_geometry
-                && geometry.rounds.is_multiple_of(REFIT_EVERY_ROUNDS)
+                && turn(cam, geometry.rounds, REFIT_EVERY_ROUNDS)
             {
                 if let Ok(fit) = fit_fundamental(
                     &res.0,
@@ -529,5 +543,29 @@ mod tests {
         let e = explain(&refs, &others, &params, &f, geo.offset_ns[&(0, 1)]);
         assert_eq!(e.pairs, 3);
         assert!(e.median_px < 1.0, "{e:?}");
+    }
+
+    #[test]
+    fn the_pairs_of_a_network_take_their_periodic_turns_evenly_over_the_rounds() {
+        for cameras in [4u32, 8, 16] {
+            let pairs: Vec<PairKey> = (0..cameras)
+                .flat_map(|a| (a + 1..cameras).map(move |b| (a, b)))
+                .collect();
+            for every in [REFIT_EVERY_ROUNDS, RELEARN_EVERY_ROUNDS] {
+                let per_round: Vec<usize> = (0..every)
+                    .map(|r| pairs.iter().filter(|&&p| turn(p, r, every)).count())
+                    .collect();
+                // Every pair has one turn per period, and no round more than
+                // its share rounded up.
+                assert_eq!(per_round.iter().sum::<usize>(), pairs.len());
+                let most = pairs.len().div_ceil(every as usize);
+                assert!(
+                    per_round.iter().all(|&n| n <= most),
+                    "{cameras} cameras, every {every}: {per_round:?}"
+                );
+            }
+            // The order of a pair's cameras does not move its turn.
+            assert!(pairs.iter().all(|&(a, b)| phase((a, b)) == phase((b, a))));
+        }
     }
 }

@@ -34,8 +34,9 @@ pub struct ModeResult {
     pub idr: f64,
     pub idsw: u64,
     pub global_ids: usize,
-    /// Association time per round, ms (p50, max).
+    /// Association time per round, ms (p50, p99, max).
     pub round_ms_p50: f64,
+    pub round_ms_p99: f64,
     pub round_ms_max: f64,
     /// Synthetic runs, f modes: the learned geometry against the scene's truth.
     pub geometry: Vec<GeometryCheck>,
@@ -357,6 +358,7 @@ pub fn run(
             idsw: m.idsw,
             global_ids: ids.len(),
             round_ms_p50: ms.get(ms.len() / 2).copied().unwrap_or(0.0),
+            round_ms_p99: ms.get(ms.len() * 99 / 100).copied().unwrap_or(0.0),
             round_ms_max: ms.last().copied().unwrap_or(0.0),
             geometry: geometry_check,
         });
@@ -397,13 +399,21 @@ pub fn print(r: &MatcherReport) {
         r.run, r.cameras, r.batches
     );
     println!(
-        "{:<24} {:>6} {:>6} {:>6} {:>5} {:>7} {:>9} {:>9}",
-        "association", "IDF1", "IDP", "IDR", "IDSW", "ids", "round p50", "round max"
+        "{:<24} {:>6} {:>6} {:>6} {:>5} {:>7} {:>9} {:>9} {:>9}",
+        "association", "IDF1", "IDP", "IDR", "IDSW", "ids", "round p50", "round p99", "round max"
     );
     for m in &r.modes {
         println!(
-            "{:<24} {:>6.3} {:>6.3} {:>6.3} {:>5} {:>7} {:>7.2}ms {:>7.2}ms",
-            m.mode, m.idf1, m.idp, m.idr, m.idsw, m.global_ids, m.round_ms_p50, m.round_ms_max
+            "{:<24} {:>6.3} {:>6.3} {:>6.3} {:>5} {:>7} {:>7.2}ms {:>7.2}ms {:>7.2}ms",
+            m.mode,
+            m.idf1,
+            m.idp,
+            m.idr,
+            m.idsw,
+            m.global_ids,
+            m.round_ms_p50,
+            m.round_ms_p99,
+            m.round_ms_max
         );
     }
     for m in &r.modes {
