@@ -29,8 +29,9 @@ pub struct PairMatch {
 /// one tries every round.
 pub const RELEARN_EVERY_ROUNDS: u64 = 8;
 /// The accepted matches refit a pair's geometry every this many rounds: the
-/// geometry of static cameras changes slowly and a refit over the reservoir is
-/// the costly part of a round.
+/// geometry of static cameras changes slowly, and a refit over the reservoir
+/// costs about half of what a learning does (8 cameras: 28 of each took about
+/// 240 and 450 ms), far more than the round's matching.
 pub const REFIT_EVERY_ROUNDS: u64 = 4;
 
 /// Each pair's place in the periodic work (relearning, refits): its index when
